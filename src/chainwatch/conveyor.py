@@ -1,0 +1,605 @@
+"""Conveyor description: a validated TOML file (or a shipped preset) and its derived quantities.
+
+This module is the root of the dependency arrows: the linear model, the virtual prototype and every
+later stage read a :class:`Conveyor`; nothing here imports them.  All values are SI: metres,
+kilograms, newtons, seconds, radians.  Contact points and elements are 1-based in the file (see
+:mod:`chainwatch.points`).
+
+A description looks like this (every table and field is documented on its model class below)::
+
+    name = "my_face"
+    n_elements = 146
+    num_chains = 2
+
+    [chain]
+    wire_diameter_m = 0.048
+    pitch_m = 0.152
+    mass_per_m_kg = 48.5
+    axial_stiffness_n = 1.9e8
+
+    [geometry]
+    loop_length_m = 602.0          # or element_length_m
+
+    [damping]
+    ratio = 0.05                   # on the first elastic mode, or coefficient_n_s_per_m
+
+    [sprocket]
+    teeth = 8                      # pitch_radius_m computed from the round-link formula
+
+    [drives.head]
+    speed_rad_s = 3.333
+    ramp_s = 1.0
+    torque_share = 2.0
+
+    [drives.tail]
+    speed_rad_s = 3.333
+    ramp_s = 1.0
+    torque_share = 1.0
+
+    [load]
+    coal_kg_per_m = 534.0
+
+    [friction]
+    chain_trough = 0.35
+    coal_trough = 0.5
+
+    [tension]
+    pretension_n = 250e3
+
+    [sensors]
+    left = [10, 30, 50]
+    noise_n = 2000.0
+    sample_rate_hz = 1000.0
+
+    [[element]]                    # per-element overrides (wear, faults)
+    index = 37
+    stiffness_n_per_m = 2.0e7
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from chainwatch.errors import ConfigError
+from chainwatch.points import check_points
+
+__all__ = [
+    "GRAVITY",
+    "Conveyor",
+    "ElementArrays",
+    "list_presets",
+    "load_conveyor",
+    "round_link_pitch_radius",
+]
+
+#: Standard gravity, m/s^2.
+GRAVITY = 9.80665
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+def round_link_pitch_radius(pitch_m: float, wire_diameter_m: float, teeth: int) -> float:
+    """Pitch radius (m) of a round-link chain sprocket with ``teeth`` pockets.
+
+    ``R = 0.5 * sqrt((p / sin(90 deg / z))**2 + (d / cos(90 deg / z))**2)``; for the paper's
+    48x152 chain and z = 8 this gives 0.390 m, matching 1.0 m/s at 2.56 rad/s.
+    """
+    half = math.pi / (2 * teeth)
+    return 0.5 * math.hypot(pitch_m / math.sin(half), wire_diameter_m / math.cos(half))
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Chain(_Strict):
+    """Round-link chain, one strand.
+
+    Attributes
+    ----------
+    wire_diameter_m : link wire diameter d (m), e.g. 0.048 for 48x152 chain.
+    pitch_m : inner link length p (m), e.g. 0.152.
+    mass_per_m_kg : chain mass per metre of one strand (kg/m).
+    axial_stiffness_n : EA (N).  Default: OrcaFlex studless rule EA = 0.854e11 * d**2 N (d in m).
+    grade_mpa : chain grade (MPa); sets the default breaking force.
+    breaking_force_n : minimum breaking force (N).  Default: grade * 2 * pi * d**2 / 4.
+    """
+
+    wire_diameter_m: Positive
+    pitch_m: Positive
+    mass_per_m_kg: Positive
+    axial_stiffness_n: Positive | None = None
+    grade_mpa: Positive = 800.0
+    breaking_force_n: Positive | None = None
+
+    @model_validator(mode="after")
+    def _link_shape(self) -> Chain:
+        if self.pitch_m <= 2 * self.wire_diameter_m:
+            raise ValueError(
+                f"pitch_m ({self.pitch_m}) must exceed twice wire_diameter_m "
+                f"({self.wire_diameter_m}) for a round link"
+            )
+        return self
+
+    @property
+    def ea_n(self) -> float:
+        """Axial stiffness EA (N), given or from the OrcaFlex studless-chain rule."""
+        if self.axial_stiffness_n is not None:
+            return self.axial_stiffness_n
+        return 0.854e11 * self.wire_diameter_m**2
+
+    @property
+    def mbf_n(self) -> float:
+        """Minimum breaking force (N), given or from the grade: grade * 2 * (pi d^2 / 4)."""
+        if self.breaking_force_n is not None:
+            return self.breaking_force_n
+        return self.grade_mpa * 1e6 * 2 * math.pi * self.wire_diameter_m**2 / 4
+
+
+class Geometry(_Strict):
+    """Loop size: give exactly one of ``loop_length_m`` (m) and ``element_length_m`` (m)."""
+
+    loop_length_m: Positive | None = None
+    element_length_m: Positive | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> Geometry:
+        if (self.loop_length_m is None) == (self.element_length_m is None):
+            raise ValueError("give exactly one of loop_length_m and element_length_m")
+        return self
+
+
+class Damping(_Strict):
+    """Chain damping: a ratio on the first elastic mode, or an explicit element coefficient.
+
+    ``ratio`` (0 <= ratio < 1) sets stiffness-proportional damping c_j = beta * k_j with
+    beta = 2 * ratio / omega_1, omega_1 the first elastic angular frequency of the uniform ring
+    (base element mass and stiffness, overrides excluded).  ``coefficient_n_s_per_m`` sets
+    c_j directly (N s/m per element).
+    """
+
+    ratio: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] | None = None
+    coefficient_n_s_per_m: NonNegative | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> Damping:
+        if (self.ratio is None) == (self.coefficient_n_s_per_m is None):
+            raise ValueError("give exactly one of ratio and coefficient_n_s_per_m")
+        return self
+
+
+class Sprocket(_Strict):
+    """Drive sprockets (head and tail alike): ``teeth`` z, and ``pitch_radius_m`` R (m).
+
+    R defaults to the round-link formula :func:`round_link_pitch_radius`.
+    """
+
+    teeth: Annotated[int, Field(ge=3, le=40)]
+    pitch_radius_m: Positive | None = None
+
+
+class Drive(_Strict):
+    """A speed-controlled drive.
+
+    Attributes
+    ----------
+    speed_rad_s : steady sprocket angular speed (rad/s) after start-up.
+    ramp_s : duration of the smooth start-up from rest (s); 0 means a step.
+    torque_share : relative weight of this drive in the steady torque split (head 2, tail 1
+        means 2:1); weights are normalised over the two drives.
+    """
+
+    speed_rad_s: Positive
+    ramp_s: NonNegative = 1.0
+    torque_share: Positive = 1.0
+
+
+class Drives(_Strict):
+    """The head (maingate) drive on element n/2+1 and the tail (tailgate) drive on element 1."""
+
+    head: Drive
+    tail: Drive
+
+    @model_validator(mode="after")
+    def _one_speed(self) -> Drives:
+        h, t = self.head.speed_rad_s, self.tail.speed_rad_s
+        if abs(h - t) > 1e-9 * max(h, t):
+            raise ValueError(
+                f"tail.speed_rad_s ({t}) must equal head.speed_rad_s ({h}): "
+                "a closed chain loop on equal sprockets runs at one speed"
+            )
+        return self
+
+
+class Load(_Strict):
+    """Conveyed load and flights.
+
+    Attributes
+    ----------
+    coal_kg_per_m : coal on the carrying strand per metre of face, whole conveyor (kg/m); it is
+        shared equally by the chains.
+    scraper_mass_kg : mass of one scraper (flight bar) (kg), shared equally by the chains.
+    scraper_spacing_m : distance between scrapers along the chain (m).
+    """
+
+    coal_kg_per_m: NonNegative = 0.0
+    scraper_mass_kg: NonNegative = 0.0
+    scraper_spacing_m: Positive = 1.0
+
+
+class Friction(_Strict):
+    """Coulomb friction coefficients: chain and flights on the trough, coal on the trough."""
+
+    chain_trough: Annotated[float, Field(ge=0, le=2)] = 0.35
+    coal_trough: Annotated[float, Field(ge=0, le=2)] = 0.5
+
+
+class Tension(_Strict):
+    """Take-up: ``pretension_n`` is the uniform static tension (N) at standstill.
+
+    The closed loop conserves its total stretch, so the pretension is also the stiffness-weighted
+    mean tension while running.
+    """
+
+    pretension_n: NonNegative
+
+
+class Sensors(_Strict):
+    """Tension-sensor layout: 1-based contact points on each chain, noise and sample rate.
+
+    Attributes
+    ----------
+    left, right : contact points (1..n) with a tension sensor on the left / right chain.
+    noise_n : standard deviation of the tension measurement noise (N).
+    sample_rate_hz : sample rate of the tension sensors and drive signals (Hz).
+    """
+
+    left: list[int] = Field(default_factory=list)
+    right: list[int] = Field(default_factory=list)
+    noise_n: NonNegative = 2000.0
+    sample_rate_hz: Positive = 1000.0
+
+
+class ElementOverride(_Strict):
+    """Per-element values that replace the uniform ones for element ``index`` (1..n).
+
+    The stiffness and damping of element j are those of link j, i.e. of contact point j (joining
+    element j and j+1).  ``stiffness_n_per_m = 0`` is a broken link.
+    """
+
+    index: int
+    mass_kg: Positive | None = None
+    stiffness_n_per_m: NonNegative | None = None
+    damping_n_s_per_m: NonNegative | None = None
+    resistance_n_s_per_m: NonNegative | None = None
+
+
+class ConveyorSpec(_Strict):
+    """The whole description, as read from TOML.  Use :class:`Conveyor` for derived values."""
+
+    name: str = "conveyor"
+    description: str = ""
+    n_elements: int = 146
+    num_chains: Literal[1, 2] = 2
+    chain: Chain
+    geometry: Geometry
+    damping: Damping
+    sprocket: Sprocket
+    drives: Drives
+    load: Load = Field(default_factory=Load)
+    friction: Friction = Field(default_factory=Friction)
+    tension: Tension
+    sensors: Sensors = Field(default_factory=Sensors)
+    element: list[ElementOverride] = Field(default_factory=list)
+    sources: dict[str, str] = Field(default_factory=dict)
+
+    @field_validator("n_elements")
+    @classmethod
+    def _even_n(cls, n: int) -> int:
+        if n < 4 or n % 2:
+            raise ValueError("must be even and >= 4")
+        return n
+
+    @model_validator(mode="after")
+    def _points_in_range(self) -> ConveyorSpec:
+        n = self.n_elements
+        check_points(self.sensors.left, n, field="sensors.left")
+        check_points(self.sensors.right, n, field="sensors.right")
+        seen: set[int] = set()
+        for k, ov in enumerate(self.element):
+            if not 1 <= ov.index <= n:
+                raise ValueError(f"element[{k}].index: element {ov.index} must be in 1..{n}")
+            if ov.index in seen:
+                raise ValueError(f"element[{k}].index: element {ov.index} is overridden twice")
+            seen.add(ov.index)
+        return self
+
+
+@dataclass(frozen=True)
+class ElementArrays:
+    """Per-element parameters of one chain loop, 0-based arrays of length n (SI units).
+
+    Attributes
+    ----------
+    mass_kg : m_j, moving mass of element j (chain, flights' share, coal on the carrying strand).
+    stiffness_n_per_m : k_j, stiffness of link j (contact point j).
+    damping_n_s_per_m : c_j, damping of link j.
+    resistance_n_s_per_m : f_j, viscous resistance of element j to ground (the linear model's
+        equivalent of the Coulomb friction at the steady speed: f_j = F_j / v0).
+    """
+
+    mass_kg: np.ndarray
+    stiffness_n_per_m: np.ndarray
+    damping_n_s_per_m: np.ndarray
+    resistance_n_s_per_m: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.mass_kg.size)
+
+
+class Conveyor:
+    """A validated conveyor description with its derived quantities.
+
+    Build one with :func:`load_conveyor` (preset name or TOML path) or :meth:`from_dict`.
+    """
+
+    def __init__(self, spec: ConveyorSpec, source: str = "<dict>") -> None:
+        self.spec = spec
+        self.source = source
+
+    # ----------------------------------------------------------------- construction
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> Conveyor:
+        """Validate a description held in a dict (the parsed TOML)."""
+        try:
+            spec = ConveyorSpec.model_validate(data)
+        except ValidationError as exc:
+            raise ConfigError(_format_validation_error(exc, source)) from None
+        return cls(spec, source)
+
+    def replace(self, **changes: Any) -> Conveyor:
+        """A copy with top-level tables replaced, e.g. ``replace(n_elements=50)``; re-validated."""
+        data = self.spec.model_dump()
+        data.update(changes)
+        return Conveyor.from_dict(data, source=f"{self.source} (modified)")
+
+    # ----------------------------------------------------------------- basic properties
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def n(self) -> int:
+        """Number of elements (and contact points) of one chain loop."""
+        return self.spec.n_elements
+
+    @property
+    def loop_length_m(self) -> float:
+        g = self.spec.geometry
+        return g.loop_length_m if g.loop_length_m is not None else g.element_length_m * self.n
+
+    @property
+    def element_length_m(self) -> float:
+        return self.loop_length_m / self.n
+
+    @property
+    def face_length_m(self) -> float:
+        """Length of one strand (m): half the loop."""
+        return self.loop_length_m / 2
+
+    @property
+    def pitch_radius_m(self) -> float:
+        s = self.spec.sprocket
+        if s.pitch_radius_m is not None:
+            return s.pitch_radius_m
+        c = self.spec.chain
+        return round_link_pitch_radius(c.pitch_m, c.wire_diameter_m, s.teeth)
+
+    @property
+    def chain_speed_m_s(self) -> float:
+        """Steady chain speed v0 = omega * R (m/s)."""
+        return self.spec.drives.head.speed_rad_s * self.pitch_radius_m
+
+    @property
+    def torque_shares(self) -> tuple[float, float]:
+        """(head, tail) fractions of the total steady drive force, summing to 1."""
+        h = self.spec.drives.head.torque_share
+        t = self.spec.drives.tail.torque_share
+        return h / (h + t), t / (h + t)
+
+    @property
+    def moving_mass_per_m_kg(self) -> float:
+        """Chain plus this chain's share of the flights (kg/m), both strands."""
+        ld = self.spec.load
+        flights = ld.scraper_mass_kg / ld.scraper_spacing_m / self.spec.num_chains
+        return self.spec.chain.mass_per_m_kg + flights
+
+    @property
+    def coal_per_chain_kg_per_m(self) -> float:
+        """Coal carried by one chain per metre of carrying strand (kg/m)."""
+        return self.spec.load.coal_kg_per_m / self.spec.num_chains
+
+    @property
+    def carrying_resistance_n_per_m(self) -> float:
+        """Coulomb resistance per metre of carrying strand, one chain (N/m)."""
+        fr = self.spec.friction
+        return GRAVITY * (
+            fr.chain_trough * self.moving_mass_per_m_kg
+            + fr.coal_trough * self.coal_per_chain_kg_per_m
+        )
+
+    @property
+    def return_resistance_n_per_m(self) -> float:
+        """Coulomb resistance per metre of return strand, one chain (N/m)."""
+        return GRAVITY * self.spec.friction.chain_trough * self.moving_mass_per_m_kg
+
+    @property
+    def element_stiffness_n_per_m(self) -> float:
+        """Uniform link stiffness k = EA / l_e (N/m)."""
+        return self.spec.chain.ea_n / self.element_length_m
+
+    @property
+    def carrying_elements(self) -> np.ndarray:
+        """Boolean mask (0-based) of the elements that carry coal: elements 1..n/2.
+
+        Element 1 (on the tail sprocket) picks the coal up, element n/2+1 (on the head sprocket)
+        has discharged it, so the n/2 loaded elements span the carrying strand's length.
+        """
+        mask = np.zeros(self.n, dtype=bool)
+        mask[: self.n // 2] = True
+        return mask
+
+    @property
+    def first_elastic_omega_rad_s(self) -> float:
+        """First elastic angular frequency of the uniform ring with coal (rad/s).
+
+        omega_1 = 2 sqrt(k / m_mean) sin(pi / n), with m_mean the mean element mass; exact for a
+        uniform ring, and the reference for the damping ratio.
+        """
+        m_mean = float(self._base_mass().mean())
+        return 2 * math.sqrt(self.element_stiffness_n_per_m / m_mean) * math.sin(math.pi / self.n)
+
+    @property
+    def damping_time_constant_s(self) -> float:
+        """beta (s) of the stiffness-proportional damping c = beta * k.
+
+        From ``damping.ratio``: beta = 2 * ratio / omega_1; from an explicit coefficient:
+        beta = c / k.  beta is a material property, independent of the discretisation.
+        """
+        d = self.spec.damping
+        if d.ratio is not None:
+            return 2 * d.ratio / self.first_elastic_omega_rad_s
+        return d.coefficient_n_s_per_m / self.element_stiffness_n_per_m
+
+    # ----------------------------------------------------------------- element arrays
+    def _base_mass(self) -> np.ndarray:
+        le = self.element_length_m
+        mass = np.full(self.n, self.moving_mass_per_m_kg * le)
+        mass[self.carrying_elements] += self.coal_per_chain_kg_per_m * le
+        return mass
+
+    def element_arrays(self) -> ElementArrays:
+        """Per-element m_j, k_j, c_j, f_j for the linear model (eqs 1-4), overrides applied."""
+        n, le = self.n, self.element_length_m
+        v0 = self.chain_speed_m_s
+        mass = self._base_mass()
+        k = np.full(n, self.element_stiffness_n_per_m)
+        c = np.full(n, self.damping_time_constant_s * self.element_stiffness_n_per_m)
+        coulomb = np.where(
+            self.carrying_elements,
+            self.carrying_resistance_n_per_m * le,
+            self.return_resistance_n_per_m * le,
+        )
+        f = coulomb / v0
+        for ov in self.spec.element:
+            j = ov.index - 1
+            if ov.mass_kg is not None:
+                mass[j] = ov.mass_kg
+            if ov.stiffness_n_per_m is not None:
+                k[j] = ov.stiffness_n_per_m
+            if ov.damping_n_s_per_m is not None:
+                c[j] = ov.damping_n_s_per_m
+            if ov.resistance_n_s_per_m is not None:
+                f[j] = ov.resistance_n_s_per_m
+        return ElementArrays(mass, k, c, f)
+
+    # ----------------------------------------------------------------- presentation
+    def summary(self) -> dict[str, Any]:
+        """Headline description values (SI), for reports and ``chainwatch info``."""
+        return {
+            "name": self.name,
+            "source": self.source,
+            "n": self.n,
+            "num_chains": self.spec.num_chains,
+            "loop_length_m": self.loop_length_m,
+            "element_length_m": self.element_length_m,
+            "pitch_radius_m": self.pitch_radius_m,
+            "chain_speed_m_s": self.chain_speed_m_s,
+            "axial_stiffness_n": self.spec.chain.ea_n,
+            "breaking_force_n": self.spec.chain.mbf_n,
+            "pretension_n": self.spec.tension.pretension_n,
+            "torque_share_head": self.torque_shares[0],
+            "torque_share_tail": self.torque_shares[1],
+            "sensors_left": list(self.spec.sensors.left),
+            "sensors_right": list(self.spec.sensors.right),
+        }
+
+    def __repr__(self) -> str:
+        return f"Conveyor({self.name!r}, n={self.n}, loop={self.loop_length_m:.1f} m)"
+
+
+# --------------------------------------------------------------------- loading
+def _format_validation_error(exc: ValidationError, source: str) -> str:
+    """One line per problem: ``conveyor <source>: field <a.b.c>: <rule> (got <value>)``."""
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            msg = "unknown field (check the spelling against the documented fields)"
+        elif err["type"] == "missing":
+            msg = "required field is missing"
+        got = err.get("input")
+        shown = "" if err["type"] in ("missing", "model_type") or isinstance(got, dict) else (
+            f" (got {got!r})"
+        )
+        where = f"field '{loc}': " if loc else ""
+        lines.append(f"{where}{msg}{shown}")
+    head = f"conveyor {source}: "
+    return head + "; ".join(lines)
+
+
+def list_presets() -> dict[str, str]:
+    """Shipped preset names and their one-line descriptions."""
+    out = {}
+    for entry in sorted(resources.files("chainwatch.presets").iterdir(), key=lambda p: p.name):
+        if entry.name.endswith(".toml"):
+            data = tomllib.loads(entry.read_text(encoding="utf-8"))
+            out[entry.name[:-5]] = data.get("description", "")
+    return out
+
+
+def load_conveyor(name_or_path: str | Path) -> Conveyor:
+    """Load a conveyor from a preset name (see :func:`list_presets`) or a TOML file path.
+
+    Raises
+    ------
+    ConfigError
+        If the name is neither a preset nor a readable file, the TOML is malformed, or a value
+        breaks a rule; the message names the field.
+    """
+    text_name = str(name_or_path)
+    presets = resources.files("chainwatch.presets")
+    preset = presets / f"{text_name}.toml"
+    if "/" not in text_name and not text_name.endswith(".toml") and preset.is_file():
+        text, source = preset.read_text(encoding="utf-8"), f"preset '{text_name}'"
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            known = ", ".join(list_presets())
+            raise ConfigError(
+                f"conveyor '{text_name}': neither a preset ({known}) nor a TOML file"
+            )
+        text, source = path.read_text(encoding="utf-8"), f"'{path}'"
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"conveyor {source}: not valid TOML: {exc}") from None
+    return Conveyor.from_dict(data, source=source)
