@@ -32,8 +32,10 @@ def main() -> None:
         a, b = model.A.toarray(), model.B.toarray()
         c = np.zeros((1, a.shape[0]))
         d = np.zeros((1, 2))
-        t_ours = _best(lambda: zoh(a, b, 1e-3))
-        t_scipy = _best(lambda: ss.cont2discrete((a, b, c, d), 1e-3, method="zoh"))
+        t_ours = _best(lambda a=a, b=b: zoh(a, b, 1e-3))
+        t_scipy = _best(
+            lambda a=a, b=b, c=c, d=d: ss.cont2discrete((a, b, c, d), 1e-3, method="zoh")
+        )
         print(
             f"{name:11s} 2n={a.shape[0]}: assemble A,B {t_build * 1e3:.2f} ms; "
             f"zoh {t_ours * 1e3:.2f} ms vs scipy cont2discrete {t_scipy * 1e3:.2f} ms "

@@ -33,7 +33,8 @@ class DataError(ChainwatchError, ValueError):
 
 
 class DesignError(ChainwatchError, ValueError):
-    """An observer or reduction cannot be designed as asked; the message says why and what to use."""
+    """An observer or reduction cannot be designed as asked; the message says why and what to
+    use instead."""
 
 
 class ObservabilityError(DesignError):
