@@ -1,0 +1,93 @@
+"""One-sided CUSUM: stepping vs batch, Siegmund's ARL, and calibration to a false-alarm target."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from chainwatch.errors import ConfigError
+from chainwatch.sequential import (
+    Cusum,
+    calibrate_threshold,
+    cusum_path,
+    siegmund_arl,
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    xs=st.lists(st.floats(-10, 10) | st.just(float("nan")), min_size=1, max_size=60),
+    drift=st.floats(0, 2),
+    mode=st.sampled_from(["up", "down"]),
+)
+def test_stepping_equals_batch_and_stays_nonnegative(xs, drift, mode):
+    c = Cusum(drift, 1e9, mode)
+    stepped = []
+    for x in xs:
+        c.update(x)
+        stepped.append(c.statistic)
+    batch = cusum_path(np.array(xs), drift, mode)
+    np.testing.assert_allclose(batch, stepped)
+    assert np.all(batch >= 0)
+
+
+def test_siegmund_matches_textbook_and_simulation():
+    # one-sided k = 0.5, h = 4: ARL0 ~ 336 samples (two-sided table value 168 = half)
+    assert siegmund_arl(0.5, 4.0) == pytest.approx(336, rel=0.02)
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal((4000, 3000))
+    g = cusum_path(x, 0.5, "up")
+    hit = g >= 4.0
+    assert hit.any(axis=0).all()
+    run_lengths = hit.argmax(axis=0) + 1
+    assert run_lengths.mean() == pytest.approx(siegmund_arl(0.5, 4.0), rel=0.06)
+    # delay for a 1-sigma shift: the textbook 8.4 samples (Montgomery) within 15 %
+    gs = cusum_path(rng.standard_normal((200, 3000)) + 1.0, 0.5, "up")
+    delay = (gs >= 4.0).argmax(axis=0) + 1
+    assert delay.mean() == pytest.approx(siegmund_arl(0.5, 4.0, shift=1.0), rel=0.15)
+
+
+def test_calibrated_threshold_gives_target_rate():
+    rng = np.random.default_rng(7)
+    dt, target = 1e-3, 5.0  # one false alarm per 5 s = 5000 samples
+    nominal = [cusum_path(rng.standard_normal(20000), 0.5, "up") for _ in range(5)]
+    cal = calibrate_threshold(nominal, dt, 0.5, "up", target)
+    # white Gaussian residuals: Siegmund's ARL0 at the fitted threshold is the target
+    assert siegmund_arl(0.5, cal.threshold) * dt == pytest.approx(target, rel=0.3)
+    # fresh data: count alarms with restart, over 200 target periods
+    x = rng.standard_normal(1_000_000)
+    c = Cusum(cal.drift, cal.threshold, "up")
+    alarms = 0
+    for v in x:
+        if c.update(v):
+            alarms += 1
+            c.reset()
+    expected = x.size * dt / target
+    assert expected / 2 < alarms < expected * 2, (alarms, expected)
+
+
+def test_short_nominal_data_keep_threshold_above_their_maximum():
+    rng = np.random.default_rng(8)
+    nominal = [cusum_path(rng.standard_normal(3000), 0.5, "up") for _ in range(3)]
+    cal = calibrate_threshold(nominal, 1e-3, 0.5, "up", 3600.0)
+    assert cal.threshold > cal.max_nominal
+
+
+def test_calibration_needs_data():
+    with pytest.raises(ConfigError, match="excursions"):
+        calibrate_threshold([np.zeros(100)], 1e-3, 0.5, "up", 10.0)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"drift": -1, "threshold": 1, "mode": "up"}, "drift"),
+        ({"drift": 0.5, "threshold": 0, "mode": "up"}, "threshold"),
+        ({"drift": 0.5, "threshold": 1, "mode": "sideways"}, "mode"),
+    ],
+)
+def test_validation(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        Cusum(**kwargs)
