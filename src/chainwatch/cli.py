@@ -107,6 +107,15 @@ def demo(conveyor: str, out_dir: str) -> None:
     click.echo(f"wrote {path} and {out / 'info.json'}")
 
 
+def _register_commands() -> None:
+    from chainwatch.prototype.cli import register as register_simulate
+
+    register_simulate(cli)
+
+
+_register_commands()
+
+
 def main() -> None:
     """Entry point of the ``chainwatch`` console script."""
     cli(prog_name="chainwatch")

@@ -1,0 +1,28 @@
+"""The virtual prototype: an independent nonlinear double-chain simulator (GitHub issue 3).
+
+Built from the conveyor description only (:mod:`chainwatch.conveyor`), never from the observer's
+linear model, so accuracy figures are measured against physics the observer does not share.
+See :mod:`.physics` (model), :mod:`.integrator` (numerics), :mod:`.drives`, :mod:`.faults`,
+:mod:`.sensors` and :func:`simulate`.
+"""
+
+from chainwatch.prototype.drives import DriveOptions
+from chainwatch.prototype.faults import ChainFault, SensorFault, parse_fault
+from chainwatch.prototype.physics import PhysicsOptions, build_params, contact_point_positions
+from chainwatch.prototype.scenario import CoalProfile, Scenario, run_scenario, simulate
+from chainwatch.prototype.sensors import SensorModel
+
+__all__ = [
+    "ChainFault",
+    "CoalProfile",
+    "DriveOptions",
+    "PhysicsOptions",
+    "Scenario",
+    "SensorFault",
+    "SensorModel",
+    "build_params",
+    "contact_point_positions",
+    "parse_fault",
+    "run_scenario",
+    "simulate",
+]

@@ -1,0 +1,77 @@
+"""``chainwatch simulate``: run the virtual prototype and write a recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from chainwatch.conveyor import load_conveyor
+from chainwatch.errors import ConfigError
+from chainwatch.points import parse_points
+
+__all__ = ["register", "simulate_command"]
+
+
+def _sensors(specs: tuple[str, ...], n: int) -> dict[str, list[int]] | None:
+    if not specs:
+        return None
+    out: dict[str, list[int]] = {"left": [], "right": []}
+    seen: set[str] = set()
+    for spec in specs:
+        side, points = parse_points(spec, n)
+        if side in seen:
+            raise ConfigError(f"--sensors {spec!r}: the {side} chain is given twice")
+        seen.add(side)
+        out[side] = points
+    return out
+
+
+@click.command("simulate")
+@click.argument("conveyor")
+@click.option("--duration", "duration_s", type=float, default=4.1, show_default=True,
+              help="Simulated time (s).")
+@click.option("--rate", "rate_hz", type=float, default=1000.0, show_default=True,
+              help="Sample rate of the recording (Hz).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Noise seed.")
+@click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Output file: .parquet (or .pq) or .csv (+ .csv.json metadata sidecar).")
+@click.option("--sensors", "sensors", multiple=True, metavar="SPEC",
+              help="Sensor points, e.g. '2,4,6', 'every:2', 'right:every:9@1'; repeat for "
+                   "left and right.  Default: the conveyor's layout.")
+@click.option("--fault", "faults", multiple=True, metavar="SPEC",
+              help="Fault, e.g. 'breakage:left:37@3.01', 'jam:left:19@3.01:x1.5', "
+                   "'stuck:right:1@3.01:50kN', 'sensor-stuck:left:24@2.0'; repeatable.")
+@click.option("--drive-mode", type=click.Choice(["pi", "prescribed"]), default="pi",
+              show_default=True, help="PI speed-controlled drives, or the paper's prescribed "
+                                      "sprocket speeds.")
+@click.option("--refine", type=int, default=None,
+              help="Prototype bodies per observer element (default 2, or 1 for short elements).")
+@click.option("--step", "max_step_s", type=float, default=1e-3, show_default=True,
+              help="Largest integrator step (s).")
+@click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
+def simulate_command(conveyor: str, duration_s: float, rate_hz: float, seed: int, out: Path,
+                     sensors: tuple[str, ...], faults: tuple[str, ...], drive_mode: str,
+                     refine: int | None, max_step_s: float, no_progress: bool) -> None:
+    """Simulate CONVEYOR (a preset name or TOML file) with the nonlinear virtual prototype."""
+    from chainwatch.prototype.drives import DriveOptions
+    from chainwatch.prototype.physics import PhysicsOptions
+    from chainwatch.prototype.scenario import simulate
+    from chainwatch.recording import write_recording
+
+    cv = load_conveyor(conveyor)
+    rec = simulate(
+        cv, duration_s, rate_hz, seed,
+        sensors=_sensors(sensors, cv.n), faults=list(faults),
+        physics=PhysicsOptions(refine=refine), drives=DriveOptions(mode=drive_mode),
+        max_step_s=max_step_s,
+        progress=not no_progress and duration_s >= 1.0,
+    )
+    rec.metadata["command"] = "chainwatch simulate"
+    path = write_recording(rec, out)
+    click.echo(f"wrote {path} ({rec.time.size} samples, {len(rec.columns())} columns)")
+
+
+def register(group: click.Group) -> None:
+    """Add the ``simulate`` command to the main CLI group."""
+    group.add_command(simulate_command)

@@ -1,0 +1,138 @@
+"""Drives of the prototype: speed-controlled (PI, torque-limited) or prescribed sprocket speeds.
+
+Speed reference (both modes): the smooth start-up omega_ref(t) = omega0 (1 - cos(pi t / ramp)) / 2
+for 0 <= t < ramp, then omega0 (``drives.<head|tail>.speed_rad_s`` and ``ramp_s``).
+
+``mode = "pi"`` (default): each sprocket shaft is a rotating body of inertia ``inertia_kg_m2``
+(motor, coupling and gearbox reflected to the sprocket shaft).  Load sharing is master-slave,
+as CST/VFD face drives do it: one PI speed loop on the head (master) sprocket speed computes a
+total torque demand
+
+    tau = J_total domega_ref/dt + Kp (omega_ref - omega_head) + Ki integral(omega_ref - omega_head)
+
+(J_total = both drive inertias plus all moving mass x R^2: acceleration feed-forward), split by
+the description's torque shares; the tail (slave) adds a collocated speed damping
+Kd (omega_ref - omega_tail) (zero on average in steady running, so the split holds on average).
+Each torque is clamped to its limit; the integrator stops while a clamp acts in the error's
+direction (anti-windup).  Defaults: bandwidth ``bandwidth_rad_s`` -> Kp = J_total w_c,
+Ki = Kp w_c / 2, Kd = share_tail Kp; limit = ``breakdown_ratio`` (2.4, Coal Age: motor breakdown
+torque ratio) x share x (steady friction torque + peak start-up acceleration torque).
+
+``mode = "prescribed"``: the paper's mode; the sprocket speeds follow omega_ref(t) exactly and the
+shaft torques are outputs.
+
+The reported shaft torque is R_eff x (sum over chains of the tooth contact force), i.e. the torque
+the chains take from the sprocket; it balances the motor torque in steady running.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from chainwatch.conveyor import Conveyor
+from chainwatch.errors import ConfigError
+
+__all__ = ["DriveGains", "DriveOptions", "drive_gains"]
+
+
+@dataclass(frozen=True)
+class DriveOptions:
+    """Drive model choices.
+
+    Attributes
+    ----------
+    mode : ``"pi"`` (speed loop with torque limit) or ``"prescribed"`` (paper's mode).
+    inertia_kg_m2 : rotating inertia of each drive at the sprocket shaft (kg m^2) [A].
+    bandwidth_rad_s : speed-loop crossover w_c (rad/s).
+    breakdown_ratio : torque limit over the expected peak torque.
+    torque_limit_nm : explicit (head, tail) torque limits (N m); overrides the ratio.
+    """
+
+    mode: Literal["pi", "prescribed"] = "pi"
+    inertia_kg_m2: float = 2000.0
+    bandwidth_rad_s: float = 10.0
+    breakdown_ratio: float = 2.4
+    torque_limit_nm: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("pi", "prescribed"):
+            raise ConfigError(f"drives.mode: must be 'pi' or 'prescribed' (got {self.mode!r})")
+        for name in ("inertia_kg_m2", "bandwidth_rad_s", "breakdown_ratio"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"drives.{name}: must be a positive number (got {v!r})")
+        if self.torque_limit_nm is not None:
+            lim = self.torque_limit_nm
+            if len(lim) != 2 or not all(math.isfinite(x) and x > 0 for x in lim):
+                raise ConfigError("drives.torque_limit_nm: must be two positive numbers (N m)")
+
+
+@dataclass(frozen=True)
+class DriveGains:
+    """Numbers the integrator uses (SI)."""
+
+    mode_code: int
+    omega0: float
+    ramp_head_s: float
+    ramp_tail_s: float
+    inertia: np.ndarray  # (2,) head, tail
+    kp: float
+    ki: float
+    kd_tail: float
+    share: np.ndarray  # (2,)
+    torque_limit: np.ndarray  # (2,)
+    j_total: float
+
+    def summary(self) -> dict:
+        return {
+            "mode": "pi" if self.mode_code == 0 else "prescribed",
+            "omega0_rad_s": self.omega0,
+            "ramp_head_s": self.ramp_head_s,
+            "ramp_tail_s": self.ramp_tail_s,
+            "inertia_kg_m2": self.inertia.tolist(),
+            "kp_nm_s": self.kp,
+            "ki_nm": self.ki,
+            "kd_tail_nm_s": self.kd_tail,
+            "torque_share": self.share.tolist(),
+            "torque_limit_nm": self.torque_limit.tolist(),
+            "j_total_kg_m2": self.j_total,
+        }
+
+
+def drive_gains(conveyor: Conveyor, options: DriveOptions, total_mass_kg: float) -> DriveGains:
+    """Controller gains and limits from the conveyor and the moving mass (kg, all chains+coal)."""
+    spec = conveyor.spec
+    r = conveyor.pitch_radius_m
+    omega0 = spec.drives.head.speed_rad_s
+    j_total = 2 * options.inertia_kg_m2 + total_mass_kg * r**2
+    kp = j_total * options.bandwidth_rad_s
+    ki = kp * options.bandwidth_rad_s / 2
+    share = np.array(conveyor.torque_shares)
+    nc = spec.num_chains
+    half = conveyor.face_length_m
+    f_steady = nc * half * (conveyor.carrying_resistance_n_per_m
+                            + conveyor.return_resistance_n_per_m)
+    ramp = min(spec.drives.head.ramp_s, spec.drives.tail.ramp_s)
+    alpha = omega0 * math.pi / (2 * ramp) if ramp > 0 else omega0 / 0.1
+    peak = f_steady * r + j_total * alpha
+    if options.torque_limit_nm is not None:
+        limit = np.array(options.torque_limit_nm, dtype=float)
+    else:
+        limit = options.breakdown_ratio * share * peak
+    return DriveGains(
+        mode_code=0 if options.mode == "pi" else 1,
+        omega0=omega0,
+        ramp_head_s=spec.drives.head.ramp_s,
+        ramp_tail_s=spec.drives.tail.ramp_s,
+        inertia=np.full(2, options.inertia_kg_m2),
+        kp=kp,
+        ki=ki,
+        kd_tail=share[1] * kp,
+        share=share,
+        torque_limit=limit,
+        j_total=j_total,
+    )

@@ -1,0 +1,106 @@
+"""``chainwatch simulate``: options, SPEC errors, determinism of the written files."""
+
+from __future__ import annotations
+
+import click
+import pytest
+from click.testing import CliRunner
+
+from chainwatch.errors import ChainwatchError
+from chainwatch.prototype.cli import register
+from chainwatch.recording import read_recording
+
+
+@click.group()
+def main() -> None:
+    """Stand-in for the main CLI group (errors as the real one: 'error: ...', exit 2)."""
+
+
+register(main)
+
+
+def _run(*args):
+    runner = CliRunner()
+    result = runner.invoke(main, ["simulate", *args], catch_exceptions=True)
+    if isinstance(result.exception, ChainwatchError):
+        return 2, f"error: {result.exception}"
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    return result.exit_code, result.output
+
+
+@pytest.fixture(scope="module")
+def tiny_toml(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cv") / "tiny.toml"
+    path.write_text("""
+name = "tiny"
+n_elements = 12
+[chain]
+wire_diameter_m = 0.048
+pitch_m = 0.152
+mass_per_m_kg = 48.5
+axial_stiffness_n = 1.9e8
+[geometry]
+loop_length_m = 30.0
+[damping]
+ratio = 0.05
+[sprocket]
+teeth = 8
+[drives.head]
+speed_rad_s = 2.56
+ramp_s = 0.1
+torque_share = 2.0
+[drives.tail]
+speed_rad_s = 2.56
+ramp_s = 0.1
+[load]
+coal_kg_per_m = 200.0
+scraper_mass_kg = 73.0
+scraper_spacing_m = 1.216
+[tension]
+pretension_n = 20000.0
+[sensors]
+left = [2, 6]
+""")
+    return str(path)
+
+
+def test_same_seed_identical_files(tmp_path, tiny_toml):
+    a, b, c = tmp_path / "a.parquet", tmp_path / "b.parquet", tmp_path / "c.parquet"
+    for out, seed in ((a, 7), (b, 7), (c, 8)):
+        code, msg = _run(tiny_toml, "--duration", "0.2", "--rate", "500", "--seed", str(seed),
+                         "--out", str(out), "--fault", "stuck:left:3@0.1:5kN")
+        assert code == 0, msg
+    assert a.read_bytes() == b.read_bytes()
+    assert a.read_bytes() != c.read_bytes()
+    rec = read_recording(a)
+    assert rec.metadata["seed"] == 7
+    assert rec.metadata["scenario"]["faults"][0]["kind"] == "stuck"
+    assert rec.sensor_points == {"left": [2, 6], "right": []}
+    assert rec.time.size == 101
+
+
+def test_sensors_left_and_right_and_csv(tmp_path, tiny_toml):
+    out = tmp_path / "r.csv"
+    code, msg = _run(tiny_toml, "--duration", "0.05", "--rate", "200", "--out", str(out),
+                     "--sensors", "every:4", "--sensors", "right:1,12",
+                     "--drive-mode", "prescribed")
+    assert code == 0, msg
+    rec = read_recording(out)
+    assert rec.sensor_points == {"left": [4, 8, 12], "right": [1, 12]}
+    assert (tmp_path / "r.csv.json").is_file()
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--fault", "breakage:left:37"], "expected"),
+    (["--fault", "breakage:left:99@0.1"], "1..12"),
+    (["--sensors", "every:x"], "expected '2,4,6'"),
+    (["--sensors", "1,2", "--sensors", "3"], "given twice"),
+    (["--fault", "sensor-stuck:left:3@0.01"], "no left tension sensor"),
+    (["--refine", "1000"], "physics.refine"),
+])
+def test_bad_input_is_a_one_line_error(tmp_path, tiny_toml, args, needle):
+    code, msg = _run(tiny_toml, "--duration", "0.02", "--out", str(tmp_path / "x.parquet"),
+                     *args)
+    assert code == 2
+    assert needle in msg and "\n" not in msg.strip()
