@@ -1,0 +1,176 @@
+"""Batch and streaming estimation against independent textbook Kalman loops."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from _observer_helpers import simulate_linear, spread_points
+from chainwatch.conveyor import load_conveyor
+from chainwatch.errors import DataError
+from chainwatch.estimation import Estimator, compiled_observer, estimate
+from chainwatch.metrics import zeta_f, zeta_f_rms
+from chainwatch.model import ChainModel
+from chainwatch.observer import design_observer
+
+
+@pytest.fixture(scope="module")
+def setup():
+    model = ChainModel.from_conveyor(load_conveyor("field_300m"))
+    pts = spread_points(model.n, 15)
+    obs, _info = design_observer(model, 1e-3, pts)
+    y, u, truth = simulate_linear(obs, model, 2500, seed=3)
+    return model, obs, y, u, truth
+
+
+def textbook(obs, y, u, z0, gain_for=None):
+    """Plain numpy filter-form loop with dense matrices (independent of the kernels)."""
+    z = z0.copy()
+    c = obs.output.toarray()
+    out = np.empty((y.shape[0], c.shape[0]))
+    for k in range(y.shape[0]):
+        ok = ~np.isnan(y[k])
+        lg = obs.gain if ok.all() else gain_for(ok)
+        r = y[k][ok] - obs.h[ok] @ z
+        zp = z + lg[:, ok] @ r
+        out[k] = c @ zp
+        z = obs.ad @ zp + obs.bd @ u[k]
+    return out, z
+
+
+def test_batch_equals_the_textbook_loop(setup):
+    model, obs, y, u, _ = setup
+    z0 = model.rest_state(240e3)
+    res = estimate(obs, y[:600], u[:600], z0=z0)
+    ref, zend = textbook(obs, y[:600], u[:600], z0)
+    scale = np.abs(ref).max()
+    assert np.abs(res.tensions - ref).max() <= 1e-8 * scale
+    np.testing.assert_allclose(res.final_state, zend, rtol=1e-8, atol=1e-8 * np.abs(zend).max())
+    assert res.tensions.shape == (600, model.n)
+    assert res.points == tuple(range(1, model.n + 1))
+
+
+def test_batch_equals_filterpy_with_the_steady_covariance(setup):
+    from filterpy.kalman import KalmanFilter
+
+    model, obs, y, u, _ = setup
+    steps = 150
+    kf = KalmanFilter(dim_x=obs.n_states, dim_z=obs.n_sensors, dim_u=obs.n_inputs)
+    kf.F, kf.B, kf.H = obs.ad, obs.bd, obs.h
+    kf.Q, kf.R = obs.process_covariance, obs.r
+    z0 = model.rest_state(240e3)
+    kf.x = z0.copy()
+    kf.P = obs.covariance.copy()  # at the DARE fixed point the gain stays the steady one
+    c = obs.output.toarray()
+    ref = np.empty((steps, model.n))
+    for k in range(steps):
+        kf.update(y[k])
+        ref[k] = c @ kf.x
+        kf.predict(u=u[k])
+    res = estimate(obs, y[:steps], u[:steps], z0=z0)
+    assert np.abs(res.tensions - ref).max() <= 1e-8 * np.abs(ref).max()
+
+
+def test_streaming_equals_batch(setup):
+    model, obs, y, u, _ = setup
+    comp = compiled_observer(obs)
+    z0 = model.rest_state(260e3)
+    res = estimate(comp, y[:400], u[:400], z0=z0)
+    est = Estimator(comp, z0=z0)
+    rows = np.array([est.step(y[k], u[k]) for k in range(400)])
+    np.testing.assert_allclose(rows, res.tensions, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(est.state, res.final_state, rtol=1e-12, atol=1e-15)
+    est.reset(z0)
+    out = np.empty(model.n)
+    assert est.step(y[0], u[0], out=out) is out
+    np.testing.assert_allclose(out, res.tensions[0], rtol=1e-12)
+
+
+def test_nan_sample_skips_that_sensor(setup):
+    model, obs, y, u, _ = setup
+    yy = y[:300].copy()
+    yy[100, 3] = np.nan
+    yy[150, [0, 9, 14]] = np.nan
+    yy[200, :] = np.nan  # every sensor missing: pure prediction
+    z0 = model.rest_state(250e3)
+    res = estimate(obs, yy, u[:300], z0=z0)
+    p, h, r = obs.covariance, obs.h, obs.r
+
+    def subset(ok):  # independent optimal update of the steady prior for the subset
+        lg = np.zeros_like(obs.gain)
+        if ok.any():
+            hs = h[ok]
+            lg[:, ok] = p @ hs.T @ np.linalg.inv(hs @ p @ hs.T + r[np.ix_(ok, ok)])
+        return lg
+
+    ref, _ = textbook(obs, yy, u[:300], z0, gain_for=subset)
+    assert np.all(np.isfinite(res.tensions))
+    assert np.abs(res.tensions - ref).max() <= 1e-8 * np.abs(ref).max()
+    assert np.isnan(res.innovations[100, 3]) and np.isfinite(res.innovations[100, 2])
+    # the NaN changed the estimate only from that step on
+    clean = estimate(obs, y[:300], u[:300], z0=z0)
+    np.testing.assert_array_equal(res.tensions[:100], clean.tensions[:100])
+    assert not np.allclose(res.tensions[100], clean.tensions[100])
+    # streaming handles the same NaNs identically
+    est = Estimator(obs, z0=z0)
+    rows = np.array([est.step(yy[k], u[k]) for k in range(300)])
+    np.testing.assert_allclose(rows, res.tensions, rtol=1e-12, atol=1e-9)
+
+
+def test_observer_converges_to_the_true_tensions(setup):
+    model, obs, y, u, truth = setup
+    z0 = model.rest_state(200e3)  # 50 kN wrong pretension, at rest
+    res = estimate(obs, y, u, z0=z0)
+    start = zeta_f(res.tensions[0], truth[0])
+    late = zeta_f_rms(res.tensions[-500:], truth[-500:])
+    assert start > 0.05
+    assert late < 0.01
+    assert late < start / 10
+
+
+def test_batch_axis_broadcasts(setup):
+    model, obs, y, u, _ = setup
+    ys = np.stack([y[:200], y[200:400], y[400:600]])
+    res = estimate(obs, ys, u[:200], z0=model.rest_state(250e3))
+    assert res.tensions.shape == (3, 200, model.n)
+    one = estimate(obs, y[200:400], u[:200], z0=model.rest_state(250e3))
+    np.testing.assert_array_equal(res.tensions[1], one.tensions)
+    st = estimate(obs, y[:50], u[:50], return_states=True)
+    assert st.states.shape == (50, model.n_states)
+
+
+@pytest.mark.parametrize(
+    ("y_shape", "u_shape", "match"),
+    [((10, 14), (10, 2), "y: expected"), ((10, 15), (10, 3), "u: expected"),
+     ((10, 15), (9, 2), "u: expected 10"), ((15,), (2,), "y: expected")],
+)
+def test_bad_shapes_are_named(setup, y_shape, u_shape, match):
+    _, obs, _, _, _ = setup
+    with pytest.raises(DataError, match=match):
+        estimate(obs, np.zeros(y_shape), np.zeros(u_shape))
+
+
+def test_inf_and_nan_inputs_are_errors(setup):
+    _, obs, y, u, _ = setup
+    yy = y[:10].copy()
+    yy[3, 1] = np.inf
+    with pytest.raises(DataError, match="inf"):
+        estimate(obs, yy, u[:10])
+    uu = u[:10].copy()
+    uu[2, 0] = np.nan
+    with pytest.raises(DataError, match="u"):
+        estimate(obs, y[:10], uu)
+    est = Estimator(obs)
+    with pytest.raises(DataError, match="u"):
+        est.step(y[0], np.array([np.nan, 0.0]))
+    with pytest.raises(DataError, match="y: expected shape"):
+        est.step(y[0][:3], u[0])
+
+
+def test_band_is_exact_to_round_off(setup):
+    _, obs, _, _, _ = setup
+    comp = compiled_observer(obs)
+    assert comp.band_dropped <= 1e-15
+    assert comp.band_width < obs.n_states // 2  # the ring's Ad is effectively banded
+    with pytest.raises(DataError, match="band_tol"):
+        compiled_observer(obs, band_tol=-1.0)
