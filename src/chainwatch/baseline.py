@@ -96,8 +96,9 @@ def arma_forecast(
     ArmaForecast
         Convergence warnings from statsmodels are caught per series, recorded in ``messages``
         and ``converged``, and summarised in one :class:`chainwatch.errors.ConvergenceWarning`.
-        A fit that fails with a non-invertible MA part is refit without the invertibility
-        constraint (same method), recorded and flagged the same way.
+        A fit that fails (non-invertible MA part, non-stationary AR part) is refit without the
+        invertibility constraint, then with method "statespace"; each fallback is recorded and
+        flagged the same way.
     """
     from statsmodels.tools.sm_exceptions import ConvergenceWarning as SmConvergenceWarning
     from statsmodels.tsa.arima.model import ARIMA
@@ -133,15 +134,24 @@ def arma_forecast(
                 continue
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", SmConvergenceWarning)
-                try:
-                    fit = ARIMA(col, order=(p_ar, 0, q_ma), trend="c").fit(method=method)
-                except ValueError as exc:
-                    # e.g. hannan_rissanen: "Non-invertible moving average parameters": refit
-                    # without the invertibility constraint; recorded and flagged.
-                    msgs.append(f"{names[j]}: {exc} -> refit with enforce_invertibility=False")
-                    ok[j] = False
-                    fit = ARIMA(col, order=(p_ar, 0, q_ma), trend="c",
-                                enforce_invertibility=False).fit(method=method)
+                fit = None
+                # e.g. hannan_rissanen: "Non-invertible moving average parameters", or GLS on
+                # a non-stationary AR part: refit without the invertibility constraint, then
+                # by state-space MLE; every fallback is recorded and the series flagged.
+                attempts = ((method, True), (method, False), ("statespace", False))
+                for k, (how, invertible) in enumerate(attempts):
+                    try:
+                        fit = ARIMA(col, order=(p_ar, 0, q_ma), trend="c",
+                                    enforce_invertibility=invertible).fit(method=how)
+                        break
+                    except ValueError as exc:
+                        nxt = attempts[k + 1] if k + 1 < len(attempts) else None
+                        ok[j] = False
+                        msgs.append(f"{names[j]}: {exc} -> " + (
+                            f"refit with method={nxt[0]!r}, enforce_invertibility={nxt[1]}"
+                            if nxt else "no fit"))
+                if fit is None:
+                    raise DataError(f"series: no ARMA{order} fit for {names[j]} ({msgs[-1]})")
             for w in caught:
                 if issubclass(w.category, SmConvergenceWarning):
                     ok[j] = False

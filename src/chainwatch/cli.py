@@ -13,7 +13,7 @@ from typing import Any
 
 import click
 
-from chainwatch.errors import ChainwatchError
+from chainwatch.errors import ChainwatchError, ConfigError
 
 DEFAULT_CONVEYOR = "paper_lab"
 
@@ -105,6 +105,133 @@ def demo(conveyor: str, out_dir: str) -> None:
     path = plot_steady_tension(rep, out / "steady_tension.png")
     (out / "info.json").write_text(json.dumps(rep, indent=1))
     click.echo(f"wrote {path} and {out / 'info.json'}")
+
+    from chainwatch.plots import plot_distribution, plot_monitored
+    from chainwatch.prototype import simulate
+    from chainwatch.recording import write_recording
+    from chainwatch.tdea import estimate_recording
+
+    n = conv.n
+    fault = f"breakage:left:{n // 2}@3.01"
+    click.echo(f"== 2. virtual prototype: 4.1 s with a fault ({fault}), sensors of the "
+               "description")
+    rec = simulate(conv, 4.1, conv.spec.sensors.sample_rate_hz, seed=1, faults=[fault],
+                   progress=True)
+    rec_path = write_recording(rec, out / "demo_recording.parquet")
+    click.echo(f"wrote {rec_path} ({rec.time.size} samples)")
+
+    click.echo("== 3. TDEA: tension at every contact point from the sensors and drive torques")
+    est = estimate_recording(conv, rec)
+    k3 = int(abs(rec.time - 3.0).argmin())
+    for side, meta in est.metadata["sides"].items():
+        truth, e = rec.true_tensions(side)[k3], est.tensions[side][k3]
+        carry = slice(0, n // 2)
+        zeta = float(((e[carry] - truth[carry]) ** 2).mean() ** 0.5
+                     / (truth[carry] ** 2).mean() ** 0.5)
+        click.echo(f"{side}: q = {len(meta['sensors'])} sensors, observer order "
+                   f"{meta['order']}; at t = 3 s zeta_F (eq 10, carrying strand) = {zeta:.4f}")
+    path = plot_distribution({s: a[k3] for s, a in est.tensions.items()},
+                             {s: rec.true_tensions(s)[k3] for s in est.tensions},
+                             float(rec.time[k3]), conv.name, out / "estimated_distribution.png",
+                             sensors={s: m["sensors"] for s, m in est.metadata["sides"].items()})
+    click.echo(f"wrote {path}")
+    path = plot_monitored(rec, est, n // 2, out / "monitored_tension.png", fault_time_s=3.01)
+    click.echo(f"wrote {path}")
+
+
+def _sensor_specs(specs: tuple[str, ...], n: int) -> dict[str, list[int]] | None:
+    """``--sensors`` values (repeatable, one per side) to {side: points}; None if not given."""
+    from chainwatch.points import parse_points
+
+    if not specs:
+        return None
+    out: dict[str, list[int]] = {}
+    for spec in specs:
+        side, points = parse_points(spec, n)
+        if side in out:
+            raise ConfigError(f"--sensors {spec!r}: the {side} chain is given twice")
+        out[side] = points
+    return out
+
+
+@cli.command()
+@click.argument("conveyor")
+@click.argument("recording", type=click.Path(dir_okay=False))
+@click.option("--sensors", "sensors", multiple=True, metavar="SPEC",
+              help="Sensors to use, e.g. '2,4,6' or 'every:2' (left chain unless prefixed "
+                   "'right:'); repeat for both chains.  Default: every recorded sensor.")
+@click.option("--out", "out", type=click.Path(dir_okay=False), required=True,
+              help="Output .parquet or .csv with time and tension_<side>_<i>, i = 1..n.")
+@click.option("--i0", type=int, default=1, show_default=True,
+              help="Elements lumped per group (1 = full observer; the paper's I0).")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
+              help="Also plot the estimated distribution at the last sample (and the truth "
+                   "when the recording has it) to this PNG.")
+def estimate(conveyor: str, recording: str, sensors: tuple[str, ...], out: str, i0: int,
+             plot_path: str | None) -> None:
+    """Estimate the tension at every contact point of CONVEYOR from RECORDING."""
+    from chainwatch.conveyor import load_conveyor
+    from chainwatch.recording import read_recording
+    from chainwatch.tdea import estimate_recording, write_estimates
+
+    conv = load_conveyor(conveyor)
+    rec = read_recording(recording)
+    est = estimate_recording(conv, rec, _sensor_specs(sensors, conv.n), i0=i0)
+    path = write_estimates(est, out)
+    for side, meta in est.metadata["sides"].items():
+        click.echo(
+            f"{side}: {len(meta['sensors'])} sensors, observer order {meta['order']}, "
+            f"spectral radius {meta['spectral_radius']:.5f} (slowest time constant "
+            f"{meta['slowest_time_constant_s']:.3f} s)"
+        )
+    click.echo(f"wrote {path} ({est.time.size} samples x {conv.n} points per side)")
+    if plot_path:
+        from chainwatch.plots import plot_distribution
+
+        truth = {s: rec.true_tensions(s)[-1] for s in est.tensions if s in rec.true_tension}
+        p = plot_distribution({s: a[-1] for s, a in est.tensions.items()}, truth,
+                              float(est.time[-1]), conv.name, plot_path,
+                              sensors={s: m["sensors"] for s, m in est.metadata["sides"].items()})
+        click.echo(f"wrote {p}")
+
+
+@cli.group()
+def reproduce() -> None:
+    """Reproduce the paper's results on the virtual prototype."""
+
+
+@reproduce.command("table1")
+@click.option("--conveyor", default=DEFAULT_CONVEYOR, show_default=True, help="Preset or TOML.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--seed", type=int, default=1, show_default=True, help="Prototype noise seed.")
+@click.option("--model-error", type=float, default=0.10, show_default=True,
+              help="Relative error of the observer's stiffness and mass (both signs tried).")
+@click.option("--out", "out_dir", default="out", show_default=True, type=click.Path(),
+              help="Folder for the Fig 9 plot.")
+def reproduce_table1(conveyor: str, as_json: bool, seed: int, model_error: float,
+                     out_dir: str) -> None:
+    """Table 1 (zeta_F per I0 and q, ARMA delta_F) and Fig 9."""
+    import warnings
+
+    from chainwatch.conveyor import load_conveyor
+    from chainwatch.reproduce import plot_fig9, table1
+
+    if not 0 <= model_error < 1:
+        raise ConfigError(f"--model-error: must be in [0, 1) (got {model_error})")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = table1(load_conveyor(conveyor), seed=seed, model_error=model_error)
+    path = plot_fig9(res, Path(out_dir) / "fig9_tension_distribution.png")
+    if as_json:
+        payload = res.as_json()
+        payload["warnings"] = sorted({str(w.message) for w in caught})
+        payload["fig9"] = str(path)
+        click.echo(json.dumps(payload))
+        return
+    click.echo(res.text())
+    for msg in sorted({str(w.message) for w in caught}):
+        click.echo(f"note: {msg}")
+    click.echo(f"wrote {path}")
 
 
 def _register_commands() -> None:

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_steady_tension"]
+__all__ = ["plot_distribution", "plot_monitored", "plot_steady_tension"]
 
 
 def _pyplot() -> Any:
@@ -42,6 +42,94 @@ def plot_steady_tension(report: dict[str, Any], path: str | Path) -> Path:
     )
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_distribution(
+    estimated: dict[str, np.ndarray],
+    truth: dict[str, np.ndarray],
+    time_s: float,
+    title: str,
+    path: str | Path,
+    sensors: dict[str, list[int]] | None = None,
+    measured: dict[str, np.ndarray] | None = None,
+) -> Path:
+    """Estimated (and, where known, true) tension at contact points 1..n at one instant.
+
+    ``estimated`` and ``truth`` map a side (``left``/``right``) to n tensions (N); sensor
+    positions are marked, with their measured values when ``measured`` gives them.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+    colours = {"left": "tab:blue", "right": "tab:green"}
+    n = 0
+    for side, est in estimated.items():
+        est = np.asarray(est) / 1e3
+        n = est.size
+        pts = np.arange(1, n + 1)
+        c = colours.get(side, "tab:purple")
+        if side in truth:
+            ax.plot(pts, np.asarray(truth[side]) / 1e3, "-", color="k", lw=2.2, alpha=0.6,
+                    label=f"true ({side})")
+        ax.plot(pts, est, "-", color=c, lw=1.3, label=f"estimated ({side})")
+        if sensors and sensors.get(side):
+            sp = np.asarray(sensors[side])
+            yv = (np.asarray(measured[side]) / 1e3 if measured and side in measured
+                  else est[sp - 1])
+            ax.plot(sp, yv, "o", color=c, ms=5, mfc="white", label=f"sensors ({side})")
+    if n:
+        ax.axvspan(0.5, n / 2 + 0.5, color="tab:orange", alpha=0.1, label="carrying strand")
+        ax.set_xlim(0.5, n + 0.5)
+    ax.set_xlabel("contact point")
+    ax.set_ylabel("tension (kN)")
+    ax.set_title(f"{title}: tension distribution at t = {time_s:.3f} s")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_monitored(
+    recording: Any,
+    estimates: Any,
+    point: int,
+    path: str | Path,
+    *,
+    fault_time_s: float | None = None,
+    alarm_time_s: float | None = None,
+) -> Path:
+    """Tension at one contact point over time: the truth of each chain and the estimates.
+
+    ``recording`` is a :class:`chainwatch.recording.Recording`, ``estimates`` a
+    :class:`chainwatch.tdea.Estimates` (or None); ``point`` is 1-based.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+    t = recording.time
+    colours = {"left": "tab:blue", "right": "tab:green"}
+    for side in recording.true_tension:
+        ax.plot(t, recording.true_tensions(side)[:, point - 1] / 1e3, "-", lw=1.8, alpha=0.55,
+                color=colours.get(side, "k"), label=f"true, {side} chain")
+    if estimates is not None:
+        for side, arr in estimates.tensions.items():
+            ax.plot(estimates.time, arr[:, point - 1] / 1e3, "-", lw=0.9, color="k",
+                    label=f"estimated, {side} chain")
+    if fault_time_s is not None:
+        ax.axvline(fault_time_s, color="tab:red", ls="--", lw=1, label="fault")
+    if alarm_time_s is not None:
+        ax.axvline(alarm_time_s, color="tab:orange", ls="-", lw=1.5, label="alarm")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"tension at contact point {point} (kN)")
+    ax.set_title(f"monitored tension at contact point {point}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
