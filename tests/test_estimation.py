@@ -174,3 +174,55 @@ def test_band_is_exact_to_round_off(setup):
     assert comp.band_width < obs.n_states // 2  # the ring's Ad is effectively banded
     with pytest.raises(DataError, match="band_tol"):
         compiled_observer(obs, band_tol=-1.0)
+
+
+def test_lockstep_series_are_bit_identical_to_one_at_a_time(setup):
+    model, obs, y, u, _ = setup
+    comp = compiled_observer(obs)
+    nb, steps = 5, 120
+    ys = np.stack([y[k * steps:(k + 1) * steps] for k in range(nb)])
+    ys[1, 30, 4] = np.nan  # series use different subset gains at the same step
+    ys[3, 30, [0, 7]] = np.nan
+    ys[2, 60, :] = np.nan
+    z0 = np.stack([model.rest_state(240e3 + 5e3 * k) for k in range(nb)])
+    kw = dict(z0=z0, return_states=True)
+    lock = estimate(comp, ys, u[:steps], lockstep=True, **kw)
+    serial = estimate(comp, ys, u[:steps], lockstep=False, **kw)
+    for name in ("tensions", "innovations", "final_state", "states"):
+        np.testing.assert_array_equal(getattr(lock, name), getattr(serial, name), err_msg=name)
+    one = estimate(comp, ys[3], u[:steps], z0=z0[3], return_states=True)
+    np.testing.assert_array_equal(lock.tensions[3], one.tensions)
+    np.testing.assert_array_equal(lock.states[3], one.states)
+    assert np.isnan(lock.innovations[3, 30, 7]) and np.isfinite(lock.innovations[3, 30, 6])
+    # and the lockstep kernel is the textbook filter too
+    ref, _ = textbook(obs, ys[1], u[:steps], z0[1], gain_for=obs.subset_gain)
+    assert np.abs(lock.tensions[1] - ref).max() <= 1e-8 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("band_tol", [1e-15, 1e-12])
+def test_band_agrees_with_the_dense_filter_over_a_long_run(setup, band_tol):
+    model, obs, _, _, _ = setup
+    steps = 12000  # 12 s, ~40 closed-loop time constants: any band error has settled
+    rng = np.random.default_rng(11)
+    y = rng.normal(250e3, 3e3, (steps, obs.n_sensors))
+    u = np.tile(model.steady_torques(1.3, (2 / 3, 1 / 3)), (steps, 1))
+    z0 = model.rest_state(230e3)
+    comp = compiled_observer(obs, band_tol=band_tol)
+    assert comp.band_dropped <= band_tol
+    res = estimate(comp, y, u, z0=z0)
+    ref, zend = textbook(obs, y, u, z0)
+    scale = np.abs(ref).max()
+    assert np.abs(res.tensions - ref).max() <= 1e-8 * scale
+    np.testing.assert_allclose(res.final_state, zend, rtol=1e-8, atol=1e-8 * np.abs(zend).max())
+
+
+def test_streaming_state_round_trips_the_padded_layout(setup):
+    model, obs, y, u, _ = setup
+    z0 = model.rest_state(255e3)
+    est = Estimator(obs, z0=z0)
+    np.testing.assert_array_equal(est.state, z0)
+    est.step(y[0], u[0])
+    res = estimate(obs, y[:1], u[:1], z0=z0)
+    np.testing.assert_array_equal(est.state, res.final_state)
+    est.reset()
+    np.testing.assert_array_equal(est.state, np.zeros(obs.n_states))

@@ -2,11 +2,32 @@
 
 The discrete state matrix of the ring, Ad = expm(A dt), is dense in exact arithmetic but its
 entries decay super-exponentially with the cyclic distance between elements (a wave travels a
-bounded number of elements per sample).  Each of its four n x n blocks (ee, ev, ve, vv) is stored
-in cyclic diagonal form ``dia[block, k, i] = block[i, (i + o0 + k) mod n]``, k = 0..w-1, and the
-product is taken with a wrap-padded copy of the block column of the state, so the innermost loop
-runs contiguously over i (vectorised by LLVM; no fastmath, so the result is deterministic).  The
-gain is applied as q rank-one updates (L is N x q, q << N); H and the tension output are CSR.
+bounded number of elements per sample).  Its four n x n blocks (ee, ev, ve, vv) are kept in
+cyclic diagonal form ``block[i, (i + o0 + k) mod n]``, k = 0..w-1, and the product is taken with
+wrap-padded copies xe, xv of the two halves of the state, so that no index wraps in a loop.
+
+States are padded: element i's stretch at index i, its velocity at npad + i, npad = n rounded
+up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same band are used:
+
+* single series, ``band[k, b, i]`` (w, 4, npad), 64-byte aligned: the four blocks are fused in
+  one pass over i (``ze[i] += ee[k, i] xe[i+k] + ev[k, i] xv[i+k]``, ``zv[i] += ve .. + vv ..``),
+  so each padded state entry is loaded once for two outputs; the innermost loop is unit-stride
+  over i, every band row starts on a cache line (unaligned rows measured ~25 % slower) and the
+  band streams once per sample in address order.  Measured on the 146-element ring the loop is
+  bound by L1 load/store throughput (~8 loads + 2 stores per 8 multiply-add lanes), not by L2:
+  blocking 2 or 4 diagonals per pass was slower (LLVM adds a runtime alias check per pointer
+  pair), and accumulators cannot be kept in registers because numba disables SLP vectorisation;
+* B series in lockstep, ``rows[i, k, b]`` (n, w, 4) with the states stored series-innermost
+  (``zt[i] = [e_i of every series | v_i of every series]``): each band coefficient is loaded
+  once per sample for all B series and the innermost loop runs over the series, four diagonals
+  per pass.  Its per-row loop overhead needs B of about 32 to pay off.
+
+Both evaluate every sum in the same order (Bd u, then diagonals k = 0..w-1, each adding
+``(ee * xe + ev * xv)``; the gain's rank-one updates j = 0..q-1), and no fastmath flag is set,
+so LLVM may vectorise but not reassociate or contract: the lockstep kernel gives results
+bit-identical to the single-series one, and both are deterministic.  H is CSR; the tension
+output is ELL in the single-series step (one gathered, vectorised pass per entry) and CSR in
+the lockstep one (the extra ELL zeros add exact zeros).
 """
 
 from __future__ import annotations
@@ -14,7 +35,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["build_band", "run_batch", "step_checked"]
+__all__ = [
+    "LANES", "aligned_zeros", "band_layouts", "build_band", "ell", "pad_index", "pad_states",
+    "padded_size", "run_batch", "run_multi", "step_checked",
+]
 
 
 def build_band(ad: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, int, float]:
@@ -22,7 +46,8 @@ def build_band(ad: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, int, flo
 
     Keeps the smallest half-width b such that, in every block, the inf-norm of the dropped
     entries is <= ``tol`` times the block's inf-norm.  Returns ``(dia, o0, dropped)``: dia of
-    shape (4, w, n), first offset o0 (= -b, or 0 when the band covers the whole ring, w = n),
+    shape (4, w, n) with ``dia[block, k, i] = block[i, (i + o0 + k) mod n]`` (blocks in the order
+    ee, ev, ve, vv), first offset o0 (= -b, or 0 when the band covers the whole ring, w = n),
     and the largest relative dropped inf-norm.
     """
     i = np.arange(n)
@@ -59,12 +84,88 @@ def build_band(ad: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, int, flo
     return dia, o0, worst
 
 
-@njit(cache=True)
-def _step(dia, o0, bd, h_ptr, h_idx, h_val, lt, o_ptr, o_idx, o_val, z, y, u,
-          out_row, r, zpost, xpad):  # pragma: no cover - compiled
-    n = dia.shape[2]
-    w = dia.shape[1]
-    nstate = 2 * n
+LANES = 8  # doubles per 64-byte cache line / AVX-512 register
+
+
+def padded_size(n: int) -> int:
+    """n rounded up to a whole number of cache lines of doubles (the kernels' row stride)."""
+    return -(-n // LANES) * LANES
+
+
+def aligned_zeros(shape: tuple[int, ...]) -> np.ndarray:
+    """C-contiguous float64 zeros whose first element is 64-byte aligned."""
+    count = int(np.prod(shape))
+    buf = np.zeros(count + LANES)
+    start = (-buf.ctypes.data % 64) // 8
+    return buf[start:start + count].reshape(shape)
+
+
+def pad_states(a: np.ndarray, n: int, axis: int = -1) -> np.ndarray:
+    """Map the state axis (2n: e then v) of ``a`` to the padded layout (2 npad, zeros between)."""
+    npad = padded_size(n)
+    a = np.moveaxis(np.asarray(a, dtype=float), axis, -1)
+    out = aligned_zeros((*a.shape[:-1], 2 * npad))
+    out[..., :n] = a[..., :n]
+    out[..., npad:npad + n] = a[..., n:]
+    return np.moveaxis(out, -1, axis)
+
+
+def ell(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CSR rows as ELL columns: ``(idx, val)`` of shape (K, rows), K the longest row.
+
+    Entry p of row o is ``idx[p, o], val[p, o]`` in CSR order; short rows are padded with
+    value 0 at their own first index (adding 0 * z leaves every finite sum unchanged).
+    """
+    counts = np.diff(indptr)
+    rows = counts.shape[0]
+    width = max(int(counts.max(initial=0)), 1)
+    idx = np.zeros((width, rows), dtype=np.int64)
+    val = np.zeros((width, rows))
+    for o in range(rows):
+        a, b = int(indptr[o]), int(indptr[o + 1])
+        idx[: b - a, o] = indices[a:b]
+        idx[b - a:, o] = indices[a] if b > a else 0
+        val[: b - a, o] = data[a:b]
+    return idx, val
+
+
+def pad_index(idx: np.ndarray, n: int) -> np.ndarray:
+    """State indices (0..2n-1) mapped to the padded layout."""
+    idx = np.asarray(idx, dtype=np.int64)
+    return np.where(idx >= n, idx + (padded_size(n) - n), idx)
+
+
+def band_layouts(dia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The kernels' layouts of ``dia`` (4, w, n).
+
+    Returns ``band`` (w, 4, npad), 64-byte aligned with zero rows i >= n so that every row starts
+    on a cache line (unaligned rows cost ~25 % in the single-series loop), and ``rows``
+    (n, w, 4), one contiguous block of coefficients per output row (B-series kernel).
+    """
+    _, w, n = dia.shape
+    band = aligned_zeros((w, 4, padded_size(n)))
+    band[:, :, :n] = dia.transpose(1, 0, 2)
+    rows = np.ascontiguousarray(dia.transpose(2, 1, 0))
+    return band, rows
+
+
+@njit(cache=True, inline="always")
+def _wrap(j, n):  # pragma: no cover - compiled
+    """j mod n for -n <= j < 2n, without an integer division."""
+    if j < 0:
+        return j + n
+    if j >= n:
+        return j - n
+    return j
+
+
+@njit(cache=True, error_model="numpy")
+def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, z, y, u,
+          out_row, r, zpost, xe, xv):  # pragma: no cover - compiled
+    """One filter step on padded states ``z`` (prior, updated in place) and ``zpost``."""
+    w = band.shape[0]
+    npad = band.shape[2]
+    nstate = 2 * npad
     q = y.shape[0]
     m = u.shape[0]
     # innovation r = y - H z[k|k-1]
@@ -73,42 +174,78 @@ def _step(dia, o0, bd, h_ptr, h_idx, h_val, lt, o_ptr, o_idx, o_val, z, y, u,
         for p in range(h_ptr[j], h_ptr[j + 1]):
             s -= h_val[p] * z[h_idx[p]]
         r[j] = s
-    # measurement update z[k|k] = z[k|k-1] + L r
-    for i in range(nstate):
-        zpost[i] = z[i]
-    for j in range(q):
-        rj = r[j]
-        row = lt[j]
+    # measurement update z[k|k] = z[k|k-1] + L r: rank-one updates j = 0..q-1 in order,
+    # four per pass over the state (same sums as one pass per j)
+    j = 0
+    if q >= 4:
+        r0, r1, r2, r3 = r[0], r[1], r[2], r[3]
+        l0, l1, l2, l3 = lt[0], lt[1], lt[2], lt[3]
         for i in range(nstate):
-            zpost[i] += row[i] * rj
-    # tensions from z[k|k]
-    for o in range(o_ptr.shape[0] - 1):
-        s = 0.0
-        for p in range(o_ptr[o], o_ptr[o + 1]):
-            s += o_val[p] * zpost[o_idx[p]]
-        out_row[o] = s
-    # time update z[k+1|k] = Ad z[k|k] + Bd u
+            zpost[i] = (((z[i] + l0[i] * r0) + l1[i] * r1) + l2[i] * r2) + l3[i] * r3
+        j = 4
+    else:
+        for i in range(nstate):
+            zpost[i] = z[i]
+    while j + 4 <= q:
+        r0, r1, r2, r3 = r[j], r[j + 1], r[j + 2], r[j + 3]
+        l0, l1, l2, l3 = lt[j], lt[j + 1], lt[j + 2], lt[j + 3]
+        for i in range(nstate):
+            zpost[i] = (((zpost[i] + l0[i] * r0) + l1[i] * r1) + l2[i] * r2) + l3[i] * r3
+        j += 4
+    while j < q:
+        rj = r[j]
+        lj = lt[j]
+        for i in range(nstate):
+            zpost[i] += lj[i] * rj
+        j += 1
+    # tensions from z[k|k] (ELL: entry p of every row in one gathered, vectorised pass)
+    n_out = out_row.shape[0]
+    for o in range(n_out):
+        out_row[o] = 0.0
+    for p in range(e_idx.shape[0]):
+        ip = e_idx[p]
+        vp = e_val[p]
+        for o in range(n_out):
+            out_row[o] += vp[o] * zpost[ip[o]]
+    # time update z[k+1|k] = Bd u + Ad z[k|k]
     for i in range(nstate):
-        s = 0.0
-        for c in range(m):
-            s += bd[i, c] * u[c]
-        z[i] = s
-    for cb in range(2):
-        base = cb * n
-        for j in range(n + w - 1):
-            xpad[j] = zpost[base + (j + o0) % n]
-        for rb in range(2):
-            d = dia[rb * 2 + cb]
-            off = rb * n
-            for k in range(w):
-                dk = d[k]
-                for i in range(n):
-                    z[off + i] += dk[i] * xpad[i + k]
+        z[i] = 0.0
+    for c in range(m):
+        uc = u[c]
+        bc = bdt[c]
+        for i in range(nstate):
+            z[i] += bc[i] * uc
+    # wrap-padded copies: x[j] = zpost[(j + o0) mod n], three contiguous pieces
+    lo = min(-o0, n + w - 1)
+    hi = min(n - o0, n + w - 1)
+    for j in range(lo):
+        xe[j] = zpost[j + o0 + n]
+        xv[j] = zpost[npad + j + o0 + n]
+    for j in range(lo, hi):
+        xe[j] = zpost[j + o0]
+        xv[j] = zpost[npad + j + o0]
+    for j in range(hi, n + w - 1):
+        xe[j] = zpost[j + o0 - n]
+        xv[j] = zpost[npad + j + o0 - n]
+    ze = z[:npad]
+    zv = z[npad:]
+    for k in range(w):
+        ee = band[k, 0]
+        ev = band[k, 1]
+        ve = band[k, 2]
+        vv = band[k, 3]
+        xek = xe[k:k + npad]
+        xvk = xv[k:k + npad]
+        for i in range(npad):
+            a = xek[i]
+            b = xvk[i]
+            ze[i] += ee[i] * a + ev[i] * b
+            zv[i] += ve[i] * a + vv[i] * b
 
 
 @njit(cache=True)
-def step_checked(dia, o0, bd, h_ptr, h_idx, h_val, lt, o_ptr, o_idx, o_val, z, y, u,
-                 out_row, r, zpost, xpad):  # pragma: no cover - compiled
+def step_checked(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, z, y, u,
+                 out_row, r, zpost, xe, xv):  # pragma: no cover - compiled
     """One step; returns 1 if ``y`` holds a NaN, 2 if ``u`` is not finite (state untouched)."""
     for c in range(u.shape[0]):
         if not np.isfinite(u[c]):
@@ -116,24 +253,191 @@ def step_checked(dia, o0, bd, h_ptr, h_idx, h_val, lt, o_ptr, o_idx, o_val, z, y
     for j in range(y.shape[0]):
         if np.isnan(y[j]):
             return 1
-    _step(dia, o0, bd, h_ptr, h_idx, h_val, lt, o_ptr, o_idx, o_val, z, y, u,
-          out_row, r, zpost, xpad)
+    _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, z, y, u,
+          out_row, r, zpost, xe, xv)
     return 0
 
 
 @njit(cache=True)
-def run_batch(dia, o0, bd, h_ptr, h_idx, h_val, gains, gidx, o_ptr, o_idx, o_val, z, y, u,
-              out, innov, states):  # pragma: no cover - compiled
-    """Run over T samples; ``y`` has NaNs replaced by 0 and gains[gidx[t]] zero for them."""
-    n = dia.shape[2]
-    w = dia.shape[1]
-    nstate = 2 * n
-    zpost = np.empty(nstate)
-    xpad = np.empty(n + w - 1)
+def run_batch(band, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val, z, y,
+              u, out, innov, states):  # pragma: no cover - compiled
+    """Run one series over T samples.
+
+    ``z`` is the padded prior (2 npad), updated in place; ``y`` has NaNs replaced by 0 and
+    ``gains[gidx[t]]`` (q x 2 npad, transposed padded gains) zero for them; ``states`` is
+    (T, 2n) to store z[k|k] (unpadded), or (0, 0).
+    """
+    w = band.shape[0]
+    npad = band.shape[2]
+    zpost = np.zeros(2 * npad)
+    xe = np.zeros(npad + w)  # the tail beyond n + w - 1 stays 0 (it meets zero band rows)
+    xv = np.zeros(npad + w)
     store = states.shape[0] > 0
     for t in range(y.shape[0]):
-        _step(dia, o0, bd, h_ptr, h_idx, h_val, gains[gidx[t]], o_ptr, o_idx, o_val, z, y[t],
-              u[t], out[t], innov[t], zpost, xpad)
+        _step(band, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val, z,
+              y[t], u[t], out[t], innov[t], zpost, xe, xv)
         if store:
-            for i in range(nstate):
+            for i in range(n):
                 states[t, i] = zpost[i]
+                states[t, n + i] = zpost[npad + i]
+
+
+@njit(cache=True, error_model="numpy")
+def run_multi(rows, o0, bdt, h_ptr, h_idx, h_val, gains, gidx, o_ptr, o_idx, o_val, z, y, u,
+              out, innov, states):  # pragma: no cover - compiled
+    """Run B independent series in lockstep over T samples (same sums as :func:`run_batch`).
+
+    Parameters are those of :func:`run_batch` with a leading series axis on ``z`` (B, 2 npad),
+    ``y`` (B, T, q), ``u`` (B, T, m), ``gidx`` (B, T), ``out``, ``innov`` and ``states``
+    ((B, T, 2n) or (0, 0, 0)); ``gains`` is (G, 2 npad, q) (untransposed), ``rows`` the
+    (n, w, 4) band layout and the output map is CSR.  Internally element i's state is the row
+    ``zt[i] = [e_i of series 0..B-1 | v_i of series 0..B-1]``, so every coefficient of Ad, L, H,
+    Bd and the output map is loaded once per sample for all B series and the innermost loops
+    run over the series.
+    """
+    n = rows.shape[0]
+    w = rows.shape[1]
+    npad = z.shape[1] // 2
+    nb = y.shape[0]
+    t_len = y.shape[1]
+    q = y.shape[2]
+    m = u.shape[2]
+    n_out = o_ptr.shape[0] - 1
+    store = states.shape[0] > 0
+    zt = np.zeros((npad, 2 * nb))  # prior z[k|k-1]
+    zp = np.zeros((npad, 2 * nb))  # posterior z[k|k]
+    xw = np.empty((n + w - 1, 2 * nb))  # wrap-padded rows of zp
+    rt = np.empty((q, nb))
+    ut = np.empty((m, nb))
+    acc = np.empty(nb)
+    for s in range(2 * npad):
+        i, off = (s, 0) if s < npad else (s - npad, nb)
+        for b in range(nb):
+            zt[i, off + b] = z[b, s]
+    for t in range(t_len):
+        shared = True
+        g0 = gidx[0, t]
+        for b in range(1, nb):
+            if gidx[b, t] != g0:
+                shared = False
+        # innovation r = y - H z[k|k-1]
+        for j in range(q):
+            for b in range(nb):
+                acc[b] = y[b, t, j]
+            for p in range(h_ptr[j], h_ptr[j + 1]):
+                hv = h_val[p]
+                s = h_idx[p]
+                i, off = (s, 0) if s < npad else (s - npad, nb)
+                zr = zt[i, off:off + nb]
+                for b in range(nb):
+                    acc[b] -= hv * zr[b]
+            for b in range(nb):
+                rt[j, b] = acc[b]
+                innov[b, t, j] = acc[b]
+        # measurement update z[k|k] = z[k|k-1] + L r, rank-one updates in order j = 0..q-1
+        for s in range(2 * npad):
+            i, off = (s, 0) if s < npad else (s - npad, nb)
+            zpi = zp[i, off:off + nb]
+            zti = zt[i, off:off + nb]
+            if shared:
+                li = gains[g0, s]
+                j = 0
+                if q >= 4:
+                    c0, c1, c2, c3 = li[0], li[1], li[2], li[3]
+                    r0, r1, r2, r3 = rt[0], rt[1], rt[2], rt[3]
+                    for b in range(nb):
+                        zpi[b] = (((zti[b] + c0 * r0[b]) + c1 * r1[b]) + c2 * r2[b]) + c3 * r3[b]
+                    j = 4
+                else:
+                    for b in range(nb):
+                        zpi[b] = zti[b]
+                while j + 4 <= q:
+                    c0, c1, c2, c3 = li[j], li[j + 1], li[j + 2], li[j + 3]
+                    r0, r1, r2, r3 = rt[j], rt[j + 1], rt[j + 2], rt[j + 3]
+                    for b in range(nb):
+                        zpi[b] = (((zpi[b] + c0 * r0[b]) + c1 * r1[b]) + c2 * r2[b]) + c3 * r3[b]
+                    j += 4
+                while j < q:
+                    cj = li[j]
+                    rj = rt[j]
+                    for b in range(nb):
+                        zpi[b] += cj * rj[b]
+                    j += 1
+            else:
+                for b in range(nb):
+                    li = gains[gidx[b, t], s]
+                    v = zti[b]
+                    for j in range(q):
+                        v += li[j] * rt[j, b]
+                    zpi[b] = v
+        # tensions from z[k|k]
+        for o in range(n_out):
+            for b in range(nb):
+                acc[b] = 0.0
+            for p in range(o_ptr[o], o_ptr[o + 1]):
+                ov = o_val[p]
+                s = o_idx[p]
+                i, off = (s, 0) if s < npad else (s - npad, nb)
+                zr = zp[i, off:off + nb]
+                for b in range(nb):
+                    acc[b] += ov * zr[b]
+            for b in range(nb):
+                out[b, t, o] = acc[b]
+        if store:
+            for b in range(nb):
+                for i in range(n):
+                    states[b, t, i] = zp[i, b]
+                    states[b, t, n + i] = zp[i, nb + b]
+        # time update z[k+1|k] = Bd u + Ad z[k|k]
+        for c in range(m):
+            for b in range(nb):
+                ut[c, b] = u[b, t, c]
+        for j in range(n + w - 1):
+            src = zp[_wrap(j + o0, n)]
+            dst = xw[j]
+            for b in range(2 * nb):
+                dst[b] = src[b]
+        for i in range(n):
+            zr = zt[i]
+            for b in range(2 * nb):
+                zr[b] = 0.0
+            for c in range(m):
+                be = bdt[c, i]
+                bv = bdt[c, npad + i]
+                uc = ut[c]
+                for b in range(nb):
+                    zr[b] += be * uc[b]
+                    zr[nb + b] += bv * uc[b]
+            ri = rows[i]
+            k = 0
+            while k + 4 <= w:  # four diagonals per pass over the series, summed in order
+                e0, f0, g0_, h0 = ri[k, 0], ri[k, 1], ri[k, 2], ri[k, 3]
+                e1, f1, g1, h1 = ri[k + 1, 0], ri[k + 1, 1], ri[k + 1, 2], ri[k + 1, 3]
+                e2, f2, g2, h2 = ri[k + 2, 0], ri[k + 2, 1], ri[k + 2, 2], ri[k + 2, 3]
+                e3, f3, g3, h3 = ri[k + 3, 0], ri[k + 3, 1], ri[k + 3, 2], ri[k + 3, 3]
+                x0 = xw[i + k]
+                x1 = xw[i + k + 1]
+                x2 = xw[i + k + 2]
+                x3 = xw[i + k + 3]
+                for b in range(nb):
+                    a0, s0 = x0[b], x0[nb + b]
+                    a1, s1 = x1[b], x1[nb + b]
+                    a2, s2 = x2[b], x2[nb + b]
+                    a3, s3 = x3[b], x3[nb + b]
+                    zr[b] = ((((zr[b] + (e0 * a0 + f0 * s0)) + (e1 * a1 + f1 * s1))
+                              + (e2 * a2 + f2 * s2)) + (e3 * a3 + f3 * s3))
+                    zr[nb + b] = ((((zr[nb + b] + (g0_ * a0 + h0 * s0)) + (g1 * a1 + h1 * s1))
+                                   + (g2 * a2 + h2 * s2)) + (g3 * a3 + h3 * s3))
+                k += 4
+            while k < w:
+                ee, ev, ve, vv = ri[k, 0], ri[k, 1], ri[k, 2], ri[k, 3]
+                x0 = xw[i + k]
+                for b in range(nb):
+                    a0, s0 = x0[b], x0[nb + b]
+                    zr[b] += ee * a0 + ev * s0
+                    zr[nb + b] += ve * a0 + vv * s0
+                k += 1
+    for s in range(2 * npad):
+        i, off = (s, 0) if s < npad else (s - npad, nb)
+        for b in range(nb):
+            z[b, s] = zt[i, off + b]

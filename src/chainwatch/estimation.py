@@ -8,7 +8,14 @@ Both run the same compiled step (:mod:`chainwatch._kernels`), the discrete form 
 F[k] are the estimated tensions (N) at the observer's output points (all n contact points; for
 a lumped observer the full-ring reconstruction).  Ad is applied in cyclic-banded form and L as q
 rank-one updates, so the cost per sample is about 8 n w + 4 n q flops (w = band width) instead of
-the dense 2 (2n)^2 + ... .
+the dense 2 (2n)^2 + ... .  (Folding the gain into the time update, z[k+1|k] = Ad z[k|k-1] +
+G r[k] + Bd u[k] with G = Ad L and F[k] = C_T z[k|k-1] + (C_T L) r[k], costs 2 n_out q flops
+more and saves nothing: the band product is the same.)
+
+Several series: with a leading batch axis the series are run either one after another through
+the single-series loop or, for B >= :data:`LOCKSTEP_MIN_SERIES`, in lockstep with the series
+index innermost (each coefficient loaded once per sample for all B series).  Both evaluate
+every sum in the same order, so the results are bit-identical to running each series alone.
 
 Missing samples
 ---------------
@@ -30,33 +37,61 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chainwatch._kernels import build_band, run_batch, step_checked
+from chainwatch._kernels import (
+    band_layouts,
+    build_band,
+    ell,
+    pad_index,
+    pad_states,
+    padded_size,
+    run_batch,
+    run_multi,
+    step_checked,
+)
 from chainwatch.errors import DataError
 from chainwatch.observer import Observer
 
 __all__ = ["EstimationResult", "Estimator", "compiled_observer", "estimate"]
+
+#: Smallest batch for which :func:`estimate` steps the series in lockstep by default (below it
+#: the per-series loop was as fast or faster: numba vectorises only the innermost loop, and a
+#: series-innermost loop needs about this many series to amortise its per-row overhead).
+LOCKSTEP_MIN_SERIES = 32
 
 
 @dataclass(frozen=True)
 class CompiledObserver:
     """Arrays the compiled kernels use, built once per observer by :func:`compiled_observer`.
 
+    States are stored padded: element i's stretch at index i, its velocity at ``npad + i``
+    (``npad`` = n rounded up to 8, the padding always zero), so that every row of the band
+    starts on a cache line.  ``band`` (w, 4, npad) and ``rows`` (n, w, 4) hold the cyclic
+    diagonals of Ad for the single-series and lockstep kernels, ``bdt`` is Bd^T, ``lt`` L^T and
+    ``gain`` L (padded); H is CSR (``h_*``), the output map CSR (``o_*``, lockstep) and ELL
+    (``e_*``, single series), all with padded state indices.
+
     ``band_width`` is w (number of kept cyclic diagonals per block, n if dense);
     ``band_dropped`` the largest relative inf-norm of the dropped part of a block of Ad;
-    ``flops_per_sample`` the multiply-adds x 2 of one step.
+    ``flops_per_sample`` the multiply-adds x 2 of one step (unpadded).
     """
 
     observer: Observer
-    dia: np.ndarray
+    n: int
+    npad: int
+    band: np.ndarray
+    rows: np.ndarray
     o0: int
-    bd: np.ndarray
+    bdt: np.ndarray
     h_ptr: np.ndarray
     h_idx: np.ndarray
     h_val: np.ndarray
     lt: np.ndarray
+    gain: np.ndarray
     o_ptr: np.ndarray
     o_idx: np.ndarray
     o_val: np.ndarray
+    e_idx: np.ndarray
+    e_val: np.ndarray
     band_width: int
     band_dropped: float
     flops_per_sample: int
@@ -79,6 +114,7 @@ def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> Compile
         raise DataError(f"observer: expected an even number of states, got {n_states}")
     n = n_states // 2
     dia, o0, dropped = build_band(observer.ad, n, band_tol)
+    band, rows = band_layouts(dia)
     h = observer.h
     h_ptr, h_idx, h_val = [0], [], []
     for row in h:
@@ -88,21 +124,28 @@ def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> Compile
         h_ptr.append(len(h_idx))
     out = observer.output.tocsr()
     out.sort_indices()
+    e_idx, e_val = ell(out.indptr, pad_index(out.indices, n), out.data.astype(float))
     w = dia.shape[1]
     q, m = observer.n_sensors, observer.n_inputs
     flops = 2 * (4 * n * w + n_states * q + len(h_idx) + out.nnz + n_states * m)
     return CompiledObserver(
         observer=observer,
-        dia=np.ascontiguousarray(dia),
+        n=n,
+        npad=padded_size(n),
+        band=band,
+        rows=rows,
         o0=int(o0),
-        bd=np.ascontiguousarray(observer.bd),
+        bdt=pad_states(observer.bd.T, n),
         h_ptr=np.asarray(h_ptr, dtype=np.int64),
-        h_idx=np.asarray(h_idx, dtype=np.int64),
+        h_idx=pad_index(h_idx, n),
         h_val=np.asarray(h_val, dtype=float),
-        lt=np.ascontiguousarray(observer.gain.T),
+        lt=pad_states(observer.gain.T, n),
+        gain=np.ascontiguousarray(pad_states(observer.gain, n, axis=0)),
         o_ptr=out.indptr.astype(np.int64),
-        o_idx=out.indices.astype(np.int64),
+        o_idx=pad_index(out.indices, n),
         o_val=out.data.astype(float),
+        e_idx=e_idx,
+        e_val=e_val,
         band_width=int(w),
         band_dropped=float(dropped),
         flops_per_sample=int(flops),
@@ -165,6 +208,12 @@ def _initial(c: CompiledObserver, z0: np.ndarray | None, batch: tuple[int, ...])
     return np.broadcast_to(z, (*batch, n_states)).copy()
 
 
+def _unpad(zp: np.ndarray, n: int) -> np.ndarray:
+    """Padded states (..., 2 npad) back to (..., 2n)."""
+    npad = zp.shape[-1] // 2
+    return np.concatenate([zp[..., :n], zp[..., npad:npad + n]], axis=-1)
+
+
 def estimate(
     observer: Observer | CompiledObserver,
     y: np.ndarray,
@@ -172,6 +221,7 @@ def estimate(
     *,
     z0: np.ndarray | None = None,
     return_states: bool = False,
+    lockstep: bool | None = None,
 ) -> EstimationResult:
     """Run ``observer`` over a whole series (batch; compiled loop).
 
@@ -188,6 +238,11 @@ def estimate(
         Prior state z[0|-1] (default zeros; ``model.rest_state(T0)`` converges faster).
     return_states : bool
         Also return z[k|k].
+    lockstep : bool, optional
+        How B > 1 series are run: True steps them together (each coefficient loaded once per
+        sample for all B, series-innermost loops), False one after the other through the
+        single-series loop.  The numbers are bit-identical either way; the default (None)
+        picks lockstep for B >= ``LOCKSTEP_MIN_SERIES`` (32), where it measured faster.
 
     Returns
     -------
@@ -208,22 +263,37 @@ def estimate(
     nb = ya.shape[0]
     tens = np.empty((nb, t_len, obs.n_outputs))
     innov = np.empty((nb, t_len, q))
-    states = np.empty((nb, t_len, obs.n_states)) if return_states else np.empty((0, 0))
-    for b in range(nb):
-        missing = np.isnan(ya[b])
+    missing = np.isnan(ya)
+    if missing.any():
+        masks, gidx = np.unique(~missing.reshape(-1, q), axis=0, return_inverse=True)
+        gains = np.stack([obs.subset_gain(mk) for mk in masks])
+        gidx = np.ascontiguousarray(gidx.reshape(nb, t_len), dtype=np.int64)
+        ya = np.where(missing, 0.0, ya)
+    else:
+        gidx = np.zeros((nb, t_len), dtype=np.int64)
+        gains = c.gain[None]
+    ya = np.ascontiguousarray(ya)
+    ua = np.ascontiguousarray(ua)
+    zp = pad_states(z, c.n)
+    if lockstep is None:
+        lockstep = nb >= LOCKSTEP_MIN_SERIES
+    if not lockstep:
+        states = np.empty((nb, t_len, obs.n_states)) if return_states else np.empty((nb, 0, 0))
         if missing.any():
-            masks, gidx = np.unique(~missing, axis=0, return_inverse=True)
-            gains = np.stack([np.ascontiguousarray(obs.subset_gain(mk).T) for mk in masks])
-            yb = np.where(missing, 0.0, ya[b])
+            gains_t = np.ascontiguousarray(pad_states(gains.transpose(0, 2, 1), c.n))
         else:
-            gidx = np.zeros(t_len, dtype=np.int64)
-            gains = c.lt[None]
-            yb = np.ascontiguousarray(ya[b])
-        st = states[b] if return_states else states
-        run_batch(c.dia, c.o0, c.bd, c.h_ptr, c.h_idx, c.h_val, gains,
-                  np.ascontiguousarray(gidx, dtype=np.int64).ravel(), c.o_ptr, c.o_idx, c.o_val,
-                  z[b], yb, np.ascontiguousarray(ua[b]), tens[b], innov[b], st)
-        innov[b][missing] = np.nan
+            gains_t = c.lt[None]
+        for b in range(nb):
+            run_batch(c.band, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val, gains_t, gidx[b],
+                      c.e_idx, c.e_val, zp[b], ya[b], ua[b], tens[b], innov[b], states[b])
+    else:
+        states = np.empty((nb, t_len, obs.n_states)) if return_states else np.empty((0, 0, 0))
+        if missing.any():
+            gains = np.ascontiguousarray(pad_states(gains, c.n, axis=1))
+        run_multi(c.rows, c.o0, c.bdt, c.h_ptr, c.h_idx, c.h_val, gains, gidx, c.o_ptr,
+                  c.o_idx, c.o_val, zp, ya, ua, tens, innov, states)
+    z = _unpad(zp, c.n)
+    innov[missing] = np.nan
     shape = tuple(batch)
     return EstimationResult(
         tensions=tens.reshape(*shape, t_len, obs.n_outputs),
@@ -257,13 +327,19 @@ class Estimator:
         self._c = _as_obs(observer)
         obs = self._c.observer
         self._q, self._m = obs.n_sensors, obs.n_inputs
-        self._z = _initial(self._c, z0, ())
+        c = self._c
+        self._z = pad_states(_initial(c, z0, ()), c.n)
         self._r = np.empty(self._q)
-        self._zpost = np.empty(obs.n_states)
-        self._xpad = np.empty(obs.n_states // 2 + self._c.dia.shape[1] - 1)
+        self._zpost = np.zeros(2 * c.npad)
+        self._xe = np.zeros(c.npad + c.band.shape[0])
+        self._xv = np.zeros(c.npad + c.band.shape[0])
         self._out = np.empty(obs.n_outputs)
         self._yc = np.empty(self._q)
         self._gains_t: dict[bytes, np.ndarray] = {}
+        # kernel arguments around (gain, ..., y, u, out): prebuilt, the call is per sample
+        self._pre = (c.band, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val)
+        self._mid = (c.e_idx, c.e_val, self._z)
+        self._post = (self._r, self._zpost, self._xe, self._xv)
 
     @property
     def compiled(self) -> CompiledObserver:
@@ -272,7 +348,7 @@ class Estimator:
     @property
     def state(self) -> np.ndarray:
         """Copy of the current prior state z[k|k-1]."""
-        return self._z.copy()
+        return _unpad(self._z, self._c.n)
 
     @property
     def innovation(self) -> np.ndarray:
@@ -281,7 +357,7 @@ class Estimator:
 
     def reset(self, z0: np.ndarray | None = None) -> None:
         """Restart from ``z0`` (default zeros)."""
-        self._z[:] = _initial(self._c, z0, ())
+        self._z[:] = pad_states(_initial(self._c, z0, ()), self._c.n)
 
     def step(self, y: np.ndarray, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Process one sample; return the estimated tensions (N) at the output points.
@@ -306,8 +382,8 @@ class Estimator:
                 raise DataError(f"u: expected shape ({self._m},), got {u.shape}")
         if out is None:
             out = np.empty(self._out.shape[0])
-        rc = step_checked(c.dia, c.o0, c.bd, c.h_ptr, c.h_idx, c.h_val, c.lt, c.o_ptr, c.o_idx,
-                          c.o_val, self._z, y, u, out, self._r, self._zpost, self._xpad)
+        pre, post = self._pre, self._post
+        rc = step_checked(*pre, c.lt, *self._mid, y, u, out, *post)
         if rc == 2:
             raise DataError(f"u: inputs must be finite (got {u})")
         if rc:
@@ -315,12 +391,10 @@ class Estimator:
             key = missing.tobytes()
             gain_t = self._gains_t.get(key)
             if gain_t is None:
-                gain_t = np.ascontiguousarray(c.observer.subset_gain(~missing).T)
+                gain_t = pad_states(c.observer.subset_gain(~missing).T, c.n)
                 self._gains_t[key] = gain_t
             np.copyto(self._yc, y)
             self._yc[missing] = 0.0
-            step_checked(c.dia, c.o0, c.bd, c.h_ptr, c.h_idx, c.h_val, gain_t, c.o_ptr,
-                         c.o_idx, c.o_val, self._z, self._yc, u, out, self._r, self._zpost,
-                         self._xpad)
+            step_checked(*pre, gain_t, *self._mid, self._yc, u, out, *post)
             self._r[missing] = np.nan
         return out
