@@ -138,6 +138,26 @@ def demo(conveyor: str, out_dir: str) -> None:
     path = plot_monitored(rec, est, n // 2, out / "monitored_tension.png", fault_time_s=3.01)
     click.echo(f"wrote {path}")
 
+    click.echo("== 4. fault detection: calibrated detector on the demo recording")
+    from chainwatch.detection.alarms import write_alarms
+    from chainwatch.detection.calibration import conveyor_hash
+    from chainwatch.detection.cli import detect_recording, prepare_detector
+
+    sensors = {s: p for s, p in rec.sensor_points.items() if p}
+    cal_path = out / f"calibration_{conv.name}_{conveyor_hash(conv)}.json"
+    det = prepare_detector(conv, sensors, 1.0 / rec.rate_hz,
+                           calibration=str(cal_path) if cal_path.is_file() else None,
+                           save_to=cal_path)
+    res, _ = detect_recording(det, rec)
+    for a in res.alarms:
+        click.echo(a.line())
+    if not res.alarms:
+        click.echo("no alarm")
+    click.echo(f"wrote {write_alarms(res.alarms, out / 'alarms.jsonl')}")
+    path = plot_monitored(rec, est, n // 2, out / "monitored_tension.png", fault_time_s=3.01,
+                          alarm_time_s=res.alarms[0].time if res.alarms else None)
+    click.echo(f"wrote {path} (alarm marked)")
+
 
 def _sensor_specs(specs: tuple[str, ...], n: int) -> dict[str, list[int]] | None:
     """``--sensors`` values (repeatable, one per side) to {side: points}; None if not given."""
@@ -238,6 +258,11 @@ def _register_commands() -> None:
     from chainwatch.prototype.cli import register as register_simulate
 
     register_simulate(cli)
+    from chainwatch.detection.cli import register as register_detection
+    from chainwatch.detection.cli import register_reproduce
+
+    register_detection(cli)
+    register_reproduce(reproduce)
 
 
 _register_commands()

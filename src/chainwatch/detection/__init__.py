@@ -1,0 +1,15 @@
+"""Chain-fault detection, classification and location (GitHub issue 5).
+
+:mod:`.residuals` (whitened innovations), :mod:`.bank` (hypothesis signatures, windowed GLR),
+:mod:`.detector` (sequential tests and classification), :mod:`.calibration` (thresholds for a
+target mean time between false alarms), :mod:`.alarms` (JSON-lines events), :mod:`.baselines`
+(the paper's trend rule, zero-speed switch, overload trip), :mod:`.campaign` (Monte Carlo on
+Dask) and :mod:`.cli`.
+"""
+
+from chainwatch.detection.alarms import Alarm, read_alarms, write_alarms
+from chainwatch.detection.calibration import Calibration, calibrate, load_calibration
+from chainwatch.detection.detector import DetectionResult, Detector, DetectorSettings
+
+__all__ = ["Alarm", "Calibration", "DetectionResult", "Detector", "DetectorSettings",
+           "calibrate", "load_calibration", "read_alarms", "write_alarms"]

@@ -1,0 +1,93 @@
+"""Alarm events: one JSON object a line, and a readable text line each.
+
+Fields of an alarm (SI units; points are 1-based contact points):
+
+=================  =======================================================================
+``time``           when the alarm is raised (s from the recording start)
+``onset``          estimated fault onset (s)
+``type``           ``breakage``, ``jam``, ``stuck`` or ``sensor``
+``subtype``        finer class (``sensor-bias``, ``sensor-drift``, ``sensor-stuck``,
+                   ``sensor-dropout``, ``sensor-noise``; equals ``type`` for chain faults)
+``side``           ``left`` / ``right`` (``null`` when a baseline cannot tell)
+``point``          most likely contact point (``null`` when unknown)
+``point_low``      lower end of the likely range (inclusive)
+``point_high``     upper end of the likely range (inclusive)
+``severity``       breakage: tension released (N); stuck: holding force (N); jam: stiffness
+                   factor; sensor-bias: bias (N); sensor-drift: rate (N/s); else null
+``severity_unit``  ``N``, ``factor``, ``N/s`` or null
+``confidence``     posterior weight of the reported type and side in the hypothesis bank (0-1)
+``statistic``      the detector statistic that fired and its value / threshold
+``detector``       ``chainwatch`` or the baseline's name
+=================  =======================================================================
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Alarm", "read_alarms", "write_alarms"]
+
+ALARM_TYPES = ("breakage", "jam", "stuck", "sensor")
+
+
+@dataclass
+class Alarm:
+    """One alarm event (see the module docstring for the fields)."""
+
+    time: float
+    type: str
+    side: str | None
+    point: int | None
+    point_low: int | None
+    point_high: int | None
+    severity: float | None
+    severity_unit: str | None
+    confidence: float
+    statistic: dict[str, Any]
+    onset: float | None = None
+    subtype: str | None = None
+    detector: str = "chainwatch"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def as_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        if not d["extra"]:
+            d.pop("extra")
+        return d
+
+    def line(self) -> str:
+        """Readable one-line form."""
+        where = "" if self.point is None else (
+            f" at point {self.point} ({self.point_low}-{self.point_high})")
+        side = f" {self.side} chain" if self.side else ""
+        sev = ""
+        if self.severity is not None:
+            if self.severity_unit == "N":
+                sev = f", severity {self.severity / 1e3:.1f} kN"
+            elif self.severity_unit == "N/s":
+                sev = f", severity {self.severity / 1e3:.1f} kN/s"
+            else:
+                sev = f", stiffness x{self.severity:.2f}"
+        sub = f" [{self.subtype}]" if self.subtype and self.subtype != self.type else ""
+        stat = self.statistic
+        return (f"ALARM t = {self.time:.3f} s: {self.type.upper()}{sub}{side}{where}{sev}, "
+                f"confidence {self.confidence:.2f} ({self.detector}; {stat.get('name')} "
+                f"{stat.get('value', float('nan')):.1f} >= "
+                f"{stat.get('threshold', float('nan')):.1f})")
+
+
+def write_alarms(alarms: list[Alarm], path: str | Path) -> Path:
+    """Write alarms as JSON lines (an empty file when there is none)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = "".join(json.dumps(a.as_json()) + "\n" for a in alarms)
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def read_alarms(path: str | Path) -> list[dict[str, Any]]:
+    """Read a JSON-lines alarm file."""
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]

@@ -1,0 +1,236 @@
+"""Calibration of the detector's thresholds on nominal recordings, stored as JSON and reused.
+
+Procedure (:func:`calibrate`): run the detector's observers over fault-free recordings, keep the
+armed samples (after start-up + ``arm_delay_s``), estimate the nominal mean and standard
+deviation of the chi-square energy and of each channel's squared whitened innovation (the
+standardisation), compute the CUSUM paths and fit each threshold with
+:func:`chainwatch.sequential.calibrate_threshold` for twice the target mean time between
+false alarms each (two tests share the budget: their rates add up to the target).  The
+baselines are calibrated on the same recordings.
+
+The JSON file holds: ``format``, ``conveyor`` (name) and ``conveyor_hash``, ``sensors``,
+``dt_s``, ``observer`` (stiffness/mass factors), ``settings``, ``target_mtbfa_s``,
+``nominal_s`` and ``n_recordings``, ``norm``, ``energy`` / ``channel`` (threshold, drift and the
+tail fit), ``baselines`` and ``bank_file`` (the hypothesis bank, ``.npz`` next to it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from chainwatch.conveyor import Conveyor
+from chainwatch.detection.baselines import baseline_paths, calibrate_baselines
+from chainwatch.detection.detector import Detector, DetectorSettings
+from chainwatch.errors import ConfigError
+from chainwatch.recording import Recording
+from chainwatch.sequential import CusumCalibration, calibrate_threshold
+
+__all__ = ["Calibration", "calibrate", "conveyor_hash", "load_calibration", "nominal_recordings"]
+
+FORMAT = "chainwatch-calibration"
+DEFAULT_MTBFA_S = 86400.0
+
+
+def conveyor_hash(conveyor: Conveyor) -> str:
+    """Short hash of a conveyor description (detects a calibration made for another one)."""
+    text = json.dumps(conveyor.spec.model_dump(mode="json"), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass
+class Calibration:
+    """Thresholds and standardisation of a detector (see the module docstring)."""
+
+    conveyor: str
+    conveyor_hash: str
+    sensors: dict[str, list[int]]
+    dt_s: float
+    stiffness_factor: float
+    mass_factor: float
+    settings: dict[str, Any]
+    target_mtbfa_s: float
+    nominal_s: float
+    n_recordings: int
+    norm: dict[str, Any]
+    energy: CusumCalibration
+    channel: CusumCalibration
+    baselines: dict[str, Any]
+    bank_file: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def as_json(self) -> dict[str, Any]:
+        return {"format": FORMAT, "conveyor": self.conveyor, "conveyor_hash": self.conveyor_hash,
+                "sensors": self.sensors, "dt_s": self.dt_s,
+                "observer": {"stiffness_factor": self.stiffness_factor,
+                             "mass_factor": self.mass_factor},
+                "settings": self.settings, "target_mtbfa_s": self.target_mtbfa_s,
+                "nominal_s": self.nominal_s, "n_recordings": self.n_recordings,
+                "norm": self.norm, "energy": self.energy.__dict__,
+                "channel": self.channel.__dict__, "baselines": self.baselines,
+                "bank_file": self.bank_file, "extra": self.extra}
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.as_json(), indent=1, default=_jd) + "\n")
+        tmp.replace(path)
+        return path
+
+    def extrapolated_mtbfa_s(self) -> float:
+        """Mean time between false alarms of the combined tests from the two tail fits (s)."""
+        rate = 0.0
+        for c in (self.energy, self.channel):
+            rate += c.excursions_per_s * np.exp(-(c.threshold - c.base_level) / c.tail_scale)
+        return float(1.0 / rate) if rate > 0 else float("inf")
+
+    def check(self, conveyor: Conveyor, sensors: dict[str, list[int]], dt: float) -> None:
+        """Refuse a calibration made for another conveyor, sensor layout or rate."""
+        if self.conveyor != conveyor.name or self.conveyor_hash != conveyor_hash(conveyor):
+            raise ConfigError(f"calibration.conveyor: made for '{self.conveyor}' "
+                              f"(hash {self.conveyor_hash}), not for '{conveyor.name}' "
+                              f"(hash {conveyor_hash(conveyor)})")
+        mine = {s: list(v) for s, v in self.sensors.items() if v}
+        theirs = {s: list(v) for s, v in sensors.items() if v}
+        if mine != theirs:
+            raise ConfigError(f"calibration.sensors: made for {mine}, the detector uses {theirs}")
+        if abs(self.dt_s - dt) > 1e-9:
+            raise ConfigError(f"calibration.dt_s: made for {self.dt_s:g} s samples, the "
+                              f"recording has {dt:g} s")
+
+
+def _jd(o: Any) -> Any:
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """Read a calibration JSON written by :meth:`Calibration.save`."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"calibration file '{path}': cannot be read: {exc}") from None
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise ConfigError(f"calibration file '{path}': format must be '{FORMAT}'")
+    try:
+        cal = Calibration(
+            conveyor=d["conveyor"], conveyor_hash=d["conveyor_hash"],
+            sensors={s: [int(p) for p in v] for s, v in d["sensors"].items()},
+            dt_s=float(d["dt_s"]), stiffness_factor=float(d["observer"]["stiffness_factor"]),
+            mass_factor=float(d["observer"]["mass_factor"]), settings=d["settings"],
+            target_mtbfa_s=float(d["target_mtbfa_s"]), nominal_s=float(d["nominal_s"]),
+            n_recordings=int(d["n_recordings"]), norm=d["norm"],
+            energy=CusumCalibration(**d["energy"]), channel=CusumCalibration(**d["channel"]),
+            baselines=d["baselines"], bank_file=d.get("bank_file"), extra=d.get("extra", {}))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"calibration file '{path}': missing or bad field {exc}") from None
+    if cal.bank_file and not Path(cal.bank_file).is_absolute():
+        cal.bank_file = str(path.parent / cal.bank_file)
+    return cal
+
+
+def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count: int,
+                       duration_s: float, *, seed: int = 1000, rate_hz: float | None = None,
+                       coal_kg_per_m: tuple[float, float] | None = None,
+                       swing_period_s: float = 4.0,
+                       noise_n: tuple[float, float] | None = None):
+    """Yield ``count`` fault-free prototype recordings with coal-load swings.
+
+    The coal load (whole conveyor, kg/m) changes every ``swing_period_s`` to a value drawn
+    uniformly from ``coal_kg_per_m`` (default the description's value +-50 %), ramping over 1 s.
+    ``noise_n`` (low, high), if given, draws each run's tension-sensor noise (N) uniformly.
+    """
+    from chainwatch.prototype import CoalProfile, SensorModel, simulate
+
+    rate = rate_hz or conveyor.spec.sensors.sample_rate_hz
+    base = conveyor.spec.load.coal_kg_per_m
+    lo, hi = coal_kg_per_m if coal_kg_per_m is not None else (0.5 * base, 1.5 * base)
+    for i in range(count):
+        rng = np.random.default_rng(seed + i)
+        times = np.arange(0.0, duration_s + swing_period_s, swing_period_s)
+        levels = rng.uniform(lo, hi, times.size)
+        ramp = min(1.0, 0.5 * swing_period_s)
+        t_pts, v_pts = [0.0], [levels[0]]
+        for j in range(1, times.size):
+            t_pts += [times[j] - ramp, times[j]]
+            v_pts += [levels[j - 1], levels[j]]
+        coal = None
+        if hi > 0:
+            coal = CoalProfile((0.0,), tuple((float(v),) for v in v_pts),
+                               tuple(float(t) for t in t_pts))
+        model = SensorModel(noise_n=float(rng.uniform(*noise_n))) if noise_n else None
+        yield simulate(conveyor, duration_s, rate, seed + i, sensors=sensors, coal=coal,
+                       sensor_model=model)
+
+
+def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT_MTBFA_S,
+              progress: bool = False) -> Calibration:
+    """Calibrate ``detector`` on nominal ``recordings`` (an iterable of :class:`Recording`).
+
+    Sets ``detector.calibration`` and returns it.
+    """
+    st: DetectorSettings = detector.settings
+    whitened, recs_t, arms, monitored, full = [], [], [], [], []
+    omega0 = detector.conveyor.spec.drives.head.speed_rad_s
+    base_paths = []
+    total = 0.0
+    for rec in recordings:
+        if not isinstance(rec, Recording):
+            raise ConfigError("calibrate: nominal recordings must be Recording objects")
+        res = detector.residuals(rec)
+        w = np.concatenate([res[s].whitened for s in detector.sides], axis=1)
+        k_arm = detector.arm_index(rec.time)
+        if rec.time.size - k_arm < 100:
+            raise ConfigError(f"nominal recording: only {rec.time.size - k_arm} samples after "
+                              f"arming at {rec.time[min(k_arm, rec.time.size - 1)]:.2f} s; "
+                              "record longer runs")
+        whitened.append(w[k_arm:])
+        full.append((w, k_arm))
+        total += (rec.time.size - k_arm) * detector.dt
+        mon = {s: res[s].tensions[:, detector.monitored_point - 1] for s in detector.sides}
+        base_paths.append(baseline_paths(rec, mon, k_arm, detector.dt, omega0))
+        recs_t.append(rec.time)
+        arms.append(k_arm)
+        monitored.append(mon)
+    if not whitened:
+        raise ConfigError("calibrate: at least one nominal recording is needed")
+    allw = np.nan_to_num(np.concatenate(whitened))
+    c = allw.shape[1]
+    e = ((allw * allw).sum(axis=1) - c) / np.sqrt(2 * c)
+    norm = {"energy_mean": float(e.mean()), "energy_sd": float(e.std() + 1e-9),
+            "channel_mean": (allw ** 2).mean(axis=0).tolist(),
+            "channel_sd": ((allw ** 2).std(axis=0) + 1e-9).tolist()}
+    from chainwatch.sequential import cusum_path
+
+    pe, pc = [], []
+    for w, k_arm in full:
+        ee, ch = detector.statistics(w, norm)
+        ee, ch = ee[k_arm:], ch[k_arm:]
+        pe.append(cusum_path(ee, st.energy_drift, "up"))
+        pc.append(cusum_path(ch, st.channel_drift, "up").max(axis=1))
+    cal_e = calibrate_threshold(pe, detector.dt, st.energy_drift, "up", 2 * target_mtbfa_s,
+                                min_excursions=10)
+    cal_c = calibrate_threshold(pc, detector.dt, st.channel_drift, "up", 2 * target_mtbfa_s,
+                                min_excursions=10)
+    bases = calibrate_baselines(base_paths, detector.dt, target_mtbfa_s)
+    cal = Calibration(
+        conveyor=detector.conveyor.name, conveyor_hash=conveyor_hash(detector.conveyor),
+        sensors=detector.sensors, dt_s=detector.dt,
+        stiffness_factor=detector.stiffness_factor, mass_factor=detector.mass_factor,
+        settings=st.as_json(), target_mtbfa_s=target_mtbfa_s, nominal_s=total,
+        n_recordings=len(whitened), norm=norm, energy=cal_e, channel=cal_c, baselines=bases)
+    cal.extra["extrapolated_mtbfa_s"] = cal.extrapolated_mtbfa_s()
+    detector.calibration = cal
+    return cal

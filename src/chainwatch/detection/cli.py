@@ -1,0 +1,220 @@
+"""CLI commands of the detection package: calibrate, detect, campaign, reproduce faults."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+from chainwatch.errors import ConfigError
+
+__all__ = ["detect_recording", "prepare_detector", "register", "register_reproduce"]
+
+
+def _sensors_from(specs: tuple[str, ...], n: int, rec_points: dict[str, list[int]] | None):
+    from chainwatch.points import parse_points
+
+    if not specs:
+        if rec_points is None:
+            raise ConfigError("--sensors: give the sensor layout, e.g. --sensors 5,15,25 "
+                              "--sensors right:5,15,25")
+        return {s: list(p) for s, p in rec_points.items() if p}
+    out: dict[str, list[int]] = {}
+    for spec in specs:
+        side, pts = parse_points(spec, n)
+        if side in out:
+            raise ConfigError(f"--sensors {spec!r}: the {side} chain is given twice")
+        out[side] = pts
+    return out
+
+
+def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
+                     calibration: str | None = None, nominal_runs: int = 4,
+                     nominal_s: float = 20.0, bank_step: int = 3, save_to: Path | None = None,
+                     echo=click.echo, progress: bool = True):
+    """A calibrated detector with its bank: from a calibration file, or calibrated on nominal
+    prototype simulations of ``conv`` (said so on ``echo``)."""
+    from chainwatch.detection.bank import build_bank, load_bank
+    from chainwatch.detection.calibration import calibrate, load_calibration, nominal_recordings
+    from chainwatch.detection.detector import Detector, DetectorSettings
+
+    if calibration:
+        cal = load_calibration(calibration)
+        cal.check(conv, sensors, dt)
+        det = Detector(conv, sensors, dt, stiffness_factor=cal.stiffness_factor,
+                       mass_factor=cal.mass_factor, settings=DetectorSettings(**cal.settings))
+        det.calibration = cal
+        if not cal.bank_file or not Path(cal.bank_file).is_file():
+            raise ConfigError(f"calibration.bank_file: '{cal.bank_file}' not found")
+        det.bank = load_bank(cal.bank_file)
+        return det
+    echo(f"no --calibration: calibrating on {nominal_runs} nominal simulations of "
+         f"'{conv.name}' ({nominal_runs * nominal_s:.0f} s, coal-load swings) and measuring the "
+         "fault signatures on the virtual prototype")
+    det = Detector(conv, sensors, dt)
+    calibrate(det, nominal_recordings(conv, sensors, nominal_runs, nominal_s,
+                                      rate_hz=1.0 / dt), progress=progress)
+    det.bank = build_bank(det, step=bank_step, progress=progress)
+    if save_to is not None:
+        det.bank.save(save_to.with_suffix(".bank.npz"))
+        det.calibration.bank_file = save_to.with_suffix(".bank.npz").name
+        det.calibration.save(save_to)
+        det.calibration.bank_file = str(save_to.with_suffix(".bank.npz"))
+    return det
+
+
+def detect_recording(det, rec) -> tuple[Any, dict[str, list]]:
+    """Run our detector and the baselines on a recording."""
+    from chainwatch.detection.baselines import run_baselines
+
+    res = det.run(rec)
+    base = run_baselines(rec, res.monitored, res.arm_index, det.dt,
+                         det.conveyor.spec.drives.head.speed_rad_s, det.calibration.baselines,
+                         det.monitored_point)
+    return res, base
+
+
+def register(group: click.Group) -> None:
+    """Add ``calibrate``, ``detect`` and ``campaign`` to ``group``."""
+
+    @group.command("calibrate")
+    @click.argument("conveyor")
+    @click.argument("nominal", nargs=-1, required=True, type=click.Path(dir_okay=False))
+    @click.option("--sensors", multiple=True, metavar="SPEC",
+                  help="Sensors per side ('5,15,25', 'right:5,15,25'); default every recorded "
+                       "sensor of the first recording.")
+    @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
+                  help="Calibration JSON (the hypothesis bank goes next to it, .bank.npz).")
+    @click.option("--mtbfa-h", type=float, default=24.0, show_default=True,
+                  help="Target mean time between false alarms (h).")
+    @click.option("--bank-step", type=int, default=3, show_default=True,
+                  help="Spacing of the chain-fault positions in the hypothesis bank.")
+    def calibrate_cmd(conveyor: str, nominal: tuple[str, ...], sensors: tuple[str, ...],
+                      out: str, mtbfa_h: float, bank_step: int) -> None:
+        """Calibrate the detector of CONVEYOR on fault-free NOMINAL recordings."""
+        from chainwatch.conveyor import load_conveyor
+        from chainwatch.detection.bank import build_bank
+        from chainwatch.detection.calibration import calibrate
+        from chainwatch.detection.detector import Detector
+        from chainwatch.recording import read_recording
+
+        if not mtbfa_h > 0:
+            raise ConfigError(f"--mtbfa-h: must be > 0 (got {mtbfa_h})")
+        conv = load_conveyor(conveyor)
+        recs = [read_recording(p) for p in nominal]
+        sens = _sensors_from(sensors, conv.n, recs[0].sensor_points)
+        det = Detector(conv, sens, 1.0 / recs[0].rate_hz)
+        cal = calibrate(det, recs, target_mtbfa_s=mtbfa_h * 3600)
+        bank = build_bank(det, step=bank_step, progress=True)
+        path = Path(out)
+        bank_path = bank.save(path.with_suffix(".bank.npz"))
+        cal.bank_file = bank_path.name
+        cal.save(path)
+        click.echo(f"calibrated on {cal.n_recordings} recordings ({cal.nominal_s:.1f} s armed): "
+                   f"energy CUSUM h = {cal.energy.threshold:.2f}, channel CUSUM h = "
+                   f"{cal.channel.threshold:.2f}; extrapolated mean time between false alarms "
+                   f"{cal.extrapolated_mtbfa_s() / 3600:.3g} h (target {mtbfa_h:g} h)")
+        click.echo(f"wrote {path} and {bank_path}")
+
+    @group.command("detect")
+    @click.argument("conveyor")
+    @click.argument("recording", type=click.Path(dir_okay=False))
+    @click.option("--calibration", default=None, type=click.Path(dir_okay=False),
+                  help="Calibration JSON from `chainwatch calibrate`; without it the detector "
+                       "is calibrated on nominal simulations of CONVEYOR.")
+    @click.option("--sensors", multiple=True, metavar="SPEC",
+                  help="Sensors per side; default every recorded sensor.")
+    @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
+                  help="Alarms as JSON lines.")
+    @click.option("--baselines/--no-baselines", default=True, show_default=True,
+                  help="Also run the baselines (their alarms go to OUT with their name).")
+    @click.option("--plot", "plot_path", default=None, type=click.Path(dir_okay=False),
+                  help="Plot the monitored tension with the alarm to this PNG.")
+    def detect_cmd(conveyor: str, recording: str, calibration: str | None,
+                   sensors: tuple[str, ...], out: str, baselines: bool,
+                   plot_path: str | None) -> None:
+        """Detect, classify and locate chain faults in RECORDING."""
+        from chainwatch.conveyor import load_conveyor
+        from chainwatch.detection.alarms import write_alarms
+        from chainwatch.recording import read_recording
+
+        conv = load_conveyor(conveyor)
+        rec = read_recording(recording)
+        sens = _sensors_from(sensors, conv.n, rec.sensor_points)
+        det = prepare_detector(conv, sens, 1.0 / rec.rate_hz, calibration=calibration)
+        res, base = detect_recording(det, rec)
+        alarms = list(res.alarms)
+        if baselines:
+            for v in base.values():
+                alarms += v
+        for a in alarms:
+            click.echo(a.line())
+        if not res.alarms:
+            armed = rec.time[-1] - rec.time[res.arm_index]
+            click.echo(f"no fault detected by chainwatch ({armed:.2f} s monitored)")
+        path = write_alarms(alarms, out)
+        click.echo(f"wrote {path} ({len(alarms)} alarm(s))")
+        if plot_path:
+            p = plot_detection(rec, res, plot_path)
+            click.echo(f"wrote {p}")
+
+    @group.command("campaign")
+    @click.argument("config", type=click.Path(dir_okay=False))
+    @click.option("--out", "out", required=True, type=click.Path(file_okay=False),
+                  help="Output folder (results survive an interrupted run; rerun to resume).")
+    @click.option("--scheduler", default=None, metavar="ADDRESS",
+                  help="Dask scheduler address (default: an in-process local cluster).")
+    @click.option("--workers", type=int, default=2, show_default=True,
+                  help="Local cluster worker processes.")
+    def campaign_cmd(config: str, out: str, scheduler: str | None, workers: int) -> None:
+        """Run the evaluation campaign of CONFIG (Monte Carlo of faults + nominal runs)."""
+        from chainwatch.detection.campaign import load_config, run_campaign
+
+        cfg = load_config(config)
+        summary = run_campaign(cfg, out, scheduler=scheduler, n_workers=workers,
+                               echo=click.echo)
+        click.echo((Path(out) / "summary.md").read_text())
+        click.echo(f"wrote {Path(out) / 'summary.json'}, summary.md and plots/ "
+                   f"({len(summary['groups'])} sensor layouts)")
+
+
+def plot_detection(rec, res, path) -> Path:
+    """Monitored tension (estimated and true, both chains) with the first alarm marked."""
+    import numpy as np
+
+    from chainwatch.plots import plot_monitored
+
+    class _Est:
+        pass
+
+    est = _Est()
+    est.time = res.time
+    est.tensions = {s: np.repeat(v[:, None], res.monitored_point, axis=1)
+                    for s, v in res.monitored.items()}
+    first = next(iter(res.alarms), None)
+    faults = rec.metadata.get("scenario", {}).get("faults", [])
+    t_f = faults[0]["time_s"] if faults else None
+    return plot_monitored(rec, est, res.monitored_point, path, fault_time_s=t_f,
+                          alarm_time_s=first.time if first else None)
+
+
+def register_reproduce(reproduce_group: click.Group) -> None:
+    """Add ``faults`` (Figs 10-12) to the ``reproduce`` group."""
+
+    @reproduce_group.command("faults")
+    @click.option("--conveyor", default="paper_lab", show_default=True, help="Preset or TOML.")
+    @click.option("--out", "out_dir", default="out", show_default=True, type=click.Path(),
+                  help="Folder for the figures and alarms.")
+    @click.option("--seed", type=int, default=1, show_default=True)
+    @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+    def reproduce_faults(conveyor: str, out_dir: str, seed: int, as_json: bool) -> None:
+        """Figs 10-12: breakage and jam at points 1, 37, 73 at 3.01 s, monitored point n/2."""
+        from chainwatch.conveyor import load_conveyor
+        from chainwatch.detection.reproduce import reproduce_faults as run
+
+        res = run(load_conveyor(conveyor), Path(out_dir), seed=seed,
+                  echo=(lambda *_: None) if as_json else click.echo)
+        if as_json:
+            click.echo(json.dumps(res))

@@ -1,0 +1,455 @@
+"""The chain-fault detector: residuals -> sequential tests -> hypothesis bank -> alarms.
+
+Pipeline on a recording (both chain sides observed, q sensors each):
+
+1. **Residuals** (:mod:`.residuals`): one Kalman observer per side; innovations whitened with
+   their steady-state covariance, stacked [left; right] into C = q_left + q_right channels.
+2. **Sensor health** (rule, per channel): a reading that repeats exactly for ``flat_samples``
+   samples (a live sensor with noise never does) is ``sensor-stuck``; ``dropout_samples``
+   missing samples in a row are ``sensor-dropout``.  The channel is then dropped (treated as
+   missing, the observers use the other sensors) and monitoring goes on.
+3. **Sequential tests**, armed ``arm_delay_s`` after the start-up ramp (start-up is excluded,
+   not modelled): one-sided CUSUMs (:mod:`chainwatch.sequential`) on
+   (a) the normalised chi-square energy of all channels, standardised with its nominal mean and
+   standard deviation (any change, fast for breakage), and (b) per channel, the standardised
+   squared whitened innovation (the max over channels; fast for a fault seen by few sensors).
+   Thresholds come from a :class:`~chainwatch.detection.calibration.Calibration` for a target
+   mean time between false alarms.
+4. **Classification and location**: when a test fires, the windowed GLR of every hypothesis of
+   the bank (:mod:`.bank`) is evaluated on the whitened innovations from around the estimated
+   onset; the most likely gives type, side, point and severity; the likelihood spread gives the
+   point range; the softmax of lambda / 2 the confidence.  A single-channel change whose best
+   explanation is a sensor hypothesis is a ``sensor`` alarm (the channel is dropped, monitoring
+   continues); a chain alarm latches (one alarm per fault; the conveyor is stopped).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from chainwatch.conveyor import Conveyor
+from chainwatch.detection.alarms import Alarm
+from chainwatch.detection.bank import CHAIN_TYPES, Bank, glr_fit
+from chainwatch.detection.residuals import (
+    SideObserver,
+    _whiten,
+    build_side_observer,
+    side_residuals,
+)
+from chainwatch.errors import ConfigError
+from chainwatch.estimation import estimate
+from chainwatch.recording import Recording
+from chainwatch.sequential import cusum_path
+
+__all__ = ["DetectionResult", "Detector", "DetectorSettings"]
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    """Tunable settings of the detector (stored in a calibration).
+
+    Attributes
+    ----------
+    arm_delay_s : arming delay after the end of the start-up ramp (s).
+    energy_drift, channel_drift : CUSUM reference values k (standard deviations).
+    classify_s : data after the estimated onset used to classify (s); the alarm is raised at
+        max(detection, onset + classify_s).
+    search_s : how far before the detection the onset is searched (s).
+    flat_samples : identical consecutive readings that make a sensor ``stuck``.
+    dropout_samples : consecutive missing readings that make a sensor ``dropout``.
+    min_energy : signature energy below which a hypothesis is undetectable in the window.
+    range_lambda : GLR drop (lambda units) that bounds the reported point range.
+    single_channel_fraction : share of the excess innovation energy in one channel above which
+        the change is a sensor fault.
+    adapt_s : time constant of the slow level removed from the test streams (s; 0 = frozen
+        nominal level).
+    """
+
+    arm_delay_s: float = 0.5
+    energy_drift: float = 2.0
+    channel_drift: float = 1.0
+    classify_s: float = 0.010
+    search_s: float = 0.020
+    flat_samples: int = 20
+    dropout_samples: int = 3
+    min_energy: float = 9.0
+    range_lambda: float = 6.0
+    single_channel_fraction: float = 0.8
+    adapt_s: float = 2.0
+
+    def as_json(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class DetectionResult:
+    """What :meth:`Detector.run` found.
+
+    Attributes
+    ----------
+    alarms : list of :class:`Alarm`, in time order.
+    time : (T,) s.
+    energy_stat, channel_stat : (T,) CUSUM statistics (0 before arming).
+    monitored : per side, (T,) estimated tension at the monitored point (N).
+    monitored_point : 1-based.
+    arm_index : first armed sample.
+    """
+
+    alarms: list[Alarm]
+    time: np.ndarray
+    energy_stat: np.ndarray
+    channel_stat: np.ndarray
+    monitored: dict[str, np.ndarray]
+    monitored_point: int
+    arm_index: int
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Detector:
+    """Observers, sensor layout and settings for one conveyor (see the module docstring).
+
+    Parameters
+    ----------
+    conveyor : Conveyor
+    sensors : dict side -> 1-based sensor points (both chains for side isolation).
+    dt : sample interval (s).
+    stiffness_factor, mass_factor : the observers' deliberate model error.
+    settings : DetectorSettings
+    monitored_point : contact point whose estimated tension is reported (default n/2).
+    """
+
+    def __init__(self, conveyor: Conveyor, sensors: dict[str, list[int]], dt: float, *,
+                 stiffness_factor: float = 1.0, mass_factor: float = 1.0,
+                 settings: DetectorSettings | None = None,
+                 monitored_point: int | None = None) -> None:
+        self.conveyor = conveyor
+        self.sensors = {s: [int(p) for p in v] for s, v in sensors.items() if v}
+        if not self.sensors:
+            raise ConfigError("sensors: the detector needs at least one tension sensor")
+        for s in self.sensors:
+            if s not in ("left", "right"):
+                raise ConfigError(f"sensors: unknown side {s!r}")
+            if s == "right" and conveyor.spec.num_chains < 2:
+                raise ConfigError("sensors.right: the conveyor has a single chain")
+        self.dt = float(dt)
+        self.stiffness_factor = float(stiffness_factor)
+        self.mass_factor = float(mass_factor)
+        self.settings = settings or DetectorSettings()
+        n = conveyor.n
+        self.monitored_point = int(monitored_point or n // 2)
+        if not 1 <= self.monitored_point <= n:
+            raise ConfigError(f"monitored_point: {self.monitored_point} must be in 1..{n}")
+        self.sides = [s for s in ("left", "right") if s in self.sensors]
+        self.observers: dict[str, SideObserver] = {
+            s: build_side_observer(conveyor, self.sensors[s], self.dt,
+                                   stiffness_factor=stiffness_factor, mass_factor=mass_factor)
+            for s in self.sides
+        }
+        self.channels = [(s, p) for s in self.sides for p in self.sensors[s]]
+        self.bank: Bank | None = None
+        self.calibration: Any = None
+
+    # ------------------------------------------------------------------ residual streams
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+    def arm_index(self, time: np.ndarray) -> int:
+        spec = self.conveyor.spec.drives
+        t_arm = max(spec.head.ramp_s, spec.tail.ramp_s) + self.settings.arm_delay_s
+        return int(np.searchsorted(time, t_arm - 1e-12))
+
+    def _check_recording(self, rec: Recording) -> None:
+        if rec.n != self.conveyor.n:
+            raise ConfigError(f"recording: has {rec.n} contact points, conveyor "
+                              f"'{self.conveyor.name}' has {self.conveyor.n}")
+        if abs(1.0 / rec.rate_hz - self.dt) > 1e-3 * self.dt:
+            raise ConfigError(f"recording: sample rate {rec.rate_hz:g} Hz, the detector was "
+                              f"built for {1 / self.dt:g} Hz")
+
+    def residuals(self, rec: Recording, masked: dict[tuple[str, int], int] | None = None):
+        """Per-side residuals; ``masked`` maps (side, point) -> first sample treated missing."""
+        self._check_recording(rec)
+        out = {}
+        for s in self.sides:
+            obs = self.observers[s]
+            if masked and any(k[0] == s for k in masked):
+                rec = _masked_copy(rec, s, {p: k0 for (sd, p), k0 in masked.items() if sd == s})
+            out[s] = side_residuals(obs, self.conveyor, rec, s)
+        return out
+
+    def whitened_stack(self, rec: Recording) -> np.ndarray:
+        """(T, C) whitened innovations of all channels, [left; right]."""
+        res = self.residuals(rec)
+        return np.concatenate([res[s].whitened for s in self.sides], axis=1)
+
+    def sensor_signature(self, channel: int, window: int, *, ramp: bool = False) -> np.ndarray:
+        """(W, C) whitened innovation response to a unit bias step (or 1 N/s ramp) in a channel."""
+        side, _ = self.channels[channel]
+        obs = self.observers[side]
+        j = channel - self.channels.index((side, self.sensors[side][0]))
+        q = len(self.sensors[side])
+        y = np.zeros((window, q))
+        y[:, j] = np.arange(window) * self.dt if ramp else 1.0
+        res = estimate(obs.compiled, y, np.zeros((window, 2)),
+                       z0=np.zeros(obs.setup.observer.n_states))
+        out = np.zeros((window, self.n_channels))
+        c0 = self.channels.index((side, self.sensors[side][0]))
+        out[:, c0:c0 + q] = res.innovations @ obs.s_inv_sqrt.T
+        return out
+
+    # ------------------------------------------------------------------ statistics
+    def statistics(self, w: np.ndarray, norm: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """Standardised streams: energy (T,) and per-channel (T, C), from whitened (T, C).
+
+        Each raw stream minus its slow level (an exponential average with time constant
+        ``adapt_s`` of the stream clipped at its nominal mean + 6 sd, started at the nominal
+        mean), over its nominal standard deviation.  The slow level follows coal-load swings
+        and speed changes (seconds), not faults (milliseconds to a few 100 ms).
+        """
+        from scipy.signal import lfilter
+
+        c = w.shape[1]
+        w0 = np.nan_to_num(w)
+        e = ((w0 * w0).sum(axis=1) - c) / np.sqrt(2 * c)
+        ch = w0 * w0
+        mu_e, sd_e = norm["energy_mean"], norm["energy_sd"]
+        mu_c, sd_c = np.asarray(norm["channel_mean"]), np.asarray(norm["channel_sd"])
+        a = self.dt / max(self.settings.adapt_s, self.dt)
+        if self.settings.adapt_s > 0 and e.size:
+            lvl_e = lfilter([a], [1, a - 1], np.minimum(e, mu_e + 6 * sd_e) - mu_e,
+                            zi=[0.0])[0] + mu_e
+            lvl_c = lfilter([a], [1, a - 1], np.minimum(ch, mu_c + 6 * sd_c) - mu_c,
+                            axis=0, zi=np.zeros((1, c)))[0] + mu_c
+            lvl_e = np.concatenate([[mu_e], lvl_e[:-1]])
+            lvl_c = np.vstack([mu_c[None], lvl_c[:-1]])
+        else:
+            lvl_e, lvl_c = mu_e, mu_c
+        return (e - lvl_e) / sd_e, (ch - lvl_c) / sd_c
+
+    def nominal_paths(self, rec: Recording, norm: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """Armed CUSUM paths (energy, max-over-channels) of a nominal recording."""
+        w = self.whitened_stack(rec)
+        k_arm = self.arm_index(rec.time)
+        e, ch = self.statistics(w, norm)
+        e, ch = e[k_arm:], ch[k_arm:]
+        ge = cusum_path(e, self.settings.energy_drift, "up")
+        gc = cusum_path(ch, self.settings.channel_drift, "up").max(axis=1)
+        return ge, gc
+
+    # ------------------------------------------------------------------ running
+    def run(self, rec: Recording) -> DetectionResult:
+        """Run the detector over a recording (needs a calibration and a bank)."""
+        cal = self.calibration
+        if cal is None:
+            raise ConfigError("detector: no calibration (run `chainwatch calibrate` first)")
+        if self.bank is None:
+            raise ConfigError("detector: no hypothesis bank")
+        st = self.settings
+        time = rec.time
+        t_len = time.size
+        k_arm = self.arm_index(time)
+        alarms: list[Alarm] = []
+        masked: dict[tuple[str, int], int] = {}
+        health = self._health_events(rec, k_arm)
+        k_from = k_arm
+        ge_all = np.zeros(t_len)
+        gc_all = np.zeros(t_len)
+        res = self.residuals(rec)
+        n_class = max(1, round(st.classify_s / self.dt))
+        n_search = max(1, round(st.search_s / self.dt))
+        thr_e, thr_c = cal.energy.threshold, cal.channel.threshold
+        monitored = {s: res[s].tensions[:, self.monitored_point - 1] for s in self.sides}
+        while k_from < t_len:
+            w = np.concatenate([res[s].whitened for s in self.sides], axis=1)
+            e, ch = self.statistics(w, cal.norm)  # from t = 0: the slow level settles
+            e, ch = e[k_from:], ch[k_from:]
+            ge = cusum_path(e, st.energy_drift, "up")
+            gcm = cusum_path(ch, st.channel_drift, "up")
+            gc = gcm.max(axis=1)
+            ge_all[k_from:] = ge
+            gc_all[k_from:] = gc
+            hit_e = np.flatnonzero(ge >= thr_e)
+            hit_c = np.flatnonzero(gc >= thr_c)
+            cands = []
+            if hit_e.size:
+                cands.append((int(hit_e[0]) + k_from, "energy", ge, thr_e))
+            if hit_c.size:
+                cands.append((int(hit_c[0]) + k_from, "channel", gc, thr_c))
+            pending = [h for h in health if h["index"] >= k_from
+                       and (h["side"], h["point"]) not in masked]
+            first_h = min(pending, key=lambda h: h["index"]) if pending else None
+            first_c = min(cands, key=lambda c: c[0]) if cands else None
+            if first_h is not None and (first_c is None or first_h["index"] <= first_c[0]):
+                alarms.append(self._health_alarm(first_h, time))
+                masked[(first_h["side"], first_h["point"])] = first_h["onset_index"]
+                res = self.residuals(rec, masked)
+                k_from = first_h["index"] + 1
+                continue
+            if first_c is None:
+                break
+            k_det, name, g, thr = first_c
+            gl = g[: k_det - k_from + 1]
+            zeros = np.flatnonzero(gl <= 0)
+            onset = k_from + (int(zeros[-1]) + 1 if zeros.size else 0)
+            k_issue = min(max(k_det, onset + n_class), t_len - 1)
+            alarm = self._classify(w, time, k_det, k_issue, onset, n_search, k_arm,
+                                   {"name": f"cusum-{name}", "value": float(g[k_det - k_from]),
+                                    "threshold": float(thr)}, masked)
+            alarms.append(alarm)
+            if alarm.type == "sensor":
+                c = alarm.extra["channel"]
+                masked[self.channels[c]] = onset
+                res = self.residuals(rec, masked)
+                k_from = int(np.searchsorted(time, alarm.time)) + 1
+                continue
+            break
+        return DetectionResult(alarms, time, ge_all, gc_all, monitored, self.monitored_point,
+                               k_arm, {"masked": {f"{s}:{p}": int(k) for (s, p), k in
+                                                  masked.items()}})
+
+    def _health_events(self, rec: Recording, k_arm: int) -> list[dict[str, Any]]:
+        st = self.settings
+        events = []
+        for s in self.sides:
+            have, meas = rec.measured(s)
+            for p in self.sensors[s]:
+                y = meas[:, have.index(p)]
+                nan = np.isnan(y)
+                same = np.zeros(y.size, dtype=bool)
+                same[1:] = (y[1:] == y[:-1]) & ~nan[1:]
+                for mask, need, kind in ((nan, st.dropout_samples, "sensor-dropout"),
+                                         (same, st.flat_samples - 1, "sensor-stuck")):
+                    run = _run_lengths(mask)
+                    hit = np.flatnonzero((run >= need) & (np.arange(y.size) >= k_arm))
+                    if hit.size:
+                        k = int(hit[0])
+                        onset = k - int(run[k]) + (1 if kind == "sensor-dropout" else 0)
+                        events.append({"index": k, "onset_index": max(onset, 0), "side": s,
+                                       "point": p, "kind": kind, "run": int(run[k])})
+        return events
+
+    def _health_alarm(self, ev: dict[str, Any], time: np.ndarray) -> Alarm:
+        return Alarm(time=float(time[ev["index"]]), type="sensor", side=ev["side"],
+                     point=ev["point"], point_low=ev["point"], point_high=ev["point"],
+                     severity=None, severity_unit=None, confidence=1.0,
+                     statistic={"name": ev["kind"],
+                                "value": float(ev["run"] + (ev["kind"] == "sensor-stuck")),
+                                "threshold": float(self.settings.flat_samples
+                                                   if ev["kind"] == "sensor-stuck"
+                                                   else self.settings.dropout_samples)},
+                     onset=float(time[ev["onset_index"]]), subtype=ev["kind"])
+
+    def _classify(self, w: np.ndarray, time: np.ndarray, k_det: int, k_issue: int, onset: int,
+                  n_search: int, k_arm: int, stat: dict[str, Any],
+                  masked: dict[tuple[str, int], int]) -> Alarm:
+        bank = self.bank
+        st = self.settings
+        lo = max(k_arm - 5, onset - 5, k_det - n_search)
+        starts = np.arange(lo, min(k_det, k_issue) + 1)
+        wm = w.copy()
+        for (s, p) in masked:
+            wm[:, self.channels.index((s, p))] = 0.0
+        fit = glr_fit(bank, wm, starts, k_issue + 1, min_energy=st.min_energy)
+        n_class = max(1, round(st.classify_s / self.dt))
+        h0 = int(np.argmax(np.where(fit.detectable, fit.lam, -np.inf)))
+        tau = int(fit.start[h0])
+        if k_issue < tau + n_class and tau + n_class < w.shape[0]:
+            # classify on at least classify_s of data after the fitted onset
+            k_issue = tau + n_class
+            fit = glr_fit(bank, wm, starts, k_issue + 1, min_energy=st.min_energy)
+        lam = np.where(fit.detectable, fit.lam, -np.inf)
+        for (s, p) in masked:  # a dropped channel cannot be faulty again
+            c = self.channels.index((s, p))
+            lam = np.where(bank.channel == c, -np.inf, lam)
+        if not np.isfinite(lam).any():
+            lam = fit.lam
+        h = int(np.argmax(lam))
+        # one-channel test: a sensor fault shows on its own channel only (a chain fault moves
+        # both chains, coupled by the scrapers, and more than one sensor)
+        seg = np.nan_to_num(wm[int(fit.start[h]):k_issue + 1])
+        excess = np.maximum((seg * seg).sum(axis=0)
+                            - seg.shape[0] * np.asarray(self.calibration.norm["channel_mean"]),
+                            0.0)
+        j = int(np.argmax(excess))
+        frac = float(excess[j] / excess.sum()) if excess.sum() > 0 else 0.0
+        if frac >= st.single_channel_fraction and not str(bank.kind[h]).startswith("sensor"):
+            cand = np.flatnonzero((bank.channel == j) & np.isfinite(lam))
+            if cand.size:
+                h = int(cand[np.argmax(lam[cand])])
+        kind = str(bank.kind[h])
+        if kind.startswith("sensor") and fit.lam[h] < 0.5 * float((seg[:, j] ** 2).sum()) \
+                and frac >= st.single_channel_fraction:
+            kind = "sensor-noise"
+        side = str(bank.side[h])
+        typ = "sensor" if kind.startswith("sensor") else kind
+        finite = np.isfinite(lam)
+        wts = np.zeros_like(lam)
+        wts[finite] = np.exp(0.5 * (lam[finite] - lam[h]))
+        group = (np.char.startswith(bank.kind.astype(str), "sensor") if typ == "sensor"
+                 else bank.kind == kind) & (bank.side == side)
+        conf = float(wts[group].sum() / wts.sum())
+        same = group & finite & (lam >= lam[h] - st.range_lambda)
+        pts = bank.point[same]
+        if typ == "sensor":
+            pts = bank.point[same & (bank.channel == bank.channel[h])]
+        m = float(fit.magnitude[h])
+        scale = float(bank.scale[h])
+        if kind == "breakage":
+            sev, unit = m * scale, "N"
+        elif kind == "stuck":
+            sev, unit = m * scale, "N"
+        elif kind == "jam":
+            x = min(m * scale, 0.95)
+            sev, unit = 1.0 / (1.0 - x), "factor"
+        elif kind == "sensor-bias":
+            sev, unit = m * scale, "N"
+        elif kind == "sensor-drift":
+            sev, unit = m * scale, "N/s"
+        else:
+            sev, unit = None, None
+        ranked = np.argsort(-np.where(finite, lam, -1e300))[:5]
+        if typ == "sensor":
+            conf = max(conf, frac)
+        extra = {"lambda": float(lam[h]), "magnitude": m, "single_channel_fraction": frac,
+                 "channel": int(bank.channel[h]),
+                 "detected_at": float(time[k_det]),
+                 "runner_up": [{"kind": str(bank.kind[i]), "side": str(bank.side[i]),
+                                "point": int(bank.point[i]), "lambda": float(lam[i])}
+                               for i in ranked[1:4]]}
+        return Alarm(time=float(time[k_issue]), type=typ, side=side, point=int(bank.point[h]),
+                     point_low=int(pts.min()), point_high=int(pts.max()), severity=sev,
+                     severity_unit=unit, confidence=conf, statistic=stat,
+                     onset=float(time[int(fit.start[h])]), subtype=kind, extra=extra)
+
+
+def _run_lengths(mask: np.ndarray) -> np.ndarray:
+    """Length of the run of True ending at each sample (0 where False)."""
+    out = np.zeros(mask.size, dtype=np.int64)
+    run = 0
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return out
+    prev = -2
+    for i in idx:
+        run = run + 1 if i == prev + 1 else 1
+        out[i] = run
+        prev = i
+    return out
+
+
+def _masked_copy(rec: Recording, side: str, first: dict[int, int]) -> Recording:
+    have, meas = rec.measured(side)
+    meas = meas.copy()
+    for p, k0 in first.items():
+        meas[k0:, have.index(p)] = np.nan
+    mt = dict(rec.measured_tension)
+    mt[side] = meas
+    return Recording(rec.time, rec.drive, rec.sensor_points, mt, rec.true_tension, rec.metadata,
+                     rec.true_drive)
+
+
+_ = (_whiten, CHAIN_TYPES)
