@@ -77,3 +77,12 @@ def test_index_validation():
         to_index(1.5, 10)
     with pytest.raises(PointError, match="even"):
         to_index(1, 9)
+
+
+def test_parse_layout():
+    from chainwatch.points import parse_layout
+
+    assert parse_layout([], 146) is None
+    assert parse_layout(["2,4", "right:every:73"], 146) == {"left": [2, 4], "right": [73, 146]}
+    with pytest.raises(PointError, match="given twice"):
+        parse_layout(["2,4", "left:6"], 146)

@@ -159,21 +159,6 @@ def demo(conveyor: str, out_dir: str) -> None:
     click.echo(f"wrote {path} (alarm marked)")
 
 
-def _sensor_specs(specs: tuple[str, ...], n: int) -> dict[str, list[int]] | None:
-    """``--sensors`` values (repeatable, one per side) to {side: points}; None if not given."""
-    from chainwatch.points import parse_points
-
-    if not specs:
-        return None
-    out: dict[str, list[int]] = {}
-    for spec in specs:
-        side, points = parse_points(spec, n)
-        if side in out:
-            raise ConfigError(f"--sensors {spec!r}: the {side} chain is given twice")
-        out[side] = points
-    return out
-
-
 @cli.command()
 @click.argument("conveyor")
 @click.argument("recording", type=click.Path(dir_okay=False))
@@ -191,12 +176,13 @@ def estimate(conveyor: str, recording: str, sensors: tuple[str, ...], out: str, 
              plot_path: str | None) -> None:
     """Estimate the tension at every contact point of CONVEYOR from RECORDING."""
     from chainwatch.conveyor import load_conveyor
+    from chainwatch.points import parse_layout
     from chainwatch.recording import read_recording
     from chainwatch.tdea import estimate_recording, write_estimates
 
     conv = load_conveyor(conveyor)
     rec = read_recording(recording)
-    est = estimate_recording(conv, rec, _sensor_specs(sensors, conv.n), i0=i0)
+    est = estimate_recording(conv, rec, parse_layout(sensors, conv.n), i0=i0)
     path = write_estimates(est, out)
     for side, meta in est.metadata["sides"].items():
         click.echo(

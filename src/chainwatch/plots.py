@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_distribution", "plot_monitored", "plot_steady_tension"]
+__all__ = ["plot_distribution", "plot_monitored", "plot_steady_tension", "save_figure"]
 
 
 def _pyplot() -> Any:
@@ -17,6 +17,17 @@ def _pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig: Any, path: str | Path) -> Path:
+    """Save ``fig`` as a PNG at ``path`` (folders created), close it, return the path."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def plot_steady_tension(report: dict[str, Any], path: str | Path) -> Path:
@@ -42,11 +53,7 @@ def plot_steady_tension(report: dict[str, Any], path: str | Path) -> Path:
     )
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_distribution(
@@ -89,11 +96,7 @@ def plot_distribution(
     ax.set_title(f"{title}: tension distribution at t = {time_s:.3f} s")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_monitored(
@@ -130,8 +133,4 @@ def plot_monitored(
     ax.set_title(f"monitored tension at contact point {point}")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -24,6 +24,7 @@ from chainwatch.errors import PointError
 
 __all__ = [
     "carrying_points",
+    "parse_layout",
     "parse_points",
     "return_points",
     "strand_of",
@@ -130,6 +131,27 @@ def parse_points(spec: str, n: int) -> tuple[str, list[int]]:
     if len(set(points)) != len(points):
         raise PointError(f"sensors SPEC {spec!r}: a contact point is listed twice")
     return side, points
+
+
+def parse_layout(specs: Sequence[str], n: int) -> dict[str, list[int]] | None:
+    """Several sensor SPECs (one per chain side, see :func:`parse_points`) to {side: points}.
+
+    Returns None when ``specs`` is empty (use the default layout).
+
+    Raises
+    ------
+    PointError
+        If a SPEC is malformed or a side is given twice.
+    """
+    if not specs:
+        return None
+    out: dict[str, list[int]] = {}
+    for spec in specs:
+        side, points = parse_points(spec, n)
+        if side in out:
+            raise PointError(f"--sensors {spec!r}: the {side} chain is given twice")
+        out[side] = points
+    return out
 
 
 def check_points(points: Sequence[int], n: int, *, field: str) -> list[int]:

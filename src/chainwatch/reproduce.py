@@ -148,7 +148,7 @@ def table1(
 
 def plot_fig9(result: Table1Result, path: str | Path) -> Path:
     """Fig 9: true, estimated (each I0) and ARMA-predicted tension along the carrying strand."""
-    from chainwatch.plots import _pyplot
+    from chainwatch.plots import _pyplot, save_figure
 
     plt = _pyplot()
     n2 = result.arma.size
@@ -166,8 +166,4 @@ def plot_fig9(result: Table1Result, path: str | Path) -> Path:
                  f"{result.time_s:g} s")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

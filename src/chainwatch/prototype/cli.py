@@ -7,24 +7,9 @@ from pathlib import Path
 import click
 
 from chainwatch.conveyor import load_conveyor
-from chainwatch.errors import ConfigError
-from chainwatch.points import parse_points
+from chainwatch.points import parse_layout
 
 __all__ = ["register", "simulate_command"]
-
-
-def _sensors(specs: tuple[str, ...], n: int) -> dict[str, list[int]] | None:
-    if not specs:
-        return None
-    out: dict[str, list[int]] = {"left": [], "right": []}
-    seen: set[str] = set()
-    for spec in specs:
-        side, points = parse_points(spec, n)
-        if side in seen:
-            raise ConfigError(f"--sensors {spec!r}: the {side} chain is given twice")
-        seen.add(side)
-        out[side] = points
-    return out
 
 
 @click.command("simulate")
@@ -62,7 +47,7 @@ def simulate_command(conveyor: str, duration_s: float, rate_hz: float, seed: int
     cv = load_conveyor(conveyor)
     rec = simulate(
         cv, duration_s, rate_hz, seed,
-        sensors=_sensors(sensors, cv.n), faults=list(faults),
+        sensors=parse_layout(sensors, cv.n), faults=list(faults),
         physics=PhysicsOptions(refine=refine), drives=DriveOptions(mode=drive_mode),
         max_step_s=max_step_s,
         progress=not no_progress and duration_s >= 1.0,
