@@ -106,3 +106,65 @@ def test_poisson_upper_bound():
     # zero events: the 95 % upper bound of the mean is -ln(0.05) = 3.0
     assert poisson_upper(0) == pytest.approx(-np.log(0.05), rel=1e-6)
     assert poisson_upper(5) > 5
+
+
+# ---------------------------------------------------------------- both-sides test (issue 5)
+def test_sensor_drift_and_noise_burst_are_never_chain_faults(det):
+    # campaign cases that used to be reported as stuck scrapers: a fast drift and a noise
+    # burst in one channel; the other chain's observer does not see them at all
+    for spec, seed in ((f"sensor-drift:left:{det.sensors['left'][3]}@2.0:-100000N/s", 31),
+                       (f"sensor-noise:right:{det.sensors['right'][2]}@2.0:4400N", 32)):
+        res = _run(det, [spec], seed=seed)
+        assert res.alarms, spec
+        assert all(a.type == "sensor" for a in res.alarms), (spec, res.alarms[0])
+        side = spec.split(":")[1]
+        z = res.alarms[0].extra["side_excess_z"]
+        other = "right" if side == "left" else "left"
+        assert z[other] < det.settings.both_sides_z <= z[side]
+
+
+def test_stuck_scraper_next_to_a_sensor_is_a_chain_fault(det):
+    # a stuck scraper two points from a sensor used to be taken for that sensor's bias
+    p = det.sensors["left"][0] + 2
+    res = _run(det, [f"stuck:left:{p}@2.0:33kN"], seed=33)
+    assert res.alarms
+    a = res.alarms[0]
+    assert a.type == "stuck", a
+    # the evidence that it is the chain: the other chain's innovations or the drives moved
+    assert (min(a.extra["side_excess_z"].values()) >= det.settings.both_sides_z
+            or a.extra["drive_z"] >= a.extra["drive_z_threshold"])
+    assert a.time - 2.0 <= 0.1
+
+
+def test_side_excess_z_is_confined_to_the_disturbed_side(det):
+    rng = np.random.default_rng(5)
+    c = det.n_channels
+    mu = np.sqrt(np.asarray(det.calibration.norm["channel_mean"]))
+    w = rng.standard_normal((200, c)) * mu
+    w[100:140, 2] += 8.0  # a left channel only
+    z = det.side_excess_z(w, 100, 139)
+    assert z["left"] > 20 and abs(z["right"]) < det.settings.both_sides_z
+
+
+def test_drive_shift_sees_a_step_and_not_its_absence():
+    from chainwatch.detection.calibration import DRIVE_REF, drive_shift
+
+    rng = np.random.default_rng(3)
+    d = rng.standard_normal((1000, 4)) * 0.1
+    d[600:, 1] += 5.0  # tail torque steps at sample 600
+    s = drive_shift(d, np.array([600, 300]), np.array([640, 340]))
+    assert s[0, 1] == pytest.approx(5.0, abs=0.2)
+    assert np.all(np.abs(s[1]) < 0.2) and np.all(np.abs(s[0, [0, 2, 3]]) < 0.2)
+    assert DRIVE_REF > 0
+
+
+def test_held_out_nominal_run_with_other_noise_and_coal_has_no_alarm(det):
+    # a nominal run unlike the calibration runs (more sensor noise, heavier coal swings): the
+    # per-channel thresholds and the noise-scaled standardisation must not alarm
+    rec = next(nominal_recordings(det.conveyor, det.sensors, 1, 12.0, seed=4321,
+                                  coal_kg_per_m=(50.0, 200.0), noise_n=(900.0, 1000.0)))
+    res = det.run(rec)
+    assert res.alarms == []
+    cal = det.calibration
+    assert len(cal.norm["channel_weight"]) == det.n_channels
+    assert res.energy_stat.max() < cal.energy.threshold

@@ -119,7 +119,8 @@ def _twin(conveyor: Conveyor, stiffness_factor: float, mass_factor: float) -> Co
 
 
 def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float | None = None,
-               progress: bool = False, seed: int = 7) -> Bank:
+               progress: bool = False, seed: int = 7,
+               twin_speed: tuple[float, ...] = (1.0,)) -> Bank:
     """Measure the signature of every hypothesis for ``detector``'s conveyor and layout.
 
     Parameters
@@ -134,6 +135,13 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         Fault onset in the bank's runs (default: start-up ramp + 0.6 s).
     progress : bool
         Show a rich progress bar.
+    twin_speed : tuple of float
+        Wave-speed factors of the twins the breakage and stuck signatures are measured on
+        (relative to the observer's model; stiffness scaled by the square); several twins
+        make the speed a nuisance parameter of the GLR (max over the twins).  Experimental:
+        on paper_lab with -10 % model error (breakages located 6-11 points off) the twins
+        (0.9, 1.0, 1.1) did not change the location errors, so the wave speed is not what
+        limits location there; the default is one twin.
     """
     from chainwatch.prototype import simulate
 
@@ -146,17 +154,25 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
     t0 = k0 / rate
     duration = (k0 + window + 1) / rate
     sensors = detector.sensors
-    nominal = simulate(twin, duration, rate, seed, sensors=sensors)
-    w_nom = detector.whitened_stack(nominal)[k0:k0 + window]
     n = conv.n
     points = list(range(1, n + 1, step))
+    twins = {1.0: twin}
+    for f in twin_speed:
+        if float(f) not in twins:
+            twins[float(f)] = _twin(conv, detector.stiffness_factor * float(f) ** 2,
+                                    detector.mass_factor)
+    w_noms, truths = {}, {}
+    for f, tw in twins.items():
+        nominal = simulate(tw, duration, rate, seed, sensors=sensors)
+        w_noms[f] = detector.whitened_stack(nominal)[k0:k0 + window]
+        truths[f] = nominal.true_tension
     specs = []
     for kind in CHAIN_TYPES:
-        for side in detector.sides:
-            for p in points:
-                specs.append((kind, side, p))
+        for f in (sorted(twins) if kind != "jam" else [1.0]):
+            for side in detector.sides:
+                for p in points:
+                    specs.append((kind, side, p, f))
     kinds, sides, pts, chans, sigs, scales = [], [], [], [], [], []
-    truth = nominal.true_tension
     bar = None
     if progress:
         from rich.progress import Progress
@@ -164,7 +180,8 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         bar.start()
         task = bar.add_task("measuring fault signatures", total=len(specs))
     try:
-        for kind, side, p in specs:
+        for kind, side, p, f_tw in specs:
+            truth = truths[f_tw]
             if kind == "breakage":
                 f = f"breakage:{side}:{p}@{t0:.6f}"
                 scale = float(truth[side][k0 - 1, p - 1])
@@ -174,8 +191,8 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
             else:
                 f = f"jam:{side}:{p}@{t0:.6f}:x{TEMPLATE_JAM_FACTOR:g}"
                 scale = 1.0 - 1.0 / TEMPLATE_JAM_FACTOR
-            rec = simulate(twin, duration, rate, seed, sensors=sensors, faults=[f])
-            sig = detector.whitened_stack(rec)[k0:k0 + window] - w_nom
+            rec = simulate(twins[f_tw], duration, rate, seed, sensors=sensors, faults=[f])
+            sig = detector.whitened_stack(rec)[k0:k0 + window] - w_noms[f_tw]
             kinds.append(kind)
             sides.append(side)
             pts.append(p)
@@ -199,6 +216,7 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
             scales.append(level)
     meta = {"version": BANK_VERSION, "conveyor": conv.name, "sensors": sensors,
             "window": window, "step": step, "onset_s": t0, "seed": seed,
+            "twin_speed": sorted(twins),
             "stiffness_factor": detector.stiffness_factor,
             "mass_factor": detector.mass_factor,
             "template": {"jam_factor": TEMPLATE_JAM_FACTOR, "stuck_n": TEMPLATE_STUCK_N,

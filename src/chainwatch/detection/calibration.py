@@ -16,6 +16,7 @@ tail fit), ``baselines`` and ``bank_file`` (the hypothesis bank, ``.npz`` next t
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -34,6 +35,20 @@ from chainwatch.sequential import CusumCalibration, calibrate_threshold
 __all__ = ["Calibration", "calibrate", "conveyor_hash", "load_calibration", "nominal_recordings"]
 
 FORMAT = "chainwatch-calibration"
+#: Quantile of the nominal excursion maxima above which the exponential tail is fitted.  The
+#: median (the generic default) fits the bulk of small noise excursions, whose tail is lighter
+#: than that of the rare large ones (coal-load swings, model error): the extrapolated threshold
+#: was too low and nominal runs alarmed.  The top 10 % fit the tail that matters.
+TAIL_QUANTILE = 0.9
+#: Window (samples) of the nominal per-side excess statistic (see :func:`_side_window_sd`).
+SIDE_WINDOW = 20
+#: Margin over the nominal maximum for a channel whose tail fit does not extrapolate.
+CHANNEL_MARGIN = 1.25
+#: Drive witness (see :func:`drive_shift`): samples averaged now, reference samples before the
+#: onset, and the gap between the reference and the onset.
+DRIVE_RECENT = 10
+DRIVE_REF = 200
+DRIVE_GAP = 5
 DEFAULT_MTBFA_S = 86400.0
 
 
@@ -175,6 +190,64 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
                        sensor_model=model)
 
 
+def _side_window_sd(detector: Detector, whitened: list[np.ndarray],
+                    norm: dict[str, Any]) -> dict[str, float]:
+    """Nominal sd of each side's excess innovation energy summed over SIDE_WINDOW samples.
+
+    The excess of side s over samples k0..k1 is sum_k sum_{c in s} (w_c(k)^2 - mean_c); the
+    detector scales this sd by sqrt(L / SIDE_WINDOW) for a window of L samples (see
+    :meth:`Detector.side_excess_z`).  Measured, not derived: the prototype's innovations are
+    neither white nor Gaussian.
+    """
+    mu = np.asarray(norm["channel_mean"])
+    out = {}
+    for s in detector.sides:
+        cols = [i for i, (sd, _) in enumerate(detector.channels) if sd == s]
+        sums = []
+        for w in whitened:
+            x = (np.nan_to_num(w[:, cols]) ** 2 - mu[cols]).sum(axis=1)
+            c = np.concatenate([[0.0], np.cumsum(x)])
+            win = c[SIDE_WINDOW:] - c[:-SIDE_WINDOW]
+            sums.append(win[::SIDE_WINDOW // 2])
+        out[s] = float(np.std(np.concatenate(sums)) + 1e-9)
+    return out
+
+
+def drive_columns(rec: Recording) -> np.ndarray:
+    """(T, 4) recorded drive signals (torques and speeds of head and tail)."""
+    from chainwatch.recording import DRIVE_COLUMNS
+
+    return np.column_stack([np.asarray(rec.drive[c], dtype=float) for c in DRIVE_COLUMNS])
+
+
+def drive_shift(drive: np.ndarray, k0: np.ndarray | int, k1: np.ndarray | int) -> np.ndarray:
+    """Shift of each drive signal: mean of the DRIVE_RECENT samples ending at k1 minus the mean
+    of the DRIVE_REF samples ending DRIVE_GAP before k0 (arrays of k0, k1 broadcast)."""
+    c = np.vstack([np.zeros((1, drive.shape[1])), np.cumsum(drive, axis=0)])
+    k0 = np.atleast_1d(np.asarray(k0, dtype=np.int64))
+    k1 = np.atleast_1d(np.asarray(k1, dtype=np.int64))
+    r1 = np.clip(k0 - DRIVE_GAP, 1, drive.shape[0])
+    r0 = np.clip(r1 - DRIVE_REF, 0, None)
+    a1 = np.clip(k1 + 1, 1, drive.shape[0])
+    a0 = np.clip(a1 - DRIVE_RECENT, 0, None)
+    now = (c[a1] - c[a0]) / (a1 - a0)[:, None]
+    ref = (c[r1] - c[r0]) / np.maximum(r1 - r0, 1)[:, None]
+    return now - ref
+
+
+def _drive_norm(drives: list[tuple[np.ndarray, int]]) -> dict[str, Any]:
+    """Nominal sd of :func:`drive_shift` per drive signal, and the largest nominal shift in sd
+    units (windows 10..80 samples after a pseudo-onset every 20 samples)."""
+    shifts = []
+    for d, k_arm in drives:
+        k0 = np.arange(max(k_arm, DRIVE_REF + DRIVE_GAP), d.shape[0] - 81, 20)
+        for lag in (10, 20, 40, 80):
+            shifts.append(drive_shift(d, k0, k0 + lag))
+    x = np.concatenate(shifts)
+    sd = x.std(axis=0) + 1e-12
+    return {"drive_sd": sd.tolist(), "drive_z_max": float(np.abs(x / sd).max())}
+
+
 def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT_MTBFA_S,
               progress: bool = False) -> Calibration:
     """Calibrate ``detector`` on nominal ``recordings`` (an iterable of :class:`Recording`).
@@ -185,6 +258,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     whitened, recs_t, arms, monitored, full = [], [], [], [], []
     omega0 = detector.conveyor.spec.drives.head.speed_rad_s
     base_paths = []
+    drives: list[tuple[np.ndarray, int]] = []
     total = 0.0
     for rec in recordings:
         if not isinstance(rec, Recording):
@@ -197,11 +271,12 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                               f"arming at {rec.time[min(k_arm, rec.time.size - 1)]:.2f} s; "
                               "record longer runs")
         whitened.append(w[k_arm:])
-        full.append((w, k_arm))
+        full.append((w, k_arm, detector.init_window(rec.time)))
         total += (rec.time.size - k_arm) * detector.dt
         mon = {s: res[s].tensions[:, detector.monitored_point - 1] for s in detector.sides}
         base_paths.append(baseline_paths(rec, mon, k_arm, detector.dt, omega0))
         recs_t.append(rec.time)
+        drives.append((drive_columns(rec), k_arm))
         arms.append(k_arm)
         monitored.append(mon)
     if not whitened:
@@ -212,18 +287,38 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     norm = {"energy_mean": float(e.mean()), "energy_sd": float(e.std() + 1e-9),
             "channel_mean": (allw ** 2).mean(axis=0).tolist(),
             "channel_sd": ((allw ** 2).std(axis=0) + 1e-9).tolist()}
+    norm["side_window_sd"] = _side_window_sd(detector, whitened, norm)
+    norm.update(_drive_norm(drives))
     from chainwatch.sequential import cusum_path
 
-    pe, pc = [], []
-    for w, k_arm in full:
-        ee, ch = detector.statistics(w, norm)
+    pe, pcm = [], []
+    for w, k_arm, init in full:
+        ee, ch = detector.statistics(w, norm, init)
         ee, ch = ee[k_arm:], ch[k_arm:]
         pe.append(cusum_path(ee, st.energy_drift, "up"))
-        pc.append(cusum_path(ch, st.channel_drift, "up").max(axis=1))
+        pcm.append(cusum_path(ch, st.channel_drift, "up"))
+    # Per-channel thresholds (each for C x twice the target: the channels share the channel
+    # test's budget).  Channels differ: the sensors next to a sprocket see the polygon effect
+    # the linear model lacks, and their statistic reaches 2-3x that of the others; one shared
+    # threshold was set by them and still too low (nominal runs alarmed).  A channel whose tail
+    # fit does not extrapolate (threshold at its nominal maximum) gets CHANNEL_MARGIN x that.
+    h_c = np.zeros(c)
+    for j in range(c):
+        cj = calibrate_threshold([p[:, j] for p in pcm], detector.dt, st.channel_drift, "up",
+                                 2 * c * target_mtbfa_s, min_excursions=10,
+                                 base_quantile=TAIL_QUANTILE)
+        h_c[j] = cj.threshold
+        if cj.threshold <= cj.max_nominal * (1 + 1e-6) + 1e-12:
+            h_c[j] = CHANNEL_MARGIN * cj.max_nominal
+    h_ref = float(np.median(h_c))
+    norm["channel_weight"] = (h_ref / h_c).tolist()
+    pc = [(p * np.asarray(norm["channel_weight"])).max(axis=1) for p in pcm]
     cal_e = calibrate_threshold(pe, detector.dt, st.energy_drift, "up", 2 * target_mtbfa_s,
-                                min_excursions=10)
+                                min_excursions=10, base_quantile=TAIL_QUANTILE)
     cal_c = calibrate_threshold(pc, detector.dt, st.channel_drift, "up", 2 * target_mtbfa_s,
-                                min_excursions=10)
+                                min_excursions=10, base_quantile=TAIL_QUANTILE)
+    if cal_c.threshold < h_ref:  # keep the per-channel (Bonferroni) thresholds
+        cal_c = dataclasses.replace(cal_c, threshold=h_ref)
     bases = calibrate_baselines(base_paths, detector.dt, target_mtbfa_s)
     cal = Calibration(
         conveyor=detector.conveyor.name, conveyor_hash=conveyor_hash(detector.conveyor),

@@ -23,6 +23,7 @@ CONFIG (TOML or JSON) keys, with defaults::
     nominal_runs = 8                # held-out nominal runs per setup counted for false alarms
     nominal_run_s = 30.0
     bank_step = 3
+    bank_twin_speed = [1.0]         # wave-speed factors of the bank's twins (see build_bank)
     target_mtbfa_s = 86400.0
 
 Each (q, model error) is a *setup*: a detector calibrated on its own nominal runs and with its
@@ -56,6 +57,7 @@ DEFAULTS: dict[str, Any] = {
     "coal_kg_per_m": [0.0, 200.0], "sensor_noise_n": [500.0, 1000.0],
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
     "nominal_run_s": 30.0, "bank_step": 3, "target_mtbfa_s": 86400.0,
+    "bank_twin_speed": [1.0],
 }
 DETECTORS = ("chainwatch", "trend", "zero_speed", "overload")
 
@@ -164,7 +166,8 @@ def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, A
                                   coal_kg_per_m=tuple(cfg["coal_kg_per_m"]),
                                   noise_n=tuple(cfg["sensor_noise_n"]))
         cal = calibrate(det, recs, target_mtbfa_s=cfg["target_mtbfa_s"])
-        bank = build_bank(det, step=cfg["bank_step"])
+        bank = build_bank(det, step=cfg["bank_step"],
+                          twin_speed=tuple(float(f) for f in cfg["bank_twin_speed"]))
         bank.save(Path(sdir) / "bank.npz")
         cal.bank_file = "bank.npz"
         cal.save(Path(sdir) / "calibration.json")

@@ -13,14 +13,24 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    (a) the normalised chi-square energy of all channels, standardised with its nominal mean and
    standard deviation (any change, fast for breakage), and (b) per channel, the standardised
    squared whitened innovation (the max over channels; fast for a fault seen by few sensors).
-   Thresholds come from a :class:`~chainwatch.detection.calibration.Calibration` for a target
-   mean time between false alarms.
+   Each stream's nominal sd is scaled with its slow level (runs noisier than the calibration
+   average would alarm otherwise), and each channel has its own threshold (the channel CUSUMs
+   are weighted by median threshold / channel threshold: the sensors next to a sprocket see
+   the polygon effect the linear model lacks).  Thresholds come from a
+   :class:`~chainwatch.detection.calibration.Calibration` for a target mean time between false
+   alarms.
 4. **Classification and location**: when a test fires, the windowed GLR of every hypothesis of
    the bank (:mod:`.bank`) is evaluated on the whitened innovations from around the estimated
    onset; the most likely gives type, side, point and severity; the likelihood spread gives the
-   point range; the softmax of lambda / 2 the confidence.  A single-channel change whose best
-   explanation is a sensor hypothesis is a ``sensor`` alarm (the channel is dropped, monitoring
-   continues); a chain alarm latches (one alarm per fault; the conveyor is stopped).
+   point range; the softmax of lambda / 2 the confidence.  **Chain or sensor** is decided by
+   physical witnesses a sensor fault cannot move: the *other* chain side's innovations (the
+   two observers are separate; the scrapers couple the chains) and the drive torques/speeds.
+   A chain hypothesis is accepted only when the other side's excess innovation energy reaches
+   ``both_sides_z`` or a drive signal shifts beyond its nominal range; until then the alarm
+   is held back (up to ``max_defer_s``), after which a change confined to one side is a
+   ``sensor`` alarm on that side (so sensor alarms come ~60 ms later than they could).  A
+   sensor alarm drops the channel and monitoring continues; a chain alarm latches (one alarm
+   per fault; the conveyor is stopped).
 """
 
 from __future__ import annotations
@@ -66,9 +76,19 @@ class DetectorSettings:
         the change is a sensor fault.
     adapt_s : time constant of the slow level removed from the test streams (s; 0 = frozen
         nominal level).
+    adapt_scale : scale the nominal sd of each stream with its slow level (see
+        :meth:`statistics`).
+    both_sides_z : standardised excess innovation energy the *other* chain side must show
+        before a chain-fault hypothesis is accepted (a sensor fault never shows there).
+    drive_z, drive_margin : a shift of a drive torque or speed above max(drive_z, drive_margin x
+        the largest nominal shift) (nominal sd units) is also chain-fault evidence: a sensor
+        fault cannot move the drives.
+    max_defer_s : how long past the first classification time the alarm may be held back
+        waiting for the other side (then a one-side change is a sensor fault).
+    defer_step : samples added per deferral step.
     """
 
-    arm_delay_s: float = 0.5
+    arm_delay_s: float = 0.7
     energy_drift: float = 2.0
     channel_drift: float = 1.0
     classify_s: float = 0.010
@@ -79,6 +99,12 @@ class DetectorSettings:
     range_lambda: float = 6.0
     single_channel_fraction: float = 0.8
     adapt_s: float = 2.0
+    adapt_scale: bool = True
+    both_sides_z: float = 6.0
+    drive_z: float = 6.0
+    drive_margin: float = 1.2
+    max_defer_s: float = 0.060
+    defer_step: int = 2
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -201,14 +227,57 @@ class Detector:
         out[:, c0:c0 + q] = res.innovations @ obs.s_inv_sqrt.T
         return out
 
+    def channel_weight(self, norm: dict[str, Any]) -> np.ndarray:
+        """(C,) weights of the per-channel CUSUMs (median threshold / channel threshold)."""
+        wts = norm.get("channel_weight")
+        return np.ones(self.n_channels) if wts is None else np.asarray(wts)
+
+    def drive_z(self, drive: np.ndarray | None, k0: int, k1: int) -> float:
+        """Largest shift of the drive torques/speeds since before k0, in nominal sd units."""
+        norm = self.calibration.norm
+        if drive is None or "drive_sd" not in norm:
+            return 0.0
+        from chainwatch.detection.calibration import drive_shift
+
+        return float(np.max(np.abs(drive_shift(drive, k0, k1)[0]
+                                   / np.asarray(norm["drive_sd"]))))
+
+    def side_excess_z(self, w: np.ndarray, k0: int, k1: int) -> dict[str, float]:
+        """Per side, the excess innovation energy over samples k0..k1 in nominal sd units."""
+        norm = self.calibration.norm
+        sdw = norm.get("side_window_sd")
+        if not sdw:
+            return {}
+        from chainwatch.detection.calibration import SIDE_WINDOW
+
+        mu = np.asarray(norm["channel_mean"])
+        seg = np.nan_to_num(w[k0:k1 + 1])
+        ex = (seg * seg).sum(axis=0) - seg.shape[0] * mu
+        out = {}
+        for s in self.sides:
+            cols = [i for i, (sd, _) in enumerate(self.channels) if sd == s]
+            scale = sdw[s] * np.sqrt(max(seg.shape[0], 1) / SIDE_WINDOW)
+            out[s] = float(ex[cols].sum() / scale)
+        return out
+
     # ------------------------------------------------------------------ statistics
-    def statistics(self, w: np.ndarray, norm: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    def init_window(self, time: np.ndarray) -> tuple[int, int]:
+        """Samples (start, stop) before arming that start the slow levels of the test streams:
+        from 0.2 s after the start-up ramp to the arming instant."""
+        spec = self.conveyor.spec.drives
+        t0 = max(spec.head.ramp_s, spec.tail.ramp_s) + 0.2
+        return int(np.searchsorted(time, t0 - 1e-12)), self.arm_index(time)
+
+    def statistics(self, w: np.ndarray, norm: dict[str, Any],
+                   init: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Standardised streams: energy (T,) and per-channel (T, C), from whitened (T, C).
 
         Each raw stream minus its slow level (an exponential average with time constant
         ``adapt_s`` of the stream clipped at its nominal mean + 6 sd, started at the nominal
-        mean), over its nominal standard deviation.  The slow level follows coal-load swings
-        and speed changes (seconds), not faults (milliseconds to a few 100 ms).
+        mean, or at the mean over the samples ``init`` = (start, stop) when given: a run
+        noisier than the calibration runs then does not alarm while the level catches up),
+        over its nominal standard deviation.  The slow level follows coal-load swings and
+        speed changes (seconds), not faults (milliseconds to a few 100 ms).
         """
         from scipy.signal import lfilter
 
@@ -220,24 +289,42 @@ class Detector:
         mu_c, sd_c = np.asarray(norm["channel_mean"]), np.asarray(norm["channel_sd"])
         a = self.dt / max(self.settings.adapt_s, self.dt)
         if self.settings.adapt_s > 0 and e.size:
-            lvl_e = lfilter([a], [1, a - 1], np.minimum(e, mu_e + 6 * sd_e) - mu_e,
-                            zi=[0.0])[0] + mu_e
-            lvl_c = lfilter([a], [1, a - 1], np.minimum(ch, mu_c + 6 * sd_c) - mu_c,
-                            axis=0, zi=np.zeros((1, c)))[0] + mu_c
-            lvl_e = np.concatenate([[mu_e], lvl_e[:-1]])
-            lvl_c = np.vstack([mu_c[None], lvl_c[:-1]])
+            ce = np.minimum(e, mu_e + 6 * sd_e)
+            cc = np.minimum(ch, mu_c + 6 * sd_c)
+            l0_e, l0_c = float(mu_e), mu_c
+            if init is not None and init[1] - init[0] >= 50 and init[1] <= e.size:
+                l0_e = float(ce[init[0]:init[1]].mean())
+                l0_c = cc[init[0]:init[1]].mean(axis=0)
+                # restart the level at the pre-arming mean from the window's end on
+                ce, cc = ce.copy(), cc.copy()
+                ce[:init[1]] = l0_e
+                cc[:init[1]] = l0_c
+            lvl_e = lfilter([a], [1, a - 1], ce - mu_e, zi=[(1 - a) * (l0_e - mu_e)])[0] + mu_e
+            lvl_c = lfilter([a], [1, a - 1], cc - mu_c, axis=0,
+                            zi=((1 - a) * (l0_c - mu_c))[None])[0] + mu_c
+            lvl_e = np.concatenate([[l0_e], lvl_e[:-1]])
+            lvl_c = np.vstack([np.asarray(l0_c)[None], lvl_c[:-1]])
         else:
             lvl_e, lvl_c = mu_e, mu_c
+        if self.settings.adapt_scale and self.settings.adapt_s > 0:
+            # a squared innovation's sd is proportional to its mean: a run with more sensor
+            # noise (or more model error) than the calibration average has both larger, so the
+            # nominal sd is scaled with the slow level (else such runs alarm)
+            base_e = np.sqrt(2 * c)
+            r_e = np.clip((lvl_e * base_e + c) / (mu_e * base_e + c), 0.25, 4.0)
+            r_c = np.clip(lvl_c / np.maximum(mu_c, 1e-12), 0.25, 4.0)
+            return (e - lvl_e) / (sd_e * r_e), (ch - lvl_c) / (sd_c * r_c)
         return (e - lvl_e) / sd_e, (ch - lvl_c) / sd_c
 
     def nominal_paths(self, rec: Recording, norm: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         """Armed CUSUM paths (energy, max-over-channels) of a nominal recording."""
         w = self.whitened_stack(rec)
         k_arm = self.arm_index(rec.time)
-        e, ch = self.statistics(w, norm)
+        e, ch = self.statistics(w, norm, self.init_window(rec.time))
         e, ch = e[k_arm:], ch[k_arm:]
         ge = cusum_path(e, self.settings.energy_drift, "up")
-        gc = cusum_path(ch, self.settings.channel_drift, "up").max(axis=1)
+        gc = (cusum_path(ch, self.settings.channel_drift, "up")
+              * self.channel_weight(norm)).max(axis=1)
         return ge, gc
 
     # ------------------------------------------------------------------ running
@@ -263,12 +350,15 @@ class Detector:
         n_search = max(1, round(st.search_s / self.dt))
         thr_e, thr_c = cal.energy.threshold, cal.channel.threshold
         monitored = {s: res[s].tensions[:, self.monitored_point - 1] for s in self.sides}
+        from chainwatch.detection.calibration import drive_columns
+
+        drive = drive_columns(rec)
         while k_from < t_len:
             w = np.concatenate([res[s].whitened for s in self.sides], axis=1)
-            e, ch = self.statistics(w, cal.norm)  # from t = 0: the slow level settles
+            e, ch = self.statistics(w, cal.norm, self.init_window(time))
             e, ch = e[k_from:], ch[k_from:]
             ge = cusum_path(e, st.energy_drift, "up")
-            gcm = cusum_path(ch, st.channel_drift, "up")
+            gcm = cusum_path(ch, st.channel_drift, "up") * self.channel_weight(cal.norm)
             gc = gcm.max(axis=1)
             ge_all[k_from:] = ge
             gc_all[k_from:] = gc
@@ -298,7 +388,7 @@ class Detector:
             k_issue = min(max(k_det, onset + n_class), t_len - 1)
             alarm = self._classify(w, time, k_det, k_issue, onset, n_search, k_arm,
                                    {"name": f"cusum-{name}", "value": float(g[k_det - k_from]),
-                                    "threshold": float(thr)}, masked)
+                                    "threshold": float(thr)}, masked, drive)
             alarms.append(alarm)
             if alarm.type == "sensor":
                 c = alarm.extra["channel"]
@@ -345,7 +435,8 @@ class Detector:
 
     def _classify(self, w: np.ndarray, time: np.ndarray, k_det: int, k_issue: int, onset: int,
                   n_search: int, k_arm: int, stat: dict[str, Any],
-                  masked: dict[tuple[str, int], int]) -> Alarm:
+                  masked: dict[tuple[str, int], int],
+                  drive: np.ndarray | None = None) -> Alarm:
         bank = self.bank
         st = self.settings
         lo = max(k_arm - 5, onset - 5, k_det - n_search)
@@ -353,37 +444,61 @@ class Detector:
         wm = w.copy()
         for (s, p) in masked:
             wm[:, self.channels.index((s, p))] = 0.0
-        fit = glr_fit(bank, wm, starts, k_issue + 1, min_energy=st.min_energy)
         n_class = max(1, round(st.classify_s / self.dt))
-        h0 = int(np.argmax(np.where(fit.detectable, fit.lam, -np.inf)))
-        tau = int(fit.start[h0])
-        if k_issue < tau + n_class and tau + n_class < w.shape[0]:
+        n_defer = max(0, round(st.max_defer_s / self.dt))
+        t_len = w.shape[0]
+
+        def fit_at(k_end: int):
+            f = glr_fit(bank, wm, starts, k_end + 1, min_energy=st.min_energy)
+            lm = np.where(f.detectable, f.lam, -np.inf)
+            for (s, p) in masked:  # a dropped channel cannot be faulty again
+                lm = np.where(bank.channel == self.channels.index((s, p)), -np.inf, lm)
+            if not np.isfinite(lm).any():
+                lm = f.lam
+            return f, lm
+
+        fit, lam = fit_at(k_issue)
+        tau = int(fit.start[int(np.argmax(lam))])
+        if k_issue < tau + n_class and tau + n_class < t_len:
             # classify on at least classify_s of data after the fitted onset
             k_issue = tau + n_class
-            fit = glr_fit(bank, wm, starts, k_issue + 1, min_energy=st.min_energy)
-        lam = np.where(fit.detectable, fit.lam, -np.inf)
-        for (s, p) in masked:  # a dropped channel cannot be faulty again
-            c = self.channels.index((s, p))
-            lam = np.where(bank.channel == c, -np.inf, lam)
-        if not np.isfinite(lam).any():
-            lam = fit.lam
+            fit, lam = fit_at(k_issue)
+        # Both-sides test: a sensor fault moves the innovations of its own side's observer only
+        # (the observers are separate), a chain fault moves both chains (coupled by the
+        # scrapers).  A chain hypothesis is accepted only once the other side shows it too; a
+        # change confined to one side is held back up to max_defer_s, then is a sensor fault.
+        is_chain = np.isin(bank.kind, CHAIN_TYPES)
+        k_limit = min(k_issue + n_defer, t_len - 1)
+        drive_thr = max(st.drive_z, st.drive_margin
+                        * float(self.calibration.norm.get("drive_z_max", 0.0)))
+        while True:
+            h_best = int(np.argmax(lam))
+            k_on = int(fit.start[h_best])
+            z = self.side_excess_z(wm, k_on, k_issue)
+            dz = self.drive_z(drive, k_on, k_issue)
+            both = (len(z) < 2 or min(z.values()) >= st.both_sides_z
+                    or dz >= drive_thr)
+            if both or k_issue >= k_limit:
+                break
+            k_issue = min(k_issue + st.defer_step, k_limit)
+            fit, lam = fit_at(k_issue)
+        if len(z) >= 2 or dz >= drive_thr:
+            lam = np.where(is_chain == both, lam, -np.inf)
+            if not both and len(z) >= 2:  # confined to one side: a sensor of that side
+                major = max(z, key=z.get)
+                lam = np.where(bank.side == major, lam, -np.inf)
+            if not np.isfinite(lam).any():
+                lam = np.where(is_chain == both, fit.lam, -np.inf)
         h = int(np.argmax(lam))
-        # one-channel test: a sensor fault shows on its own channel only (a chain fault moves
-        # both chains, coupled by the scrapers, and more than one sensor)
         seg = np.nan_to_num(wm[int(fit.start[h]):k_issue + 1])
         excess = np.maximum((seg * seg).sum(axis=0)
                             - seg.shape[0] * np.asarray(self.calibration.norm["channel_mean"]),
                             0.0)
         j = int(np.argmax(excess))
         frac = float(excess[j] / excess.sum()) if excess.sum() > 0 else 0.0
-        if frac >= st.single_channel_fraction and not str(bank.kind[h]).startswith("sensor"):
-            cand = np.flatnonzero((bank.channel == j) & np.isfinite(lam))
-            if cand.size:
-                h = int(cand[np.argmax(lam[cand])])
         kind = str(bank.kind[h])
-        if kind.startswith("sensor") and fit.lam[h] < 0.5 * float((seg[:, j] ** 2).sum()) \
-                and frac >= st.single_channel_fraction:
-            kind = "sensor-noise"
+        if kind.startswith("sensor") and fit.lam[h] < 0.5 * float(excess.sum()):
+            kind = "sensor-noise"  # energy the bias/drift templates do not explain
         side = str(bank.side[h])
         typ = "sensor" if kind.startswith("sensor") else kind
         finite = np.isfinite(lam)
@@ -415,6 +530,8 @@ class Detector:
         if typ == "sensor":
             conf = max(conf, frac)
         extra = {"lambda": float(lam[h]), "magnitude": m, "single_channel_fraction": frac,
+                 "side_excess_z": {k: float(v) for k, v in z.items()},
+                 "drive_z": dz, "drive_z_threshold": drive_thr,
                  "channel": int(bank.channel[h]),
                  "detected_at": float(time[k_det]),
                  "runner_up": [{"kind": str(bank.kind[i]), "side": str(bank.side[i]),
