@@ -56,6 +56,7 @@ __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "Recording",
+    "json_default",
     "read_recording",
     "sidecar_path",
     "write_recording",
@@ -326,7 +327,7 @@ def write_recording(rec: Recording, path: str | Path) -> Path:
     path = Path(path)
     kind = _format_of(path)
     meta = rec.full_metadata()
-    meta_text = json.dumps(meta, sort_keys=True, default=_json_default)
+    meta_text = json.dumps(meta, sort_keys=True, default=json_default)
     cols = rec.columns()
     table = pa.table({k: pa.array(np.ascontiguousarray(v), type=pa.float64())
                       for k, v in cols.items()})
@@ -392,7 +393,8 @@ def read_recording(path: str | Path) -> Recording:
     return Recording.from_columns(cols, meta, source=f"'{path}'")
 
 
-def _json_default(obj: Any) -> Any:
+def json_default(obj: Any) -> Any:
+    """``json.dumps`` default for numpy scalars and arrays and paths (chainwatch files)."""
     if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, np.floating):

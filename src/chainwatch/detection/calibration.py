@@ -29,7 +29,7 @@ from chainwatch.conveyor import Conveyor
 from chainwatch.detection.baselines import baseline_paths, calibrate_baselines
 from chainwatch.detection.detector import Detector, DetectorSettings
 from chainwatch.errors import ConfigError
-from chainwatch.recording import Recording
+from chainwatch.recording import Recording, json_default
 from chainwatch.sequential import CusumCalibration, calibrate_threshold
 
 __all__ = ["Calibration", "calibrate", "conveyor_hash", "load_calibration", "nominal_recordings"]
@@ -94,7 +94,7 @@ class Calibration:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.as_json(), indent=1, default=_jd) + "\n")
+        tmp.write_text(json.dumps(self.as_json(), indent=1, default=json_default) + "\n")
         tmp.replace(path)
         return path
 
@@ -118,16 +118,6 @@ class Calibration:
         if abs(self.dt_s - dt) > 1e-9:
             raise ConfigError(f"calibration.dt_s: made for {self.dt_s:g} s samples, the "
                               f"recording has {dt:g} s")
-
-
-def _jd(o: Any) -> Any:
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
 
 
 def load_calibration(path: str | Path) -> Calibration:

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from chainwatch.errors import ConfigError
+from chainwatch.recording import json_default
 
 __all__ = ["load_config", "run_campaign", "summarise"]
 
@@ -112,18 +113,8 @@ def _setup_id(q: int, me: float) -> str:
 def _atomic_json(path: Path, data: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, default=_jd))
+    tmp.write_text(json.dumps(data, default=json_default))
     tmp.replace(path)
-
-
-def _jd(o: Any) -> Any:
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
 
 
 # ---------------------------------------------------------------------- worker side
@@ -451,7 +442,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
         grp["extrapolated_mtbfa_h"] = [m / 3600 for m in mt if m]
         summary["groups"][str(q)] = grp
         _plots(out / "plots", q, grp, faults, n)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=_jd))
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default))
     (out / "summary.md").write_text(summary_markdown(summary))
     return summary
 

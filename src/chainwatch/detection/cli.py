@@ -14,20 +14,15 @@ __all__ = ["detect_recording", "prepare_detector", "register", "register_reprodu
 
 
 def _sensors_from(specs: tuple[str, ...], n: int, rec_points: dict[str, list[int]] | None):
-    from chainwatch.points import parse_points
+    from chainwatch.points import parse_layout
 
-    if not specs:
-        if rec_points is None:
-            raise ConfigError("--sensors: give the sensor layout, e.g. --sensors 5,15,25 "
-                              "--sensors right:5,15,25")
-        return {s: list(p) for s, p in rec_points.items() if p}
-    out: dict[str, list[int]] = {}
-    for spec in specs:
-        side, pts = parse_points(spec, n)
-        if side in out:
-            raise ConfigError(f"--sensors {spec!r}: the {side} chain is given twice")
-        out[side] = pts
-    return out
+    layout = parse_layout(specs, n)
+    if layout is not None:
+        return layout
+    if rec_points is None:
+        raise ConfigError("--sensors: give the sensor layout, e.g. --sensors 5,15,25 "
+                          "--sensors right:5,15,25")
+    return {s: list(p) for s, p in rec_points.items() if p}
 
 
 def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
