@@ -85,32 +85,26 @@ def polygon_radius(theta, radius, teeth):
 
 
 @njit(cache=True, fastmath=True)
+def _bracket(grid, v):
+    """(i, f): v lies at fraction f between grid[i] and grid[i + 1], clamped at the ends."""
+    m = grid.size
+    if m == 1 or v <= grid[0]:
+        return 0, 0.0
+    if v >= grid[m - 1]:
+        return m - 2, 1.0
+    i = np.searchsorted(grid, v) - 1
+    return i, (v - grid[i]) / (grid[i + 1] - grid[i])
+
+
+@njit(cache=True, fastmath=True)
 def coal_at(x, t, c_times, c_pos, c_val):
     """Bilinear interpolation of the coal profile (kg/m per chain), clamped at the ends."""
     nt = c_times.size
     nx = c_pos.size
     if nt == 1 and nx == 1:
         return c_val[0, 0]
-    it = 0
-    ft = 0.0
-    if nt > 1:
-        if t <= c_times[0]:
-            it, ft = 0, 0.0
-        elif t >= c_times[nt - 1]:
-            it, ft = nt - 2, 1.0
-        else:
-            it = np.searchsorted(c_times, t) - 1
-            ft = (t - c_times[it]) / (c_times[it + 1] - c_times[it])
-    ix = 0
-    fx = 0.0
-    if nx > 1:
-        if x <= c_pos[0]:
-            ix, fx = 0, 0.0
-        elif x >= c_pos[nx - 1]:
-            ix, fx = nx - 2, 1.0
-        else:
-            ix = np.searchsorted(c_pos, x) - 1
-            fx = (x - c_pos[ix]) / (c_pos[ix + 1] - c_pos[ix])
+    it, ft = _bracket(c_times, t)
+    ix, fx = _bracket(c_pos, x)
     it1 = min(it + 1, nt - 1)
     ix1 = min(ix + 1, nx - 1)
     v0 = c_val[it, ix] * (1 - fx) + c_val[it, ix1] * fx
