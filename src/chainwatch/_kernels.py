@@ -9,25 +9,31 @@ wrap-padded copies xe, xv of the two halves of the state, so that no index wraps
 States are padded: element i's stretch at index i, its velocity at npad + i, npad = n rounded
 up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same band are used:
 
-* single series, ``band[k, b, i]`` (w, 4, npad), 64-byte aligned: the four blocks are fused in
-  one pass over i (``ze[i] += ee[k, i] xe[i+k] + ev[k, i] xv[i+k]``, ``zv[i] += ve .. + vv ..``),
-  so each padded state entry is loaded once for two outputs; the innermost loop is unit-stride
-  over i, every band row starts on a cache line (unaligned rows measured ~25 % slower) and the
-  band streams once per sample in address order.  Measured on the 146-element ring the loop is
-  bound by L1 load/store throughput (~8 loads + 2 stores per 8 multiply-add lanes), not by L2:
-  blocking 2 or 4 diagonals per pass was slower (LLVM adds a runtime alias check per pointer
-  pair), and accumulators cannot be kept in registers because numba disables SLP vectorisation;
+* single series, ``band[k, b, i]`` (w, 4, npad), 64-byte aligned.  The measurement update
+  writes z[k|k] straight into a wrap-padded work array ``xw`` (stretches then velocities,
+  element i at position i - o0, the cyclic ghost copies filled from it), so no separate
+  posterior array is copied each sample.  The four blocks are fused in one pass over i
+  (``ze[i] += ee[k, i] xe[i+k] + ev[k, i] xv[i+k]``, ``zv[i] += ve .. + vv ..``), two
+  diagonals per pass; the innermost loop is unit-stride over i and every band row starts on a
+  cache line.  Index arithmetic in the long loops is unsigned: with signed indices numba adds a
+  negative-index fix-up that LLVM turns into gathers, and with one view per band row LLVM
+  needs more runtime alias checks than it allows and does not vectorise at all (measured:
+  blocking diagonals was slower until both were removed).  The loop is bound by load
+  throughput (~14 loads + 2 stores per 8 lanes and two diagonals).  The tension map reads
+  ``xw`` with unit stride where an entry of every row sits at a fixed offset (the ring's
+  tension rows do, point n reading element 1's ghost copy), else gathered;
 * B series in lockstep, ``rows[i, k, b]`` (n, w, 4) with the states stored series-innermost
   (``zt[i] = [e_i of every series | v_i of every series]``): each band coefficient is loaded
   once per sample for all B series and the innermost loop runs over the series, four diagonals
   per pass.  Its per-row loop overhead needs B of about 32 to pay off.
 
 Both evaluate every sum in the same order (Bd u, then diagonals k = 0..w-1, each adding
-``(ee * xe + ev * xv)``; the gain's rank-one updates j = 0..q-1), and no fastmath flag is set,
+``(ee * xe + ev * xv)``; the gain's rank-one updates j = 0..q-1; the output entries in the
+order of :func:`chainwatch.estimation.compiled_observer`'s rows), and no fastmath flag is set,
 so LLVM may vectorise but not reassociate or contract: the lockstep kernel gives results
 bit-identical to the single-series one, and both are deterministic.  H is CSR; the tension
-output is ELL in the single-series step (one gathered, vectorised pass per entry) and CSR in
-the lockstep one (the extra ELL zeros add exact zeros).
+output is ELL in the single-series step and CSR in the lockstep one (the extra ELL zeros add
+exact zeros).
 """
 
 from __future__ import annotations
@@ -36,8 +42,9 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "LANES", "aligned_zeros", "band_layouts", "build_band", "ell", "pad_index", "pad_states",
-    "padded_size", "run_batch", "run_multi", "step_checked",
+    "LANES", "aligned_zeros", "band_layouts", "build_band", "diagonal_bases", "ell", "pad_index",
+    "pad_states", "padded_size", "run_batch", "run_multi", "step_checked", "work_size",
+    "xw_index",
 ]
 
 
@@ -159,93 +166,180 @@ def _wrap(j, n):  # pragma: no cover - compiled
     return j
 
 
+def work_size(npad: int, w: int) -> int:
+    """Length of one half (stretches or velocities) of the single-series work array ``xw``."""
+    return padded_size(npad + w + 1)
+
+
+def xw_index(idx: np.ndarray, n: int, o0: int, nx: int) -> np.ndarray:
+    """Padded state indices mapped to where z[k|k] lives in the work array ``xw``.
+
+    Element i's stretch is at ``i - o0`` and its velocity at ``nx + i - o0``; positions below
+    ``-o0`` and from ``n - o0`` on hold the cyclic ghost copies the band product reads.
+    """
+    npad = padded_size(n)
+    idx = np.asarray(idx, dtype=np.int64)
+    return np.where(idx >= npad, idx - npad + nx, idx) - o0
+
+
+def diagonal_bases(idx: np.ndarray, val: np.ndarray, n: int, w: int, nx: int) -> np.ndarray:
+    """Per ELL entry p (indices into ``xw``), ``b`` if row o can read ``xw[b + o]``, else -1.
+
+    Such an entry is read with unit stride instead of gathered.  Position ``b + o`` may be the
+    cyclic ghost copy of the element ``idx[p, o]`` names (positions P and P +- n of one half
+    hold the same element), and a zero entry (ELL padding) may read any position.  The tension
+    map of the ring has this form: the tension at point o reads element o's stretch and the
+    velocities of elements o and o + 1 (o + 1 = n is the ghost copy of element 0).
+    """
+    rows = np.arange(idx.shape[1])
+    out = np.full(idx.shape[0], -1, dtype=np.int64)
+    span = n + w - 1  # valid positions of one half
+    for p in range(idx.shape[0]):
+        if not rows.size:
+            continue
+        d = idx[p] - rows
+        base = int(np.median(d))
+        pos = base + rows
+        part = np.where(pos >= nx, nx, 0)
+        local = pos - part
+        same = np.isin(pos - idx[p], (0, n, -n)) & (np.where(idx[p] >= nx, nx, 0) == part)
+        ok = (local >= 0) & (local < span) & (same | (val[p] == 0))
+        if base >= 0 and np.all(ok):
+            out[p] = base
+    return out
+
+
 @njit(cache=True, error_model="numpy")
-def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, z, y, u,
-          out_row, r, zpost, xe, xv):  # pragma: no cover - compiled
-    """One filter step on padded states ``z`` (prior, updated in place) and ``zpost``."""
+def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
+          out_row, r, xw):  # pragma: no cover - compiled
+    """One filter step: prior ``z`` (padded layout) updated in place, z[k|k] left in ``xw``.
+
+    ``xw`` (2 nx) holds z[k|k] wrap-padded: stretches xe = xw[:nx], velocities xv = xw[nx:],
+    element i at position i - o0, so that the band product reads ``xe[i + k]`` for output row
+    i and diagonal k without a wrapped index.  Index arithmetic in the two long loops is
+    unsigned (numba then emits no negative-index fix-up, which otherwise turns the loads into
+    gathers).
+    """
+    U = np.uint64
     w = band.shape[0]
     npad = band.shape[2]
-    nstate = 2 * npad
+    nx = xw.shape[0] // 2
     q = y.shape[0]
     m = u.shape[0]
+    half = -o0
     # innovation r = y - H z[k|k-1]
     for j in range(q):
         s = y[j]
         for p in range(h_ptr[j], h_ptr[j + 1]):
             s -= h_val[p] * z[h_idx[p]]
         r[j] = s
-    # measurement update z[k|k] = z[k|k-1] + L r: rank-one updates j = 0..q-1 in order,
-    # four per pass over the state (same sums as one pass per j)
-    j = 0
-    if q >= 4:
-        r0, r1, r2, r3 = r[0], r[1], r[2], r[3]
-        l0, l1, l2, l3 = lt[0], lt[1], lt[2], lt[3]
-        for i in range(nstate):
-            zpost[i] = (((z[i] + l0[i] * r0) + l1[i] * r1) + l2[i] * r2) + l3[i] * r3
-        j = 4
-    else:
-        for i in range(nstate):
-            zpost[i] = z[i]
-    while j + 4 <= q:
-        r0, r1, r2, r3 = r[j], r[j + 1], r[j + 2], r[j + 3]
-        l0, l1, l2, l3 = lt[j], lt[j + 1], lt[j + 2], lt[j + 3]
-        for i in range(nstate):
-            zpost[i] = (((zpost[i] + l0[i] * r0) + l1[i] * r1) + l2[i] * r2) + l3[i] * r3
-        j += 4
-    while j < q:
-        rj = r[j]
-        lj = lt[j]
-        for i in range(nstate):
-            zpost[i] += lj[i] * rj
-        j += 1
-    # tensions from z[k|k] (ELL: entry p of every row in one gathered, vectorised pass)
+    # measurement update z[k|k] = z[k|k-1] + L r, written into xw at i - o0: rank-one updates
+    # j = 0..q-1 in order, four per pass over the state (same sums as one pass per j)
+    for part in range(2):
+        src = U(part * npad)
+        dst = U(part * nx + half)
+        j = 0
+        if q >= 4:
+            r0, r1, r2, r3 = r[0], r[1], r[2], r[3]
+            for ii in range(n):
+                i = U(ii)
+                si = src + i
+                xw[dst + i] = ((((z[si] + lt[0, si] * r0) + lt[1, si] * r1) + lt[2, si] * r2)
+                               + lt[3, si] * r3)
+            j = 4
+        else:
+            for ii in range(n):
+                i = U(ii)
+                xw[dst + i] = z[src + i]
+        while j + 4 <= q:
+            r0, r1, r2, r3 = r[j], r[j + 1], r[j + 2], r[j + 3]
+            for ii in range(n):
+                i = U(ii)
+                si = src + i
+                di = dst + i
+                xw[di] = ((((xw[di] + lt[j, si] * r0) + lt[j + 1, si] * r1)
+                           + lt[j + 2, si] * r2) + lt[j + 3, si] * r3)
+            j += 4
+        while j < q:
+            rj = r[j]
+            for ii in range(n):
+                i = U(ii)
+                xw[dst + i] += lt[j, src + i] * rj
+            j += 1
+        # cyclic ghost copies: position p holds element (p + o0) mod n
+        base = part * nx
+        lo = min(half, n + w - 1)
+        hi = min(n + half, n + w - 1)
+        for p in range(lo):
+            xw[base + p] = xw[base + p + n]
+        for p in range(hi, n + w - 1):
+            xw[base + p] = xw[base + p - n]
+    # tensions from z[k|k] (ELL over xw; unit-stride entries read without a gather)
     n_out = out_row.shape[0]
     for o in range(n_out):
         out_row[o] = 0.0
     for p in range(e_idx.shape[0]):
-        ip = e_idx[p]
         vp = e_val[p]
-        for o in range(n_out):
-            out_row[o] += vp[o] * zpost[ip[o]]
-    # time update z[k+1|k] = Bd u + Ad z[k|k]
-    for i in range(nstate):
+        b0 = e_base[p]
+        if b0 >= 0:
+            ub = U(b0)
+            for oo in range(n_out):
+                o = U(oo)
+                out_row[o] += vp[o] * xw[ub + o]
+        else:
+            ip = e_idx[p]
+            for o in range(n_out):
+                out_row[o] += vp[o] * xw[ip[o]]
+    # time update z[k+1|k] = Bd u + Ad z[k|k], by runs of rows
+    for i in range(2 * npad):
         z[i] = 0.0
     for c in range(m):
         uc = u[c]
-        bc = bdt[c]
-        for i in range(nstate):
-            z[i] += bc[i] * uc
-    # wrap-padded copies: x[j] = zpost[(j + o0) mod n], three contiguous pieces
-    lo = min(-o0, n + w - 1)
-    hi = min(n - o0, n + w - 1)
-    for j in range(lo):
-        xe[j] = zpost[j + o0 + n]
-        xv[j] = zpost[npad + j + o0 + n]
-    for j in range(lo, hi):
-        xe[j] = zpost[j + o0]
-        xv[j] = zpost[npad + j + o0]
-    for j in range(hi, n + w - 1):
-        xe[j] = zpost[j + o0 - n]
-        xv[j] = zpost[npad + j + o0 - n]
-    ze = z[:npad]
-    zv = z[npad:]
-    for k in range(w):
-        ee = band[k, 0]
-        ev = band[k, 1]
-        ve = band[k, 2]
-        vv = band[k, 3]
-        xek = xe[k:k + npad]
-        xvk = xv[k:k + npad]
-        for i in range(npad):
-            a = xek[i]
-            b = xvk[i]
-            ze[i] += ee[i] * a + ev[i] * b
-            zv[i] += ve[i] * a + vv[i] * b
+        for i in range(2 * npad):
+            z[i] += bdt[c, i] * uc
+    _band_product(band, U(npad), U(nx), z, xw)
+
+
+@njit(cache=True, error_model="numpy")
+def _band_product(band, un, unx, z, xw):  # pragma: no cover - compiled
+    """z[i] += sum_k Ad(i, i + o0 + k) xw[i + k] over all padded rows, both halves.
+
+    Diagonals are summed in order k = 0..w-1, two per pass (the pair is added as
+    ((z + d_k) + d_k+1), the same sum as one pass per diagonal): the passes over z are halved
+    and the loop stays vectorised (blocking four diagonals measured no faster).  Splitting
+    the rows of a uniform strand off to share one row of coefficients was tried and measured
+    slower: each extra row range costs ~80 cycles of loop set-up and alias checks per pass.
+    """
+    U = np.uint64
+    w = band.shape[0]
+    one = U(1)
+    k = 0
+    while k + 2 <= w:
+        uk = U(k)
+        for i in range(un):
+            jj = i + uk
+            a0 = xw[jj]
+            b0 = xw[unx + jj]
+            a1 = xw[jj + one]
+            b1 = xw[unx + jj + one]
+            z[i] = ((z[i] + (band[k, 0, i] * a0 + band[k, 1, i] * b0))
+                    + (band[k + 1, 0, i] * a1 + band[k + 1, 1, i] * b1))
+            z[un + i] = ((z[un + i] + (band[k, 2, i] * a0 + band[k, 3, i] * b0))
+                         + (band[k + 1, 2, i] * a1 + band[k + 1, 3, i] * b1))
+        k += 2
+    if k < w:
+        uk = U(k)
+        for i in range(un):
+            jj = i + uk
+            a0 = xw[jj]
+            b0 = xw[unx + jj]
+            z[i] += band[k, 0, i] * a0 + band[k, 1, i] * b0
+            z[un + i] += band[k, 2, i] * a0 + band[k, 3, i] * b0
 
 
 @njit(cache=True)
-def step_checked(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, z, y, u,
-                 out_row, r, zpost, xe, xv):  # pragma: no cover - compiled
+def step_checked(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base,
+                 z, y, u, out_row, r, xw):  # pragma: no cover - compiled
     """One step; returns 1 if ``y`` holds a NaN, 2 if ``u`` is not finite (state untouched)."""
     for c in range(u.shape[0]):
         if not np.isfinite(u[c]):
@@ -253,33 +347,31 @@ def step_checked(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, z, y, 
     for j in range(y.shape[0]):
         if np.isnan(y[j]):
             return 1
-    _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, z, y, u,
-          out_row, r, zpost, xe, xv)
+    _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
+          out_row, r, xw)
     return 0
 
 
 @njit(cache=True)
-def run_batch(band, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val, z, y,
-              u, out, innov, states):  # pragma: no cover - compiled
+def run_batch(band, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
+              e_base, z, y, u, out, innov, states, xw):  # pragma: no cover - compiled
     """Run one series over T samples.
 
     ``z`` is the padded prior (2 npad), updated in place; ``y`` has NaNs replaced by 0 and
     ``gains[gidx[t]]`` (q x 2 npad, transposed padded gains) zero for them; ``states`` is
-    (T, 2n) to store z[k|k] (unpadded), or (0, 0).
+    (T, 2n) to store z[k|k] (unpadded), or (0, 0); ``xw`` the zeroed work array (2 nx).
     """
-    w = band.shape[0]
-    npad = band.shape[2]
-    zpost = np.zeros(2 * npad)
-    xe = np.zeros(npad + w)  # the tail beyond n + w - 1 stays 0 (it meets zero band rows)
-    xv = np.zeros(npad + w)
+    nx = xw.shape[0] // 2
+    half = -o0
     store = states.shape[0] > 0
     for t in range(y.shape[0]):
-        _step(band, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val, z,
-              y[t], u[t], out[t], innov[t], zpost, xe, xv)
+        _step(band, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val,
+              e_base, z,
+              y[t], u[t], out[t], innov[t], xw)
         if store:
             for i in range(n):
-                states[t, i] = zpost[i]
-                states[t, n + i] = zpost[npad + i]
+                states[t, i] = xw[half + i]
+                states[t, n + i] = xw[nx + half + i]
 
 
 @njit(cache=True, error_model="numpy")

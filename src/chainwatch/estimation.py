@@ -38,8 +38,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from chainwatch._kernels import (
+    aligned_zeros,
     band_layouts,
     build_band,
+    diagonal_bases,
     ell,
     pad_index,
     pad_states,
@@ -47,6 +49,8 @@ from chainwatch._kernels import (
     run_batch,
     run_multi,
     step_checked,
+    work_size,
+    xw_index,
 )
 from chainwatch.errors import DataError
 from chainwatch.observer import Observer
@@ -92,9 +96,31 @@ class CompiledObserver:
     o_val: np.ndarray
     e_idx: np.ndarray
     e_val: np.ndarray
+    e_base: np.ndarray
+    nx: int
     band_width: int
     band_dropped: float
     flops_per_sample: int
+
+
+def _cyclic_rows(out, n: int):
+    """CSR rows of the output map with each row's entries ordered stretches first, then
+    velocities, each by cyclic distance from the row's (first) stretch element: every tension
+    row then sums its terms in the same pattern (point n's neighbour is element 1), which the
+    single-series kernel reads with unit stride."""
+    out = out.tocsr(copy=True)
+    out.sort_indices()
+    for o in range(out.shape[0]):
+        a, b = out.indptr[o], out.indptr[o + 1]
+        idx = out.indices[a:b]
+        if not idx.size:
+            continue
+        ref = idx[idx < n].min() if np.any(idx < n) else idx.min() % n
+        key = (idx >= n) * n + (idx % n - ref) % n
+        order = np.argsort(key, kind="stable")
+        out.indices[a:b] = idx[order]
+        out.data[a:b] = out.data[a:b][order]
+    return out
 
 
 def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> CompiledObserver:
@@ -122,10 +148,11 @@ def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> Compile
         h_idx.extend(nz.tolist())
         h_val.extend(row[nz].tolist())
         h_ptr.append(len(h_idx))
-    out = observer.output.tocsr()
-    out.sort_indices()
-    e_idx, e_val = ell(out.indptr, pad_index(out.indices, n), out.data.astype(float))
+    out = _cyclic_rows(observer.output.tocsr(), n)
     w = dia.shape[1]
+    nx = work_size(padded_size(n), w)
+    e_idx, e_val = ell(out.indptr, xw_index(pad_index(out.indices, n), n, int(o0), nx),
+                       out.data.astype(float))
     q, m = observer.n_sensors, observer.n_inputs
     flops = 2 * (4 * n * w + n_states * q + len(h_idx) + out.nnz + n_states * m)
     return CompiledObserver(
@@ -146,6 +173,8 @@ def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> Compile
         o_val=out.data.astype(float),
         e_idx=e_idx,
         e_val=e_val,
+        e_base=diagonal_bases(e_idx, e_val, n, w, nx),
+        nx=int(nx),
         band_width=int(w),
         band_dropped=float(dropped),
         flops_per_sample=int(flops),
@@ -284,8 +313,9 @@ def estimate(
         else:
             gains_t = c.lt[None]
         for b in range(nb):
-            run_batch(c.band, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val, gains_t, gidx[b],
-                      c.e_idx, c.e_val, zp[b], ya[b], ua[b], tens[b], innov[b], states[b])
+            run_batch(c.band, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val,
+                      gains_t, gidx[b], c.e_idx, c.e_val, c.e_base, zp[b], ya[b], ua[b],
+                      tens[b], innov[b], states[b], aligned_zeros((2 * c.nx,)))
     else:
         states = np.empty((nb, t_len, obs.n_states)) if return_states else np.empty((0, 0, 0))
         if missing.any():
@@ -330,16 +360,14 @@ class Estimator:
         c = self._c
         self._z = pad_states(_initial(c, z0, ()), c.n)
         self._r = np.empty(self._q)
-        self._zpost = np.zeros(2 * c.npad)
-        self._xe = np.zeros(c.npad + c.band.shape[0])
-        self._xv = np.zeros(c.npad + c.band.shape[0])
+        self._xw = aligned_zeros((2 * c.nx,))
         self._out = np.empty(obs.n_outputs)
         self._yc = np.empty(self._q)
         self._gains_t: dict[bytes, np.ndarray] = {}
         # kernel arguments around (gain, ..., y, u, out): prebuilt, the call is per sample
         self._pre = (c.band, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val)
-        self._mid = (c.e_idx, c.e_val, self._z)
-        self._post = (self._r, self._zpost, self._xe, self._xv)
+        self._mid = (c.e_idx, c.e_val, c.e_base, self._z)
+        self._post = (self._r, self._xw)
 
     @property
     def compiled(self) -> CompiledObserver:
