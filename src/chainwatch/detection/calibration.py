@@ -1,7 +1,8 @@
 """Calibration of the detector's thresholds on nominal recordings, stored as JSON and reused.
 
-Procedure (:func:`calibrate`): run the detector's observers over fault-free recordings, keep the
-armed samples (after start-up + ``arm_delay_s``), estimate the nominal mean and standard
+Procedure (:func:`calibrate`): run the detector's observers over fault-free recordings, measure
+the arming instant (:func:`measure_arming`: when the start-up transient has settled), keep the
+armed samples, estimate the nominal mean and standard
 deviation of the chi-square energy and of each channel's squared whitened innovation (the
 standardisation), compute the CUSUM paths and fit each threshold with
 :func:`chainwatch.sequential.calibrate_threshold` for twice the target mean time between
@@ -10,7 +11,8 @@ baselines are calibrated on the same recordings.
 
 The JSON file holds: ``format``, ``conveyor`` (name) and ``conveyor_hash``, ``sensors``,
 ``dt_s``, ``observer`` (stiffness/mass factors), ``settings``, ``target_mtbfa_s``,
-``nominal_s`` and ``n_recordings``, ``norm``, ``energy`` / ``channel`` (threshold, drift and the
+``nominal_s`` and ``n_recordings``, ``norm``, ``arming`` (the arming measurement; the arming
+instant itself is ``settings.arm_time_s``), ``energy`` / ``channel`` (threshold, drift and the
 tail fit), ``baselines`` and ``bank_file`` (the hypothesis bank, ``.npz`` next to it).
 """
 
@@ -21,6 +23,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -32,7 +35,8 @@ from chainwatch.errors import ConfigError
 from chainwatch.recording import Recording, json_default
 from chainwatch.sequential import CusumCalibration, calibrate_threshold
 
-__all__ = ["Calibration", "calibrate", "conveyor_hash", "load_calibration", "nominal_recordings"]
+__all__ = ["Calibration", "calibrate", "conveyor_hash", "load_calibration", "measure_arming",
+           "nominal_recordings", "settling_estimate_s"]
 
 FORMAT = "chainwatch-calibration"
 #: Quantile of the nominal excursion maxima above which the exponential tail is fitted.  The
@@ -50,6 +54,18 @@ DRIVE_RECENT = 10
 DRIVE_REF = 200
 DRIVE_GAP = 5
 DEFAULT_MTBFA_S = 86400.0
+#: Window (s) of the arming measurement's moving average of the innovation energy: longer than
+#: the slowest periodic disturbance of nominal running (on field_300m the innovation energy
+#: swells every ~1.75 s), so the average is steady in nominal running.
+ARM_WINDOW_S = 2.0
+#: Margin of the arming measurement: a window is above the nominal envelope when it exceeds
+#: median + ARM_MARGIN x (max - median) of the reference windows.  With the bare maximum
+#: (margin 1) a stationary run's first half exceeds its second half's maximum by chance about
+#: half the time, which would arm near the middle of the runs.
+ARM_MARGIN = 2.0
+#: Number of slowest-mode damping time constants after the ramp in the conveyor's estimate of
+#: the settling time (reported next to the measurement; the measurement decides).
+ARM_TIME_CONSTANTS = 3.0
 
 
 def conveyor_hash(conveyor: Conveyor) -> str:
@@ -76,6 +92,7 @@ class Calibration:
     energy: CusumCalibration
     channel: CusumCalibration
     baselines: dict[str, Any]
+    arming: dict[str, Any]
     bank_file: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -88,7 +105,7 @@ class Calibration:
                 "nominal_s": self.nominal_s, "n_recordings": self.n_recordings,
                 "norm": self.norm, "energy": self.energy.__dict__,
                 "channel": self.channel.__dict__, "baselines": self.baselines,
-                "bank_file": self.bank_file, "extra": self.extra}
+                "arming": self.arming, "bank_file": self.bank_file, "extra": self.extra}
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -138,7 +155,10 @@ def load_calibration(path: str | Path) -> Calibration:
             target_mtbfa_s=float(d["target_mtbfa_s"]), nominal_s=float(d["nominal_s"]),
             n_recordings=int(d["n_recordings"]), norm=d["norm"],
             energy=CusumCalibration(**d["energy"]), channel=CusumCalibration(**d["channel"]),
-            baselines=d["baselines"], bank_file=d.get("bank_file"), extra=d.get("extra", {}))
+            baselines=d["baselines"], arming=d["arming"], bank_file=d.get("bank_file"),
+            extra=d.get("extra", {}))
+        if cal.settings.get("arm_time_s") is None:
+            raise KeyError("settings.arm_time_s")
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"calibration file '{path}': missing or bad field {exc}") from None
     if cal.bank_file and not Path(cal.bank_file).is_absolute():
@@ -155,6 +175,9 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
 
     The coal load (whole conveyor, kg/m) changes every ``swing_period_s`` to a value drawn
     uniformly from ``coal_kg_per_m`` (default the description's value +-50 %), ramping over 1 s.
+    The start-up loads of the ``count`` runs are stratified (one drawn uniformly in each of
+    ``count`` equal slices of the range) so that the arming measurement sees light and heavy
+    start-ups.
     ``noise_n`` (low, high), if given, draws each run's tension-sensor noise (N) uniformly.
     """
     from chainwatch.prototype import CoalProfile, SensorModel, simulate
@@ -166,6 +189,8 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
         rng = np.random.default_rng(seed + i)
         times = np.arange(0.0, duration_s + swing_period_s, swing_period_s)
         levels = rng.uniform(lo, hi, times.size)
+        if count > 1:
+            levels[0] = lo + (hi - lo) * (i + rng.uniform()) / count
         ramp = min(1.0, 0.5 * swing_period_s)
         t_pts, v_pts = [0.0], [levels[0]]
         for j in range(1, times.size):
@@ -178,6 +203,92 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
         model = SensorModel(noise_n=float(rng.uniform(*noise_n))) if noise_n else None
         yield simulate(conveyor, duration_s, rate, seed + i, sensors=sensors, coal=coal,
                        sensor_model=model)
+
+
+def settling_estimate_s(conveyor: Conveyor) -> float:
+    """The conveyor's estimate of when the start-up transient has settled (s from start-up).
+
+    End of the start-up ramp + ARM_TIME_CONSTANTS x the slowest elastic mode's decay time
+    constant 1 / (zeta_1 omega_1) = 2 / (beta omega_1^2) (stiffness-proportional damping
+    c = beta k: the first mode is the least damped).  It ignores the damping the speed-
+    controlled drives add and the slower drive/load modes, so it is only reported next to the
+    measurement of :func:`measure_arming`.
+    """
+    spec = conveyor.spec.drives
+    w1 = conveyor.first_elastic_omega_rad_s
+    tau1 = 2.0 / (conveyor.damping_time_constant_s * w1 * w1)
+    return max(spec.head.ramp_s, spec.tail.ramp_s) + ARM_TIME_CONSTANTS * tau1
+
+
+def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]], *,
+                   window_s: float = ARM_WINDOW_S) -> dict[str, Any]:
+    """Measure when the start-up transient has settled on nominal runs.
+
+    The whitened innovation energy per channel (mean over channels of w_c^2) is averaged in
+    blocks of ``settings.arm_block_s`` and then over a moving window of ``window_s``.  The
+    second half of every run is the stationary reference; the nominal envelope is its median
+    + ARM_MARGIN x (maximum - median) over all runs (the spread of nominal running, coal-load
+    swings included).  A run has settled at the end of its last window above the envelope
+    (conservative by up to one window); the arming instant is the latest settling time over
+    the runs, and never before the floor (ramp + ``arm_delay_s``).
+
+    Parameters
+    ----------
+    detector : the detector (gives dt, the block length and the floor).
+    runs : per nominal run, (time (T,), whitened innovations (T, C)) from start-up on.
+    window_s : moving-average window (s).
+
+    Returns
+    -------
+    dict
+        ``arm_time_s``, ``settled_s`` (per run), ``floor_s``, ``conveyor_estimate_s``,
+        ``envelope``, ``reference_median``, ``block_s``, ``window_s``.
+
+    Raises
+    ------
+    ConfigError
+        When the runs are too short for a stationary second half, or the transient has not
+        settled by the middle of a run.
+    """
+    dt = detector.dt
+    floor = detector.arm_floor_s
+    nb = max(1, round(detector.settings.arm_block_s / dt))
+    nw = max(1, round(window_s / (nb * dt)))
+    if not runs:
+        raise ConfigError("calibrate: at least one nominal recording is needed")
+    per_run = []
+    for time, w in runs:
+        t_end = float(time[-1])
+        ref_from = max(0.5 * t_end, floor)
+        if t_end - ref_from < 2 * window_s or ref_from - floor < window_s:
+            raise ConfigError(f"nominal recording: {t_end:.1f} s is too short to measure the "
+                              f"arming time (need > {2 * (floor + 2 * window_s):.1f} s: a "
+                              f"stationary second half of >= {2 * window_s:g} s after the arming "
+                              f"floor at {floor:.2f} s)")
+        nblk = w.shape[0] // nb
+        e = np.nan_to_num(w[:nblk * nb]) ** 2
+        b = e.reshape(nblk, nb, -1).mean(axis=(1, 2))
+        c = np.concatenate([[0.0], np.cumsum(b)])
+        m = (c[nw:] - c[:-nw]) / nw
+        t0 = time[:nblk * nb:nb][:m.size]
+        t1 = t0 + nw * nb * dt
+        per_run.append((t0, t1, m, ref_from))
+    ref = np.concatenate([m[t0 >= ref_from] for t0, _, m, ref_from in per_run])
+    med = float(np.median(ref))
+    envelope = med + ARM_MARGIN * (float(ref.max()) - med)
+    settled = []
+    for t0, t1, m, ref_from in per_run:
+        over = np.flatnonzero(m > envelope)
+        t_r = float(t1[over[-1]]) if over.size else float(t0[0])
+        if t_r >= ref_from:
+            raise ConfigError(f"nominal recording: the start-up transient has not settled by "
+                              f"{ref_from:.1f} s, the middle of the run; record longer nominal "
+                              "runs")
+        settled.append(t_r)
+    return {"arm_time_s": max(floor, max(settled)), "settled_s": settled, "floor_s": floor,
+            "conveyor_estimate_s": settling_estimate_s(detector.conveyor),
+            "envelope": envelope, "reference_median": med, "reference_max": float(ref.max()),
+            "block_s": nb * dt, "window_s": nw * nb * dt}
 
 
 def _side_window_sd(detector: Detector, whitened: list[np.ndarray],
@@ -244,18 +355,32 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
 
     Sets ``detector.calibration`` and returns it.
     """
-    st: DetectorSettings = detector.settings
+    detector.calibration = None  # a previous calibration's arming instant must not apply
     whitened, recs_t, arms, monitored, full = [], [], [], [], []
     omega0 = detector.conveyor.spec.drives.head.speed_rad_s
     base_paths = []
     drives: list[tuple[np.ndarray, int]] = []
     total = 0.0
+    runs = []
     for rec in recordings:
         if not isinstance(rec, Recording):
             raise ConfigError("calibrate: nominal recordings must be Recording objects")
         res = detector.residuals(rec)
         w = np.concatenate([res[s].whitened for s in detector.sides], axis=1)
-        k_arm = detector.arm_index(rec.time)
+        mon = {s: res[s].tensions[:, detector.monitored_point - 1] for s in detector.sides}
+        runs.append((rec.time, w, mon, SimpleNamespace(drive=rec.drive, time=rec.time)))
+    if not runs:
+        raise ConfigError("calibrate: at least one nominal recording is needed")
+    arming = measure_arming(detector, [(t, w) for t, w, _, _ in runs])
+    given = detector.settings.arm_time_s
+    if given is not None and given < arming["arm_time_s"] - 1e-9:
+        raise ConfigError(f"settings.arm_time_s: {given:g} s is before the start-up transient "
+                          f"has settled on the nominal runs ({arming['arm_time_s']:.2f} s)")
+    arming["arm_time_s"] = float(given if given is not None else arming["arm_time_s"])
+    detector.settings = dataclasses.replace(detector.settings, arm_time_s=arming["arm_time_s"])
+    st: DetectorSettings = detector.settings
+    for time, w, mon, rec in runs:
+        k_arm = detector.arm_index(time)
         if rec.time.size - k_arm < 100:
             raise ConfigError(f"nominal recording: only {rec.time.size - k_arm} samples after "
                               f"arming at {rec.time[min(k_arm, rec.time.size - 1)]:.2f} s; "
@@ -263,14 +388,12 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         whitened.append(w[k_arm:])
         full.append((w, k_arm, detector.init_window(rec.time)))
         total += (rec.time.size - k_arm) * detector.dt
-        mon = {s: res[s].tensions[:, detector.monitored_point - 1] for s in detector.sides}
         base_paths.append(baseline_paths(rec, mon, k_arm, detector.dt, omega0))
         recs_t.append(rec.time)
         drives.append((drive_columns(rec), k_arm))
         arms.append(k_arm)
         monitored.append(mon)
-    if not whitened:
-        raise ConfigError("calibrate: at least one nominal recording is needed")
+    del runs
     allw = np.nan_to_num(np.concatenate(whitened))
     c = allw.shape[1]
     e = ((allw * allw).sum(axis=1) - c) / np.sqrt(2 * c)
@@ -315,7 +438,8 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         sensors=detector.sensors, dt_s=detector.dt,
         stiffness_factor=detector.stiffness_factor, mass_factor=detector.mass_factor,
         settings=st.as_json(), target_mtbfa_s=target_mtbfa_s, nominal_s=total,
-        n_recordings=len(whitened), norm=norm, energy=cal_e, channel=cal_c, baselines=bases)
+        n_recordings=len(whitened), norm=norm, energy=cal_e, channel=cal_c, baselines=bases,
+        arming=arming)
     cal.extra["extrapolated_mtbfa_s"] = cal.extrapolated_mtbfa_s()
     detector.calibration = cal
     return cal

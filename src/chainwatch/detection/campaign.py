@@ -8,23 +8,33 @@ CONFIG (TOML or JSON) keys, with defaults::
     seed = 1
     faults = ["breakage", "stuck", "jam", "sensor-bias", "sensor-drift", "sensor-stuck",
               "sensor-noise", "sensor-dropout"]
-    runs_per_cell = 4               # runs per (q, model error, fault type)
+    runs_per_cell = 4               # runs per (q, model error, fault type); 0: nominal only
     stuck_n = [20e3, 50e3]          # holding forces drawn uniformly between
     jam_factor = [1.1, 1.5, 2.0]    # the paper's factors, one drawn per run
     bias_n = [5e3, 20e3]            # sensor bias magnitude (sign random)
     drift_n_s = [20e3, 100e3]
     noise_burst_n = [3e3, 10e3]
-    onset_s = [1.8, 2.2]            # fault onset range (after start-up + arming)
+    onset_after_arm_s = [0.2, 1.2]  # fault onset range after the setup's measured arming (s)
+    onset_s = [low, high]           # or: absolute onset range (s); refused if before arming
     after_s = 0.3                   # simulated time after the onset
     coal_kg_per_m = [0.0, 200.0]    # coal load range (whole conveyor)
     sensor_noise_n = [500.0, 1000.0]
     model_error = [0.0, 0.1, -0.1]  # observer stiffness error (mass error of opposite sign)
     calibration_runs = 8            # nominal runs per setup used to calibrate
     nominal_runs = 8                # held-out nominal runs per setup counted for false alarms
-    nominal_run_s = 30.0
+    nominal_run_s = 30.0            # length of each held-out nominal run (s)
+    calibration_run_s = 30.0        # length of each calibration run (s; default nominal_run_s)
     bank_step = 3
     bank_twin_speed = [1.0]         # wave-speed factors of the bank's twins (see build_bank)
     target_mtbfa_s = 86400.0
+    located_width = 7               # an alarm is *located* when point_high - point_low + 1 <= this
+
+Arming: every setup's calibration measures its arming instant (the end of the start-up
+transient on its nominal runs, :func:`chainwatch.detection.calibration.measure_arming`).
+Fault onsets are drawn ``onset_after_arm_s`` after it, or from the absolute ``onset_s``, which
+is checked against the arming floor when the config is read and against the measured arming
+instant after calibration (a config that puts onsets before arming is refused).  The hypothesis
+bank's signatures are measured with the fault at the arming instant (in steady running).
 
 Each (q, model error) is a *setup*: a detector calibrated on its own nominal runs and with its
 own hypothesis bank measured on a prototype given the same model error (a digital twin no better
@@ -54,12 +64,13 @@ DEFAULTS: dict[str, Any] = {
     "conveyor": "paper_lab", "q": [15, 3], "rate_hz": 1000.0, "seed": 1,
     "faults": list(CHAIN + SENSOR), "runs_per_cell": 4, "stuck_n": [20e3, 50e3],
     "jam_factor": [1.1, 1.5, 2.0], "bias_n": [5e3, 20e3], "drift_n_s": [20e3, 100e3],
-    "noise_burst_n": [3e3, 10e3], "onset_s": [1.8, 2.2], "after_s": 0.3,
+    "noise_burst_n": [3e3, 10e3], "onset_s": None, "onset_after_arm_s": None, "after_s": 0.3,
     "coal_kg_per_m": [0.0, 200.0], "sensor_noise_n": [500.0, 1000.0],
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
-    "nominal_run_s": 30.0, "bank_step": 3, "target_mtbfa_s": 86400.0,
-    "bank_twin_speed": [1.0],
+    "nominal_run_s": 30.0, "calibration_run_s": None, "bank_step": 3, "target_mtbfa_s": 86400.0,
+    "bank_twin_speed": [1.0], "located_width": 7,
 }
+ONSET_AFTER_ARM_DEFAULT = [0.2, 1.2]
 DETECTORS = ("chainwatch", "trend", "zero_speed", "overload")
 
 
@@ -85,8 +96,8 @@ def load_config(path: str | Path) -> dict[str, Any]:
         if not isinstance(cfg[key], list) or not cfg[key]:
             raise ConfigError(f"campaign config {key}: must be a non-empty list")
     for key in ("runs_per_cell", "calibration_runs", "nominal_runs", "bank_step"):
-        if not isinstance(cfg[key], int) or cfg[key] < 0 or (key != "nominal_runs"
-                                                            and cfg[key] < 1):
+        if not isinstance(cfg[key], int) or cfg[key] < 0 or (
+                key not in ("nominal_runs", "runs_per_cell") and cfg[key] < 1):
             raise ConfigError(f"campaign config {key}: must be a positive integer")
     for q in cfg["q"]:
         if not isinstance(q, int) or q < 1:
@@ -94,10 +105,53 @@ def load_config(path: str | Path) -> dict[str, Any]:
     for me in cfg["model_error"]:
         if not -0.5 < float(me) < 0.5:
             raise ConfigError(f"campaign config model_error: {me!r} must be within +-0.5")
-    lo, hi = cfg["onset_s"]
-    if not 0 < lo <= hi:
-        raise ConfigError("campaign config onset_s: must be [low, high] with 0 < low <= high")
+    if cfg["onset_s"] is not None and cfg["onset_after_arm_s"] is not None:
+        raise ConfigError("campaign config onset_s: give onset_s (absolute) or "
+                          "onset_after_arm_s (after the measured arming), not both")
+    if cfg["onset_s"] is None and cfg["onset_after_arm_s"] is None:
+        cfg["onset_after_arm_s"] = list(ONSET_AFTER_ARM_DEFAULT)
+    for key in ("onset_s", "onset_after_arm_s"):
+        v = cfg[key]
+        if v is None:
+            continue
+        if (not isinstance(v, list) or len(v) != 2
+                or not all(isinstance(x, int | float) for x in v) or not 0 <= v[0] <= v[1]):
+            raise ConfigError(f"campaign config {key}: must be [low, high] with 0 <= low <= high"
+                              " (s)")
+    if cfg["onset_s"] is not None:
+        from chainwatch.conveyor import load_conveyor
+        from chainwatch.detection.detector import DetectorSettings
+
+        drv = load_conveyor(cfg["conveyor"]).spec.drives
+        floor = max(drv.head.ramp_s, drv.tail.ramp_s) + DetectorSettings().arm_delay_s
+        if cfg["onset_s"][0] <= floor:
+            raise ConfigError(f"campaign config onset_s: onsets from {cfg['onset_s'][0]:g} s are "
+                              f"before the detector can arm ({floor:g} s = start-up ramp + "
+                              "arm_delay_s); use onset_after_arm_s")
+    if cfg["calibration_run_s"] is None:
+        cfg["calibration_run_s"] = cfg["nominal_run_s"]
+    for key in ("nominal_run_s", "calibration_run_s"):
+        if not isinstance(cfg[key], int | float) or not cfg[key] > 0:
+            raise ConfigError(f"campaign config {key}: must be a positive number (s)")
+    if not isinstance(cfg["located_width"], int) or cfg["located_width"] < 1:
+        raise ConfigError("campaign config located_width: must be a positive integer (points)")
     return cfg
+
+
+def check_onsets(cfg: dict[str, Any], setup: str, arm_time_s: float) -> None:
+    """Refuse absolute ``onset_s`` that start before a setup's measured arming instant."""
+    if cfg["onset_s"] is not None and cfg["onset_s"][0] <= arm_time_s:
+        raise ConfigError(f"campaign config onset_s: onsets from {cfg['onset_s'][0]:g} s are "
+                          f"before setup {setup}'s measured arming at {arm_time_s:.2f} s (the "
+                          "start-up transient has not settled); use onset_after_arm_s")
+
+
+def onset_range(cfg: dict[str, Any], arm_time_s: float) -> tuple[float, float]:
+    """Absolute onset range (s) of a setup's fault runs."""
+    if cfg["onset_s"] is not None:
+        return float(cfg["onset_s"][0]), float(cfg["onset_s"][1])
+    lo, hi = cfg["onset_after_arm_s"]
+    return arm_time_s + float(lo), arm_time_s + float(hi)
 
 
 def layout(n: int, q: int) -> list[int]:
@@ -125,19 +179,21 @@ def _detector(cfg: dict[str, Any], q: int, me: float, sdir: str):
     from chainwatch.conveyor import load_conveyor
     from chainwatch.detection.bank import load_bank
     from chainwatch.detection.calibration import load_calibration
-    from chainwatch.detection.detector import Detector
+    from chainwatch.detection.detector import Detector, DetectorSettings
 
     key = sdir
-    if key in _CACHE:
+    cal_path = Path(sdir) / "calibration.json"
+    if key in _CACHE and (_CACHE[key].calibration is not None or not cal_path.is_file()):
         return _CACHE[key]
     conv = load_conveyor(cfg["conveyor"])
     pts = layout(conv.n, q)
     det = Detector(conv, {"left": pts, "right": pts}, 1.0 / cfg["rate_hz"],
                    stiffness_factor=1.0 + me, mass_factor=1.0 - me)
-    cal_path = Path(sdir) / "calibration.json"
     if cal_path.is_file():
-        det.calibration = load_calibration(cal_path)
-        det.bank = load_bank(det.calibration.bank_file)
+        cal = load_calibration(cal_path)
+        det.settings = DetectorSettings(**cal.settings)
+        det.calibration = cal
+        det.bank = load_bank(cal.bank_file)
     _CACHE[key] = det
     return det
 
@@ -152,12 +208,13 @@ def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, A
     with threadpool_limits(1):
         det = _detector(cfg, q, me, sdir)
         recs = nominal_recordings(det.conveyor, det.sensors, cfg["calibration_runs"],
-                                  cfg["nominal_run_s"], seed=cfg["seed"] * 100000 + 1000,
+                                  cfg["calibration_run_s"], seed=cfg["seed"] * 100000 + 1000,
                                   rate_hz=cfg["rate_hz"],
                                   coal_kg_per_m=tuple(cfg["coal_kg_per_m"]),
                                   noise_n=tuple(cfg["sensor_noise_n"]))
         cal = calibrate(det, recs, target_mtbfa_s=cfg["target_mtbfa_s"])
-        bank = build_bank(det, step=cfg["bank_step"],
+        check_onsets(cfg, _setup_id(q, me), det.arm_time_s)
+        bank = build_bank(det, step=cfg["bank_step"], onset_s=det.arm_time_s,
                           twin_speed=tuple(float(f) for f in cfg["bank_twin_speed"]))
         bank.save(Path(sdir) / "bank.npz")
         cal.bank_file = "bank.npz"
@@ -166,13 +223,14 @@ def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, A
         det.bank = bank
     return {"setup": sdir, "threshold_energy": cal.energy.threshold,
             "threshold_channel": cal.channel.threshold,
-            "extrapolated_mtbfa_s": cal.extrapolated_mtbfa_s(), "nominal_s": cal.nominal_s}
+            "extrapolated_mtbfa_s": cal.extrapolated_mtbfa_s(), "nominal_s": cal.nominal_s,
+            "arm_time_s": det.arm_time_s}
 
 
 def _draw(cfg: dict[str, Any], kind: str, rng: np.random.Generator, n: int,
-          sensors: list[int]) -> tuple[str, dict[str, Any]]:
+          sensors: list[int], arm_time_s: float) -> tuple[str, dict[str, Any]]:
     side = str(rng.choice(["left", "right"]))
-    onset = float(np.round(rng.uniform(*cfg["onset_s"]), 3))
+    onset = float(np.round(rng.uniform(*onset_range(cfg, arm_time_s)), 3))
     if kind in CHAIN:
         point = int(rng.integers(1, n + 1))
     else:
@@ -230,7 +288,9 @@ def fault_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str,
         det = _detector(cfg, q, me, sdir)
         rng = np.random.default_rng([cfg["seed"], q, round(me * 100) + 50,
                                      (CHAIN + SENSOR).index(kind), index])
-        spec, truth = _draw(cfg, kind, rng, det.conveyor.n, det.sensors["left"])
+        check_onsets(cfg, _setup_id(q, me), det.arm_time_s)
+        spec, truth = _draw(cfg, kind, rng, det.conveyor.n, det.sensors["left"],
+                            det.arm_time_s)
         coal = float(rng.uniform(*cfg["coal_kg_per_m"]))
         noise = float(rng.uniform(*cfg["sensor_noise_n"]))
         seed = int(rng.integers(0, 2**31))
@@ -284,7 +344,7 @@ def run_campaign(cfg: dict[str, Any], out_dir: str | Path, *, scheduler: str | N
         cluster = None
     else:
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
-                               dashboard_address=None)
+                               dashboard_address=":0")
         client = Client(cluster)
     try:
         setups = [(q, float(me)) for q in cfg["q"] for me in cfg["model_error"]]
@@ -361,87 +421,132 @@ def poisson_upper(k: int, conf: float = 0.95) -> float:
     return float(chi2.ppf(conf, 2 * (k + 1)) / 2)
 
 
+def is_located(alarm: dict[str, Any], width: int) -> bool:
+    """An alarm is *located* when it names a point and its point range (point_low..point_high)
+    spans at most ``width`` contact points."""
+    lo, hi = alarm.get("point_low"), alarm.get("point_high")
+    if alarm.get("point") is None or lo is None or hi is None:
+        return False
+    return int(hi) - int(lo) + 1 <= width
+
+
+def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int) -> dict[str, Any]:
+    det_n, delays, correct, side_ok, loc_err, loc_err_all = 0, [], 0, 0, [], []
+    sensor_to_chain = 0
+    by_sev: dict[str, list[int]] = {}
+    want = "sensor" if kind.startswith("sensor") else kind
+    for r in rk:
+        t = r["truth"]
+        post = [a for a in r["alarms"][det] if a["time"] >= t["onset"]]
+        sev_key = str(t.get("severity")) if kind == "jam" else "all"
+        by_sev.setdefault(sev_key, [0, 0])[1] += 1
+        if kind in SENSOR and any(a["type"] in CHAIN for a in post):
+            sensor_to_chain += 1
+        if not post:
+            continue
+        a = post[0]
+        det_n += 1
+        by_sev[sev_key][0] += 1
+        delays.append(a["time"] - t["onset"])
+        correct += a["type"] == want
+        side_ok += a["side"] == t["side"]
+        if a.get("point") is not None and a["type"] == want:
+            err = _ring_dist(int(a["point"]), t["point"], n)
+            loc_err_all.append(err)
+            if is_located(a, width):
+                loc_err.append(err)
+    dl = np.array(delays)
+    return {
+        "runs": len(rk), "detected": det_n, "detection_rate": det_n / len(rk),
+        "delay_median_s": float(np.median(dl)) if dl.size else None,
+        "delay_p95_s": float(np.percentile(dl, 95)) if dl.size else None,
+        "classification_accuracy": correct / det_n if det_n else None,
+        "side_accuracy": side_ok / det_n if det_n else None,
+        "located": len(loc_err),
+        "located_fraction": len(loc_err) / correct if correct else None,
+        "location_within_3": float(np.mean(np.array(loc_err) <= 3)) if loc_err else None,
+        "location_error_median": float(np.median(loc_err)) if loc_err else None,
+        "location_within_3_all": (float(np.mean(np.array(loc_err_all) <= 3))
+                                  if loc_err_all else None),
+        "reported_as_chain_fault": sensor_to_chain if kind in SENSOR else None,
+        "detection_by_severity": {k: v[0] / v[1] for k, v in by_sev.items()},
+        "delays": delays,
+    }
+
+
 def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
-    """Metrics per setup group (q) and detector from ``DIR/results``; writes summary + plots."""
+    """Metrics per sensor layout (q) and detector from ``DIR/results``; writes summary + plots.
+
+    Per q and detector: per fault type the detection rate, delay median / p95, classification
+    and side accuracy, the located alarms (see :func:`is_located`) and their share within
+    +-3 points, and (sensor faults) the runs with any chain-fault alarm after the onset; and
+    the false alarms over all armed fault-free time (held-out nominal runs plus the armed time
+    before each fault onset) with the one-sided 95 % Poisson upper bound.  Per setup the
+    calibration's measured arming instant, thresholds and extrapolated mean time between false
+    alarms.
+    """
     from chainwatch.conveyor import load_conveyor
 
     out = Path(out_dir)
     n = load_conveyor(cfg["conveyor"]).n
+    width = int(cfg.get("located_width", 7))
     rows = [json.loads(p.read_text()) for p in sorted((out / "results").glob("*.json"))]
     cals = {}
     for p in sorted((out / "setups").glob("*/calibration.json")):
-        d = json.loads(p.read_text())
-        cals[p.parent.name] = d
-    summary: dict[str, Any] = {"conveyor": cfg["conveyor"], "groups": {}}
+        cals[p.parent.name] = json.loads(p.read_text())
+    summary: dict[str, Any] = {"conveyor": cfg["conveyor"], "located_width": width,
+                               "groups": {}}
     for q in cfg["q"]:
-        grp: dict[str, Any] = {}
+        grp: dict[str, Any] = {"detectors": {}, "setups": {}}
         rq = [r for r in rows if r["q"] == q]
         faults = [r for r in rq if "truth" in r]
         noms = [r for r in rq if r.get("nominal")]
-        mt = [c["extra"].get("extrapolated_mtbfa_s") for k, c in cals.items()
-              if k.startswith(f"q{q}_")]
+        for sid, c in cals.items():
+            if not sid.startswith(f"q{q}_"):
+                continue
+            arm = c.get("arming", {})
+            grp["setups"][sid] = {
+                "arm_time_s": c["settings"].get("arm_time_s"),
+                "settling_conveyor_estimate_s": arm.get("conveyor_estimate_s"),
+                "calibration_nominal_h": c["nominal_s"] / 3600,
+                "extrapolated_mtbfa_h": c["extra"].get("extrapolated_mtbfa_s", math.nan) / 3600,
+                "energy_threshold": c["energy"]["threshold"],
+                "energy_max_nominal": c["energy"]["max_nominal"],
+                "channel_threshold": c["channel"]["threshold"],
+                "channel_max_nominal": c["channel"]["max_nominal"],
+                "threshold_at_nominal_max": bool(
+                    c["energy"]["threshold"] <= c["energy"]["max_nominal"] * (1 + 1e-6)
+                    or c["channel"]["threshold"] <= c["channel"]["max_nominal"] * (1 + 1e-6)),
+            }
+        nominal_h = sum(r["armed_s"] for r in noms) / 3600
+        pre_h = sum(r["armed_before_onset_s"] for r in faults) / 3600
+        grp["nominal_runs"] = len(noms)
+        grp["nominal_hours"] = nominal_h
+        grp["pre_onset_hours"] = pre_h
         for det in DETECTORS:
             d: dict[str, Any] = {"by_type": {}}
-            fa = 0
-            hours = 0.0
-            for r in noms:
-                fa += len(r["alarms"][det])
-                hours += r["armed_s"] / 3600
-            delays_all = {}
+            fa_nom = sum(len(r["alarms"][det]) for r in noms)
+            fa_pre = sum(len([a for a in r["alarms"][det] if a["time"] < r["truth"]["onset"]])
+                         for r in faults)
             for kind in cfg["faults"]:
                 rk = [r for r in faults if r["truth"]["kind"] == kind]
-                if not rk:
-                    continue
-                det_n = 0
-                delays, correct, side_ok, loc_err, chain_for_sensor = [], 0, 0, [], 0
-                by_sev: dict[str, list[int]] = {}
-                for r in rk:
-                    t = r["truth"]
-                    hours += r["armed_before_onset_s"] / 3600
-                    al = r["alarms"][det]
-                    pre = [a for a in al if a["time"] < t["onset"]]
-                    fa += len(pre)
-                    post = [a for a in al if a["time"] >= t["onset"]]
-                    sev_key = str(t.get("severity")) if kind == "jam" else "all"
-                    by_sev.setdefault(sev_key, [0, 0])[1] += 1
-                    if not post:
-                        continue
-                    a = post[0]
-                    det_n += 1
-                    by_sev[sev_key][0] += 1
-                    delays.append(a["time"] - t["onset"])
-                    want = "sensor" if kind.startswith("sensor") else kind
-                    correct += a["type"] == want
-                    if kind.startswith("sensor") and a["type"] != "sensor":
-                        chain_for_sensor += 1
-                    side_ok += a["side"] == t["side"]
-                    if a.get("point") is not None and a["type"] == want:
-                        loc_err.append(_ring_dist(int(a["point"]), t["point"], n))
-                dl = np.array(delays)
-                delays_all[kind] = delays
-                d["by_type"][kind] = {
-                    "runs": len(rk), "detected": det_n,
-                    "detection_rate": det_n / len(rk),
-                    "delay_median_s": float(np.median(dl)) if dl.size else None,
-                    "delay_p95_s": float(np.percentile(dl, 95)) if dl.size else None,
-                    "classification_accuracy": correct / det_n if det_n else None,
-                    "side_accuracy": side_ok / det_n if det_n else None,
-                    "located": len(loc_err),
-                    "location_within_3": (float(np.mean(np.array(loc_err) <= 3))
-                                          if loc_err else None),
-                    "location_error_median": float(np.median(loc_err)) if loc_err else None,
-                    "reported_as_chain_fault": chain_for_sensor if kind in SENSOR else None,
-                    "detection_by_severity": {k: v[0] / v[1] for k, v in by_sev.items()},
-                }
+                if rk:
+                    d["by_type"][kind] = _fault_metrics(kind, rk, det, n, width)
+            fa, hours = fa_nom + fa_pre, nominal_h + pre_h
             d["false_alarms"] = fa
             d["hours_monitored"] = hours
             d["false_alarms_per_hour"] = fa / hours if hours else None
             d["false_alarms_per_hour_ucb95"] = poisson_upper(fa) / hours if hours else None
-            d["delays"] = delays_all
-            grp[det] = d
-        grp["extrapolated_mtbfa_h"] = [m / 3600 for m in mt if m]
+            d["nominal_false_alarms"] = fa_nom
+            d["nominal_false_alarms_per_hour_ucb95"] = (poisson_upper(fa_nom) / nominal_h
+                                                        if nominal_h else None)
+            d["sensor_runs_reported_as_chain"] = sum(
+                m["reported_as_chain_fault"] or 0 for k, m in d["by_type"].items()
+                if k in SENSOR)
+            grp["detectors"][det] = d
+        grp["extrapolated_mtbfa_h"] = [v["extrapolated_mtbfa_h"] for v in grp["setups"].values()]
         summary["groups"][str(q)] = grp
-        _plots(out / "plots", q, grp, faults, n)
+        _plots(out / "plots", q, grp, faults, n, width)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default))
     (out / "summary.md").write_text(summary_markdown(summary))
     return summary
@@ -454,36 +559,60 @@ def _fmt(x: Any, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
 
 
 def summary_markdown(summary: dict[str, Any]) -> str:
-    """The summary as markdown tables (one per q)."""
+    """The summary as markdown tables (one section per q)."""
+    width = summary.get("located_width", 7)
     lines = [f"# Campaign summary: {summary['conveyor']}", ""]
     for q, grp in summary["groups"].items():
         lines += [f"## q = {q} sensors per chain", ""]
-        mt = grp.get("extrapolated_mtbfa_h") or []
-        if mt:
-            lines.append(f"Extrapolated mean time between false alarms of the calibrated "
-                         f"detector (tail fit, per setup): {', '.join(f'{m:.1f}' for m in mt)} h")
-            lines.append("")
-        lines.append("| detector | fault | runs | detected | delay median (ms) | delay p95 (ms)"
-                     " | class. acc. | side acc. | loc. within +-3 | sensor->chain |")
-        lines.append("|---|---|---|---|---|---|---|---|---|---|")
+        lines += ["| setup | arming (s) | conveyor estimate (s) | calibration (h) | energy h / "
+                  "nominal max | channel h / nominal max | extrapolated MTBFA (h) |",
+                  "|---|---|---|---|---|---|---|"]
+        for sid, st in grp["setups"].items():
+            flag = " (at nominal max: not extrapolated)" if st["threshold_at_nominal_max"] else ""
+            lines.append(f"| {sid} | {_fmt(st['arm_time_s'], 1, '{:.2f}')} | "
+                         f"{_fmt(st['settling_conveyor_estimate_s'], 1, '{:.2f}')} | "
+                         f"{st['calibration_nominal_h']:.3f} | "
+                         f"{st['energy_threshold']:.1f} / {st['energy_max_nominal']:.1f} | "
+                         f"{st['channel_threshold']:.1f} / {st['channel_max_nominal']:.1f} | "
+                         f"{_fmt(st['extrapolated_mtbfa_h'], 1, '{:.3g}')}{flag} |")
+        lines.append("")
+        lines.append(f"Fault-free armed time: {grp['nominal_hours']:.3f} h in "
+                     f"{grp['nominal_runs']} held-out nominal runs + {grp['pre_onset_hours']:.3f}"
+                     " h before the fault onsets.")
+        lines.append("")
+        lines += ["| detector | false alarms | hours | per hour | 95 % upper bound per hour | "
+                  "MTBFA 95 % lower bound (h) | nominal-run FA | sensor runs -> chain alarm |",
+                  "|---|---|---|---|---|---|---|---|"]
         for det in DETECTORS:
-            d = grp[det]
+            d = grp["detectors"][det]
+            ucb = d["false_alarms_per_hour_ucb95"]
+            lines.append(f"| {det} | {d['false_alarms']} | {d['hours_monitored']:.3f} | "
+                         f"{_fmt(d['false_alarms_per_hour'], 1, '{:.2f}')} | "
+                         f"{_fmt(ucb, 1, '{:.2f}')} | "
+                         f"{_fmt(1 / ucb if ucb else None, 1, '{:.2f}')} | "
+                         f"{d['nominal_false_alarms']} | {d['sensor_runs_reported_as_chain']} |")
+        lines.append("")
+        lines.append(f"Located: the first alarm's point range spans <= {width} points; "
+                     "'within +-3' is over the located alarms of the right type, "
+                     "'(all)' over every alarm of the right type that names a point.")
+        lines.append("")
+        lines.append("| detector | fault | runs | detected | delay median (ms) | delay p95 (ms)"
+                     " | class. acc. | side acc. | located | loc. within +-3 | (all) "
+                     "| sensor->chain |")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for det in DETECTORS:
+            d = grp["detectors"][det]
             for kind, m in d["by_type"].items():
                 lines.append(
                     f"| {det} | {kind} | {m['runs']} | {m['detection_rate'] * 100:.0f} % | "
                     f"{_fmt(m['delay_median_s'], 1e3)} | {_fmt(m['delay_p95_s'], 1e3)} | "
                     f"{_fmt(m['classification_accuracy'], 100, '{:.0f} %')} | "
                     f"{_fmt(m['side_accuracy'], 100, '{:.0f} %')} | "
+                    f"{_fmt(m['located_fraction'], 100, '{:.0f} %')} | "
                     f"{_fmt(m['location_within_3'], 100, '{:.0f} %')} | "
+                    f"{_fmt(m['location_within_3_all'], 100, '{:.0f} %')} | "
                     f"{_fmt(m['reported_as_chain_fault'], 1, '{:.0f}')} |")
-        lines += ["", "| detector | false alarms | hours monitored | per hour | 95 % upper bound"
-                  " per hour |", "|---|---|---|---|---|"]
-        for det in DETECTORS:
-            d = grp[det]
-            lines.append(f"| {det} | {d['false_alarms']} | {d['hours_monitored']:.3f} | "
-                         f"{_fmt(d['false_alarms_per_hour'], 1, '{:.2f}')} | "
-                         f"{_fmt(d['false_alarms_per_hour_ucb95'], 1, '{:.2f}')} |")
-        jam = grp["chainwatch"]["by_type"].get("jam")
+        jam = grp["detectors"]["chainwatch"]["by_type"].get("jam")
         if jam:
             lines += ["", "Jam detection rate by stiffness factor (chainwatch): " + ", ".join(
                 f"x{k}: {v * 100:.0f} %" for k, v in sorted(jam["detection_by_severity"].items()))]
@@ -491,27 +620,30 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int) -> None:
+def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
+           width: int) -> None:
     from chainwatch.plots import _pyplot
 
     plt = _pyplot()
     pdir.mkdir(parents=True, exist_ok=True)
-    kinds = list(grp["chainwatch"]["delays"])
+    dets = grp["detectors"]
+    kinds = list(dets["chainwatch"]["by_type"])
     fig, axes = plt.subplots(1, max(len(kinds), 1), figsize=(3.2 * max(len(kinds), 1), 3),
                              constrained_layout=True, squeeze=False)
     for ax, kind in zip(axes[0], kinds, strict=False):
         for det in DETECTORS:
-            dl = np.sort(np.array(grp[det]["delays"].get(kind, []))) * 1e3
+            m = dets[det]["by_type"].get(kind)
+            dl = np.sort(np.array(m["delays"] if m else [])) * 1e3
             if dl.size:
-                ax.step(dl, np.arange(1, dl.size + 1) / grp[det]["by_type"][kind]["runs"],
-                        where="post", label=det)
+                ax.step(dl, np.arange(1, dl.size + 1) / m["runs"], where="post", label=det)
         ax.set_title(kind, fontsize=9)
         ax.set_xscale("symlog", linthresh=10)
         ax.set_xlabel("delay (ms)")
         ax.set_ylim(0, 1.02)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("fraction detected")
-    axes[0][0].legend(fontsize=7)
+    if axes[0][0].get_legend_handles_labels()[0]:
+        axes[0][0].legend(fontsize=7)
     fig.savefig(pdir / f"delay_ecdf_q{q}.png", dpi=110)
     plt.close(fig)
     # confusion matrix of our detector
@@ -525,7 +657,7 @@ def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int) 
         post = [a for a in r["alarms"]["chainwatch"] if a["time"] >= t["onset"]]
         got = post[0]["type"] if post else "missed"
         cm[true_l.index(want), labels.index(got)] += 1
-        if post and got == want and want != "sensor" and post[0].get("point"):
+        if post and got == want and want != "sensor" and is_located(post[0], width):
             errs.append(_ring_dist(int(post[0]["point"]), t["point"], n))
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5), constrained_layout=True)
     a1.imshow(cm, cmap="Blues")
@@ -541,8 +673,35 @@ def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int) 
         a2.hist(errs, bins=np.arange(-0.5, max(errs) + 1.5, 1))
     a2.axvline(3.5, color="tab:red", ls="--", label="+-3 points")
     a2.set_xlabel("location error (contact points)")
-    a2.set_ylabel("chain faults")
+    a2.set_ylabel(f"located chain faults (range <= {width} points)")
     a2.legend(fontsize=8)
     a2.set_title("location error")
     fig.savefig(pdir / f"confusion_location_q{q}.png", dpi=110)
+    plt.close(fig)
+    # every detector side by side: detection rate per fault type, false alarms with bound
+    fig, (b1, b2) = plt.subplots(1, 2, figsize=(11, 3.5), constrained_layout=True,
+                                 gridspec_kw={"width_ratios": [3, 1]})
+    x = np.arange(len(kinds))
+    bw = 0.8 / len(DETECTORS)
+    for i, det in enumerate(DETECTORS):
+        rates = [dets[det]["by_type"][k]["detection_rate"] for k in kinds]
+        b1.bar(x + (i - (len(DETECTORS) - 1) / 2) * bw, rates, bw, label=det)
+    b1.set_xticks(x, kinds, fontsize=7, rotation=20)
+    b1.set_ylabel("detection rate")
+    b1.set_ylim(0, 1.05)
+    b1.legend(fontsize=7)
+    b1.set_title(f"q = {q}: detection (first alarm after the onset, any type)", fontsize=9)
+    for i, det in enumerate(DETECTORS):
+        d = dets[det]
+        if d["hours_monitored"]:
+            b2.errorbar([i], [d["false_alarms_per_hour"]], fmt="o",
+                        yerr=[[0.0], [d["false_alarms_per_hour_ucb95"]
+                                      - d["false_alarms_per_hour"]]], capsize=4)
+    b2.axhline(1 / 24, color="tab:red", ls="--", lw=1, label="1 per 24 h")
+    b2.set_xticks(range(len(DETECTORS)), DETECTORS, fontsize=7, rotation=20)
+    b2.set_ylabel("false alarms per hour (95 % upper bound)")
+    b2.set_yscale("symlog", linthresh=0.01)
+    b2.legend(fontsize=7)
+    b2.set_title(f"{dets['chainwatch']['hours_monitored']:.2f} h fault-free", fontsize=9)
+    fig.savefig(pdir / f"detectors_q{q}.png", dpi=110)
     plt.close(fig)

@@ -63,7 +63,14 @@ class DetectorSettings:
 
     Attributes
     ----------
-    arm_delay_s : arming delay after the end of the start-up ramp (s).
+    arm_delay_s : shortest arming delay after the end of the start-up ramp (s); the floor of
+        the measured arming time.
+    arm_time_s : arming instant (s from the start of the recording), measured by the
+        calibration as the time after which the start-up transient has settled on the nominal
+        runs (see :func:`chainwatch.detection.calibration.measure_arming`); ``None`` before
+        calibration (then the floor, ramp + ``arm_delay_s``).  A value set by hand is checked
+        against the measurement by the calibration (an earlier one is refused).
+    arm_block_s : block length of the arming measurement (s).
     energy_drift, channel_drift : CUSUM reference values k (standard deviations).
     classify_s : data after the estimated onset used to classify (s); the alarm is raised at
         max(detection, onset + classify_s).
@@ -89,6 +96,8 @@ class DetectorSettings:
     """
 
     arm_delay_s: float = 0.7
+    arm_time_s: float | None = None
+    arm_block_s: float = 0.25
     energy_drift: float = 2.0
     channel_drift: float = 1.0
     classify_s: float = 0.010
@@ -183,10 +192,32 @@ class Detector:
     def n_channels(self) -> int:
         return len(self.channels)
 
-    def arm_index(self, time: np.ndarray) -> int:
+    @property
+    def arm_floor_s(self) -> float:
+        """Earliest arming instant: end of the start-up ramp + ``arm_delay_s`` (s)."""
         spec = self.conveyor.spec.drives
-        t_arm = max(spec.head.ramp_s, spec.tail.ramp_s) + self.settings.arm_delay_s
-        return int(np.searchsorted(time, t_arm - 1e-12))
+        return max(spec.head.ramp_s, spec.tail.ramp_s) + self.settings.arm_delay_s
+
+    @property
+    def arm_time_s(self) -> float:
+        """Arming instant (s): ``settings.arm_time_s`` as measured by the calibration (the end
+        of the start-up transient on the nominal runs, never before :attr:`arm_floor_s`), or the
+        floor before calibration.  A detector whose settings and calibration disagree on it is
+        refused.
+        """
+        t = self.settings.arm_time_s
+        cal = self.calibration
+        t_cal = cal.settings.get("arm_time_s") if cal is not None else None
+        if t is None:
+            t = t_cal
+        elif t_cal is not None and abs(float(t) - float(t_cal)) > 1e-9:
+            raise ConfigError(f"settings.arm_time_s: the detector arms at {t:g} s, its "
+                              f"calibration was made arming at {t_cal:g} s")
+        return self.arm_floor_s if t is None else max(float(t), self.arm_floor_s)
+
+    def arm_index(self, time: np.ndarray) -> int:
+        """First armed sample of a recording with sample times ``time`` (s from start-up)."""
+        return int(np.searchsorted(time, self.arm_time_s - 1e-12))
 
     def _check_recording(self, rec: Recording) -> None:
         if rec.n != self.conveyor.n:
