@@ -52,7 +52,7 @@ def test_arming_refuses_runs_too_short_or_unsettled():
     with pytest.raises(ConfigError, match="too short to measure the arming"):
         measure_arming(det, _runs(0.0, 1.0, seed=5, duration=8.0))
     with pytest.raises(ConfigError, match="not settled by"):
-        measure_arming(det, _runs(50.0, 8.0, seed=6, duration=14.0))
+        measure_arming(det, _runs(5000.0, 1.0, seed=6, duration=14.0))
 
 
 def test_conveyor_settling_estimate_grows_with_the_loop():
@@ -62,32 +62,35 @@ def test_conveyor_settling_estimate_grows_with_the_loop():
     assert 6.0 < field < 8.0
 
 
+def _windowed_energy(t: np.ndarray, w: np.ndarray, window_s: float = 2.0):
+    e = (np.nan_to_num(w) ** 2).mean(axis=1)
+    n = round(window_s / (t[1] - t[0]))
+    c = np.concatenate([[0.0], np.cumsum(e)])
+    return t[n - 1:], (c[n:] - c[:-n]) / n  # (window end times, window means)
+
+
 def test_arming_on_field_300m_is_after_the_startup_transient():
-    """The measured arming time of the 602 m loop is after its start-up oscillation (true
-    tension at mid-face) has decayed into the band of steady running."""
+    """Arming measured on two nominal runs of the 602 m loop: on a held-out heavy-load run the
+    innovation energy is within the nominal envelope from the arming instant on, and is not
+    before it (the start-up transient was real and is excluded)."""
     from chainwatch.detection.calibration import nominal_recordings
     from chainwatch.detection.detector import Detector
+    from chainwatch.prototype import CoalProfile, SensorModel, simulate
 
     conv = load_conveyor("field_300m")
     pts = cp.layout(conv.n, 3)
     det = Detector(conv, {"left": pts, "right": pts}, 1e-3)
-    recs = list(nominal_recordings(conv, det.sensors, 2, 24.0, seed=11,
-                                   coal_kg_per_m=(500.0, 801.0), swing_period_s=100.0))
+    recs = nominal_recordings(conv, det.sensors, 2, 20.0, seed=11, coal_kg_per_m=(400.0, 801.0),
+                              swing_period_s=100.0, noise_n=(2000.0, 2000.0))
     arm = measure_arming(det, [(r.time, det.whitened_stack(r)) for r in recs])
-    assert arm["arm_time_s"] > det.arm_floor_s + 1.0
-    mid = conv.n // 2
-    for r in recs:
-        x = r.true_tension["left"][:, mid - 1]
-        m = np.convolve(x, np.ones(1000) / 1000, mode="valid")  # 1 s means
-        t = r.time[999:]
-        steady = m[t >= 12.0]
-        lo, hi = steady.min(), steady.max()
-        band = hi - lo
-        after = m[t >= arm["arm_time_s"]]
-        assert after.max() <= hi + band and after.min() >= lo - band
-        # ... while the start-up swing before it is well outside that band
-        before = m[(t > 1.0) & (t < arm["arm_time_s"])]
-        assert before.max() - before.min() > 3 * band
+    t_arm = arm["arm_time_s"]
+    assert det.arm_floor_s + 1.0 < arm["measured_s"] <= t_arm < 10.0
+    assert t_arm == pytest.approx(max(arm["measured_s"], settling_estimate_s(conv)))
+    held = simulate(conv, 14.0, 1000.0, 99, sensors=det.sensors,
+                    coal=CoalProfile.uniform(780.0), sensor_model=SensorModel(noise_n=2000.0))
+    t_end, m = _windowed_energy(held.time, det.whitened_stack(held))
+    assert m[t_end >= t_arm].max() <= arm["envelope"]
+    assert m[t_end < t_arm].max() > arm["envelope"]
 
 
 def test_config_with_onsets_before_arming_is_refused(tmp_path):
@@ -180,3 +183,68 @@ def test_interrupted_campaign_resumes_without_recomputing(tmp_path, monkeypatch)
     assert all(after[k] == v for k, v in done.items())
     assert not list((out / "results").glob("*.tmp"))
     assert json.loads((out / "config.json").read_text())["runs_per_cell"] == 3
+
+
+def test_resuming_with_another_config_is_refused(tmp_path, monkeypatch):
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\nq = [3]\nmodel_error = [0.0]\n'
+                    'faults = ["breakage"]\nruns_per_cell = 1\nnominal_runs = 0\n')
+    cfg = cp.load_config(cfgp)
+    out = tmp_path / "out"
+    _fake_tasks(monkeypatch, tmp_path / "calls")
+    cp.run_campaign(cfg, out, n_workers=1, processes=False, progress=False, echo=lambda *_: None)
+    with pytest.raises(ConfigError, match="runs_per_cell: 1 there, 2 now"):
+        cp.run_campaign({**cfg, "runs_per_cell": 2}, out, n_workers=1, processes=False,
+                        progress=False, echo=lambda *_: None)
+
+
+def _alarm(time, typ, point=None, lo=None, hi=None, side="left"):
+    return {"time": time, "type": typ, "side": side, "point": point, "point_low": lo,
+            "point_high": hi}
+
+
+def test_summary_counts_false_alarms_location_and_sensor_confusions(tmp_path):
+    """Hand-made results: every number of the summary is checked against a count by hand."""
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\nq = [3]\nmodel_error = [0.0]\n'
+                    'faults = ["breakage", "sensor-bias"]\nruns_per_cell = 2\n')
+    cfg = cp.load_config(cfgp)
+    res = tmp_path / "out" / "results"
+    none = {d: [] for d in cp.DETECTORS}
+
+    def fault(i, kind, point, alarms, armed=0.5):
+        cp._atomic_json(res / f"f{i}.json", {
+            "q": 3, "truth": {"kind": kind, "side": "left", "point": point, "onset": 2.0},
+            "alarms": {**none, **alarms}, "armed_before_onset_s": armed})
+
+    # breakage at 10: located (range 8-12) 2 points off; breakage at 50: range 30-60, not located
+    fault(0, "breakage", 10, {"chainwatch": [_alarm(2.011, "breakage", 12, 8, 12)]})
+    fault(1, "breakage", 50, {"chainwatch": [_alarm(2.031, "breakage", 40, 30, 60)],
+                              "overload": [_alarm(1.5, "jam")]})  # before the onset: false
+    # sensor bias: first a sensor alarm, later a chain alarm in the same run -> confusion
+    fault(2, "sensor-bias", 5, {"chainwatch": [_alarm(2.07, "sensor", 5, 5, 5),
+                                               _alarm(2.2, "stuck", 9, 8, 10)]})
+    fault(3, "sensor-bias", 5, {})
+    cp._atomic_json(res / "n0.json", {"q": 3, "nominal": True, "armed_s": 3598.0,
+                                      "alarms": {**none, "trend": [_alarm(9.0, "jam")]}})
+    s = cp.summarise(tmp_path / "out", cfg)
+    g = s["groups"]["3"]
+    assert g["nominal_hours"] == pytest.approx(3598.0 / 3600)
+    hours = (3598.0 + 4 * 0.5) / 3600
+    ours = g["detectors"]["chainwatch"]
+    assert ours["false_alarms"] == 0 and ours["hours_monitored"] == pytest.approx(hours)
+    assert ours["false_alarms_per_hour_ucb95"] == pytest.approx(-np.log(0.05) / hours, rel=1e-6)
+    assert g["detectors"]["overload"]["false_alarms"] == 1
+    assert g["detectors"]["trend"]["nominal_false_alarms"] == 1
+    b = ours["by_type"]["breakage"]
+    assert b["detection_rate"] == 1.0 and b["classification_accuracy"] == 1.0
+    assert b["delay_median_s"] == pytest.approx(0.021)
+    assert b["located"] == 1 and b["located_fraction"] == 0.5
+    assert b["location_within_3"] == 1.0 and b["location_within_3_all"] == 0.5
+    sb = ours["by_type"]["sensor-bias"]
+    assert sb["detection_rate"] == 0.5 and sb["classification_accuracy"] == 1.0
+    assert sb["reported_as_chain_fault"] == 1 and ours["sensor_runs_reported_as_chain"] == 1
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert "| chainwatch | breakage | 2 | 100 % | 21.0 |" in md
+    for p in ("delay_ecdf_q3.png", "confusion_location_q3.png", "detectors_q3.png"):
+        assert (tmp_path / "out" / "plots" / p).is_file()

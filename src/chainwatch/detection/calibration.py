@@ -63,9 +63,11 @@ ARM_WINDOW_S = 2.0
 #: (margin 1) a stationary run's first half exceeds its second half's maximum by chance about
 #: half the time, which would arm near the middle of the runs.
 ARM_MARGIN = 2.0
-#: Number of slowest-mode damping time constants after the ramp in the conveyor's estimate of
-#: the settling time (reported next to the measurement; the measurement decides).
-ARM_TIME_CONSTANTS = 3.0
+#: ... and when it exceeds ARM_RATIO x their maximum: the innovation energy's level depends on
+#: the coal load (paper_lab: 0.40 at light, 0.55 at 150 kg/m), and a few runs' second halves
+#: need not contain the heaviest start-up load; a start-up transient is several times the
+#: nominal level (field_300m: 17 x).
+ARM_RATIO = 1.5
 
 
 def conveyor_hash(conveyor: Conveyor) -> str:
@@ -169,19 +171,21 @@ def load_calibration(path: str | Path) -> Calibration:
 def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count: int,
                        duration_s: float, *, seed: int = 1000, rate_hz: float | None = None,
                        coal_kg_per_m: tuple[float, float] | None = None,
-                       swing_period_s: float = 4.0,
+                       swing_period_s: float = 4.0, swing_ramp_s: float = 1.0,
                        noise_n: tuple[float, float] | None = None):
     """Yield ``count`` fault-free prototype recordings with coal-load swings.
 
     The coal load (whole conveyor, kg/m) changes every ``swing_period_s`` to a value drawn
-    uniformly from ``coal_kg_per_m`` (default the description's value +-50 %), ramping over 1 s.
-    The start-up loads of the ``count`` runs are stratified (one drawn uniformly in each of
-    ``count`` equal slices of the range) so that the arming measurement sees light and heavy
-    start-ups.
+    uniformly from ``coal_kg_per_m`` (default the description's value +-50 %), ramping over
+    ``swing_ramp_s`` (at most half the period).
+    The start-up loads of ``count`` > 1 runs are spread evenly over the range, both ends
+    included, so that the arming measurement sees the lightest and the heaviest start-up.
     ``noise_n`` (low, high), if given, draws each run's tension-sensor noise (N) uniformly.
     """
     from chainwatch.prototype import CoalProfile, SensorModel, simulate
 
+    if not (swing_period_s > 0 and swing_ramp_s > 0):
+        raise ConfigError("coal swing: swing_period_s and swing_ramp_s must be > 0 (s)")
     rate = rate_hz or conveyor.spec.sensors.sample_rate_hz
     base = conveyor.spec.load.coal_kg_per_m
     lo, hi = coal_kg_per_m if coal_kg_per_m is not None else (0.5 * base, 1.5 * base)
@@ -190,8 +194,8 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
         times = np.arange(0.0, duration_s + swing_period_s, swing_period_s)
         levels = rng.uniform(lo, hi, times.size)
         if count > 1:
-            levels[0] = lo + (hi - lo) * (i + rng.uniform()) / count
-        ramp = min(1.0, 0.5 * swing_period_s)
+            levels[0] = lo + (hi - lo) * i / (count - 1)
+        ramp = min(swing_ramp_s, 0.5 * swing_period_s)
         t_pts, v_pts = [0.0], [levels[0]]
         for j in range(1, times.size):
             t_pts += [times[j] - ramp, times[j]]
@@ -205,19 +209,19 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
                        sensor_model=model)
 
 
-def settling_estimate_s(conveyor: Conveyor) -> float:
+def settling_estimate_s(conveyor: Conveyor, time_constants: float = 3.0) -> float:
     """The conveyor's estimate of when the start-up transient has settled (s from start-up).
 
-    End of the start-up ramp + ARM_TIME_CONSTANTS x the slowest elastic mode's decay time
+    End of the start-up ramp + ``time_constants`` x the slowest elastic mode's decay time
     constant 1 / (zeta_1 omega_1) = 2 / (beta omega_1^2) (stiffness-proportional damping
-    c = beta k: the first mode is the least damped).  It ignores the damping the speed-
-    controlled drives add and the slower drive/load modes, so it is only reported next to the
-    measurement of :func:`measure_arming`.
+    c = beta k: the first mode is the least damped; omega_1 with the description's coal).  It
+    ignores the damping the speed-controlled drives add and the drive/load modes, hence the
+    measurement of :func:`measure_arming` next to it.
     """
     spec = conveyor.spec.drives
     w1 = conveyor.first_elastic_omega_rad_s
     tau1 = 2.0 / (conveyor.damping_time_constant_s * w1 * w1)
-    return max(spec.head.ramp_s, spec.tail.ramp_s) + ARM_TIME_CONSTANTS * tau1
+    return max(spec.head.ramp_s, spec.tail.ramp_s) + time_constants * tau1
 
 
 def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]], *,
@@ -226,11 +230,14 @@ def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]]
 
     The whitened innovation energy per channel (mean over channels of w_c^2) is averaged in
     blocks of ``settings.arm_block_s`` and then over a moving window of ``window_s``.  The
-    second half of every run is the stationary reference; the nominal envelope is its median
-    + ARM_MARGIN x (maximum - median) over all runs (the spread of nominal running, coal-load
-    swings included).  A run has settled at the end of its last window above the envelope
-    (conservative by up to one window); the arming instant is the latest settling time over
-    the runs, and never before the floor (ramp + ``arm_delay_s``).
+    second half of every run is the stationary reference; the nominal envelope is the larger
+    of its median + ARM_MARGIN x (maximum - median) over all runs (the spread of nominal
+    running, coal-load swings included) and ARM_RATIO x its maximum.  A run has settled at
+    the end of its last window above the envelope (conservative by up to one window); the
+    arming instant is the latest settling time over
+    the runs, and never before the floor (ramp + ``arm_delay_s``) nor before the conveyor's
+    estimate :func:`settling_estimate_s` with ``settings.arm_time_constants`` (the pooled
+    envelope is wide: a heavy-load run still decaying can be within it).
 
     Parameters
     ----------
@@ -275,7 +282,7 @@ def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]]
         per_run.append((t0, t1, m, ref_from))
     ref = np.concatenate([m[t0 >= ref_from] for t0, _, m, ref_from in per_run])
     med = float(np.median(ref))
-    envelope = med + ARM_MARGIN * (float(ref.max()) - med)
+    envelope = max(med + ARM_MARGIN * (float(ref.max()) - med), ARM_RATIO * float(ref.max()))
     settled = []
     for t0, t1, m, ref_from in per_run:
         over = np.flatnonzero(m > envelope)
@@ -285,8 +292,10 @@ def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]]
                               f"{ref_from:.1f} s, the middle of the run; record longer nominal "
                               "runs")
         settled.append(t_r)
-    return {"arm_time_s": max(floor, max(settled)), "settled_s": settled, "floor_s": floor,
-            "conveyor_estimate_s": settling_estimate_s(detector.conveyor),
+    n_tau = float(detector.settings.arm_time_constants)
+    estimate = settling_estimate_s(detector.conveyor, n_tau) if n_tau > 0 else 0.0
+    return {"arm_time_s": max(floor, max(settled), estimate), "settled_s": settled,
+            "measured_s": max(settled), "floor_s": floor, "conveyor_estimate_s": estimate,
             "envelope": envelope, "reference_median": med, "reference_max": float(ref.max()),
             "block_s": nb * dt, "window_s": nw * nb * dt}
 

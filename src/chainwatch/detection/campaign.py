@@ -18,6 +18,8 @@ CONFIG (TOML or JSON) keys, with defaults::
     onset_s = [low, high]           # or: absolute onset range (s); refused if before arming
     after_s = 0.3                   # simulated time after the onset
     coal_kg_per_m = [0.0, 200.0]    # coal load range (whole conveyor)
+    coal_swing_period_s = 4.0       # nominal runs: a new coal load drawn every period ...
+    coal_swing_ramp_s = 1.0         # ... reached over this ramp (the whole conveyor at once)
     sensor_noise_n = [500.0, 1000.0]
     model_error = [0.0, 0.1, -0.1]  # observer stiffness error (mass error of opposite sign)
     calibration_runs = 8            # nominal runs per setup used to calibrate
@@ -30,7 +32,8 @@ CONFIG (TOML or JSON) keys, with defaults::
     located_width = 7               # an alarm is *located* when point_high - point_low + 1 <= this
 
 Arming: every setup's calibration measures its arming instant (the end of the start-up
-transient on its nominal runs, :func:`chainwatch.detection.calibration.measure_arming`).
+transient on its nominal runs, never before the conveyor's estimate of it,
+:func:`chainwatch.detection.calibration.measure_arming`).
 Fault onsets are drawn ``onset_after_arm_s`` after it, or from the absolute ``onset_s``, which
 is checked against the arming floor when the config is read and against the measured arming
 instant after calibration (a config that puts onsets before arming is refused).  The hypothesis
@@ -39,7 +42,8 @@ bank's signatures are measured with the fault at the arming instant (in steady r
 Each (q, model error) is a *setup*: a detector calibrated on its own nominal runs and with its
 own hypothesis bank measured on a prototype given the same model error (a digital twin no better
 than the observer).  Tasks write ``DIR/results/<task_id>.json`` atomically (temporary file +
-rename), so an interrupted campaign rerun with the same DIR skips what is done.  The summary goes
+rename), so an interrupted campaign rerun with the same DIR skips what is done; DIR keeps the
+config (``DIR/config.json``) and a rerun with another config is refused.  The summary goes
 to ``DIR/summary.json``, ``DIR/summary.md`` and plots in ``DIR/plots/``.
 """
 
@@ -65,7 +69,8 @@ DEFAULTS: dict[str, Any] = {
     "faults": list(CHAIN + SENSOR), "runs_per_cell": 4, "stuck_n": [20e3, 50e3],
     "jam_factor": [1.1, 1.5, 2.0], "bias_n": [5e3, 20e3], "drift_n_s": [20e3, 100e3],
     "noise_burst_n": [3e3, 10e3], "onset_s": None, "onset_after_arm_s": None, "after_s": 0.3,
-    "coal_kg_per_m": [0.0, 200.0], "sensor_noise_n": [500.0, 1000.0],
+    "coal_kg_per_m": [0.0, 200.0], "coal_swing_period_s": 4.0, "coal_swing_ramp_s": 1.0,
+    "sensor_noise_n": [500.0, 1000.0],
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
     "nominal_run_s": 30.0, "calibration_run_s": None, "bank_step": 3, "target_mtbfa_s": 86400.0,
     "bank_twin_speed": [1.0], "located_width": 7,
@@ -130,7 +135,8 @@ def load_config(path: str | Path) -> dict[str, Any]:
                               "arm_delay_s); use onset_after_arm_s")
     if cfg["calibration_run_s"] is None:
         cfg["calibration_run_s"] = cfg["nominal_run_s"]
-    for key in ("nominal_run_s", "calibration_run_s"):
+    for key in ("nominal_run_s", "calibration_run_s", "coal_swing_period_s",
+                "coal_swing_ramp_s"):
         if not isinstance(cfg[key], int | float) or not cfg[key] > 0:
             raise ConfigError(f"campaign config {key}: must be a positive number (s)")
     if not isinstance(cfg["located_width"], int) or cfg["located_width"] < 1:
@@ -211,6 +217,8 @@ def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, A
                                   cfg["calibration_run_s"], seed=cfg["seed"] * 100000 + 1000,
                                   rate_hz=cfg["rate_hz"],
                                   coal_kg_per_m=tuple(cfg["coal_kg_per_m"]),
+                                  swing_period_s=cfg["coal_swing_period_s"],
+                                  swing_ramp_s=cfg["coal_swing_ramp_s"],
                                   noise_n=tuple(cfg["sensor_noise_n"]))
         cal = calibrate(det, recs, target_mtbfa_s=cfg["target_mtbfa_s"])
         check_onsets(cfg, _setup_id(q, me), det.arm_time_s)
@@ -320,6 +328,8 @@ def nominal_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str
                                       + round(me * 100) * 7,
                                       rate_hz=cfg["rate_hz"],
                                       coal_kg_per_m=tuple(cfg["coal_kg_per_m"]),
+                                      swing_period_s=cfg["coal_swing_period_s"],
+                                      swing_ramp_s=cfg["coal_swing_ramp_s"],
                                       noise_n=tuple(cfg["sensor_noise_n"])))
         alarms = _run_all(det, rec)
         armed_s = float(rec.time[-1] - rec.time[det.arm_index(rec.time)])
@@ -337,8 +347,17 @@ def run_campaign(cfg: dict[str, Any], out_dir: str | Path, *, scheduler: str | N
     from dask.distributed import Client, LocalCluster, as_completed
 
     out = Path(out_dir)
+    stored = out / "config.json"
+    if stored.is_file():
+        old = json.loads(stored.read_text())
+        new = json.loads(json.dumps(cfg))
+        diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        if diff:
+            raise ConfigError(f"--out: '{out}' holds a campaign with another config ({diff[0]}: "
+                              f"{old.get(diff[0])!r} there, {new.get(diff[0])!r} now); resume "
+                              "with the same config or use a new folder")
     (out / "results").mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(cfg, indent=1))
+    stored.write_text(json.dumps(cfg, indent=1))
     if scheduler:
         client = Client(scheduler)
         cluster = None
@@ -568,7 +587,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                   "nominal max | channel h / nominal max | extrapolated MTBFA (h) |",
                   "|---|---|---|---|---|---|---|"]
         for sid, st in grp["setups"].items():
-            flag = " (at nominal max: not extrapolated)" if st["threshold_at_nominal_max"] else ""
+            flag = (" (a threshold is the nominal maximum, above its tail-fit value)"
+                    if st["threshold_at_nominal_max"] else "")
             lines.append(f"| {sid} | {_fmt(st['arm_time_s'], 1, '{:.2f}')} | "
                          f"{_fmt(st['settling_conveyor_estimate_s'], 1, '{:.2f}')} | "
                          f"{st['calibration_nominal_h']:.3f} | "
@@ -592,6 +612,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                          f"{_fmt(1 / ucb if ucb else None, 1, '{:.2f}')} | "
                          f"{d['nominal_false_alarms']} | {d['sensor_runs_reported_as_chain']} |")
         lines.append("")
+        if not any(grp["detectors"][d]["by_type"] for d in DETECTORS):
+            continue
         lines.append(f"Located: the first alarm's point range spans <= {width} points; "
                      "'within +-3' is over the located alarms of the right type, "
                      "'(all)' over every alarm of the right type that names a point.")

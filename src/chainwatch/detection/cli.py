@@ -51,7 +51,7 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
     det = Detector(conv, sensors, dt)
     calibrate(det, nominal_recordings(conv, sensors, nominal_runs, nominal_s,
                                       rate_hz=1.0 / dt), progress=progress)
-    det.bank = build_bank(det, step=bank_step, progress=progress)
+    det.bank = build_bank(det, step=bank_step, onset_s=det.arm_time_s, progress=progress)
     if save_to is not None:
         det.bank.save(save_to.with_suffix(".bank.npz"))
         det.calibration.bank_file = save_to.with_suffix(".bank.npz").name
@@ -102,11 +102,14 @@ def register(group: click.Group) -> None:
         sens = _sensors_from(sensors, conv.n, recs[0].sensor_points)
         det = Detector(conv, sens, 1.0 / recs[0].rate_hz)
         cal = calibrate(det, recs, target_mtbfa_s=mtbfa_h * 3600)
-        bank = build_bank(det, step=bank_step, progress=True)
+        bank = build_bank(det, step=bank_step, onset_s=det.arm_time_s, progress=True)
         path = Path(out)
         bank_path = bank.save(path.with_suffix(".bank.npz"))
         cal.bank_file = bank_path.name
         cal.save(path)
+        click.echo(f"armed at {det.arm_time_s:.2f} s (start-up transient measured to settle by "
+                   f"{cal.arming['measured_s']:.2f} s, conveyor estimate "
+                   f"{cal.arming['conveyor_estimate_s']:.2f} s)")
         click.echo(f"calibrated on {cal.n_recordings} recordings ({cal.nominal_s:.1f} s armed): "
                    f"energy CUSUM h = {cal.energy.threshold:.2f}, channel CUSUM h = "
                    f"{cal.channel.threshold:.2f}; extrapolated mean time between false alarms "

@@ -71,6 +71,11 @@ class DetectorSettings:
         calibration (then the floor, ramp + ``arm_delay_s``).  A value set by hand is checked
         against the measurement by the calibration (an earlier one is refused).
     arm_block_s : block length of the arming measurement (s).
+    arm_time_constants : the arming instant is also never before the conveyor's estimate of
+        the settling time, ramp + this many damping time constants 1 / (zeta_1 omega_1) of the
+        slowest elastic mode (0 = measurement only).  On field_300m at heavy coal the
+        innovation energy is still decaying (9 -> 5 x its light-load level) where the pooled
+        measurement already calls it nominal.
     energy_drift, channel_drift : CUSUM reference values k (standard deviations).
     classify_s : data after the estimated onset used to classify (s); the alarm is raised at
         max(detection, onset + classify_s).
@@ -98,6 +103,7 @@ class DetectorSettings:
     arm_delay_s: float = 0.7
     arm_time_s: float | None = None
     arm_block_s: float = 0.25
+    arm_time_constants: float = 3.0
     energy_drift: float = 2.0
     channel_drift: float = 1.0
     classify_s: float = 0.010
