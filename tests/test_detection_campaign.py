@@ -235,6 +235,8 @@ def test_summary_counts_false_alarms_location_and_sensor_confusions(tmp_path):
     assert ours["false_alarms"] == 0 and ours["hours_monitored"] == pytest.approx(hours)
     assert ours["false_alarms_per_hour_ucb95"] == pytest.approx(-np.log(0.05) / hours, rel=1e-6)
     assert g["detectors"]["overload"]["false_alarms"] == 1
+    assert g["detectors"]["overload"]["chain_false_alarms"] == 1
+    assert g["detectors"]["trend"]["false_alarm_points"] == ["left:None"]
     assert g["detectors"]["trend"]["nominal_false_alarms"] == 1
     b = ours["by_type"]["breakage"]
     assert b["detection_rate"] == 1.0 and b["classification_accuracy"] == 1.0

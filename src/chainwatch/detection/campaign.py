@@ -544,9 +544,12 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
         grp["pre_onset_hours"] = pre_h
         for det in DETECTORS:
             d: dict[str, Any] = {"by_type": {}}
-            fa_nom = sum(len(r["alarms"][det]) for r in noms)
-            fa_pre = sum(len([a for a in r["alarms"][det] if a["time"] < r["truth"]["onset"]])
-                         for r in faults)
+            false = [a for r in noms for a in r["alarms"][det]]
+            fa_nom = len(false)
+            false += [a for r in faults for a in r["alarms"][det]
+                      if a["time"] < r["truth"]["onset"]]
+            fa_pre = len(false) - fa_nom
+            fa_chain = sum(a["type"] in CHAIN for a in false)
             for kind in cfg["faults"]:
                 rk = [r for r in faults if r["truth"]["kind"] == kind]
                 if rk:
@@ -556,6 +559,12 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
             d["hours_monitored"] = hours
             d["false_alarms_per_hour"] = fa / hours if hours else None
             d["false_alarms_per_hour_ucb95"] = poisson_upper(fa) / hours if hours else None
+            d["chain_false_alarms"] = fa_chain
+            d["chain_false_alarms_per_hour_ucb95"] = (poisson_upper(fa_chain) / hours
+                                                      if hours else None)
+            d["sensor_false_alarms"] = fa - fa_chain
+            d["false_alarm_points"] = sorted({f"{a.get('side')}:{a.get('point')}"
+                                              for a in false})
             d["nominal_false_alarms"] = fa_nom
             d["nominal_false_alarms_per_hour_ucb95"] = (poisson_upper(fa_nom) / nominal_h
                                                         if nominal_h else None)
@@ -601,16 +610,22 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                      " h before the fault onsets.")
         lines.append("")
         lines += ["| detector | false alarms | hours | per hour | 95 % upper bound per hour | "
-                  "MTBFA 95 % lower bound (h) | nominal-run FA | sensor runs -> chain alarm |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "MTBFA 95 % lower bound (h) | chain-type FA (95 % bound per hour) | "
+                  "sensor-type FA | FA side:point | sensor runs -> chain alarm |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for det in DETECTORS:
             d = grp["detectors"][det]
             ucb = d["false_alarms_per_hour_ucb95"]
+            pts = ", ".join(d["false_alarm_points"][:6]) + (
+                " ..." if len(d["false_alarm_points"]) > 6 else "")
             lines.append(f"| {det} | {d['false_alarms']} | {d['hours_monitored']:.3f} | "
                          f"{_fmt(d['false_alarms_per_hour'], 1, '{:.2f}')} | "
                          f"{_fmt(ucb, 1, '{:.2f}')} | "
                          f"{_fmt(1 / ucb if ucb else None, 1, '{:.2f}')} | "
-                         f"{d['nominal_false_alarms']} | {d['sensor_runs_reported_as_chain']} |")
+                         f"{d['chain_false_alarms']} "
+                         f"({_fmt(d['chain_false_alarms_per_hour_ucb95'], 1, '{:.2f}')}) | "
+                         f"{d['sensor_false_alarms']} | {pts or '-'} | "
+                         f"{d['sensor_runs_reported_as_chain']} |")
         lines.append("")
         if not any(grp["detectors"][d]["by_type"] for d in DETECTORS):
             continue
