@@ -738,6 +738,7 @@ def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
     b2.set_xticks(range(len(DETECTORS)), DETECTORS, fontsize=7, rotation=20)
     b2.set_ylabel("false alarms per hour (95 % upper bound)")
     b2.set_yscale("symlog", linthresh=0.01)
+    b2.set_ylim(bottom=0.0)
     b2.legend(fontsize=7)
     b2.set_title(f"{dets['chainwatch']['hours_monitored']:.2f} h fault-free", fontsize=9)
     fig.savefig(pdir / f"detectors_q{q}.png", dpi=110)
