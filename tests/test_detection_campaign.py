@@ -1,0 +1,252 @@
+"""Arming after the start-up transient, onset checks and resuming of the evaluation campaign."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from chainwatch.conveyor import load_conveyor
+from chainwatch.detection import campaign as cp
+from chainwatch.detection.calibration import measure_arming, settling_estimate_s
+from chainwatch.detection.detector import DetectorSettings
+from chainwatch.errors import ConfigError
+
+
+def _fake_detector(conveyor: str = "paper_lab"):
+    conv = load_conveyor(conveyor)
+    st = DetectorSettings()
+    ramp = max(conv.spec.drives.head.ramp_s, conv.spec.drives.tail.ramp_s)
+    return SimpleNamespace(dt=1e-3, settings=st, conveyor=conv, arm_floor_s=ramp + st.arm_delay_s)
+
+
+def _runs(excess: float, tau: float, seed: int, count: int = 3, duration: float = 20.0,
+          channels: int = 6):
+    """Whitened innovations with a start-up excess energy excess * exp(-(t - 1) / tau)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration, 1e-3)
+    scale = np.sqrt(1.0 + excess * np.exp(-np.clip(t - 1.0, 0.0, None) / tau))
+    return [(t, rng.standard_normal((t.size, channels)) * scale[:, None]) for _ in range(count)]
+
+
+def test_measured_arming_waits_for_the_transient():
+    det = _fake_detector()
+    arm = measure_arming(det, _runs(20.0, 0.8, seed=3))
+    # the excess energy is still half the nominal level at 1 + 0.8 ln 40 = 3.95 s
+    assert arm["arm_time_s"] > 1.0 + 0.8 * np.log(40.0)
+    assert arm["arm_time_s"] < 9.0
+    assert len(arm["settled_s"]) == 3
+
+
+def test_measured_arming_of_a_stationary_run_is_the_floor():
+    det = _fake_detector()
+    arm = measure_arming(det, _runs(0.0, 1.0, seed=4, count=4))
+    assert arm["arm_time_s"] == pytest.approx(det.arm_floor_s)
+
+
+def test_arming_refuses_runs_too_short_or_unsettled():
+    det = _fake_detector()
+    with pytest.raises(ConfigError, match="too short to measure the arming"):
+        measure_arming(det, _runs(0.0, 1.0, seed=5, duration=8.0))
+    with pytest.raises(ConfigError, match="not settled by"):
+        measure_arming(det, _runs(5000.0, 1.0, seed=6, duration=14.0))
+
+
+def test_conveyor_settling_estimate_grows_with_the_loop():
+    # 5 % damping of the slowest mode: 1 / (zeta omega_1) is 2 s for the 602 m loop
+    lab, field = (settling_estimate_s(load_conveyor(c)) for c in ("paper_lab", "field_300m"))
+    assert lab < 1.5
+    assert 6.0 < field < 8.0
+
+
+def _windowed_energy(t: np.ndarray, w: np.ndarray, window_s: float = 2.0):
+    e = (np.nan_to_num(w) ** 2).mean(axis=1)
+    n = round(window_s / (t[1] - t[0]))
+    c = np.concatenate([[0.0], np.cumsum(e)])
+    return t[n - 1:], (c[n:] - c[:-n]) / n  # (window end times, window means)
+
+
+def test_arming_on_field_300m_is_after_the_startup_transient():
+    """Arming measured on two nominal runs of the 602 m loop: on a held-out heavy-load run the
+    innovation energy is within the nominal envelope from the arming instant on, and is not
+    before it (the start-up transient was real and is excluded)."""
+    from chainwatch.detection.calibration import nominal_recordings
+    from chainwatch.detection.detector import Detector
+    from chainwatch.prototype import CoalProfile, SensorModel, simulate
+
+    conv = load_conveyor("field_300m")
+    pts = cp.layout(conv.n, 3)
+    det = Detector(conv, {"left": pts, "right": pts}, 1e-3)
+    recs = nominal_recordings(conv, det.sensors, 2, 20.0, seed=11, coal_kg_per_m=(400.0, 801.0),
+                              swing_period_s=100.0, noise_n=(2000.0, 2000.0))
+    arm = measure_arming(det, [(r.time, det.whitened_stack(r)) for r in recs])
+    t_arm = arm["arm_time_s"]
+    assert det.arm_floor_s + 1.0 < arm["measured_s"] <= t_arm < 10.0
+    assert t_arm == pytest.approx(max(arm["measured_s"], settling_estimate_s(conv)))
+    held = simulate(conv, 14.0, 1000.0, 99, sensors=det.sensors,
+                    coal=CoalProfile.uniform(780.0), sensor_model=SensorModel(noise_n=2000.0))
+    t_end, m = _windowed_energy(held.time, det.whitened_stack(held))
+    assert m[t_end >= t_arm].max() <= arm["envelope"]
+    assert m[t_end < t_arm].max() > arm["envelope"]
+
+
+def test_config_with_onsets_before_arming_is_refused(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('conveyor = "field_300m"\nonset_s = [1.2, 1.5]\n')
+    with pytest.raises(ConfigError, match=r"onset_s: onsets from 1.2 s are before"):
+        cp.load_config(cfg)
+    cfg.write_text('conveyor = "field_300m"\nonset_s = [3.0, 4.0]\n')
+    c = cp.load_config(cfg)
+    with pytest.raises(ConfigError, match=r"before setup q15_me\+0.00's measured arming at 5.20"):
+        cp.check_onsets(c, "q15_me+0.00", 5.2)
+    cfg.write_text('conveyor = "field_300m"\nonset_s = [3.0, 4.0]\nonset_after_arm_s = [0, 1]\n')
+    with pytest.raises(ConfigError, match="not both"):
+        cp.load_config(cfg)
+
+
+def test_relative_onsets_follow_the_measured_arming(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('conveyor = "paper_lab"\nonset_after_arm_s = [0.5, 1.0]\n')
+    c = cp.load_config(cfg)
+    assert cp.onset_range(c, 4.25) == (4.75, 5.25)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        _, truth = cp._draw(c, "breakage", rng, 146, [10, 20], 4.25)
+        assert 4.75 <= truth["onset"] <= 5.25
+
+
+def test_located_uses_the_point_range():
+    a = {"point": 10, "point_low": 8, "point_high": 14}
+    assert cp.is_located(a, 7) and not cp.is_located(a, 6)
+    assert not cp.is_located({"point": None, "point_low": None, "point_high": None}, 7)
+
+
+# ----------------------------------------------------------------------------- resume
+def _fake_tasks(monkeypatch, log: Path, fail_after: int | None = None):
+    """Replace the campaign's tasks by cheap ones writing well-formed results; every call is
+    a line in ``log`` (the tasks are pickled to the workers, so a file, not a dict, counts)."""
+
+    def count(what: str) -> int:
+        with log.open("a") as f:
+            f.write(what + "\n")
+        return log.read_text().split().count(what)
+
+    def setup_task(cfg, q, me, sdir):
+        count("setup")
+        Path(sdir).mkdir(parents=True, exist_ok=True)
+        (Path(sdir) / "calibration.json").write_text("{}")
+        return {}
+
+    def fault_task(cfg, q, me, sdir, tid, kind, index, out_path):
+        if fail_after is not None and count("run") > fail_after:
+            raise RuntimeError("interrupted")
+        if fail_after is None:
+            count("run")
+        cp._atomic_json(Path(out_path), {"task": tid})
+        return tid
+
+    def nominal_task(cfg, q, me, sdir, tid, index, out_path):
+        return fault_task(cfg, q, me, sdir, tid, "nominal", index, out_path)
+
+    monkeypatch.setattr(cp, "setup_task", setup_task)
+    monkeypatch.setattr(cp, "fault_task", fault_task)
+    monkeypatch.setattr(cp, "nominal_task", nominal_task)
+    monkeypatch.setattr(cp, "summarise", lambda out, cfg: {"groups": {}})
+
+
+def test_interrupted_campaign_resumes_without_recomputing(tmp_path, monkeypatch):
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\nq = [3]\nmodel_error = [0.0]\n'
+                    'faults = ["breakage", "stuck"]\nruns_per_cell = 3\nnominal_runs = 2\n')
+    cfg = cp.load_config(cfgp)
+    out = tmp_path / "out"
+    log1, log2 = tmp_path / "calls1", tmp_path / "calls2"
+    _fake_tasks(monkeypatch, log1, fail_after=3)
+    with pytest.raises(RuntimeError, match="interrupted"):
+        cp.run_campaign(cfg, out, n_workers=1, processes=False, progress=False,
+                        echo=lambda *_: None)
+    done = {p.name: p.stat().st_mtime_ns for p in (out / "results").glob("*.json")}
+    assert 1 <= len(done) <= 3
+    assert log1.read_text().split().count("setup") == 1
+    _fake_tasks(monkeypatch, log2)
+    lines = []
+    cp.run_campaign(cfg, out, n_workers=1, processes=False, progress=False, echo=lines.append)
+    assert f"({len(done)} already done)" in lines[0]
+    calls = log2.read_text().split()
+    assert "setup" not in calls  # the calibrated setup is reused
+    assert calls.count("run") == 8 - len(done)  # 2 x 3 fault runs + 2 nominal runs in all
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "results").glob("*.json")}
+    assert len(after) == 8
+    assert all(after[k] == v for k, v in done.items())
+    assert not list((out / "results").glob("*.tmp"))
+    assert json.loads((out / "config.json").read_text())["runs_per_cell"] == 3
+
+
+def test_resuming_with_another_config_is_refused(tmp_path, monkeypatch):
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\nq = [3]\nmodel_error = [0.0]\n'
+                    'faults = ["breakage"]\nruns_per_cell = 1\nnominal_runs = 0\n')
+    cfg = cp.load_config(cfgp)
+    out = tmp_path / "out"
+    _fake_tasks(monkeypatch, tmp_path / "calls")
+    cp.run_campaign(cfg, out, n_workers=1, processes=False, progress=False, echo=lambda *_: None)
+    with pytest.raises(ConfigError, match="runs_per_cell: 1 there, 2 now"):
+        cp.run_campaign({**cfg, "runs_per_cell": 2}, out, n_workers=1, processes=False,
+                        progress=False, echo=lambda *_: None)
+
+
+def _alarm(time, typ, point=None, lo=None, hi=None, side="left"):
+    return {"time": time, "type": typ, "side": side, "point": point, "point_low": lo,
+            "point_high": hi}
+
+
+def test_summary_counts_false_alarms_location_and_sensor_confusions(tmp_path):
+    """Hand-made results: every number of the summary is checked against a count by hand."""
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\nq = [3]\nmodel_error = [0.0]\n'
+                    'faults = ["breakage", "sensor-bias"]\nruns_per_cell = 2\n')
+    cfg = cp.load_config(cfgp)
+    res = tmp_path / "out" / "results"
+    none = {d: [] for d in cp.DETECTORS}
+
+    def fault(i, kind, point, alarms, armed=0.5):
+        cp._atomic_json(res / f"f{i}.json", {
+            "q": 3, "truth": {"kind": kind, "side": "left", "point": point, "onset": 2.0},
+            "alarms": {**none, **alarms}, "armed_before_onset_s": armed})
+
+    # breakage at 10: located (range 8-12) 2 points off; breakage at 50: range 30-60, not located
+    fault(0, "breakage", 10, {"chainwatch": [_alarm(2.011, "breakage", 12, 8, 12)]})
+    fault(1, "breakage", 50, {"chainwatch": [_alarm(2.031, "breakage", 40, 30, 60)],
+                              "overload": [_alarm(1.5, "jam")]})  # before the onset: false
+    # sensor bias: first a sensor alarm, later a chain alarm in the same run -> confusion
+    fault(2, "sensor-bias", 5, {"chainwatch": [_alarm(2.07, "sensor", 5, 5, 5),
+                                               _alarm(2.2, "stuck", 9, 8, 10)]})
+    fault(3, "sensor-bias", 5, {})
+    cp._atomic_json(res / "n0.json", {"q": 3, "nominal": True, "armed_s": 3598.0,
+                                      "alarms": {**none, "trend": [_alarm(9.0, "jam")]}})
+    s = cp.summarise(tmp_path / "out", cfg)
+    g = s["groups"]["3"]
+    assert g["nominal_hours"] == pytest.approx(3598.0 / 3600)
+    hours = (3598.0 + 4 * 0.5) / 3600
+    ours = g["detectors"]["chainwatch"]
+    assert ours["false_alarms"] == 0 and ours["hours_monitored"] == pytest.approx(hours)
+    assert ours["false_alarms_per_hour_ucb95"] == pytest.approx(-np.log(0.05) / hours, rel=1e-6)
+    assert g["detectors"]["overload"]["false_alarms"] == 1
+    assert g["detectors"]["overload"]["chain_false_alarms"] == 1
+    assert g["detectors"]["trend"]["false_alarm_points"] == ["left:None"]
+    assert g["detectors"]["trend"]["nominal_false_alarms"] == 1
+    b = ours["by_type"]["breakage"]
+    assert b["detection_rate"] == 1.0 and b["classification_accuracy"] == 1.0
+    assert b["delay_median_s"] == pytest.approx(0.021)
+    assert b["located"] == 1 and b["located_fraction"] == 0.5
+    assert b["location_within_3"] == 1.0 and b["location_within_3_all"] == 0.5
+    sb = ours["by_type"]["sensor-bias"]
+    assert sb["detection_rate"] == 0.5 and sb["classification_accuracy"] == 1.0
+    assert sb["reported_as_chain_fault"] == 1 and ours["sensor_runs_reported_as_chain"] == 1
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert "| chainwatch | breakage | 2 | 100 % | 21.0 |" in md
+    for p in ("delay_ecdf_q3.png", "confusion_location_q3.png", "detectors_q3.png"):
+        assert (tmp_path / "out" / "plots" / p).is_file()
