@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from chainwatch.conveyor import load_conveyor
-from chainwatch.detection.bank import build_bank
+from chainwatch.detection.bank import TrainingConfig, build_bank
 from chainwatch.detection.calibration import (
     calibrate,
     load_calibration,
@@ -31,7 +31,8 @@ def det():
     pts = layout(conv.n, 15)
     d = Detector(conv, {"left": pts, "right": pts}, 1e-3)
     calibrate(d, nominal_recordings(conv, d.sensors, 2, 12.0, coal_kg_per_m=(0.0, 150.0)))
-    d.bank = build_bank(d, step=4, window=40)
+    # two scraper phases keep the bank cheap (the campaign measures four)
+    d.bank = build_bank(d, step=4, window=40, training=TrainingConfig(phases=2))
     return d
 
 
@@ -48,8 +49,33 @@ def test_breakage_alarm_has_type_side_and_point_range(det):
     assert a.side == "right"
     assert a.time >= 2.0
     assert a.time - 2.0 < 0.05
-    assert _ring_dist(a.point, 60, det.conveyor.n) <= 5
+    assert _ring_dist(a.point, 60, det.conveyor.n) <= 3
     assert a.point_low <= a.point <= a.point_high
+    assert a.point_low <= 60 <= a.point_high, "the point range must cover the truth"
+
+
+def test_breakage_between_scrapers_with_no_sensor_is_a_chain_fault(det):
+    # a breakage at 27 (two points past the sensor at 25, in a scraper segment without a
+    # sensor) hardly moves the other chain or the drives; it used to be reported as a noisy
+    # sensor.  The bank's own evidence (no single sensor, whatever its signal, explains the
+    # pattern) makes it a breakage.
+    res = _run(det, ["breakage:right:27@1.996"], seed=100, duration=2.3)
+    assert res.alarms
+    a = res.alarms[0]
+    assert a.type == "breakage" and a.side == "right", a
+    assert a.time - 1.996 < 0.02
+    assert a.point_low <= 27 <= a.point_high
+    assert a.extra["lambda_chain"] > a.extra["lambda_any_sensor"]
+
+
+def test_noise_burst_next_to_a_sprocket_is_a_sensor_fault_at_its_sensor(det):
+    # a noise burst at the sensor next to the tail sprocket fits a stuck scraper better than
+    # the bias/drift templates; the any-sensor hypothesis explains it better still
+    p = det.sensors["left"][0]
+    res = _run(det, [f"sensor-noise:left:{p}@2.014:9940N"], seed=7)
+    assert res.alarms
+    assert all(a.type == "sensor" for a in res.alarms), res.alarms[0]
+    assert res.alarms[0].point == p and res.alarms[0].side == "left"
 
 
 def test_no_alarm_on_nominal_recording(det):

@@ -10,8 +10,10 @@ Fields of an alarm (SI units; points are 1-based contact points):
                    ``sensor-dropout``, ``sensor-noise``; equals ``type`` for chain faults)
 ``side``           ``left`` / ``right`` (``null`` when a baseline cannot tell)
 ``point``          most likely contact point (``null`` when unknown)
-``point_low``      lower end of the likely range (inclusive)
-``point_high``     upper end of the likely range (inclusive)
+``point_low``      first point of the likely range (inclusive)
+``point_high``     last point of the likely range (inclusive); the range is an arc of the
+                   ring read upwards from ``point_low``, so ``point_low > point_high`` means
+                   it wraps past point n to point 1 (e.g. 140..4); (1, n) is the whole ring
 ``severity``       breakage: tension released (N); stuck: holding force (N); jam: stiffness
                    factor; sensor-bias: bias (N); sensor-drift: rate (N/s); else null
 ``severity_unit``  ``N``, ``factor``, ``N/s`` or null

@@ -40,9 +40,10 @@ import numpy as np
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 
-__all__ = ["Bank", "GlrFit", "build_bank", "glr_fit", "load_bank"]
+__all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "glr_fit",
+           "load_bank"]
 
-BANK_VERSION = 1
+BANK_VERSION = 2
 #: Template severities of the measured chain-fault signatures.
 TEMPLATE_JAM_FACTOR = 1.5
 TEMPLATE_STUCK_N = 50e3
@@ -67,7 +68,10 @@ class Bank:
         force (N) for stuck, template (1 - 1/factor) for jam, template bias (N) or drift rate (N/s)
         for sensors).
     dt : sample interval (s).
-    meta : JSON-ready description (conveyor, sensors, model error, version).
+    meta : JSON-ready description (conveyor, sensors, model error, training configuration,
+        version).
+    phase : (H,) int array, index of the training onset (scraper phase) a chain signature was
+        measured at (-1 for sensor hypotheses).
     """
 
     kind: np.ndarray
@@ -78,6 +82,20 @@ class Bank:
     scale: np.ndarray
     dt: float
     meta: dict[str, Any]
+    phase: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.phase is None:
+            self.phase = np.full(self.kind.size, -1, dtype=np.int64)
+        self._cum_energy: np.ndarray | None = None
+
+    @property
+    def cum_energy(self) -> np.ndarray:
+        """(H, W) cumulative signature energy sum_{j<=k} |s_h(j)|^2."""
+        if self._cum_energy is None:
+            self._cum_energy = np.cumsum(np.einsum("hkc,hkc->hk", self.signatures,
+                                                   self.signatures), axis=1)
+        return self._cum_energy
 
     @property
     def window(self) -> int:
@@ -89,24 +107,108 @@ class Bank:
         tmp = path.with_name(path.name + ".tmp.npz")
         np.savez_compressed(tmp, kind=self.kind, side=self.side, point=self.point,
                             channel=self.channel, signatures=self.signatures, scale=self.scale,
-                            dt=self.dt, meta=json.dumps(self.meta))
+                            dt=self.dt, meta=json.dumps(self.meta), phase=self.phase)
         tmp.replace(path)
         return path
 
 
 def load_bank(path: str | Path) -> Bank:
-    """Read a bank written by :meth:`Bank.save`."""
+    """Read a bank written by :meth:`Bank.save`.
+
+    Raises
+    ------
+    ConfigError
+        If the bank was written by another bank version (rebuild it with ``calibrate``).
+    """
     with np.load(Path(path), allow_pickle=False) as f:
+        meta = json.loads(str(f["meta"]))
+        if meta.get("version") != BANK_VERSION:
+            raise ConfigError(f"bank '{path}': version {meta.get('version')}, this chainwatch "
+                              f"reads version {BANK_VERSION} (recalibrate to rebuild the bank)")
         return Bank(f["kind"].astype(str), f["side"].astype(str), f["point"], f["channel"],
-                    f["signatures"], f["scale"], float(f["dt"]), json.loads(str(f["meta"])))
+                    f["signatures"], f["scale"], float(f["dt"]), meta, f["phase"])
 
 
 def bank_key(conveyor: Conveyor, sensors: dict[str, list[int]], dt: float, window: int,
-             step: int, stiffness_factor: float, mass_factor: float) -> str:
+             step: int, stiffness_factor: float, mass_factor: float,
+             training: TrainingConfig | None = None) -> str:
     """Hash naming a bank: same description, layout, rate and settings give the same key."""
+    tr = (training or TrainingConfig()).as_json()
     text = json.dumps([BANK_VERSION, conveyor.spec.model_dump(mode="json"), sensors, dt, window,
-                       step, stiffness_factor, mass_factor], sort_keys=True, default=str)
+                       step, stiffness_factor, mass_factor, tr], sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """The configuration the chain-fault signatures are measured on (the "training" prototype).
+
+    Deliberately unlike any evaluation run, so that a campaign on the prototype is an
+    independent check and not a replay of the bank's own runs: the prototype's modelling
+    choices that the conveyor description does not fix are all off by a stated factor, the
+    coal load is one constant value, and the noise seed is of its own family.
+
+    Attributes
+    ----------
+    scraper_stiffness_factor : scraper (left-right coupling) stiffness relative to the
+        prototype's default EA / (2 p).
+    tooth_stiffness_factor : sprocket tooth contact stiffness relative to the default EA / (2 p).
+    v_eps_factor : friction smoothing speed relative to the default ``v_eps_m_s``.
+    takeup_stiffness_factor : take-up cylinder stiffness relative to the default.
+    coal_kg_per_m : constant coal load of the training runs (kg/m, whole conveyor).
+    seed : noise seed of the training runs (cancels in the signatures; stated for
+        reproducibility).
+    phases : onsets per scraper period: the signature of a fault depends on where the scrapers
+        are relative to the fault and the sensors when it happens (the chain moves them one
+        scraper spacing every spacing / speed seconds), so each chain hypothesis is measured at
+        ``phases`` onsets evenly spread over one scraper period and the phase is a nuisance
+        parameter of the GLR (max over the phases).
+    """
+
+    scraper_stiffness_factor: float = 0.8
+    tooth_stiffness_factor: float = 1.25
+    v_eps_factor: float = 2.0
+    takeup_stiffness_factor: float = 0.8
+    coal_kg_per_m: float = 100.0
+    seed: int = 880_001
+    phases: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ("scraper_stiffness_factor", "tooth_stiffness_factor", "v_eps_factor",
+                     "takeup_stiffness_factor"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(f"bank training.{name}: must be a positive number (got {v!r})")
+        if not (np.isfinite(self.coal_kg_per_m) and self.coal_kg_per_m >= 0):
+            raise ConfigError("bank training.coal_kg_per_m: must be >= 0")
+        if not isinstance(self.phases, int) or self.phases < 1:
+            raise ConfigError("bank training.phases: must be a positive integer")
+
+    def as_json(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+    def physics(self, conveyor: Conveyor) -> Any:
+        """The :class:`~chainwatch.prototype.physics.PhysicsOptions` of the training runs."""
+        from chainwatch.prototype.physics import PhysicsOptions
+
+        ref = PhysicsOptions()
+        k_default = conveyor.spec.chain.ea_n / (2 * conveyor.spec.chain.pitch_m)
+        return PhysicsOptions(
+            refine=ref.refine,
+            v_eps_m_s=ref.v_eps_m_s * self.v_eps_factor,
+            scraper_stiffness_n_per_m=(ref.scraper_stiffness_n_per_m or k_default)
+            * self.scraper_stiffness_factor,
+            tooth_stiffness_n_per_m=(ref.tooth_stiffness_n_per_m or k_default)
+            * self.tooth_stiffness_factor,
+            takeup_stiffness_n_per_m=ref.takeup_stiffness_n_per_m * self.takeup_stiffness_factor,
+            takeup_mass_kg=ref.takeup_mass_kg,
+            takeup_damping_ratio=ref.takeup_damping_ratio,
+        )
+
+    def scraper_period_s(self, conveyor: Conveyor) -> float:
+        """Time the chain takes to move one scraper spacing at its nominal speed (s)."""
+        n_scr = max(1, round(conveyor.loop_length_m / conveyor.spec.load.scraper_spacing_m))
+        return conveyor.loop_length_m / n_scr / conveyor.chain_speed_m_s
 
 
 def _twin(conveyor: Conveyor, stiffness_factor: float, mass_factor: float) -> Conveyor:
@@ -118,10 +220,82 @@ def _twin(conveyor: Conveyor, stiffness_factor: float, mass_factor: float) -> Co
     return conveyor.replace(chain=chain)
 
 
+#: samples before the onset included in a signature run (the difference there must be zero)
+_PRE = 2
+
+
+def _difference_inputs(detector: Any, faulty: Any, nominal: Any, k0: int,
+                       window: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Per side the measured-tension difference, and the drive-input difference, over
+    samples k0 - _PRE .. k0 + window - 1 (faulty minus nominal run, same noise seed)."""
+    from chainwatch.tdea import drive_inputs
+
+    sl = slice(k0 - _PRE, k0 + window)
+    dy = {}
+    for s in detector.sides:
+        have_f, mf = faulty.measured(s)
+        have_n, mn = nominal.measured(s)
+        cols = [have_f.index(p) for p in detector.sensors[s]]
+        dy[s] = mf[sl][:, cols] - mn[sl][:, [have_n.index(p) for p in detector.sensors[s]]]
+    nc = detector.conveyor.spec.num_chains
+    du = drive_inputs(faulty, nc)[sl] - drive_inputs(nominal, nc)[sl]
+    pre = max([float(np.max(np.abs(v[:_PRE]))) for v in dy.values()]
+              + [float(np.max(np.abs(du[:_PRE])))])
+    if pre > 1e-6:
+        raise ConfigError(f"bank: the faulty and nominal training runs differ before the onset "
+                          f"({pre:g}); the signature would not be the fault's response")
+    return dy, du
+
+
+def _linear_responses(detector: Any, dy: list[dict[str, np.ndarray]],
+                      du: list[np.ndarray]) -> np.ndarray:
+    """(B, L - _PRE, C) whitened innovation responses of the observers to input differences.
+
+    The observers are linear, so the difference of the whitened innovations of a faulty and a
+    nominal run equals the observers' response, from a zero state difference, to the
+    differences of their inputs; the zero-input response (an affine part, if any) is removed.
+    """
+    from chainwatch.estimation import estimate
+
+    b = len(du)
+    if b == 0:
+        return np.zeros((0, 0, detector.n_channels))
+    u = np.stack(du)
+    out = []
+    for s in detector.sides:
+        obs = detector.observers[s]
+        y = np.stack([d[s] for d in dy])
+        nz = obs.setup.observer.n_states
+        res = estimate(obs.compiled, y, u, z0=np.zeros((b, nz)))
+        zero = estimate(obs.compiled, np.zeros(y.shape[1:]), np.zeros(u.shape[1:]),
+                        z0=np.zeros(nz))
+        out.append((res.innovations - zero.innovations[None]) @ obs.s_inv_sqrt.T)
+    return np.concatenate(out, axis=2)[:, _PRE:]
+
+
 def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float | None = None,
-               progress: bool = False, seed: int = 7,
-               twin_speed: tuple[float, ...] = (1.0,)) -> Bank:
+               progress: bool = False, seed: int | None = None,
+               twin_speed: tuple[float, ...] = (1.0,),
+               training: TrainingConfig | None = None) -> Bank:
     """Measure the signature of every hypothesis for ``detector``'s conveyor and layout.
+
+    The chain-fault signatures are measured on a *training* prototype that is deliberately
+    unlike the evaluation runs (:class:`TrainingConfig`, stated in the bank's ``meta``):
+
+    * the conveyor with the **observer's believed** chain stiffness and mass (its model error,
+      a digital twin no better than the observer);
+    * prototype physics the description does not fix off by stated factors (default: scraper
+      coupling stiffness x0.8 and sprocket tooth stiffness x1.25 of EA / (2 p), friction
+      smoothing speed x2, take-up stiffness x0.8);
+    * one constant coal load (default 100 kg/m; evaluation runs draw theirs, and the nominal
+      runs swing it);
+    * a seed of its own family (880001; the noise cancels in the signatures anyway);
+    * onsets spread over one scraper period (``phases``), the scraper phase a nuisance
+      parameter.
+
+    Each signature is the faulty minus the nominal run of the same seed, fed through the
+    (linear) observers as an input difference from a zero state difference, which equals the
+    difference of the two runs' whitened innovations and costs a few samples of observer.
 
     Parameters
     ----------
@@ -132,27 +306,35 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
     step : int
         Spacing of the chain-fault positions (contact points 1, 1 + step, ...).
     onset_s : float, optional
-        Fault onset in the bank's runs (default: start-up ramp + 0.6 s).
+        First fault onset of the training runs (default: start-up ramp + 0.6 s); the others
+        follow at scraper period / phases.
     progress : bool
         Show a rich progress bar.
+    seed : int, optional
+        Overrides ``training.seed``.
     twin_speed : tuple of float
         Wave-speed factors of the twins the breakage and stuck signatures are measured on
         (relative to the observer's model; stiffness scaled by the square); several twins
         make the speed a nuisance parameter of the GLR (max over the twins).  Experimental:
-        on paper_lab with -10 % model error (breakages located 6-11 points off) the twins
-        (0.9, 1.0, 1.1) did not change the location errors, so the wave speed is not what
-        limits location there; the default is one twin.
+        on paper_lab with -10 % model error the twins (0.9, 1.0, 1.1) did not change the
+        location errors; the default is one twin.
+    training : TrainingConfig, optional
+        The training configuration (default :class:`TrainingConfig`).
     """
-    from chainwatch.prototype import simulate
+    from chainwatch.prototype import CoalProfile, simulate
 
+    tr = training or TrainingConfig()
+    if seed is not None:
+        tr = TrainingConfig(**{**tr.as_json(), "seed": int(seed)})
     conv = detector.conveyor
+    physics = tr.physics(conv)
+    coal = CoalProfile.uniform(tr.coal_kg_per_m)
     twin = _twin(conv, detector.stiffness_factor, detector.mass_factor)
     rate = 1.0 / detector.dt
     ramp = max(conv.spec.drives.head.ramp_s, conv.spec.drives.tail.ramp_s)
-    t0 = float(onset_s if onset_s is not None else ramp + 0.6)
-    k0 = round(t0 * rate)
-    t0 = k0 / rate
-    duration = (k0 + window + 1) / rate
+    t_first = float(onset_s if onset_s is not None else ramp + 0.6)
+    period = tr.scraper_period_s(conv)
+    k0s = sorted({round((t_first + j * period / tr.phases) * rate) for j in range(tr.phases)})
     sensors = detector.sensors
     n = conv.n
     points = list(range(1, n + 1, step))
@@ -161,18 +343,24 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         if float(f) not in twins:
             twins[float(f)] = _twin(conv, detector.stiffness_factor * float(f) ** 2,
                                     detector.mass_factor)
-    w_noms, truths = {}, {}
-    for f, tw in twins.items():
-        nominal = simulate(tw, duration, rate, seed, sensors=sensors)
-        w_noms[f] = detector.whitened_stack(nominal)[k0:k0 + window]
-        truths[f] = nominal.true_tension
+    duration = (max(k0s) + window + 1) / rate
+    nominals = {f: simulate(tw, duration, rate, tr.seed, sensors=sensors, physics=physics,
+                            coal=coal) for f, tw in twins.items()}
+    # left-right symmetry: the prototype's chains are alike (faults aside), so with the same
+    # sensor points on both sides a right-chain fault's input differences are a left-chain
+    # fault's with the sides swapped (the drives are shared); measured once, used twice
+    mirror = (len(detector.sides) == 2 and conv.spec.num_chains == 2
+              and sensors["left"] == sensors["right"])
+    run_sides = ["left"] if mirror else list(detector.sides)
     specs = []
     for kind in CHAIN_TYPES:
         for f in (sorted(twins) if kind != "jam" else [1.0]):
-            for side in detector.sides:
+            for side in run_sides:
                 for p in points:
-                    specs.append((kind, side, p, f))
-    kinds, sides, pts, chans, sigs, scales = [], [], [], [], [], []
+                    for ph, k0 in enumerate(k0s):
+                        specs.append((kind, side, p, f, ph, k0))
+    kinds, sides, pts, chans, phases, scales = [], [], [], [], [], []
+    dys, dus = [], []
     bar = None
     if progress:
         from rich.progress import Progress
@@ -180,30 +368,39 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         bar.start()
         task = bar.add_task("measuring fault signatures", total=len(specs))
     try:
-        for kind, side, p, f_tw in specs:
-            truth = truths[f_tw]
+        for kind, side, p, f_tw, ph, k0 in specs:
+            nominal = nominals[f_tw]
+            t0 = k0 / rate
             if kind == "breakage":
                 f = f"breakage:{side}:{p}@{t0:.6f}"
-                scale = float(truth[side][k0 - 1, p - 1])
+                scale = float(nominal.true_tension[side][k0 - 1, p - 1])
             elif kind == "stuck":
                 f = f"stuck:{side}:{p}@{t0:.6f}:{TEMPLATE_STUCK_N:g}N:{TEMPLATE_STUCK_RISE_S:g}s"
                 scale = TEMPLATE_STUCK_N
             else:
                 f = f"jam:{side}:{p}@{t0:.6f}:x{TEMPLATE_JAM_FACTOR:g}"
                 scale = 1.0 - 1.0 / TEMPLATE_JAM_FACTOR
-            rec = simulate(twins[f_tw], duration, rate, seed, sensors=sensors, faults=[f])
-            sig = detector.whitened_stack(rec)[k0:k0 + window] - w_noms[f_tw]
-            kinds.append(kind)
-            sides.append(side)
-            pts.append(p)
-            chans.append(-1)
-            sigs.append(sig)
-            scales.append(scale)
+            rec = simulate(twins[f_tw], duration, rate, tr.seed,
+                           sensors=sensors, faults=[f], physics=physics, coal=coal)
+            dy, du = _difference_inputs(detector, rec, nominal, k0, window)
+            both = [(side, dy)]
+            if mirror:
+                both.append(("right", {"left": dy["right"], "right": dy["left"]}))
+            for sd, d in both:
+                dys.append(d)
+                dus.append(du)
+                kinds.append(kind)
+                sides.append(sd)
+                pts.append(p)
+                chans.append(-1)
+                phases.append(ph)
+                scales.append(scale)
             if bar is not None:
                 bar.advance(task)
     finally:
         if bar is not None:
             bar.stop()
+    sigs = list(_linear_responses(detector, dys, dus))
     # sensor hypotheses: exact linear responses of the observers
     for kind, level in (("sensor-bias", TEMPLATE_BIAS_N), ("sensor-drift", TEMPLATE_DRIFT_N_S)):
         for c, (side, p) in enumerate(detector.channels):
@@ -213,17 +410,21 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
             sides.append(side)
             pts.append(p)
             chans.append(c)
+            phases.append(-1)
             scales.append(level)
     meta = {"version": BANK_VERSION, "conveyor": conv.name, "sensors": sensors,
-            "window": window, "step": step, "onset_s": t0, "seed": seed,
-            "twin_speed": sorted(twins),
+            "window": window, "step": step, "onsets_s": [k / rate for k in k0s],
+            "scraper_period_s": period, "twin_speed": sorted(twins),
             "stiffness_factor": detector.stiffness_factor,
             "mass_factor": detector.mass_factor,
+            "training": tr.as_json(),
+            "training_physics": {k: v for k, v in physics.__dict__.items()},
+            "right_mirrored_from_left": mirror,
             "template": {"jam_factor": TEMPLATE_JAM_FACTOR, "stuck_n": TEMPLATE_STUCK_N,
                          "stuck_rise_s": TEMPLATE_STUCK_RISE_S}}
     return Bank(np.array(kinds), np.array(sides), np.array(pts, dtype=np.int64),
                 np.array(chans, dtype=np.int64), np.stack(sigs), np.array(scales, dtype=float),
-                detector.dt, meta)
+                detector.dt, meta, np.array(phases, dtype=np.int64))
 
 
 @dataclass
@@ -248,31 +449,51 @@ class GlrFit:
     length: int
 
 
+class GlrCorrelation:
+    """Correlations G[h, k, t] = s_h(k) . w(t0 + t) of every signature sample with every
+    innovation sample in [t0, t1): computed once (one matrix product), then windows of any
+    start in that span are sums along diagonals of G (see :func:`glr_fit`)."""
+
+    def __init__(self, bank: Bank, w: np.ndarray, t0: int, t1: int) -> None:
+        self.t0, self.t1 = int(t0), int(t1)
+        h, win, c = bank.signatures.shape
+        seg = np.nan_to_num(w[self.t0:self.t1])
+        self.g = (bank.signatures.reshape(h * win, c) @ seg.T).reshape(h, win, -1)
+
+    def covers(self, t0: int, t1: int) -> bool:
+        return self.t0 <= t0 and t1 <= self.t1
+
+
 def glr_fit(bank: Bank, w: np.ndarray, starts: np.ndarray, end: int, *,
-            min_energy: float = 9.0) -> GlrFit:
+            min_energy: float = 9.0, corr: GlrCorrelation | None = None) -> GlrFit:
     """Windowed GLR of every hypothesis of ``bank`` on whitened innovations ``w`` (T, C).
 
     Windows run from each candidate start tau in ``starts`` to ``end`` (exclusive), at most
-    ``bank.window`` samples.  Chain hypotheses are fitted with magnitude >= 0.
+    ``bank.window`` samples.  Chain hypotheses are fitted with magnitude >= 0.  ``corr`` (a
+    :class:`GlrCorrelation` of the same ``w`` covering min(starts)..end) saves recomputing
+    the correlations when the same span is fitted repeatedly.
     """
     starts = np.asarray(starts, dtype=np.int64)
     if starts.size == 0:
         raise ConfigError("glr: no candidate window start")
+    t_lo, t_hi = int(starts.min()), int(end)
+    if corr is None or not corr.covers(t_lo, t_hi):
+        corr = GlrCorrelation(bank, w, t_lo, max(t_hi, t_lo + 1))
     h_count = bank.kind.size
     best = np.full(h_count, -np.inf)
     mag = np.zeros(h_count)
     st = np.zeros(h_count, dtype=np.int64)
     en = np.zeros(h_count)
     chain = np.isin(bank.kind, CHAIN_TYPES)
+    cum = bank.cum_energy
     length = 0
     for tau in starts:
         length = int(min(end - tau, bank.window))
         if length <= 0:
             continue
-        seg = np.nan_to_num(w[tau:tau + length])
-        s = bank.signatures[:, :length, :]
-        num = np.einsum("hkc,kc->h", s, seg)
-        den = np.einsum("hkc,hkc->h", s, s)
+        k = np.arange(length)
+        num = corr.g[:, k, tau - corr.t0 + k].sum(axis=1)
+        den = cum[:, length - 1]
         m = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
         lam = np.where(den > 0, num * m, 0.0)
         lam = np.where(chain & (m < 0), 0.0, lam)

@@ -21,16 +21,21 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    alarms.
 4. **Classification and location**: when a test fires, the windowed GLR of every hypothesis of
    the bank (:mod:`.bank`) is evaluated on the whitened innovations from around the estimated
-   onset; the most likely gives type, side, point and severity; the likelihood spread gives the
-   point range; the softmax of lambda / 2 the confidence.  **Chain or sensor** is decided by
-   physical witnesses a sensor fault cannot move: the *other* chain side's innovations (the
-   two observers are separate; the scrapers couple the chains) and the drive torques/speeds.
-   A chain hypothesis is accepted only when the other side's excess innovation energy reaches
-   ``both_sides_z`` or a drive signal shifts beyond its nominal range; until then the alarm
-   is held back (up to ``max_defer_s``), after which a change confined to one side is a
-   ``sensor`` alarm on that side (so sensor alarms come ~60 ms later than they could).  A
-   sensor alarm drops the channel and monitoring continues; a chain alarm latches (one alarm
-   per fault; the conveyor is stopped).
+   onset (the scraper phase, over which the bank's signatures were measured, is a nuisance
+   parameter: max over the phases); the most likely gives type, side, point and severity; the
+   likelihood spread gives the point range (``range_rel``: honest about the bank's training
+   model being unlike the plant); the softmax of lambda / 2 the confidence.  **Chain or sensor**
+   is decided by physical witnesses a sensor fault cannot move: the *other* chain side's
+   innovations (the two observers are separate; the scrapers couple the chains) and the drive
+   torques/speeds, and by the bank itself.  A chain hypothesis is accepted only when the other
+   side's excess innovation energy reaches ``both_sides_z``, a drive signal shifts beyond its
+   nominal range, or the best chain hypothesis beats by ``chain_lambda_ratio`` and
+   ``chain_lambda_margin`` both the best sensor template and the widest sensor hypothesis (one
+   reading disturbed by an arbitrary signal, :meth:`Detector.any_sensor_lambda`: what it cannot
+   explain, no sensor fault can); until then the alarm is held back (up to ``max_defer_s``),
+   after which a change confined to one side is a ``sensor`` alarm on that side (so sensor
+   alarms come ~60 ms later than they could).  A sensor alarm drops the channel and monitoring
+   continues; a chain alarm latches (one alarm per fault; the conveyor is stopped).
 """
 
 from __future__ import annotations
@@ -42,7 +47,7 @@ import numpy as np
 
 from chainwatch.conveyor import Conveyor
 from chainwatch.detection.alarms import Alarm
-from chainwatch.detection.bank import CHAIN_TYPES, Bank, glr_fit
+from chainwatch.detection.bank import CHAIN_TYPES, Bank, GlrCorrelation, glr_fit
 from chainwatch.detection.residuals import (
     SideObserver,
     _whiten,
@@ -71,7 +76,13 @@ class DetectorSettings:
     flat_samples : identical consecutive readings that make a sensor ``stuck``.
     dropout_samples : consecutive missing readings that make a sensor ``dropout``.
     min_energy : signature energy below which a hypothesis is undetectable in the window.
-    range_lambda : GLR drop (lambda units) that bounds the reported point range.
+    range_lambda : GLR drop (lambda units) that bounds the reported point range (at least).
+    range_rel : relative GLR drop (share of the best lambda) that bounds the point range: the
+        signatures are measured on a training prototype unlike the plant, so the misfit of the
+        true hypothesis grows with the signal (on paper_lab breakages the true point's lambda
+        fell up to ~0.3 % short of the best); the range is all points within
+        max(range_lambda, range_rel x lambda) of the best, widened by half the bank's point
+        spacing (the truth may lie between bank points), as an arc of the ring.
     single_channel_fraction : share of the excess innovation energy in one channel above which
         the change is a sensor fault.
     adapt_s : time constant of the slow level removed from the test streams (s; 0 = frozen
@@ -83,6 +94,12 @@ class DetectorSettings:
     drive_z, drive_margin : a shift of a drive torque or speed above max(drive_z, drive_margin x
         the largest nominal shift) (nominal sd units) is also chain-fault evidence: a sensor
         fault cannot move the drives.
+    chain_lambda_ratio, chain_lambda_margin : the third chain-fault evidence, the bank itself: a
+        chain hypothesis whose GLR exceeds the best sensor hypothesis's by this factor and this
+        margin explains a pattern no sensor fault makes (a sensor fault's signature is exact,
+        the observers' linear response, so it explains its own fault best; a breakage between
+        two scrapers with no sensor in between moves several channels a little and the other
+        side and the drives hardly at all).
     max_defer_s : how long past the first classification time the alarm may be held back
         waiting for the other side (then a one-side change is a sensor fault).
     defer_step : samples added per deferral step.
@@ -97,12 +114,15 @@ class DetectorSettings:
     dropout_samples: int = 3
     min_energy: float = 9.0
     range_lambda: float = 6.0
+    range_rel: float = 0.003
     single_channel_fraction: float = 0.8
     adapt_s: float = 2.0
     adapt_scale: bool = True
     both_sides_z: float = 6.0
     drive_z: float = 6.0
     drive_margin: float = 1.2
+    chain_lambda_ratio: float = 1.5
+    chain_lambda_margin: float = 50.0
     max_defer_s: float = 0.060
     defer_step: int = 2
 
@@ -226,6 +246,50 @@ class Detector:
         c0 = self.channels.index((side, self.sensors[side][0]))
         out[:, c0:c0 + q] = res.innovations @ obs.s_inv_sqrt.T
         return out
+
+    def _impulse_responses(self, window: int) -> np.ndarray:
+        """(C, W, C) whitened innovation response to a unit impulse in each channel's reading."""
+        cache = getattr(self, "_impulse_cache", None)
+        if cache is None or cache.shape[1] < window:
+            steps = [self.sensor_signature(c, window) for c in range(self.n_channels)]
+            cache = np.stack([np.diff(st, axis=0, prepend=0.0) for st in steps])
+            self._impulse_cache = cache
+        return cache[:, :window]
+
+    def any_sensor_lambda(self, w: np.ndarray, k0: int, k1: int,
+                          exclude: set[int] | None = None,
+                          candidates: int = 4) -> tuple[float, int]:
+        """GLR of the widest sensor hypothesis over samples k0..k1: one channel's reading
+        disturbed by an *arbitrary* signal (any waveform, one free value a sample), fitted by
+        least squares on the observers' impulse responses; returns (lambda, channel).
+
+        Every sensor fault (bias, drift, noise burst, spikes, a wrong gain) is a special case, so
+        a chain hypothesis that beats this one explains a pattern no single sensor can make.
+        The channels tried are the ``candidates`` with the largest innovation energy over the
+        window (a disturbed reading shows most in its own channel); the fit uses the channels of
+        that channel's side (the other side's observer never sees it).
+        """
+        seg = np.nan_to_num(w[k0:k1 + 1])
+        n_len = seg.shape[0]
+        if n_len <= 0:
+            return 0.0, -1
+        imp = self._impulse_responses(n_len)
+        energy = (seg * seg).sum(axis=0)
+        order = [int(c) for c in np.argsort(-energy) if not exclude or int(c) not in exclude]
+        best, arg = 0.0, -1
+        for c in order[:candidates]:
+            cols = [i for i, (sd, _) in enumerate(self.channels) if sd == self.channels[c][0]]
+            basis = np.zeros((n_len, n_len, len(cols)))
+            for i in range(n_len):
+                basis[i, i:] = imp[c, :n_len - i][:, cols]
+            b = basis.reshape(n_len, -1).T
+            d = seg[:, cols].ravel()
+            coef, *_ = np.linalg.lstsq(b, d, rcond=None)
+            fit = b @ coef
+            lam = float(fit @ fit)
+            if lam > best:
+                best, arg = lam, c
+        return best, arg
 
     def channel_weight(self, norm: dict[str, Any]) -> np.ndarray:
         """(C,) weights of the per-channel CUSUMs (median threshold / channel threshold)."""
@@ -448,8 +512,12 @@ class Detector:
         n_defer = max(0, round(st.max_defer_s / self.dt))
         t_len = w.shape[0]
 
+        corr = GlrCorrelation(bank, wm, int(starts.min()),
+                              min(max(k_issue, int(starts.min())) + n_class + n_defer + 1,
+                                  t_len))
+
         def fit_at(k_end: int):
-            f = glr_fit(bank, wm, starts, k_end + 1, min_energy=st.min_energy)
+            f = glr_fit(bank, wm, starts, k_end + 1, min_energy=st.min_energy, corr=corr)
             lm = np.where(f.detectable, f.lam, -np.inf)
             for (s, p) in masked:  # a dropped channel cannot be faulty again
                 lm = np.where(bank.channel == self.channels.index((s, p)), -np.inf, lm)
@@ -468,6 +536,8 @@ class Detector:
         # scrapers).  A chain hypothesis is accepted only once the other side shows it too; a
         # change confined to one side is held back up to max_defer_s, then is a sensor fault.
         is_chain = np.isin(bank.kind, CHAIN_TYPES)
+        masked_idx = {self.channels.index(k) for k in masked}
+        l_any = float("nan")
         k_limit = min(k_issue + n_defer, t_len - 1)
         drive_thr = max(st.drive_z, st.drive_margin
                         * float(self.calibration.norm.get("drive_z_max", 0.0)))
@@ -476,13 +546,22 @@ class Detector:
             k_on = int(fit.start[h_best])
             z = self.side_excess_z(wm, k_on, k_issue)
             dz = self.drive_z(drive, k_on, k_issue)
+            lc = float(np.max(np.where(is_chain, lam, -np.inf)))
+            ls = float(np.max(np.where(is_chain, -np.inf, lam)))
+            glr_chain = lc >= st.chain_lambda_ratio * ls and lc - ls >= st.chain_lambda_margin
+            if glr_chain:  # and no single sensor, whatever its signal, explains it as well
+                l_any, _ = self.any_sensor_lambda(wm, k_on, k_issue, masked_idx)
+                glr_chain = (lc >= st.chain_lambda_ratio * l_any
+                             and lc - l_any >= st.chain_lambda_margin)
             both = (len(z) < 2 or min(z.values()) >= st.both_sides_z
-                    or dz >= drive_thr)
+                    or dz >= drive_thr or glr_chain)
             if both or k_issue >= k_limit:
                 break
             k_issue = min(k_issue + st.defer_step, k_limit)
             fit, lam = fit_at(k_issue)
-        if len(z) >= 2 or dz >= drive_thr:
+        lam_chain = float(np.max(np.where(is_chain, lam, -np.inf)))
+        lam_sensor = float(np.max(np.where(is_chain, -np.inf, lam)))
+        if len(z) >= 2 or dz >= drive_thr or glr_chain:
             lam = np.where(is_chain == both, lam, -np.inf)
             if not both and len(z) >= 2:  # confined to one side: a sensor of that side
                 major = max(z, key=z.get)
@@ -507,10 +586,23 @@ class Detector:
         group = (np.char.startswith(bank.kind.astype(str), "sensor") if typ == "sensor"
                  else bank.kind == kind) & (bank.side == side)
         conf = float(wts[group].sum() / wts.sum())
-        same = group & finite & (lam >= lam[h] - st.range_lambda)
-        pts = bank.point[same]
+        drop = max(st.range_lambda, st.range_rel * float(lam[h]))
+        same = group & finite & (lam >= lam[h] - drop)
+        n_pts = self.conveyor.n
+        channel, point = int(bank.channel[h]), int(bank.point[h])
+        if kind == "sensor-noise":
+            # neither template fits: the channel is the one whose reading, disturbed by an
+            # arbitrary signal, explains the change best
+            other = {i for i, (sd, _) in enumerate(self.channels) if sd != side}
+            _, c_any = self.any_sensor_lambda(wm, int(fit.start[h]), k_issue,
+                                              masked_idx | other)
+            if c_any >= 0:
+                channel, point = c_any, self.channels[c_any][1]
         if typ == "sensor":
-            pts = bank.point[same & (bank.channel == bank.channel[h])]
+            p_low = p_high = point
+        else:
+            half = int(bank.meta.get("step", 1)) // 2
+            p_low, p_high = ring_arc(bank.point[same], n_pts, half)
         m = float(fit.magnitude[h])
         scale = float(bank.scale[h])
         if kind == "breakage":
@@ -530,17 +622,40 @@ class Detector:
         if typ == "sensor":
             conf = max(conf, frac)
         extra = {"lambda": float(lam[h]), "magnitude": m, "single_channel_fraction": frac,
+                 "lambda_chain": lam_chain, "lambda_sensor": lam_sensor,
                  "side_excess_z": {k: float(v) for k, v in z.items()},
                  "drive_z": dz, "drive_z_threshold": drive_thr,
-                 "channel": int(bank.channel[h]),
+                 "chain_by_glr": bool(glr_chain), "lambda_any_sensor": l_any,
+                 "channel": channel,
                  "detected_at": float(time[k_det]),
                  "runner_up": [{"kind": str(bank.kind[i]), "side": str(bank.side[i]),
                                 "point": int(bank.point[i]), "lambda": float(lam[i])}
                                for i in ranked[1:4]]}
-        return Alarm(time=float(time[k_issue]), type=typ, side=side, point=int(bank.point[h]),
-                     point_low=int(pts.min()), point_high=int(pts.max()), severity=sev,
+        return Alarm(time=float(time[k_issue]), type=typ, side=side, point=point,
+                     point_low=p_low, point_high=p_high, severity=sev,
                      severity_unit=unit, confidence=conf, statistic=stat,
                      onset=float(time[int(fit.start[h])]), subtype=kind, extra=extra)
+
+
+def ring_arc(points: np.ndarray, n: int, widen: int = 0) -> tuple[int, int]:
+    """Shortest arc of the ring 1..n covering ``points`` (1-based), widened by ``widen`` points
+    each way: (low, high), inclusive, read upwards from low; low > high when the arc wraps past
+    point n to point 1; (1, n) when it covers the whole ring."""
+    p = np.unique(np.asarray(points, dtype=np.int64))
+    if p.size == 0:
+        raise ConfigError("ring_arc: no point")
+    if p.size == 1:
+        lo = hi = int(p[0])
+    else:
+        gaps = np.diff(np.concatenate([p, [p[0] + n]]))
+        j = int(np.argmax(gaps))  # the arc starts after the largest gap
+        lo, hi = int(p[(j + 1) % p.size]), int(p[j])
+    span = (hi - lo) % n + 1 + 2 * widen
+    if span >= n:
+        return 1, n
+    lo = (lo - 1 - widen) % n + 1
+    hi = (hi - 1 + widen) % n + 1
+    return lo, hi
 
 
 def _run_lengths(mask: np.ndarray) -> np.ndarray:

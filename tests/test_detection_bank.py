@@ -1,0 +1,158 @@
+"""The hypothesis bank: its training configuration, its signatures and the windowed GLR."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from chainwatch.conveyor import load_conveyor
+from chainwatch.detection.bank import (
+    BANK_VERSION,
+    GlrCorrelation,
+    TrainingConfig,
+    _difference_inputs,
+    _linear_responses,
+    build_bank,
+    glr_fit,
+    load_bank,
+)
+from chainwatch.detection.campaign import layout
+from chainwatch.detection.detector import Detector, ring_arc
+from chainwatch.errors import ConfigError
+from chainwatch.prototype import CoalProfile, simulate
+from chainwatch.prototype.physics import PhysicsOptions
+
+
+@pytest.fixture(scope="module")
+def det():
+    conv = load_conveyor("paper_lab")
+    pts = layout(conv.n, 5)
+    return Detector(conv, {"left": pts, "right": pts}, 1e-3)
+
+
+@pytest.fixture(scope="module")
+def tiny_bank(det):
+    return build_bank(det, step=50, window=20, training=TrainingConfig(phases=2))
+
+
+def test_training_configuration_differs_from_the_evaluation_prototype(det, tiny_bank):
+    # campaign and test evaluation runs use the default PhysicsOptions: the bank must not
+    conv = det.conveyor
+    ev = PhysicsOptions()
+    k_default = conv.spec.chain.ea_n / (2 * conv.spec.chain.pitch_m)
+    tr = tiny_bank.meta["training_physics"]
+    assert tr["scraper_stiffness_n_per_m"] == pytest.approx(0.8 * k_default)
+    assert tr["tooth_stiffness_n_per_m"] == pytest.approx(1.25 * k_default)
+    assert tr["v_eps_m_s"] == pytest.approx(2 * ev.v_eps_m_s)
+    assert tr["takeup_stiffness_n_per_m"] == pytest.approx(0.8 * ev.takeup_stiffness_n_per_m)
+    meta = tiny_bank.meta
+    assert meta["version"] == BANK_VERSION
+    assert meta["training"]["coal_kg_per_m"] == 100.0
+    # onsets spread over one scraper period (the scraper phase is a nuisance parameter)
+    period = meta["scraper_period_s"]
+    assert np.diff(meta["onsets_s"]) == pytest.approx([period / 2], abs=1e-3)
+    assert set(tiny_bank.phase[tiny_bank.channel < 0]) == {0, 1}
+    with pytest.raises(ConfigError, match="phases"):
+        TrainingConfig(phases=0)
+
+
+def test_signature_is_the_difference_of_the_whitened_innovations(det):
+    # the linear-response shortcut must give exactly what running the observers on the two
+    # recordings and subtracting gives
+    tr = TrainingConfig()
+    kw = {"sensors": det.sensors, "physics": tr.physics(det.conveyor),
+          "coal": CoalProfile.uniform(tr.coal_kg_per_m)}
+    k0, win = 1650, 30
+    nom = simulate(det.conveyor, 1.7, 1000.0, 3, **kw)
+    flt = simulate(det.conveyor, 1.7, 1000.0, 3, faults=["breakage:left:41@1.650"], **kw)
+    direct = (det.whitened_stack(flt) - det.whitened_stack(nom))[k0:k0 + win]
+    dy, du = _difference_inputs(det, flt, nom, k0, win)
+    sig = _linear_responses(det, [dy], [du])[0]
+    assert np.abs(direct).max() > 1.0
+    np.testing.assert_allclose(sig, direct, atol=1e-8 * np.abs(direct).max())
+
+
+def test_right_chain_fault_mirrors_the_left_one(det):
+    # the bank measures left-chain faults and mirrors them: the prototype's chains are alike
+    tr = TrainingConfig()
+    kw = {"sensors": det.sensors, "physics": tr.physics(det.conveyor),
+          "coal": CoalProfile.uniform(tr.coal_kg_per_m)}
+    nom = simulate(det.conveyor, 1.7, 1000.0, 4, **kw)
+    d = {}
+    for side in ("left", "right"):
+        rec = simulate(det.conveyor, 1.7, 1000.0, 4, faults=[f"stuck:{side}:77@1.650:50kN"],
+                       **kw)
+        d[side] = _difference_inputs(det, rec, nom, 1650, 40)
+    quantum = 2 * det.conveyor.spec.chain.mbf_n / 2**16
+    assert np.abs(d["left"][0]["left"]).max() > 50 * quantum
+    np.testing.assert_allclose(d["left"][0]["left"], d["right"][0]["right"], atol=quantum)
+    np.testing.assert_allclose(d["left"][0]["right"], d["right"][0]["left"], atol=quantum)
+    np.testing.assert_allclose(d["left"][1], d["right"][1], atol=1e-3)
+
+
+def test_glr_fit_matches_the_direct_sums(tiny_bank):
+    rng = np.random.default_rng(2)
+    c = tiny_bank.signatures.shape[2]
+    w = rng.standard_normal((200, c))
+    h0 = int(np.flatnonzero(tiny_bank.kind == "breakage")[0])
+    w[100:120] += 0.5 * tiny_bank.signatures[h0]
+    starts = np.arange(90, 111)
+    fit = glr_fit(tiny_bank, w, starts, 125)
+    corr = GlrCorrelation(tiny_bank, w, 80, 150)
+    again = glr_fit(tiny_bank, w, starts, 125, corr=corr)
+    np.testing.assert_allclose(again.lam, fit.lam)
+    # direct: every start, every hypothesis
+    best = np.zeros(tiny_bank.kind.size)
+    for tau in starts:
+        n = min(125 - tau, tiny_bank.window)
+        s = tiny_bank.signatures[:, :n]
+        num = np.einsum("hkc,kc->h", s, w[tau:tau + n])
+        den = np.einsum("hkc,hkc->h", s, s)
+        lam = num ** 2 / den
+        lam[np.isin(tiny_bank.kind, ("breakage", "stuck", "jam")) & (num < 0)] = 0.0
+        best = np.maximum(best, lam)
+    np.testing.assert_allclose(fit.lam, best, rtol=1e-9)
+    assert int(np.argmax(fit.lam)) == h0 and fit.start[h0] == 100
+
+
+def test_bank_of_another_version_is_refused(tiny_bank, tmp_path):
+    path = tiny_bank.save(tmp_path / "bank.npz")
+    back = load_bank(path)
+    np.testing.assert_array_equal(back.phase, tiny_bank.phase)
+    tiny_bank.meta["version"] = BANK_VERSION - 1
+    try:
+        tiny_bank.save(tmp_path / "old.npz")
+    finally:
+        tiny_bank.meta["version"] = BANK_VERSION
+    with pytest.raises(ConfigError, match="version"):
+        load_bank(tmp_path / "old.npz")
+
+
+def test_ring_arc_takes_the_short_way_round():
+    assert ring_arc(np.array([10, 12, 13]), 146) == (10, 13)
+    assert ring_arc(np.array([10, 12]), 146, widen=1) == (9, 13)
+    assert ring_arc(np.array([145, 1, 2]), 146) == (145, 2)  # wraps past n
+    assert ring_arc(np.array([146]), 146, widen=1) == (145, 1)
+    assert ring_arc(np.arange(1, 147, 3), 146, widen=1) == (1, 146)
+
+
+def test_any_sensor_hypothesis_explains_one_channel_not_two(det):
+    rng = np.random.default_rng(8)
+    c = det.n_channels
+    imp = det._impulse_responses(30)
+    w = rng.standard_normal((100, c))
+    dist = rng.standard_normal(30) * 4e3  # an arbitrary waveform (N) in channel 2
+    for i in range(30):
+        w[40 + i:70] += dist[i] * imp[2, :30 - i]
+    lam, ch = det.any_sensor_lambda(w, 40, 69)
+    assert ch == 2
+    excess = float((w[40:70] ** 2).sum() - 30 * c)
+    assert lam > 0.9 * excess
+    # the same disturbance in two channels: one channel explains about half of it
+    w2 = rng.standard_normal((100, c))
+    for j in (1, 3):
+        for i in range(30):
+            w2[40 + i:70] += dist[i] * imp[j, :30 - i]
+    lam2, _ = det.any_sensor_lambda(w2, 40, 69)
+    excess2 = float((w2[40:70] ** 2).sum() - 30 * c)
+    assert lam2 < 0.75 * excess2
