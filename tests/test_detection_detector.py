@@ -128,6 +128,19 @@ def test_threshold_meets_target_by_tail_extrapolation(det):
     assert cal.channel.threshold >= cal.channel.max_nominal
 
 
+def test_point_range_width_and_cover_read_round_the_ring():
+    from chainwatch.detection.alarms import is_located, range_covers, range_width
+
+    a = {"point": 2, "point_low": 140, "point_high": 4}  # wraps past point 146
+    assert range_width(a, 146) == 10 and is_located(a, 146)
+    assert range_covers(a, 145, 146) and range_covers(a, 3, 146)
+    assert not range_covers(a, 5, 146) and not range_covers(a, 139, 146)
+    wide = {"point": 60, "point_low": 40, "point_high": 74}
+    assert range_width(wide, 146) == 34 and not is_located(wide, 146)
+    assert range_width({"point": 1, "point_low": 1, "point_high": 146}, 146) == 145
+    assert range_width({"point": None, "point_low": None, "point_high": None}, 146) is None
+
+
 def test_poisson_upper_bound():
     # zero events: the 95 % upper bound of the mean is -ln(0.05) = 3.0
     assert poisson_upper(0) == pytest.approx(-np.log(0.05), rel=1e-6)

@@ -30,9 +30,47 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Alarm", "read_alarms", "write_alarms"]
+__all__ = ["LOCATED_MAX_WIDTH", "Alarm", "is_located", "range_covers", "range_width",
+           "read_alarms", "write_alarms"]
 
 ALARM_TYPES = ("breakage", "jam", "stuck", "sensor")
+#: Widest point range (point_high - point_low round the ring, so at most 12 contact points) of an
+#: alarm that counts as *located*: about one scraper spacing (8 points on paper_lab; a breakage
+#: anywhere between two scrapers leaves the same static tension pattern) plus the bank's point
+#: spacing.  A wider range is the detector saying it cannot tell the place.
+LOCATED_MAX_WIDTH = 11
+
+
+def _field(alarm: Alarm | dict[str, Any], name: str) -> Any:
+    return alarm.get(name) if isinstance(alarm, dict) else getattr(alarm, name)
+
+
+def range_width(alarm: Alarm | dict[str, Any], n: int) -> int | None:
+    """Width point_high - point_low of an alarm's point range, read round the ring of n points
+    (0 for a single point; None without a range)."""
+    lo, hi = _field(alarm, "point_low"), _field(alarm, "point_high")
+    if lo is None or hi is None:
+        return None
+    if (int(lo), int(hi)) == (1, n):
+        return n - 1
+    return (int(hi) - int(lo)) % n
+
+
+def range_covers(alarm: Alarm | dict[str, Any], point: int, n: int) -> bool | None:
+    """Whether the alarm's point range (an arc of the ring, see the module docstring) holds
+    ``point`` (None without a range)."""
+    lo, hi = _field(alarm, "point_low"), _field(alarm, "point_high")
+    if lo is None or hi is None:
+        return None
+    lo, hi = int(lo), int(hi)
+    return lo <= point <= hi if lo <= hi else (point >= lo or point <= hi)
+
+
+def is_located(alarm: Alarm | dict[str, Any], n: int,
+               max_width: int = LOCATED_MAX_WIDTH) -> bool:
+    """An alarm is *located* when it has a point and a range no wider than ``max_width``."""
+    w = range_width(alarm, n)
+    return _field(alarm, "point") is not None and w is not None and w <= max_width
 
 
 @dataclass
