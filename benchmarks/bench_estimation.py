@@ -3,7 +3,8 @@
 Compares, in one process: the compiled batch loop (:func:`chainwatch.estimation.estimate`) on
 one series, on B independent series (reported per sample *per series*, both ways of running
 them), the streaming :class:`~chainwatch.estimation.Estimator`, a naive dense numpy loop and
-filterpy's ``KalmanFilter`` (predict/update).  Goals: batch <= 2 us/sample for one series
+filterpy's ``KalmanFilter`` (predict/update), and the paper's dimension-minimized observers
+(I0 = 2, 3) for scale.  Goals: batch <= 2 us/sample for one series
 (>= 10x naive, >= 1000x filterpy), streaming <= 20 us/sample.  Every time is the best of
 several repeats (the machine is shared; the load average is printed).
 Run: ``python benchmarks/bench_estimation.py``.
@@ -20,8 +21,10 @@ from chainwatch.conveyor import load_conveyor
 from chainwatch.estimation import LOCKSTEP_MIN_SERIES, Estimator, compiled_observer, estimate
 from chainwatch.model import ChainModel
 from chainwatch.observer import design_observer
+from chainwatch.tdea import build_observer
 
 BATCHES = (8, 16, 32, 64)
+LUMPED = (2, 3)
 
 
 def _best(fn, repeats: int) -> float:
@@ -118,6 +121,16 @@ def main(preset: str = "field_300m", steps: int = 20000, repeats: int = 7) -> di
             kf.predict(u=u[k])
 
     filt = _best_any_threads(fp, 3) / n_fp
+
+    # the paper's dimension-minimized observers (I0 elements lumped), same sensors, all n
+    # tensions reconstructed: what the reduced order buys (accuracy: bench_reduction.py)
+    lumped: dict[int, tuple[int, int, int, float]] = {}
+    conv = load_conveyor(preset)
+    for i0 in LUMPED:
+        red = compiled_observer(build_observer(conv, pts, 1e-3, i0=i0).observer)
+        estimate(red, y[:10], u[:10])  # compile
+        t_red = _best(lambda red=red: estimate(red, y, u), repeats) / steps
+        lumped[i0] = (red.observer.n_states, red.band_width, red.flops_per_sample, t_red)
     load_after = os.getloadavg()[0]
 
     w = comp.band_width
@@ -145,6 +158,8 @@ def main(preset: str = "field_300m", steps: int = 20000, repeats: int = 7) -> di
     }
     for (nb, lockstep), tb in batched.items():
         res[f"batch_B{nb}_{'lockstep' if lockstep else 'serial'}_us_per_series"] = tb * 1e6
+    for i0, (_, _, _, t_red) in lumped.items():
+        res[f"batch_lumped_I0_{i0}_us"] = t_red * 1e6
     res["naive_over_batch"] = dense / batch
     res["filterpy_over_batch"] = filt / batch
     res["naive_over_streaming"] = dense / streaming
@@ -172,6 +187,11 @@ def main(preset: str = "field_300m", steps: int = 20000, repeats: int = 7) -> di
     print(f"  filterpy             {res['filterpy_us']:8.1f} us/sample   "
           f"({res['filterpy_over_batch']:.0f}x batch, goal >= 1000x: "
           f"{_goal(res['filterpy_over_batch'] >= 1000)})")
+    print("  dimension-minimized observers (paper's lumping, all tensions reconstructed; "
+          "not the full-order figure above):")
+    for i0, (ns, wr, fl, t_red) in lumped.items():
+        print(f"    I0 = {i0}: {ns} states, band {wr}, {fl} flop/sample, batch "
+              f"{t_red * 1e6:6.2f} us/sample ({dense / t_red:.1f}x naive full-order)")
     return res
 
 
