@@ -119,9 +119,12 @@ def test_relative_onsets_follow_the_measured_arming(tmp_path):
 
 
 def test_located_uses_the_point_range():
+    # the campaign's located_width counts points; is_located takes the arc width (points - 1)
     a = {"point": 10, "point_low": 8, "point_high": 14}
-    assert cp.is_located(a, 7) and not cp.is_located(a, 6)
-    assert not cp.is_located({"point": None, "point_low": None, "point_high": None}, 7)
+    assert cp.is_located(a, 146, 7 - 1) and not cp.is_located(a, 146, 6 - 1)
+    assert not cp.is_located({"point": None, "point_low": None, "point_high": None}, 146, 6)
+    wrap = {"point": 145, "point_low": 143, "point_high": 3}  # 143..146, 1..3: 7 points
+    assert cp.is_located(wrap, 146, 7 - 1) and not cp.is_located(wrap, 146, 6 - 1)
 
 
 # ----------------------------------------------------------------------------- resume

@@ -306,8 +306,9 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
     step : int
         Spacing of the chain-fault positions (contact points 1, 1 + step, ...).
     onset_s : float, optional
-        First fault onset of the training runs (default: start-up ramp + 0.6 s); the others
-        follow at scraper period / phases.
+        First fault onset of the training runs (default: the detector's arming instant,
+        ``detector.arm_time_s``: signatures of faults in steady running); the others follow at
+        scraper period / phases.
     progress : bool
         Show a rich progress bar.
     seed : int, optional
@@ -331,8 +332,7 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
     coal = CoalProfile.uniform(tr.coal_kg_per_m)
     twin = _twin(conv, detector.stiffness_factor, detector.mass_factor)
     rate = 1.0 / detector.dt
-    ramp = max(conv.spec.drives.head.ramp_s, conv.spec.drives.tail.ramp_s)
-    t_first = float(onset_s if onset_s is not None else ramp + 0.6)
+    t_first = float(onset_s if onset_s is not None else detector.arm_time_s)
     period = tr.scraper_period_s(conv)
     k0s = sorted({round((t_first + j * period / tr.phases) * rate) for j in range(tr.phases)})
     sensors = detector.sensors

@@ -29,7 +29,8 @@ CONFIG (TOML or JSON) keys, with defaults::
     bank_step = 3
     bank_twin_speed = [1.0]         # wave-speed factors of the bank's twins (see build_bank)
     target_mtbfa_s = 86400.0
-    located_width = 7               # an alarm is *located* when point_high - point_low + 1 <= this
+    located_width = 12              # an alarm is *located* when its point range (an arc of the
+                                    # ring) spans at most this many contact points
 
 Arming: every setup's calibration measures its arming instant (the end of the start-up
 transient on its nominal runs, never before the conveyor's estimate of it,
@@ -57,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from chainwatch.detection.alarms import is_located, range_covers
 from chainwatch.errors import ConfigError
 from chainwatch.recording import json_default
 
@@ -73,7 +75,7 @@ DEFAULTS: dict[str, Any] = {
     "sensor_noise_n": [500.0, 1000.0],
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
     "nominal_run_s": 30.0, "calibration_run_s": None, "bank_step": 3, "target_mtbfa_s": 86400.0,
-    "bank_twin_speed": [1.0], "located_width": 7,
+    "bank_twin_speed": [1.0], "located_width": 12,
 }
 ONSET_AFTER_ARM_DEFAULT = [0.2, 1.2]
 DETECTORS = ("chainwatch", "trend", "zero_speed", "overload")
@@ -440,17 +442,9 @@ def poisson_upper(k: int, conf: float = 0.95) -> float:
     return float(chi2.ppf(conf, 2 * (k + 1)) / 2)
 
 
-def is_located(alarm: dict[str, Any], width: int) -> bool:
-    """An alarm is *located* when it names a point and its point range (point_low..point_high)
-    spans at most ``width`` contact points."""
-    lo, hi = alarm.get("point_low"), alarm.get("point_high")
-    if alarm.get("point") is None or lo is None or hi is None:
-        return False
-    return int(hi) - int(lo) + 1 <= width
-
-
 def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int) -> dict[str, Any]:
     det_n, delays, correct, side_ok, loc_err, loc_err_all = 0, [], 0, 0, [], []
+    covered, ranged = 0, 0
     sensor_to_chain = 0
     by_sev: dict[str, list[int]] = {}
     want = "sensor" if kind.startswith("sensor") else kind
@@ -472,7 +466,11 @@ def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int) -> d
         if a.get("point") is not None and a["type"] == want:
             err = _ring_dist(int(a["point"]), t["point"], n)
             loc_err_all.append(err)
-            if is_located(a, width):
+            cov = range_covers(a, t["point"], n)
+            if cov is not None:
+                ranged += 1
+                covered += bool(cov)
+            if is_located(a, n, width - 1):
                 loc_err.append(err)
     dl = np.array(delays)
     return {
@@ -487,6 +485,7 @@ def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int) -> d
         "location_error_median": float(np.median(loc_err)) if loc_err else None,
         "location_within_3_all": (float(np.mean(np.array(loc_err_all) <= 3))
                                   if loc_err_all else None),
+        "range_covers_truth": covered / ranged if ranged else None,
         "reported_as_chain_fault": sensor_to_chain if kind in SENSOR else None,
         "detection_by_severity": {k: v[0] / v[1] for k, v in by_sev.items()},
         "delays": delays,
@@ -508,7 +507,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
 
     out = Path(out_dir)
     n = load_conveyor(cfg["conveyor"]).n
-    width = int(cfg.get("located_width", 7))
+    width = int(cfg.get("located_width", 12))
     rows = [json.loads(p.read_text()) for p in sorted((out / "results").glob("*.json"))]
     cals = {}
     for p in sorted((out / "setups").glob("*/calibration.json")):
@@ -588,7 +587,7 @@ def _fmt(x: Any, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
 
 def summary_markdown(summary: dict[str, Any]) -> str:
     """The summary as markdown tables (one section per q)."""
-    width = summary.get("located_width", 7)
+    width = summary.get("located_width", 12)
     lines = [f"# Campaign summary: {summary['conveyor']}", ""]
     for q, grp in summary["groups"].items():
         lines += [f"## q = {q} sensors per chain", ""]
@@ -631,12 +630,14 @@ def summary_markdown(summary: dict[str, Any]) -> str:
             continue
         lines.append(f"Located: the first alarm's point range spans <= {width} points; "
                      "'within +-3' is over the located alarms of the right type, "
-                     "'(all)' over every alarm of the right type that names a point.")
+                     "'(all)' over every alarm of the right type that names a point; "
+                     "'range holds truth': the range (an arc of the ring) contains the true "
+                     "point.")
         lines.append("")
         lines.append("| detector | fault | runs | detected | delay median (ms) | delay p95 (ms)"
                      " | class. acc. | side acc. | located | loc. within +-3 | (all) "
-                     "| sensor->chain |")
-        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+                     "| range holds truth | sensor->chain |")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for det in DETECTORS:
             d = grp["detectors"][det]
             for kind, m in d["by_type"].items():
@@ -648,6 +649,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                     f"{_fmt(m['located_fraction'], 100, '{:.0f} %')} | "
                     f"{_fmt(m['location_within_3'], 100, '{:.0f} %')} | "
                     f"{_fmt(m['location_within_3_all'], 100, '{:.0f} %')} | "
+                    f"{_fmt(m.get('range_covers_truth'), 100, '{:.0f} %')} | "
                     f"{_fmt(m['reported_as_chain_fault'], 1, '{:.0f}')} |")
         jam = grp["detectors"]["chainwatch"]["by_type"].get("jam")
         if jam:
@@ -694,7 +696,7 @@ def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
         post = [a for a in r["alarms"]["chainwatch"] if a["time"] >= t["onset"]]
         got = post[0]["type"] if post else "missed"
         cm[true_l.index(want), labels.index(got)] += 1
-        if post and got == want and want != "sensor" and is_located(post[0], width):
+        if post and got == want and want != "sensor" and is_located(post[0], n, width - 1):
             errs.append(_ring_dist(int(post[0]["point"]), t["point"], n))
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5), constrained_layout=True)
     a1.imshow(cm, cmap="Blues")

@@ -8,7 +8,8 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    samples (a live sensor with noise never does) is ``sensor-stuck``; ``dropout_samples``
    missing samples in a row are ``sensor-dropout``.  The channel is then dropped (treated as
    missing, the observers use the other sensors) and monitoring goes on.
-3. **Sequential tests**, armed ``arm_delay_s`` after the start-up ramp (start-up is excluded,
+3. **Sequential tests**, armed at the calibration's arming instant ``settings.arm_time_s``
+   (measured on the nominal runs as the end of the start-up transient; start-up is excluded,
    not modelled): one-sided CUSUMs (:mod:`chainwatch.sequential`) on
    (a) the normalised chi-square energy of all channels, standardised with its nominal mean and
    standard deviation (any change, fast for breakage), and (b) per channel, the standardised
@@ -60,6 +61,9 @@ from chainwatch.recording import Recording
 from chainwatch.sequential import cusum_path
 
 __all__ = ["DetectionResult", "Detector", "DetectorSettings"]
+
+#: Length (s) of the fault-free stretch before arming that starts the slow levels.
+INIT_WINDOW_S = 1.5
 
 
 @dataclass(frozen=True)
@@ -364,9 +368,12 @@ class Detector:
     # ------------------------------------------------------------------ statistics
     def init_window(self, time: np.ndarray) -> tuple[int, int]:
         """Samples (start, stop) before arming that start the slow levels of the test streams:
-        from 0.2 s after the start-up ramp to the arming instant."""
+        the last ``INIT_WINDOW_S`` before the arming instant, but not before 0.2 s after the
+        start-up ramp (a long conveyor arms seconds after the ramp; averaging from the ramp on
+        would put the start-up transient into the levels)."""
         spec = self.conveyor.spec.drives
-        t0 = max(spec.head.ramp_s, spec.tail.ramp_s) + 0.2
+        t_arm = self.arm_time_s
+        t0 = max(max(spec.head.ramp_s, spec.tail.ramp_s) + 0.2, t_arm - INIT_WINDOW_S)
         return int(np.searchsorted(time, t0 - 1e-12)), self.arm_index(time)
 
     def statistics(self, w: np.ndarray, norm: dict[str, Any],
