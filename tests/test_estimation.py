@@ -199,7 +199,7 @@ def test_lockstep_series_are_bit_identical_to_one_at_a_time(setup):
     assert np.abs(lock.tensions[1] - ref).max() <= 1e-8 * np.abs(ref).max()
 
 
-@pytest.mark.parametrize("band_tol", [1e-15, 1e-12])
+@pytest.mark.parametrize("band_tol", [1e-15, 1e-12, 0.0])  # 0: the whole ring, w = n
 def test_band_agrees_with_the_dense_filter_over_a_long_run(setup, band_tol):
     model, obs, _, _, _ = setup
     steps = 12000  # 12 s, ~40 closed-loop time constants: any band error has settled
