@@ -71,8 +71,10 @@ class CompiledObserver:
     (``npad`` = n rounded up to 8, the padding always zero), so that every row of the band
     starts on a cache line.  ``band`` (w, 4, npad) and ``rows`` (n, w, 4) hold the cyclic
     diagonals of Ad for the single-series and lockstep kernels, ``bdt`` is Bd^T, ``lt`` L^T and
-    ``gain`` L (padded); H is CSR (``h_*``), the output map CSR (``o_*``, lockstep) and ELL
-    (``e_*``, single series), all with padded state indices.
+    ``gain`` L (padded); H is CSR (``h_*``) and the output map CSR (``o_*``, lockstep), with
+    padded state indices, and ELL (``e_*``, single series) with indices into the single-series
+    work array ``xw`` (2 ``nx``: z[k|k] wrap-padded, :func:`chainwatch._kernels.xw_index`);
+    ``e_base[p]`` >= 0 where entry p of every row is read with unit stride from there.
 
     ``band_width`` is w (number of kept cyclic diagonals per block, n if dense);
     ``band_dropped`` the largest relative inf-norm of the dropped part of a block of Ad;
