@@ -193,10 +193,10 @@ def diagonal_bases(idx: np.ndarray, val: np.ndarray, n: int, w: int, nx: int) ->
     """
     rows = np.arange(idx.shape[1])
     out = np.full(idx.shape[0], -1, dtype=np.int64)
+    if not rows.size:
+        return out
     span = n + w - 1  # valid positions of one half
     for p in range(idx.shape[0]):
-        if not rows.size:
-            continue
         d = idx[p] - rows
         base = int(np.median(d))
         pos = base + rows
@@ -290,7 +290,7 @@ def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y,
             ip = e_idx[p]
             for o in range(n_out):
                 out_row[o] += vp[o] * xw[ip[o]]
-    # time update z[k+1|k] = Bd u + Ad z[k|k], by runs of rows
+    # time update z[k+1|k] = Bd u + Ad z[k|k]
     for i in range(2 * npad):
         z[i] = 0.0
     for c in range(m):
@@ -366,8 +366,7 @@ def run_batch(band, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
     store = states.shape[0] > 0
     for t in range(y.shape[0]):
         _step(band, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val,
-              e_base, z,
-              y[t], u[t], out[t], innov[t], xw)
+              e_base, z, y[t], u[t], out[t], innov[t], xw)
         if store:
             for i in range(n):
                 states[t, i] = xw[half + i]
