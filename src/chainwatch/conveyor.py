@@ -467,6 +467,12 @@ class Conveyor:
         return mask
 
     @property
+    def startup_ramp_s(self) -> float:
+        """End of the drives' start-up ramp (s from start-up): the later of head and tail."""
+        drives = self.spec.drives
+        return max(drives.head.ramp_s, drives.tail.ramp_s)
+
+    @property
     def first_elastic_omega_rad_s(self) -> float:
         """First elastic angular frequency of the uniform ring with coal (rad/s).
 

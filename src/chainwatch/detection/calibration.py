@@ -218,10 +218,9 @@ def settling_estimate_s(conveyor: Conveyor, time_constants: float = 3.0) -> floa
     ignores the damping the speed-controlled drives add and the drive/load modes, hence the
     measurement of :func:`measure_arming` next to it.
     """
-    spec = conveyor.spec.drives
     w1 = conveyor.first_elastic_omega_rad_s
     tau1 = 2.0 / (conveyor.damping_time_constant_s * w1 * w1)
-    return max(spec.head.ramp_s, spec.tail.ramp_s) + time_constants * tau1
+    return conveyor.startup_ramp_s + time_constants * tau1
 
 
 def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]], *,

@@ -129,8 +129,7 @@ def load_config(path: str | Path) -> dict[str, Any]:
         from chainwatch.conveyor import load_conveyor
         from chainwatch.detection.detector import DetectorSettings
 
-        drv = load_conveyor(cfg["conveyor"]).spec.drives
-        floor = max(drv.head.ramp_s, drv.tail.ramp_s) + DetectorSettings().arm_delay_s
+        floor = load_conveyor(cfg["conveyor"]).startup_ramp_s + DetectorSettings().arm_delay_s
         if cfg["onset_s"][0] <= floor:
             raise ConfigError(f"campaign config onset_s: onsets from {cfg['onset_s'][0]:g} s are "
                               f"before the detector can arm ({floor:g} s = start-up ramp + "

@@ -225,8 +225,7 @@ class Detector:
     @property
     def arm_floor_s(self) -> float:
         """Earliest arming instant: end of the start-up ramp + ``arm_delay_s`` (s)."""
-        spec = self.conveyor.spec.drives
-        return max(spec.head.ramp_s, spec.tail.ramp_s) + self.settings.arm_delay_s
+        return self.conveyor.startup_ramp_s + self.settings.arm_delay_s
 
     @property
     def arm_time_s(self) -> float:
@@ -371,9 +370,7 @@ class Detector:
         the last ``INIT_WINDOW_S`` before the arming instant, but not before 0.2 s after the
         start-up ramp (a long conveyor arms seconds after the ramp; averaging from the ramp on
         would put the start-up transient into the levels)."""
-        spec = self.conveyor.spec.drives
-        t_arm = self.arm_time_s
-        t0 = max(max(spec.head.ramp_s, spec.tail.ramp_s) + 0.2, t_arm - INIT_WINDOW_S)
+        t0 = max(self.conveyor.startup_ramp_s + 0.2, self.arm_time_s - INIT_WINDOW_S)
         return int(np.searchsorted(time, t0 - 1e-12)), self.arm_index(time)
 
     def statistics(self, w: np.ndarray, norm: dict[str, Any],
@@ -603,8 +600,7 @@ class Detector:
                 break
             k_issue = min(k_issue + st.defer_step, k_limit)
             fit, lam = fit_at(k_issue)
-        lam_chain = float(np.max(np.where(is_chain, lam, -np.inf)))
-        lam_sensor = float(np.max(np.where(is_chain, -np.inf, lam)))
+        lam_chain, lam_sensor = lc, ls  # of the last fit (the loop leaves before refitting)
         if len(z) >= 2 or dz >= drive_thr or glr_chain:
             lam = np.where(is_chain == both, lam, -np.inf)
             if not both and len(z) >= 2:  # confined to one side: a sensor of that side
