@@ -16,6 +16,7 @@ from chainwatch.detection.bank import (
     glr_fit,
     load_bank,
 )
+from chainwatch.detection.calibration import drive_columns, drive_stream
 from chainwatch.detection.campaign import layout
 from chainwatch.detection.detector import Detector, ring_arc
 from chainwatch.errors import ConfigError
@@ -66,10 +67,16 @@ def test_signature_is_the_difference_of_the_whitened_innovations(det):
     nom = simulate(det.conveyor, 1.7, 1000.0, 3, **kw)
     flt = simulate(det.conveyor, 1.7, 1000.0, 3, faults=["breakage:left:41@1.650"], **kw)
     direct = (det.whitened_stack(flt) - det.whitened_stack(nom))[k0:k0 + win]
-    dy, du = _difference_inputs(det, flt, nom, k0, win)
+    dy, du, dd = _difference_inputs(det, flt, nom, k0, win)
     sig = _linear_responses(det, [dy], [du])[0]
     assert np.abs(direct).max() > 1.0
     np.testing.assert_allclose(sig, direct, atol=1e-8 * np.abs(direct).max())
+    # the drive residuals' signature from the window alone equals the difference of the two
+    # recordings' drive residuals computed over the whole runs
+    whole = (drive_stream(drive_columns(flt)) - drive_stream(drive_columns(nom)))[k0:k0 + win]
+    assert np.abs(whole[:, 0]).max() > 100.0  # the break moves the head torque (N m)
+    scale = np.abs(whole).max(axis=0) + 1e-300
+    np.testing.assert_allclose(dd / scale, whole / scale, atol=1e-9)
 
 
 def test_right_chain_fault_mirrors_the_left_one(det):
@@ -88,6 +95,7 @@ def test_right_chain_fault_mirrors_the_left_one(det):
     np.testing.assert_allclose(d["left"][0]["left"], d["right"][0]["right"], atol=quantum)
     np.testing.assert_allclose(d["left"][0]["right"], d["right"][0]["left"], atol=quantum)
     np.testing.assert_allclose(d["left"][1], d["right"][1], atol=1e-3)
+    np.testing.assert_allclose(d["left"][2], d["right"][2], atol=1e-3)
 
 
 def test_glr_fit_matches_the_direct_sums(tiny_bank):
@@ -119,6 +127,17 @@ def test_bank_of_another_version_is_refused(tiny_bank, tmp_path):
     path = tiny_bank.save(tmp_path / "bank.npz")
     back = load_bank(path)
     np.testing.assert_array_equal(back.phase, tiny_bank.phase)
+    np.testing.assert_array_equal(back.drive_signatures, tiny_bank.drive_signatures)
+    # sensor hypotheses cannot move the drives
+    sensor = np.char.startswith(back.kind.astype(str), "sensor")
+    assert sensor.any() and not np.any(back.drive_signatures[sensor])
+    assert np.abs(back.drive_signatures[~sensor]).max() > 0
+    scaled = back.with_drive(np.array([300.0, 300.0, 2e-3, 2e-3]))
+    assert scaled.signatures.shape[2] == back.signatures.shape[2] + 4
+    np.testing.assert_allclose(scaled.signatures[..., -4:] * [300.0, 300.0, 2e-3, 2e-3],
+                               back.drive_signatures)
+    with pytest.raises(ConfigError, match="drive_sd"):
+        back.with_drive(np.array([1.0, -1.0, 1.0, 1.0]))
     tiny_bank.meta["version"] = BANK_VERSION - 1
     try:
         tiny_bank.save(tmp_path / "old.npz")

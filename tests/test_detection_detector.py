@@ -25,15 +25,20 @@ from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 
 
-@pytest.fixture(scope="module")
-def det():
+def _calibrated(q: int) -> Detector:
+    """paper_lab detector with q sensors per chain, calibrated on 2 x 12 s nominal runs."""
     conv = load_conveyor("paper_lab")
-    pts = layout(conv.n, 15)
+    pts = layout(conv.n, q)
     d = Detector(conv, {"left": pts, "right": pts}, 1e-3)
     calibrate(d, nominal_recordings(conv, d.sensors, 2, 12.0, coal_kg_per_m=(0.0, 150.0)))
     # two scraper phases keep the bank cheap (the campaign measures four)
     d.bank = build_bank(d, step=4, window=40, training=TrainingConfig(phases=2))
     return d
+
+
+@pytest.fixture(scope="module")
+def det():
+    return _calibrated(15)
 
 
 def _run(det, faults, seed, duration=2.35):
@@ -169,16 +174,19 @@ def test_stuck_scraper_next_to_a_sensor_is_a_chain_fault(det):
     assert res.alarms
     a = res.alarms[0]
     assert a.type == "stuck", a
-    # the evidence that it is the chain: the other chain's innovations or the drives moved
+    # the evidence that it is the chain: the other chain's innovations or the drives moved,
+    # or no single sensor, whatever its signal, explains the pattern as well
     assert (min(a.extra["side_excess_z"].values()) >= det.settings.both_sides_z
-            or a.extra["drive_z"] >= a.extra["drive_z_threshold"])
+            or a.extra["drive_z"] >= a.extra["drive_z_threshold"]
+            or (a.extra["chain_by_glr"]
+                and a.extra["lambda_chain"] > a.extra["lambda_any_sensor"]))
     assert a.time - 2.0 <= 0.1
 
 
 def test_side_excess_z_is_confined_to_the_disturbed_side(det):
     rng = np.random.default_rng(5)
     c = det.n_channels
-    mu = np.sqrt(np.asarray(det.calibration.norm["channel_mean"]))
+    mu = np.sqrt(np.asarray(det.calibration.norm["channel_mean"])[:c])  # tension channels
     w = rng.standard_normal((200, c)) * mu
     w[100:140, 2] += 8.0  # a left channel only
     z = det.side_excess_z(w, 100, 139)
@@ -205,5 +213,32 @@ def test_held_out_nominal_run_with_other_noise_and_coal_has_no_alarm(det):
     res = det.run(rec)
     assert res.alarms == []
     cal = det.calibration
-    assert len(cal.norm["channel_weight"]) == det.n_channels
+    assert len(cal.norm["channel_weight"]) == det.n_channels + 4  # tension, then drive channels
     assert res.energy_stat.max() < cal.energy.threshold
+
+
+# ---------------------------------------------------------------- drive residual channels
+@pytest.fixture(scope="module")
+def det3():
+    return _calibrated(3)
+
+
+def test_breakage_far_from_three_sensors_is_caught_by_the_drive_channels(det3):
+    # a break at 143, 24 points from the nearest of three sensors per chain: the scrapers hand
+    # the broken chain's load to the other chain within metres, so no tension sensor sees it
+    # within tens of ms, but the tail sprocket (element 1, three points on) does: the drive
+    # residual channels trigger the channel test, and the bank's GLR (tension and drive
+    # channels) names a breakage on the right chain at the tail
+    onset = det3.arm_time_s + 0.25
+    rec = simulate(det3.conveyor, onset + 0.3, 1000.0, 3, sensors=det3.sensors,
+                   faults=[f"breakage:right:143@{onset:.3f}"])
+    res = det3.run(rec)
+    assert res.alarms
+    a = res.alarms[0]
+    assert a.statistic["name"] == "cusum-drive", a
+    assert a.type == "breakage" and a.side == "right", a
+    assert a.time - onset <= 0.02
+    assert _ring_dist(a.point, 143, det3.conveyor.n) <= 4
+    # the tension channels alone had not crossed the energy threshold by then
+    k = int(np.searchsorted(res.time, a.extra["detected_at"]))
+    assert res.energy_stat[:k + 1].max() < det3.calibration.energy.threshold

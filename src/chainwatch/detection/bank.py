@@ -3,7 +3,13 @@
 A hypothesis h is (type, side, point): a chain fault (``breakage``, ``stuck``, ``jam``) on one
 chain at one contact point, or a ``sensor`` fault (bias step or drift ramp) on one channel.  Its
 signature s_h(k), k = 0..W-1, is the response of *both* observers' whitened innovations (2q
-channels for q sensors per side) to that fault starting at k = 0.
+channels for q sensors per side) to that fault starting at k = 0, and (``drive_signatures``) the
+response of the four drive residual channels
+(:func:`chainwatch.detection.calibration.drive_stream`: torques and speeds of head and tail
+minus their recent mean, physical units; zero for sensor faults, which cannot move the drives).
+The detector scales the drive part by the calibration's nominal sd and fits both together
+(:meth:`Bank.with_drive`): with few tension sensors a chain fault far from all of them is seen
+by the drives first.
 
 Chain-fault signatures are measured on the virtual prototype, not derived from the linear
 single-chain model: the real plant is a double chain coupled by stiff scrapers, which moves a
@@ -43,7 +49,7 @@ from chainwatch.errors import ConfigError
 __all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "glr_fit",
            "load_bank"]
 
-BANK_VERSION = 2
+BANK_VERSION = 3
 #: Template severities of the measured chain-fault signatures.
 TEMPLATE_JAM_FACTOR = 1.5
 TEMPLATE_STUCK_N = 50e3
@@ -72,6 +78,8 @@ class Bank:
         version).
     phase : (H,) int array, index of the training onset (scraper phase) a chain signature was
         measured at (-1 for sensor hypotheses).
+    drive_signatures : (H, W, 4) drive residual signatures per unit magnitude (N m, rad/s), or
+        ``None`` (then the bank fits the tension channels only).
     """
 
     kind: np.ndarray
@@ -83,11 +91,26 @@ class Bank:
     dt: float
     meta: dict[str, Any]
     phase: np.ndarray | None = None
+    drive_signatures: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.phase is None:
             self.phase = np.full(self.kind.size, -1, dtype=np.int64)
         self._cum_energy: np.ndarray | None = None
+
+    def with_drive(self, drive_sd: np.ndarray) -> Bank:
+        """The bank whose signatures are the tension channels followed by the drive residual
+        channels over ``drive_sd`` (4,), the nominal sd of the drive residuals: the layout of
+        the detector's combined residuals [whitened innovations | drive residuals]."""
+        if self.drive_signatures is None:
+            raise ConfigError("bank: has no drive signatures (rebuild it)")
+        sd = np.asarray(drive_sd, dtype=float)
+        if sd.shape != (self.drive_signatures.shape[2],) or not np.all(sd > 0):
+            raise ConfigError(f"bank.with_drive: drive_sd must be {self.drive_signatures.shape[2]}"
+                              f" positive values (got {sd.tolist()})")
+        sig = np.concatenate([self.signatures, self.drive_signatures / sd], axis=2)
+        return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
+                    {**self.meta, "drive_sd": sd.tolist()}, self.phase)
 
     @property
     def cum_energy(self) -> np.ndarray:
@@ -107,7 +130,10 @@ class Bank:
         tmp = path.with_name(path.name + ".tmp.npz")
         np.savez_compressed(tmp, kind=self.kind, side=self.side, point=self.point,
                             channel=self.channel, signatures=self.signatures, scale=self.scale,
-                            dt=self.dt, meta=json.dumps(self.meta), phase=self.phase)
+                            dt=self.dt, meta=json.dumps(self.meta), phase=self.phase,
+                            drive_signatures=(self.drive_signatures
+                                              if self.drive_signatures is not None
+                                              else np.zeros((0, 0, 0))))
         tmp.replace(path)
         return path
 
@@ -125,8 +151,10 @@ def load_bank(path: str | Path) -> Bank:
         if meta.get("version") != BANK_VERSION:
             raise ConfigError(f"bank '{path}': version {meta.get('version')}, this chainwatch "
                               f"reads version {BANK_VERSION} (recalibrate to rebuild the bank)")
+        ds = f["drive_signatures"]
         return Bank(f["kind"].astype(str), f["side"].astype(str), f["point"], f["channel"],
-                    f["signatures"], f["scale"], float(f["dt"]), meta, f["phase"])
+                    f["signatures"], f["scale"], float(f["dt"]), meta, f["phase"],
+                    ds if ds.size else None)
 
 
 def bank_key(conveyor: Conveyor, sensors: dict[str, list[int]], dt: float, window: int,
@@ -225,9 +253,11 @@ _PRE = 2
 
 
 def _difference_inputs(detector: Any, faulty: Any, nominal: Any, k0: int,
-                       window: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Per side the measured-tension difference, and the drive-input difference, over
-    samples k0 - _PRE .. k0 + window - 1 (faulty minus nominal run, same noise seed)."""
+                       window: int) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """Per side the measured-tension difference, the drive-input difference, and the drive
+    residuals' response (window, 4) over samples k0 - _PRE .. k0 + window - 1 (faulty minus
+    nominal run, same noise seed)."""
+    from chainwatch.detection.calibration import DRIVE_GAP, DRIVE_REF, drive_columns, drive_stream
     from chainwatch.tdea import drive_inputs
 
     sl = slice(k0 - _PRE, k0 + window)
@@ -239,12 +269,18 @@ def _difference_inputs(detector: Any, faulty: Any, nominal: Any, k0: int,
         dy[s] = mf[sl][:, cols] - mn[sl][:, [have_n.index(p) for p in detector.sensors[s]]]
     nc = detector.conveyor.spec.num_chains
     du = drive_inputs(faulty, nc)[sl] - drive_inputs(nominal, nc)[sl]
+    dd = drive_columns(faulty)[sl] - drive_columns(nominal)[sl]
     pre = max([float(np.max(np.abs(v[:_PRE]))) for v in dy.values()]
-              + [float(np.max(np.abs(du[:_PRE])))])
+              + [float(np.max(np.abs(du[:_PRE]))), float(np.max(np.abs(dd[:_PRE])))])
     if pre > 1e-6:
         raise ConfigError(f"bank: the faulty and nominal training runs differ before the onset "
                           f"({pre:g}); the signature would not be the fault's response")
-    return dy, du
+    # the drive residual operator is linear and the difference is zero before the window:
+    # applied to the window behind a zero history as long as its reference it gives the
+    # fault's contribution exactly
+    hist = DRIVE_GAP + DRIVE_REF
+    dd = np.vstack([np.zeros((hist, dd.shape[1])), dd])
+    return dy, du, drive_stream(dd)[hist + _PRE:]
 
 
 def _linear_responses(detector: Any, dy: list[dict[str, np.ndarray]],
@@ -360,7 +396,7 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
                     for ph, k0 in enumerate(k0s):
                         specs.append((kind, side, p, f, ph, k0))
     kinds, sides, pts, chans, phases, scales = [], [], [], [], [], []
-    dys, dus = [], []
+    dys, dus, dds = [], [], []
     bar = None
     if progress:
         from rich.progress import Progress
@@ -382,13 +418,14 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
                 scale = 1.0 - 1.0 / TEMPLATE_JAM_FACTOR
             rec = simulate(twins[f_tw], duration, rate, tr.seed,
                            sensors=sensors, faults=[f], physics=physics, coal=coal)
-            dy, du = _difference_inputs(detector, rec, nominal, k0, window)
+            dy, du, dd = _difference_inputs(detector, rec, nominal, k0, window)
             both = [(side, dy)]
             if mirror:
                 both.append(("right", {"left": dy["right"], "right": dy["left"]}))
             for sd, d in both:
                 dys.append(d)
                 dus.append(du)
+                dds.append(dd)
                 kinds.append(kind)
                 sides.append(sd)
                 pts.append(p)
@@ -406,6 +443,7 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         for c, (side, p) in enumerate(detector.channels):
             sigs.append(level * detector.sensor_signature(c, window,
                                                           ramp=kind == "sensor-drift"))
+            dds.append(np.zeros((window, 4)))
             kinds.append(kind)
             sides.append(side)
             pts.append(p)
@@ -424,7 +462,7 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
                          "stuck_rise_s": TEMPLATE_STUCK_RISE_S}}
     return Bank(np.array(kinds), np.array(sides), np.array(pts, dtype=np.int64),
                 np.array(chans, dtype=np.int64), np.stack(sigs), np.array(scales, dtype=float),
-                detector.dt, meta, np.array(phases, dtype=np.int64))
+                detector.dt, meta, np.array(phases, dtype=np.int64), np.stack(dds))
 
 
 @dataclass

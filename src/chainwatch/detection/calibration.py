@@ -4,7 +4,9 @@ Procedure (:func:`calibrate`): run the detector's observers over fault-free reco
 the arming instant (:func:`measure_arming`: when the start-up transient has settled), keep the
 armed samples, estimate the nominal mean and standard
 deviation of the chi-square energy and of each channel's squared whitened innovation (the
-standardisation), compute the CUSUM paths and fit each threshold with
+standardisation; accumulated run by run, and only what the tests use is kept of each
+recording, so hours of nominal running fit in memory), scale the drive residual channels
+(:func:`drive_stream`) by their nominal sd, compute the CUSUM paths and fit each threshold with
 :func:`chainwatch.sequential.calibrate_threshold` for twice the target mean time between
 false alarms each (two tests share the budget: their rates add up to the target).  The
 baselines are calibrated on the same recordings.
@@ -32,11 +34,11 @@ from chainwatch.conveyor import Conveyor
 from chainwatch.detection.baselines import baseline_paths, calibrate_baselines
 from chainwatch.detection.detector import Detector, DetectorSettings
 from chainwatch.errors import ConfigError
-from chainwatch.recording import Recording, json_default
+from chainwatch.recording import DRIVE_COLUMNS, Recording, json_default
 from chainwatch.sequential import CusumCalibration, calibrate_threshold
 
-__all__ = ["Calibration", "calibrate", "conveyor_hash", "load_calibration", "measure_arming",
-           "nominal_recordings", "settling_estimate_s"]
+__all__ = ["Calibration", "calibrate", "conveyor_hash", "drive_stream", "load_calibration",
+           "measure_arming", "nominal_recordings", "settling_estimate_s"]
 
 FORMAT = "chainwatch-calibration"
 #: Quantile of the nominal excursion maxima above which the exponential tail is fitted.  The
@@ -54,6 +56,9 @@ DRIVE_RECENT = 10
 DRIVE_REF = 200
 DRIVE_GAP = 5
 DEFAULT_MTBFA_S = 86400.0
+#: The drive signals, in the order of the drive residual channels (after the C tension
+#: channels in the channel stream and in the bank's signatures).
+DRIVE_STREAMS = DRIVE_COLUMNS
 #: Window (s) of the arming measurement's moving average of the innovation energy: longer than
 #: the slowest periodic disturbance of nominal running (on field_300m the innovation energy
 #: swells every ~1.75 s), so the average is steady in nominal running.
@@ -324,8 +329,6 @@ def _side_window_sd(detector: Detector, whitened: list[np.ndarray],
 
 def drive_columns(rec: Recording) -> np.ndarray:
     """(T, 4) recorded drive signals (torques and speeds of head and tail)."""
-    from chainwatch.recording import DRIVE_COLUMNS
-
     return np.column_stack([np.asarray(rec.drive[c], dtype=float) for c in DRIVE_COLUMNS])
 
 
@@ -342,6 +345,25 @@ def drive_shift(drive: np.ndarray, k0: np.ndarray | int, k1: np.ndarray | int) -
     now = (c[a1] - c[a0]) / (a1 - a0)[:, None]
     ref = (c[r1] - c[r0]) / np.maximum(r1 - r0, 1)[:, None]
     return now - ref
+
+
+def drive_stream(drive: np.ndarray) -> np.ndarray:
+    """Drive residual stream (T, 4): each drive signal minus its mean over the DRIVE_REF
+    samples ending DRIVE_GAP samples before (fewer at the start of a recording; 0 at sample 0).
+
+    Physical units (N m, rad/s).  A linear operator of the signals, so a fault's contribution
+    to it is the same operator applied to the fault's change of the drive signals (the bank
+    measures that on its training prototype, :func:`chainwatch.detection.bank.build_bank`);
+    :meth:`Detector.drive_residuals` divides it by its nominal standard deviation.
+    """
+    d = np.asarray(drive, dtype=float)
+    c = np.vstack([np.zeros((1, d.shape[1])), np.cumsum(d, axis=0)])
+    k = np.arange(d.shape[0])
+    r1 = np.clip(k - DRIVE_GAP + 1, 0, None)
+    r0 = np.clip(r1 - DRIVE_REF, 0, None)
+    cnt = (r1 - r0)[:, None]
+    ref = np.divide(c[r1] - c[r0], cnt, out=d.copy(), where=cnt > 0)
+    return d - ref
 
 
 def _drive_norm(drives: list[tuple[np.ndarray, int]]) -> dict[str, Any]:
@@ -375,8 +397,13 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
             raise ConfigError("calibrate: nominal recordings must be Recording objects")
         res = detector.residuals(rec)
         w = np.concatenate([res[s].whitened for s in detector.sides], axis=1)
-        mon = {s: res[s].tensions[:, detector.monitored_point - 1] for s in detector.sides}
-        runs.append((rec.time, w, mon, SimpleNamespace(drive=rec.drive, time=rec.time)))
+        # copies, not views: a column view would keep the (T, n) estimate (and the drive
+        # columns the whole recording) alive, ~0.5 GB per 2-minute run - calibration on hours
+        # of nominal running must hold only what it uses
+        mon = {s: res[s].tensions[:, detector.monitored_point - 1].copy() for s in detector.sides}
+        drive = {k: np.array(v, dtype=float) for k, v in rec.drive.items()}
+        runs.append((rec.time.copy(), w, mon, SimpleNamespace(drive=drive, time=rec.time.copy())))
+        del res, rec
     if not runs:
         raise ConfigError("calibrate: at least one nominal recording is needed")
     arming = measure_arming(detector, [(t, w) for t, w, _, _ in runs])
@@ -402,31 +429,53 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         arms.append(k_arm)
         monitored.append(mon)
     del runs
-    allw = np.nan_to_num(np.concatenate(whitened))
-    c = allw.shape[1]
-    e = ((allw * allw).sum(axis=1) - c) / np.sqrt(2 * c)
-    norm = {"energy_mean": float(e.mean()), "energy_sd": float(e.std() + 1e-9),
-            "channel_mean": (allw ** 2).mean(axis=0).tolist(),
-            "channel_sd": ((allw ** 2).std(axis=0) + 1e-9).tolist()}
+    # the drive residual channels (detector.drive_residuals): scaled by their nominal sd
+    raw = [drive_stream(d)[k_arm:] for d, k_arm in drives]
+    n_raw = sum(r.shape[0] for r in raw)
+    m_raw = sum(r.sum(axis=0) for r in raw) / n_raw
+    sd_raw = np.sqrt(sum(((r - m_raw) ** 2).sum(axis=0) for r in raw) / n_raw) + 1e-12
+    drive_x = [r / sd_raw for r in raw]
+    del raw
+    # nominal means and sds, accumulated run by run (no copy of all the armed samples); the
+    # channel stream has the C tension channels, then the 4 drive channels
+    c = whitened[0].shape[1]
+    cd = c + len(DRIVE_STREAMS)
+    cnt, s_e, s_e2 = 0, 0.0, 0.0
+    s_c, s_c2 = np.zeros(cd), np.zeros(cd)
+    for wa, xa in zip(whitened, drive_x, strict=True):
+        sq = np.nan_to_num(wa) ** 2
+        e = (sq.sum(axis=1) - c) / np.sqrt(2 * c)
+        cnt += e.size
+        s_e, s_e2 = s_e + float(e.sum()), s_e2 + float((e * e).sum())
+        sq = np.concatenate([sq, xa * xa], axis=1)
+        s_c += sq.sum(axis=0)
+        s_c2 += (sq * sq).sum(axis=0)
+    mean_e, mean_c = s_e / cnt, s_c / cnt
+    norm = {"energy_mean": mean_e,
+            "energy_sd": float(np.sqrt(max(s_e2 / cnt - mean_e ** 2, 0.0)) + 1e-9),
+            "channel_mean": mean_c.tolist(),
+            "channel_sd": (np.sqrt(np.maximum(s_c2 / cnt - mean_c ** 2, 0.0)) + 1e-9).tolist()}
+    norm["drive_stream_sd"] = sd_raw.tolist()
     norm["side_window_sd"] = _side_window_sd(detector, whitened, norm)
     norm.update(_drive_norm(drives))
     from chainwatch.sequential import cusum_path
 
     pe, pcm = [], []
-    for w, k_arm, init in full:
-        ee, ch = detector.statistics(w, norm, init)
+    for (w, k_arm, init), (d, _) in zip(full, drives, strict=True):
+        ee, ch = detector.statistics(w, norm, init, detector.drive_residuals(d, norm))
         ee, ch = ee[k_arm:], ch[k_arm:]
         pe.append(cusum_path(ee, st.energy_drift, "up"))
         pcm.append(cusum_path(ch, st.channel_drift, "up"))
-    # Per-channel thresholds (each for C x twice the target: the channels share the channel
-    # test's budget).  Channels differ: the sensors next to a sprocket see the polygon effect
-    # the linear model lacks, and their statistic reaches 2-3x that of the others; one shared
-    # threshold was set by them and still too low (nominal runs alarmed).  A channel whose tail
-    # fit does not extrapolate (threshold at its nominal maximum) gets CHANNEL_MARGIN x that.
-    h_c = np.zeros(c)
-    for j in range(c):
+    # Per-channel thresholds (each for (C + 4) x twice the target: the tension and drive
+    # channels share the channel test's budget).  Channels differ: the sensors next to a
+    # sprocket see the polygon effect the linear model lacks, and their statistic reaches 2-3x
+    # that of the others; one shared threshold was set by them and still too low (nominal
+    # runs alarmed).  A channel whose tail fit does not extrapolate (threshold at its nominal
+    # maximum) gets CHANNEL_MARGIN x that.
+    h_c = np.zeros(cd)
+    for j in range(cd):
         cj = calibrate_threshold([p[:, j] for p in pcm], detector.dt, st.channel_drift, "up",
-                                 2 * c * target_mtbfa_s, min_excursions=10,
+                                 2 * cd * target_mtbfa_s, min_excursions=10,
                                  base_quantile=TAIL_QUANTILE)
         h_c[j] = cj.threshold
         if cj.threshold <= cj.max_nominal * (1 + 1e-6) + 1e-12:

@@ -25,18 +25,20 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    onset (the scraper phase, over which the bank's signatures were measured, is a nuisance
    parameter: max over the phases); the most likely gives type, side, point and severity; the
    likelihood spread gives the point range (``range_rel``: honest about the bank's training
-   model being unlike the plant); the softmax of lambda / 2 the confidence.  **Chain or sensor**
-   is decided by physical witnesses a sensor fault cannot move: the *other* chain side's
-   innovations (the two observers are separate; the scrapers couple the chains) and the drive
-   torques/speeds, and by the bank itself.  A chain hypothesis is accepted only when the other
-   side's excess innovation energy reaches ``both_sides_z``, a drive signal shifts beyond its
-   nominal range, or the best chain hypothesis beats by ``chain_lambda_ratio`` and
-   ``chain_lambda_margin`` both the best sensor template and the widest sensor hypothesis (one
-   reading disturbed by an arbitrary signal, :meth:`Detector.any_sensor_lambda`: what it cannot
-   explain, no sensor fault can); until then the alarm is held back (up to ``max_defer_s``),
-   after which a change confined to one side is a ``sensor`` alarm on that side (so sensor
-   alarms come ~60 ms later than they could).  A sensor alarm drops the channel and monitoring
-   continues; a chain alarm latches (one alarm per fault; the conveyor is stopped).
+   model being unlike the plant); the GLR fits the tension channels and the drive residual
+   channels together, the latter at weight ``drive_glr_weight``; the softmax of lambda / 2 the
+   confidence.  **Chain or sensor** is decided by physical witnesses a sensor fault cannot move:
+   the *other* chain side's innovations (the two observers are separate; the scrapers couple the
+   chains) and the drive torques/speeds, and by the bank itself.  A chain hypothesis is accepted
+   only when the other side's excess innovation energy reaches ``both_sides_z``, a drive signal
+   shifts beyond its nominal range, or the best chain hypothesis beats by ``chain_lambda_ratio``
+   and ``chain_lambda_margin`` both the best sensor template and the widest sensor hypothesis
+   (one reading disturbed by an arbitrary signal, :meth:`Detector.any_sensor_lambda`: what it
+   cannot explain, no sensor fault can); until then the alarm is held back (up to
+   ``max_defer_s``), after which a change confined to one side is a ``sensor`` alarm on that
+   side (so sensor alarms come ~60 ms later than they could).  A sensor alarm drops the channel
+   and monitoring continues; a chain alarm latches (one alarm per fault; the conveyor is
+   stopped).
 """
 
 from __future__ import annotations
@@ -119,6 +121,12 @@ class DetectorSettings:
     max_defer_s : how long past the first classification time the alarm may be held back
         waiting for the other side (then a one-side change is a sensor fault).
     defer_step : samples added per deferral step.
+    drive_glr_weight : weight a of the drive residual channels in the bank's GLR (their noise
+        taken as nominal sd / a): the drives' response to a fault depends on the sprocket
+        contact, which the training prototype deliberately gets wrong (tooth stiffness x1.25),
+        so at full weight (1) the drive channels' misfit moved the location of a q = 15
+        breakage by 10 points; 0 fits the tension channels only (the drive channels still
+        trigger the channel test and witness a chain fault).
     """
 
     arm_delay_s: float = 0.7
@@ -144,6 +152,12 @@ class DetectorSettings:
     chain_lambda_margin: float = 50.0
     max_defer_s: float = 0.060
     defer_step: int = 2
+    drive_glr_weight: float = 0.5
+
+    def __post_init__(self) -> None:
+        a = self.drive_glr_weight
+        if not (isinstance(a, (int, float)) and np.isfinite(a) and a >= 0):
+            raise ConfigError(f"settings.drive_glr_weight: must be a number >= 0 (got {a!r})")
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -354,7 +368,7 @@ class Detector:
             return {}
         from chainwatch.detection.calibration import SIDE_WINDOW
 
-        mu = np.asarray(norm["channel_mean"])
+        mu = np.asarray(norm["channel_mean"])[:self.n_channels]  # tension channels
         seg = np.nan_to_num(w[k0:k1 + 1])
         ex = (seg * seg).sum(axis=0) - seg.shape[0] * mu
         out = {}
@@ -373,9 +387,48 @@ class Detector:
         t0 = max(self.conveyor.startup_ramp_s + 0.2, self.arm_time_s - INIT_WINDOW_S)
         return int(np.searchsorted(time, t0 - 1e-12)), self.arm_index(time)
 
+    def drive_residuals(self, drive: np.ndarray, norm: dict[str, Any] | None = None
+                        ) -> np.ndarray | None:
+        """(T, 4) drive residual channels: :func:`~chainwatch.detection.calibration.drive_stream`
+        of the recorded drive signals (T, 4) over its nominal sd (``norm["drive_stream_sd"]``
+        of the calibration); ``None`` without a calibration that has them.
+
+        A sensor fault cannot move them; a chain fault near a sprocket moves them within a few
+        milliseconds (paper_lab breakage: 8-11 nominal sd over 5 samples, where three tension
+        sensors per chain see nothing).
+        """
+        from chainwatch.detection.calibration import drive_stream
+
+        norm = norm if norm is not None else getattr(self.calibration, "norm", None)
+        if not norm or "drive_stream_sd" not in norm or drive is None:
+            return None
+        return drive_stream(drive) / np.asarray(norm["drive_stream_sd"])
+
+    def glr_bank(self) -> Bank:
+        """The bank with its drive signatures scaled like :meth:`drive_residuals` and appended
+        to the tension channels (cached): the GLR then fits tension and drive residuals
+        together."""
+        norm = self.calibration.norm if self.calibration is not None else None
+        a = float(self.settings.drive_glr_weight)
+        key = (id(self.bank), a,
+               None if norm is None else tuple(norm.get("drive_stream_sd", ())))
+        cache = getattr(self, "_glr_bank_cache", None)
+        if cache is None or cache[0] != key:
+            if (norm is None or "drive_stream_sd" not in norm or a == 0
+                    or self.bank.drive_signatures is None):
+                bank = self.bank
+            else:
+                bank = self.bank.with_drive(np.asarray(norm["drive_stream_sd"]) / a)
+            cache = (key, bank)
+            self._glr_bank_cache = cache
+        return cache[1]
+
     def statistics(self, w: np.ndarray, norm: dict[str, Any],
-                   init: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Standardised streams: energy (T,) and per-channel (T, C), from whitened (T, C).
+                   init: tuple[int, int] | None = None,
+                   drive_x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Standardised streams: energy (T,) and per-channel (T, C [+ 4]), from whitened (T, C)
+        and, if given, the drive residuals ``drive_x`` (T, 4) (channels C..C+3; the energy is
+        of the tension channels only).
 
         Each raw stream minus its slow level (an exponential average with time constant
         ``adapt_s`` of the stream clipped at its nominal mean + 6 sd, started at the nominal
@@ -390,6 +443,8 @@ class Detector:
         w0 = np.nan_to_num(w)
         e = ((w0 * w0).sum(axis=1) - c) / np.sqrt(2 * c)
         ch = w0 * w0
+        if drive_x is not None:
+            ch = np.concatenate([ch, drive_x * drive_x], axis=1)
         mu_e, sd_e = norm["energy_mean"], norm["energy_sd"]
         mu_c, sd_c = np.asarray(norm["channel_mean"]), np.asarray(norm["channel_sd"])
         a = self.dt / max(self.settings.adapt_s, self.dt)
@@ -423,9 +478,12 @@ class Detector:
 
     def nominal_paths(self, rec: Recording, norm: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         """Armed CUSUM paths (energy, max-over-channels) of a nominal recording."""
+        from chainwatch.detection.calibration import drive_columns
+
         w = self.whitened_stack(rec)
         k_arm = self.arm_index(rec.time)
-        e, ch = self.statistics(w, norm, self.init_window(rec.time))
+        e, ch = self.statistics(w, norm, self.init_window(rec.time),
+                                self.drive_residuals(drive_columns(rec), norm))
         e, ch = e[k_arm:], ch[k_arm:]
         ge = cusum_path(e, self.settings.energy_drift, "up")
         gc = (cusum_path(ch, self.settings.channel_drift, "up")
@@ -458,9 +516,10 @@ class Detector:
         from chainwatch.detection.calibration import drive_columns
 
         drive = drive_columns(rec)
+        drive_x = self.drive_residuals(drive)
         while k_from < t_len:
             w = np.concatenate([res[s].whitened for s in self.sides], axis=1)
-            e, ch = self.statistics(w, cal.norm, self.init_window(time))
+            e, ch = self.statistics(w, cal.norm, self.init_window(time), drive_x)
             e, ch = e[k_from:], ch[k_from:]
             ge = cusum_path(e, st.energy_drift, "up")
             gcm = cusum_path(ch, st.channel_drift, "up") * self.channel_weight(cal.norm)
@@ -473,7 +532,9 @@ class Detector:
             if hit_e.size:
                 cands.append((int(hit_e[0]) + k_from, "energy", ge, thr_e))
             if hit_c.size:
-                cands.append((int(hit_c[0]) + k_from, "channel", gc, thr_c))
+                k_c = int(hit_c[0])
+                name = "drive" if int(np.argmax(gcm[k_c])) >= self.n_channels else "channel"
+                cands.append((k_c + k_from, name, gc, thr_c))
             pending = [h for h in health if h["index"] >= k_from
                        and (h["side"], h["point"]) not in masked]
             first_h = min(pending, key=lambda h: h["index"]) if pending else None
@@ -493,7 +554,7 @@ class Detector:
             k_issue = min(max(k_det, onset + n_class), t_len - 1)
             alarm = self._classify(w, time, k_det, k_issue, onset, n_search, k_arm,
                                    {"name": f"cusum-{name}", "value": float(g[k_det - k_from]),
-                                    "threshold": float(thr)}, masked, drive)
+                                    "threshold": float(thr)}, masked, drive, drive_x)
             alarms.append(alarm)
             if alarm.type == "sensor":
                 c = alarm.extra["channel"]
@@ -541,8 +602,9 @@ class Detector:
     def _classify(self, w: np.ndarray, time: np.ndarray, k_det: int, k_issue: int, onset: int,
                   n_search: int, k_arm: int, stat: dict[str, Any],
                   masked: dict[tuple[str, int], int],
-                  drive: np.ndarray | None = None) -> Alarm:
-        bank = self.bank
+                  drive: np.ndarray | None = None,
+                  drive_x: np.ndarray | None = None) -> Alarm:
+        bank = self.glr_bank()
         st = self.settings
         lo = max(k_arm - 5, onset - 5, k_det - n_search)
         starts = np.arange(lo, min(k_det, k_issue) + 1)
@@ -553,12 +615,19 @@ class Detector:
         n_defer = max(0, round(st.max_defer_s / self.dt))
         t_len = w.shape[0]
 
-        corr = GlrCorrelation(bank, wm, int(starts.min()),
+        # the GLR fits the tension channels and, when the bank has them, the drive residuals
+        wg = wm
+        if bank.signatures.shape[2] > wm.shape[1]:
+            if drive_x is None:
+                raise ConfigError("detector: the bank fits drive residuals, the recording's "
+                                  "are missing")
+            wg = np.concatenate([wm, st.drive_glr_weight * drive_x], axis=1)
+        corr = GlrCorrelation(bank, wg, int(starts.min()),
                               min(max(k_issue, int(starts.min())) + n_class + n_defer + 1,
                                   t_len))
 
         def fit_at(k_end: int):
-            f = glr_fit(bank, wm, starts, k_end + 1, min_energy=st.min_energy, corr=corr)
+            f = glr_fit(bank, wg, starts, k_end + 1, min_energy=st.min_energy, corr=corr)
             lm = np.where(f.detectable, f.lam, -np.inf)
             for (s, p) in masked:  # a dropped channel cannot be faulty again
                 lm = np.where(bank.channel == self.channels.index((s, p)), -np.inf, lm)
@@ -611,7 +680,8 @@ class Detector:
         h = int(np.argmax(lam))
         seg = np.nan_to_num(wm[int(fit.start[h]):k_issue + 1])
         excess = np.maximum((seg * seg).sum(axis=0)
-                            - seg.shape[0] * np.asarray(self.calibration.norm["channel_mean"]),
+                            - seg.shape[0]
+                            * np.asarray(self.calibration.norm["channel_mean"])[:wm.shape[1]],
                             0.0)
         j = int(np.argmax(excess))
         frac = float(excess[j] / excess.sum()) if excess.sum() > 0 else 0.0
