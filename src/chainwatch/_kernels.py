@@ -41,6 +41,20 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from chainwatch._simd import (
+    VLANES,
+    address,
+    vadd,
+    vbcast,
+    vload,
+    vmul,
+    vsplat,
+    vstore,
+    vsub,
+    vtstore,
+    vzero,
+)
+
 __all__ = [
     "LANES", "aligned_zeros", "band_layouts", "build_band", "diagonal_bases", "ell", "pad_index",
     "pad_states", "padded_size", "run_batch", "run_multi", "step_checked", "work_size",
@@ -381,154 +395,181 @@ def run_multi(rows, o0, bdt, h_ptr, h_idx, h_val, gains, gidx, o_ptr, o_idx, o_v
     Parameters are those of :func:`run_batch` with a leading series axis on ``z`` (B, 2 npad),
     ``y`` (B, T, q), ``u`` (B, T, m), ``gidx`` (B, T), ``out``, ``innov`` and ``states``
     ((B, T, 2n) or (0, 0, 0)); ``gains`` is (G, 2 npad, q) (untransposed), ``rows`` the
-    (n, w, 4) band layout and the output map is CSR.  Internally element i's state is the row
-    ``zt[i] = [e_i of series 0..B-1 | v_i of series 0..B-1]``, so every coefficient of Ad, L, H,
-    Bd and the output map is loaded once per sample for all B series and the innermost loops
-    run over the series.
+    (n, w, 4) band layout and the output map is CSR.
+
+    The series are taken eight at a time (one :data:`~chainwatch._simd.f64x8` vector per
+    state, the last chunk padded with idle lanes), each chunk over all T samples.  Row i of
+    the chunk's work arrays is ``[e_i of its 8 series | v_i of its 8 series]``: ``zc`` the
+    prior, ``xw`` z[k|k] wrap-padded (element i at row i - o0, the cyclic ghost rows copied
+    from it).  Every coefficient is loaded once per sample for the 8 series, and each output
+    row's band sum is accumulated in registers over all w diagonals (no accumulator traffic).
     """
     n = rows.shape[0]
     w = rows.shape[1]
     npad = z.shape[1] // 2
+    nst = 2 * npad
     nb = y.shape[0]
     t_len = y.shape[1]
     q = y.shape[2]
     m = u.shape[2]
     n_out = o_ptr.shape[0] - 1
     store = states.shape[0] > 0
-    zt = np.zeros((npad, 2 * nb))  # prior z[k|k-1]
-    zp = np.zeros((npad, 2 * nb))  # posterior z[k|k]
-    xw = np.empty((n + w - 1, 2 * nb))  # wrap-padded rows of zp
-    rt = np.empty((q, nb))
-    ut = np.empty((m, nb))
-    acc = np.empty(nb)
-    for s in range(2 * npad):
-        i, off = (s, 0) if s < npad else (s - npad, nb)
-        for b in range(nb):
-            zt[i, off + b] = z[b, s]
-    for t in range(t_len):
-        shared = True
-        g0 = gidx[0, t]
-        for b in range(1, nb):
-            if gidx[b, t] != g0:
-                shared = False
-        # innovation r = y - H z[k|k-1]
-        for j in range(q):
-            for b in range(nb):
-                acc[b] = y[b, t, j]
-            for p in range(h_ptr[j], h_ptr[j + 1]):
-                hv = h_val[p]
-                s = h_idx[p]
-                i, off = (s, 0) if s < npad else (s - npad, nb)
-                zr = zt[i, off:off + nb]
-                for b in range(nb):
-                    acc[b] -= hv * zr[b]
-            for b in range(nb):
-                rt[j, b] = acc[b]
-                innov[b, t, j] = acc[b]
-        # measurement update z[k|k] = z[k|k-1] + L r, rank-one updates in order j = 0..q-1
-        for s in range(2 * npad):
-            i, off = (s, 0) if s < npad else (s - npad, nb)
-            zpi = zp[i, off:off + nb]
-            zti = zt[i, off:off + nb]
+    half = -o0
+    span = n + w - 1  # rows of xw
+    row = 2 * VLANES  # doubles per work-array row
+    w4 = 4 * w
+    # one 64-byte aligned buffer: xw, zc, then the staged y, u, r and outputs of one sample
+    sx, sz, sy, su, sr = span * row, n * row, q * VLANES, m * VLANES, q * VLANES
+    buf = np.zeros(sx + sz + sy + su + sr + n_out * VLANES + VLANES)
+    a0 = ((-address(buf)) % 64) // 8
+    xw = buf[a0:a0 + sx]
+    zc = buf[a0 + sx:a0 + sx + sz]
+    ys = buf[a0 + sx + sz:a0 + sx + sz + sy]
+    us = buf[a0 + sx + sz + sy:a0 + sx + sz + sy + su]
+    rs = buf[a0 + sx + sz + sy + su:a0 + sx + sz + sy + su + sr]
+    ob = buf[a0 + sx + sz + sy + su + sr:a0 + sx + sz + sy + su + sr + n_out * VLANES]
+    lo = min(half, span)
+    hi = min(n + half, span)
+    # offsets in zc (H, prior) and xw (output map, z[k|k]) of each CSR entry's state
+    h_off = np.empty(h_idx.shape[0], dtype=np.int64)
+    for p in range(h_idx.shape[0]):
+        s = h_idx[p]
+        h_off[p] = s * row if s < npad else (s - npad) * row + VLANES
+    o_off = np.empty(o_idx.shape[0], dtype=np.int64)
+    for p in range(o_idx.shape[0]):
+        s = o_idx[p]
+        o_off[p] = (s + half) * row if s < npad else (s - npad + half) * row + VLANES
+    n2 = n - n % 2
+    o8 = n_out - n_out % VLANES
+    q8 = q - q % VLANES
+    i8 = n - n % VLANES
+    n_st = 2 * n
+    for c0 in range(0, nb, VLANES):
+        nl = min(VLANES, nb - c0)
+        for i in range(sz):
+            zc[i] = 0.0
+        for i in range(sy):
+            ys[i] = 0.0
+        for i in range(su):
+            us[i] = 0.0
+        for lane in range(nl):
+            for i in range(n):
+                zc[i * row + lane] = z[c0 + lane, i]
+                zc[i * row + VLANES + lane] = z[c0 + lane, npad + i]
+        for t in range(t_len):
+            g0 = gidx[c0, t]
+            shared = True
+            for lane in range(nl):
+                b = c0 + lane
+                if gidx[b, t] != g0:
+                    shared = False
+                for j in range(q):
+                    ys[j * VLANES + lane] = y[b, t, j]
+                for c in range(m):
+                    us[c * VLANES + lane] = u[b, t, c]
+            # innovation r = y - H z[k|k-1]
+            for j in range(q):
+                acc = vload(ys, j * VLANES)
+                for p in range(h_ptr[j], h_ptr[j + 1]):
+                    acc = vsub(acc, vmul(vsplat(h_val[p]), vload(zc, h_off[p])))
+                vstore(rs, j * VLANES, acc)
+            base = (c0 * t_len + t) * q
+            for j in range(0, q8, VLANES):
+                vtstore(innov, base + j, t_len * q, rs, j * VLANES, VLANES, nl)
+            for lane in range(nl):
+                for j in range(q8, q):
+                    innov[c0 + lane, t, j] = rs[j * VLANES + lane]
+            # measurement update z[k|k] = z[k|k-1] + L r into xw, rank-one updates j = 0..q-1
             if shared:
-                li = gains[g0, s]
-                j = 0
-                if q >= 4:
-                    c0, c1, c2, c3 = li[0], li[1], li[2], li[3]
-                    r0, r1, r2, r3 = rt[0], rt[1], rt[2], rt[3]
-                    for b in range(nb):
-                        zpi[b] = (((zti[b] + c0 * r0[b]) + c1 * r1[b]) + c2 * r2[b]) + c3 * r3[b]
-                    j = 4
-                else:
-                    for b in range(nb):
-                        zpi[b] = zti[b]
-                while j + 4 <= q:
-                    c0, c1, c2, c3 = li[j], li[j + 1], li[j + 2], li[j + 3]
-                    r0, r1, r2, r3 = rt[j], rt[j + 1], rt[j + 2], rt[j + 3]
-                    for b in range(nb):
-                        zpi[b] = (((zpi[b] + c0 * r0[b]) + c1 * r1[b]) + c2 * r2[b]) + c3 * r3[b]
-                    j += 4
-                while j < q:
-                    cj = li[j]
-                    rj = rt[j]
-                    for b in range(nb):
-                        zpi[b] += cj * rj[b]
-                    j += 1
-            else:
-                for b in range(nb):
-                    li = gains[gidx[b, t], s]
-                    v = zti[b]
+                ge = g0 * nst * q
+                for i in range(0, n2, 2):  # two elements per pass: four independent sums
+                    ae = vload(zc, i * row)
+                    av = vload(zc, i * row + VLANES)
+                    be = vload(zc, i * row + row)
+                    bv = vload(zc, i * row + row + VLANES)
+                    le = ge + i * q
+                    lv = ge + (npad + i) * q
                     for j in range(q):
-                        v += li[j] * rt[j, b]
-                    zpi[b] = v
-        # tensions from z[k|k]
-        for o in range(n_out):
-            for b in range(nb):
-                acc[b] = 0.0
-            for p in range(o_ptr[o], o_ptr[o + 1]):
-                ov = o_val[p]
-                s = o_idx[p]
-                i, off = (s, 0) if s < npad else (s - npad, nb)
-                zr = zp[i, off:off + nb]
-                for b in range(nb):
-                    acc[b] += ov * zr[b]
-            for b in range(nb):
-                out[b, t, o] = acc[b]
-        if store:
-            for b in range(nb):
-                for i in range(n):
-                    states[b, t, i] = zp[i, b]
-                    states[b, t, n + i] = zp[i, nb + b]
-        # time update z[k+1|k] = Bd u + Ad z[k|k]
-        for c in range(m):
-            for b in range(nb):
-                ut[c, b] = u[b, t, c]
-        for j in range(n + w - 1):
-            src = zp[_wrap(j + o0, n)]
-            dst = xw[j]
-            for b in range(2 * nb):
-                dst[b] = src[b]
-        for i in range(n):
-            zr = zt[i]
-            for b in range(2 * nb):
-                zr[b] = 0.0
-            for c in range(m):
-                be = bdt[c, i]
-                bv = bdt[c, npad + i]
-                uc = ut[c]
-                for b in range(nb):
-                    zr[b] += be * uc[b]
-                    zr[nb + b] += bv * uc[b]
-            ri = rows[i]
-            k = 0
-            while k + 4 <= w:  # four diagonals per pass over the series, summed in order
-                e0, f0, g0_, h0 = ri[k, 0], ri[k, 1], ri[k, 2], ri[k, 3]
-                e1, f1, g1, h1 = ri[k + 1, 0], ri[k + 1, 1], ri[k + 1, 2], ri[k + 1, 3]
-                e2, f2, g2, h2 = ri[k + 2, 0], ri[k + 2, 1], ri[k + 2, 2], ri[k + 2, 3]
-                e3, f3, g3, h3 = ri[k + 3, 0], ri[k + 3, 1], ri[k + 3, 2], ri[k + 3, 3]
-                x0 = xw[i + k]
-                x1 = xw[i + k + 1]
-                x2 = xw[i + k + 2]
-                x3 = xw[i + k + 3]
-                for b in range(nb):
-                    a0, s0 = x0[b], x0[nb + b]
-                    a1, s1 = x1[b], x1[nb + b]
-                    a2, s2 = x2[b], x2[nb + b]
-                    a3, s3 = x3[b], x3[nb + b]
-                    zr[b] = ((((zr[b] + (e0 * a0 + f0 * s0)) + (e1 * a1 + f1 * s1))
-                              + (e2 * a2 + f2 * s2)) + (e3 * a3 + f3 * s3))
-                    zr[nb + b] = ((((zr[nb + b] + (g0_ * a0 + h0 * s0)) + (g1 * a1 + h1 * s1))
-                                   + (g2 * a2 + h2 * s2)) + (g3 * a3 + h3 * s3))
-                k += 4
-            while k < w:
-                ee, ev, ve, vv = ri[k, 0], ri[k, 1], ri[k, 2], ri[k, 3]
-                x0 = xw[i + k]
-                for b in range(nb):
-                    a0, s0 = x0[b], x0[nb + b]
-                    zr[b] += ee * a0 + ev * s0
-                    zr[nb + b] += ve * a0 + vv * s0
-                k += 1
-    for s in range(2 * npad):
-        i, off = (s, 0) if s < npad else (s - npad, nb)
-        for b in range(nb):
-            z[b, s] = zt[i, off + b]
+                        rj = vload(rs, j * VLANES)
+                        ae = vadd(ae, vmul(vbcast(gains, le + j), rj))
+                        av = vadd(av, vmul(vbcast(gains, lv + j), rj))
+                        be = vadd(be, vmul(vbcast(gains, le + q + j), rj))
+                        bv = vadd(bv, vmul(vbcast(gains, lv + q + j), rj))
+                    vstore(xw, (i + half) * row, ae)
+                    vstore(xw, (i + half) * row + VLANES, av)
+                    vstore(xw, (i + half) * row + row, be)
+                    vstore(xw, (i + half) * row + row + VLANES, bv)
+                for i in range(n2, n):
+                    ae = vload(zc, i * row)
+                    av = vload(zc, i * row + VLANES)
+                    le = ge + i * q
+                    lv = ge + (npad + i) * q
+                    for j in range(q):
+                        rj = vload(rs, j * VLANES)
+                        ae = vadd(ae, vmul(vbcast(gains, le + j), rj))
+                        av = vadd(av, vmul(vbcast(gains, lv + j), rj))
+                    vstore(xw, (i + half) * row, ae)
+                    vstore(xw, (i + half) * row + VLANES, av)
+            else:  # series with different missing sensors at this sample: lane by lane
+                for lane in range(VLANES):
+                    g = gidx[c0 + lane, t] if lane < nl else g0
+                    for part in range(2):
+                        for i in range(n):
+                            s = part * npad + i
+                            v = zc[i * row + part * VLANES + lane]
+                            for j in range(q):
+                                v += gains[g, s, j] * rs[j * VLANES + lane]
+                            xw[(i + half) * row + part * VLANES + lane] = v
+            # cyclic ghost rows: row p holds element (p + o0) mod n
+            for p in range(lo):
+                vstore(xw, p * row, vload(xw, (p + n) * row))
+                vstore(xw, p * row + VLANES, vload(xw, (p + n) * row + VLANES))
+            for p in range(hi, span):
+                vstore(xw, p * row, vload(xw, (p - n) * row))
+                vstore(xw, p * row + VLANES, vload(xw, (p - n) * row + VLANES))
+            # tensions from z[k|k]
+            for o in range(n_out):
+                acc = vzero()
+                for p in range(o_ptr[o], o_ptr[o + 1]):
+                    acc = vadd(acc, vmul(vsplat(o_val[p]), vload(xw, o_off[p])))
+                vstore(ob, o * VLANES, acc)
+            base = (c0 * t_len + t) * n_out
+            for o in range(0, o8, VLANES):
+                vtstore(out, base + o, t_len * n_out, ob, o * VLANES, VLANES, nl)
+            for lane in range(nl):
+                for o in range(o8, n_out):
+                    out[c0 + lane, t, o] = ob[o * VLANES + lane]
+            if store:
+                base = (c0 * t_len + t) * n_st
+                for i in range(0, i8, VLANES):
+                    xi = (i + half) * row
+                    vtstore(states, base + i, t_len * n_st, xw, xi, row, nl)
+                    vtstore(states, base + n + i, t_len * n_st, xw, xi + VLANES, row, nl)
+                for lane in range(nl):
+                    for i in range(i8, n):
+                        states[c0 + lane, t, i] = xw[(i + half) * row + lane]
+                        states[c0 + lane, t, n + i] = xw[(i + half) * row + VLANES + lane]
+            # time update z[k+1|k] = Bd u + Ad z[k|k]: diagonals k = 0..w-1 in registers
+            for i in range(n):
+                ae = vzero()
+                av = vzero()
+                for c in range(m):
+                    uc = vload(us, c * VLANES)
+                    ae = vadd(ae, vmul(vbcast(bdt, c * nst + i), uc))
+                    av = vadd(av, vmul(vbcast(bdt, c * nst + npad + i), uc))
+                rb = i * w4
+                xb = i * row
+                for k in range(w):
+                    xa = vload(xw, xb + k * row)
+                    xv = vload(xw, xb + k * row + VLANES)
+                    rk = rb + 4 * k
+                    ae = vadd(ae, vadd(vmul(vbcast(rows, rk), xa),
+                                       vmul(vbcast(rows, rk + 1), xv)))
+                    av = vadd(av, vadd(vmul(vbcast(rows, rk + 2), xa),
+                                       vmul(vbcast(rows, rk + 3), xv)))
+                vstore(zc, i * row, ae)
+                vstore(zc, i * row + VLANES, av)
+        for lane in range(nl):
+            for i in range(n):
+                z[c0 + lane, i] = zc[i * row + lane]
+                z[c0 + lane, npad + i] = zc[i * row + VLANES + lane]
