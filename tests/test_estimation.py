@@ -199,6 +199,30 @@ def test_lockstep_series_are_bit_identical_to_one_at_a_time(setup):
     assert np.abs(lock.tensions[1] - ref).max() <= 1e-8 * np.abs(ref).max()
 
 
+@pytest.mark.parametrize("nb", [1, 5, 17, 64])
+def test_lockstep_chunks_and_remainders_are_bit_identical(setup, nb):
+    # eight series per vector: B = 1, 5 (one padded chunk), 17 (two full + one lane), 64
+    model, obs, y, u, _ = setup
+    comp = compiled_observer(obs)
+    steps = 40
+    rng = np.random.default_rng(nb)
+    ys = y[:steps] + rng.normal(0.0, 2e3, (nb, steps, y.shape[1]))
+    ys[nb // 2, 10, 3] = np.nan  # different missing sensors in one chunk at one step
+    ys[nb - 1, 10, [1, 2]] = np.nan  # ... and in the last (partial) chunk
+    ys[0, 20, :] = np.nan
+    ys[:, 30, 5] = np.nan  # shared by all series
+    z0 = np.stack([model.rest_state(240e3 + 1e3 * k) for k in range(nb)])
+    kw = dict(z0=z0, return_states=True)
+    serial = estimate(comp, ys, u[:steps], lockstep=False, **kw)
+    for lockstep in (True, None):  # None: full chunks in lockstep, a small remainder serial
+        got = estimate(comp, ys, u[:steps], lockstep=lockstep, **kw)
+        for name in ("tensions", "innovations", "final_state", "states"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(serial, name),
+                                          err_msg=f"{name}, lockstep={lockstep}")
+    one = estimate(comp, ys[nb - 1], u[:steps], z0=z0[nb - 1])
+    np.testing.assert_array_equal(serial.tensions[nb - 1], one.tensions)
+
+
 @pytest.mark.parametrize("band_tol", [1e-15, 1e-12, 0.0])  # 0: the whole ring, w = n
 def test_band_agrees_with_the_dense_filter_over_a_long_run(setup, band_tol):
     model, obs, _, _, _ = setup

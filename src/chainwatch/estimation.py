@@ -13,9 +13,11 @@ G r[k] + Bd u[k] with G = Ad L and F[k] = C_T z[k|k-1] + (C_T L) r[k], costs 2 n
 more and saves nothing: the band product is the same.)
 
 Several series: with a leading batch axis the series are run either one after another through
-the single-series loop or, for B >= :data:`LOCKSTEP_MIN_SERIES`, in lockstep with the series
-index innermost (each coefficient loaded once per sample for all B series).  Both evaluate
-every sum in the same order, so the results are bit-identical to running each series alone.
+the single-series loop or in lockstep, eight at a time (one 8-lane vector per state, each
+coefficient loaded once per sample for the eight series).  By default full groups of eight go
+in lockstep and a remainder of fewer than :data:`LOCKSTEP_MIN_SERIES` series one by one (a
+group is padded to eight lanes).  Both evaluate every sum in the same order, so the results
+are bit-identical to running each series alone.
 
 Missing samples
 ---------------
@@ -52,15 +54,18 @@ from chainwatch._kernels import (
     work_size,
     xw_index,
 )
+from chainwatch._simd import VLANES
 from chainwatch.errors import DataError
 from chainwatch.observer import Observer
 
 __all__ = ["EstimationResult", "Estimator", "compiled_observer", "estimate"]
 
-#: Smallest batch for which :func:`estimate` steps the series in lockstep by default (below it
-#: the per-series loop was as fast or faster: numba vectorises only the innermost loop, and a
-#: series-innermost loop needs about this many series to amortise its per-row overhead).
-LOCKSTEP_MIN_SERIES = 32
+#: Smallest group of series that :func:`estimate` steps in lockstep by default.  The lockstep
+#: kernel runs the series in groups of eight lanes; a group of fewer costs as much as eight,
+#: about 10 us per sample against ~3.3 us per series one by one, so full groups of eight go
+#: in lockstep and a remainder of fewer than this many series runs one by one (measured: 3
+#: series cost the same both ways, 4 ran 1.3x faster in lockstep).
+LOCKSTEP_MIN_SERIES = 4
 
 
 @dataclass(frozen=True)
@@ -270,10 +275,11 @@ def estimate(
     return_states : bool
         Also return z[k|k].
     lockstep : bool, optional
-        How B > 1 series are run: True steps them together (each coefficient loaded once per
-        sample for all B, series-innermost loops), False one after the other through the
+        How B > 1 series are run: True steps them together, eight at a time (each coefficient
+        loaded once per sample for the eight), False one after the other through the
         single-series loop.  The numbers are bit-identical either way; the default (None)
-        picks lockstep for B >= ``LOCKSTEP_MIN_SERIES`` (32), where it measured faster.
+        runs the series in groups of eight in lockstep and a remainder of fewer than
+        ``LOCKSTEP_MIN_SERIES`` (4) one by one, which measured fastest (B = 1, 2: one by one).
 
     Returns
     -------
@@ -306,24 +312,28 @@ def estimate(
     ya = np.ascontiguousarray(ya)
     ua = np.ascontiguousarray(ua)
     zp = pad_states(z, c.n)
+    # series [0, n_lock) in lockstep, the rest one by one
     if lockstep is None:
-        lockstep = nb >= LOCKSTEP_MIN_SERIES
-    if not lockstep:
-        states = np.empty((nb, t_len, obs.n_states)) if return_states else np.empty((nb, 0, 0))
+        rest = nb % VLANES
+        n_lock = nb if rest >= LOCKSTEP_MIN_SERIES else nb - rest
+    else:
+        n_lock = nb if lockstep else 0
+    states = np.empty((nb, t_len, obs.n_states) if return_states else (nb, 0, 0))
+    if n_lock:
+        lgains = np.ascontiguousarray(pad_states(gains, c.n, axis=1)) if missing.any() else gains
+        lstates = states[:n_lock] if return_states else np.empty((0, 0, 0))
+        run_multi(c.rows, c.o0, c.bdt, c.h_ptr, c.h_idx, c.h_val, lgains, gidx[:n_lock],
+                  c.o_ptr, c.o_idx, c.o_val, zp[:n_lock], ya[:n_lock], ua[:n_lock],
+                  tens[:n_lock], innov[:n_lock], lstates)
+    if n_lock < nb:
         if missing.any():
             gains_t = np.ascontiguousarray(pad_states(gains.transpose(0, 2, 1), c.n))
         else:
             gains_t = c.lt[None]
-        for b in range(nb):
+        for b in range(n_lock, nb):
             run_batch(c.band, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val,
                       gains_t, gidx[b], c.e_idx, c.e_val, c.e_base, zp[b], ya[b], ua[b],
                       tens[b], innov[b], states[b], aligned_zeros((2 * c.nx,)))
-    else:
-        states = np.empty((nb, t_len, obs.n_states)) if return_states else np.empty((0, 0, 0))
-        if missing.any():
-            gains = np.ascontiguousarray(pad_states(gains, c.n, axis=1))
-        run_multi(c.rows, c.o0, c.bdt, c.h_ptr, c.h_idx, c.h_val, gains, gidx, c.o_ptr,
-                  c.o_idx, c.o_val, zp, ya, ua, tens, innov, states)
     z = _unpad(zp, c.n)
     innov[missing] = np.nan
     shape = tuple(batch)
