@@ -4,9 +4,11 @@ Compares, in one process: the compiled batch loop (:func:`chainwatch.estimation.
 one series, on B independent series (reported per sample *per series*, both ways of running
 them), the streaming :class:`~chainwatch.estimation.Estimator`, a naive dense numpy loop and
 filterpy's ``KalmanFilter`` (predict/update), and the paper's dimension-minimized observers
-(I0 = 2, 3) for scale.  Goals: batch <= 2 us/sample for one series
-(>= 10x naive, >= 1000x filterpy), streaming <= 20 us/sample.  Every time is the best of
-several repeats (the machine is shared; the load average is printed).
+(I0 = 2, 3) for scale.  Goals: batch <= 2 us/sample (>= 10x naive, >= 1000x filterpy), checked
+both for one series alone and per sample per series (conveyor) in a batch of
+:data:`HEADLINE_B` series run in lockstep (simdkalman-style leading batch axis); streaming
+<= 20 us/sample.  Every time is the best of several repeats (the machine is shared; the load
+average is printed).
 Run: ``python benchmarks/bench_estimation.py``.
 """
 
@@ -23,7 +25,8 @@ from chainwatch.model import ChainModel
 from chainwatch.observer import design_observer
 from chainwatch.tdea import build_observer
 
-BATCHES = (8, 16, 32, 64)
+BATCHES = (4, 8, 16, 32, 64)
+HEADLINE_B = 64  # the batch whose lockstep per-series figure is checked against the goal
 LUMPED = (2, 3)
 
 
@@ -160,8 +163,12 @@ def main(preset: str = "field_300m", steps: int = 20000, repeats: int = 7) -> di
         res[f"batch_B{nb}_{'lockstep' if lockstep else 'serial'}_us_per_series"] = tb * 1e6
     for i0, (_, _, _, t_red) in lumped.items():
         res[f"batch_lumped_I0_{i0}_us"] = t_red * 1e6
+    lock = batched[HEADLINE_B, True]
+    res["lockstep_us_per_series"] = lock * 1e6
     res["naive_over_batch"] = dense / batch
     res["filterpy_over_batch"] = filt / batch
+    res["naive_over_lockstep"] = dense / lock
+    res["filterpy_over_lockstep"] = filt / lock
     res["naive_over_streaming"] = dense / streaming
 
     print(f"bench_estimation [{preset}] n={n} q={q} dt=1 ms, all {n} tensions out; "
@@ -171,21 +178,28 @@ def main(preset: str = "field_300m", steps: int = 20000, repeats: int = 7) -> di
     print(f"  band width {w} of {n} (dropped {comp.band_dropped:.1e} rel.); "
           f"{comp.flops_per_sample} flop/sample (dense {res['dense_flops_per_sample']}; "
           f"G = Ad L form {restructured})")
-    print(f"  batch, 1 series      {res['batch_us']:8.2f} us/sample   goal <= 2: "
+    print(f"  batch, 1 series alone {res['batch_us']:7.2f} us/sample   goal <= 2: "
           f"{_goal(res['batch_us'] <= 2)}")
-    print(f"  batch, B series, us per sample PER SERIES (not the single-series figure; "
-          f"default lockstep for B >= {LOCKSTEP_MIN_SERIES}):")
+    print("  batch of B series, us per sample PER SERIES (not the single-series figure; "
+          f"default: lockstep in groups of 8, a remainder of < {LOCKSTEP_MIN_SERIES} one by one):")
     for nb in BATCHES:
-        serial, lock = batched[nb, False] * 1e6, batched[nb, True] * 1e6
-        print(f"    B = {nb:3d}   one after another {serial:6.2f}   lockstep {lock:6.2f}")
+        serial, lk = batched[nb, False] * 1e6, batched[nb, True] * 1e6
+        print(f"    B = {nb:3d}   one after another {serial:6.2f}   lockstep {lk:6.2f}")
+    print(f"  per sample per series (conveyor) in a batch of B = {HEADLINE_B}, lockstep: "
+          f"{res['lockstep_us_per_series']:.2f} us   goal <= 2: "
+          f"{_goal(res['lockstep_us_per_series'] <= 2)}")
+    print(f"    {res['naive_over_lockstep']:.1f}x naive (goal >= 10x: "
+          f"{_goal(res['naive_over_lockstep'] >= 10)}), {res['filterpy_over_lockstep']:.0f}x "
+          f"filterpy (goal >= 1000x: {_goal(res['filterpy_over_lockstep'] >= 1000)}); "
+          "naive and filterpy run one series")
     print(f"  streaming            {res['streaming_us']:8.2f} us/sample   goal <= 20: "
           f"{_goal(res['streaming_us'] <= 20)}")
     print("  (naive and filterpy: best of default and single-threaded BLAS)")
     print(f"  naive dense numpy    {res['naive_numpy_us']:8.2f} us/sample   "
-          f"({res['naive_over_batch']:.1f}x batch, goal >= 10x: "
+          f"({res['naive_over_batch']:.1f}x batch of 1 series, goal >= 10x: "
           f"{_goal(res['naive_over_batch'] >= 10)}; {res['naive_over_streaming']:.1f}x streaming)")
     print(f"  filterpy             {res['filterpy_us']:8.1f} us/sample   "
-          f"({res['filterpy_over_batch']:.0f}x batch, goal >= 1000x: "
+          f"({res['filterpy_over_batch']:.0f}x batch of 1 series, goal >= 1000x: "
           f"{_goal(res['filterpy_over_batch'] >= 1000)})")
     print("  dimension-minimized observers (paper's lumping, all tensions reconstructed; "
           "not the full-order figure above):")

@@ -22,10 +22,29 @@ up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same 
   throughput (~14 loads + 2 stores per 8 lanes and two diagonals).  The tension map reads
   ``xw`` with unit stride where an entry of every row sits at a fixed offset (the ring's
   tension rows do, point n reading element 1's ghost copy), else gathered;
-* B series in lockstep, ``rows[i, k, b]`` (n, w, 4) with the states stored series-innermost
-  (``zt[i] = [e_i of every series | v_i of every series]``): each band coefficient is loaded
-  once per sample for all B series and the innermost loop runs over the series, four diagonals
-  per pass.  Its per-row loop overhead needs B of about 32 to pay off.
+* B series in lockstep, ``rows[i, k, b]`` (n, w, 4), one contiguous block of coefficients per
+  output row.  The series are taken eight at a time, one ``<8 x double>`` vector per state of
+  the eight (:mod:`chainwatch._simd`: one AVX-512 register, two AVX2 ones), each chunk of
+  eight over all T samples.  A chunk's work rows are ``[e_i of its 8 series | v_i of its 8]``
+  (the prior ``zc``, and z[k|k] wrap-padded in ``xw`` as in the single-series step).  Every
+  coefficient is broadcast once per sample for the eight series, and an output row's sum over
+  all w diagonals stays in two vector registers: 4 vector multiplies and 4 adds per diagonal,
+  two vector loads, the coefficients as broadcast memory operands, no accumulator traffic.
+  The band loop then runs at the floating-point bound (measured 0.80 us per sample per
+  series; 0.74 at one 512-bit multiply and one add per cycle and 3.7 GHz, FMA not allowed).
+  The gain update takes two elements per pass (four independent sums; one element's two sums
+  were bound by the 3-cycle add latency) and outputs, innovations and states leave through
+  8 x 8 register transposes (unit-stride rows per series).  Measured on the 2-core AMD EPYC
+  (Zen 4, AVX-512; shared, best of repeats, in one process): 1.25-1.3 us per sample per
+  series for every B >= 8, against 5.5 / 3.3 / 2.3 / 1.9 us at B = 8 / 16 / 32 / 64 for the
+  previous kernel (series-innermost loops over all B with the accumulators in memory, four
+  diagonals per pass: bound by its loads and its per-pass set-up; numba keeps no array
+  element in a register across a loop, as it cannot prove that the arrays do not alias,
+  hence the vector intrinsics); 1.45-1.55 us compiled for AVX2 only.  Tried and slower:
+  two or four chunks per row sharing the broadcast coefficients (4 or 8 accumulators; the
+  band loop took 1.3x and 1.2x as long).  A chunk costs the same with fewer than eight
+  series (idle lanes), so :func:`chainwatch.estimation.estimate` runs a small remainder one
+  series at a time.
 
 Both evaluate every sum in the same order (Bd u, then diagonals k = 0..w-1, each adding
 ``(ee * xe + ev * xv)``; the gain's rank-one updates j = 0..q-1; the output entries in the
