@@ -406,6 +406,9 @@ def run_batch(band, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
                 states[t, n + i] = xw[nx + half + i]
 
 
+_T_BLOCK = 32  # samples of y, u and gidx staged at a time per chunk of series
+
+
 @njit(cache=True, error_model="numpy")
 def run_multi(rows, o0, bdt, h_ptr, h_idx, h_val, gains, gidx, o_ptr, o_idx, o_val, z, y, u,
               out, innov, states):  # pragma: no cover - compiled
@@ -437,8 +440,10 @@ def run_multi(rows, o0, bdt, h_ptr, h_idx, h_val, gains, gidx, o_ptr, o_idx, o_v
     span = n + w - 1  # rows of xw
     row = 2 * VLANES  # doubles per work-array row
     w4 = 4 * w
-    # one 64-byte aligned buffer: xw, zc, then the staged y, u, r and outputs of one sample
-    sx, sz, sy, su, sr = span * row, n * row, q * VLANES, m * VLANES, q * VLANES
+    # one 64-byte aligned buffer: xw, zc, y and u staged for a block of samples, then r and
+    # the outputs of one sample
+    tb = _T_BLOCK
+    sx, sz, sy, su, sr = span * row, n * row, tb * q * VLANES, tb * m * VLANES, q * VLANES
     buf = np.zeros(sx + sz + sy + su + sr + n_out * VLANES + VLANES)
     a0 = ((-address(buf)) % 64) // 8
     xw = buf[a0:a0 + sx]
@@ -447,6 +452,7 @@ def run_multi(rows, o0, bdt, h_ptr, h_idx, h_val, gains, gidx, o_ptr, o_idx, o_v
     us = buf[a0 + sx + sz + sy:a0 + sx + sz + sy + su]
     rs = buf[a0 + sx + sz + sy + su:a0 + sx + sz + sy + su + sr]
     ob = buf[a0 + sx + sz + sy + su + sr:a0 + sx + sz + sy + su + sr + n_out * VLANES]
+    gb = np.zeros((tb, VLANES), dtype=np.int64)
     lo = min(half, span)
     hi = min(n + half, span)
     # offsets in zc (H, prior) and xw (output map, z[k|k]) of each CSR entry's state
@@ -476,19 +482,27 @@ def run_multi(rows, o0, bdt, h_ptr, h_idx, h_val, gains, gidx, o_ptr, o_idx, o_v
                 zc[i * row + lane] = z[c0 + lane, i]
                 zc[i * row + VLANES + lane] = z[c0 + lane, npad + i]
         for t in range(t_len):
-            g0 = gidx[c0, t]
+            tl = t % tb
+            if tl == 0:  # stage the next block of samples, one series at a time
+                for lane in range(nl):
+                    b = c0 + lane
+                    for tt in range(t, min(t + tb, t_len)):
+                        r = tt - t
+                        gb[r, lane] = gidx[b, tt]
+                        for j in range(q):
+                            ys[(r * q + j) * VLANES + lane] = y[b, tt, j]
+                        for c in range(m):
+                            us[(r * m + c) * VLANES + lane] = u[b, tt, c]
+            yo = tl * q * VLANES
+            uo = tl * m * VLANES
+            g0 = gb[tl, 0]
             shared = True
-            for lane in range(nl):
-                b = c0 + lane
-                if gidx[b, t] != g0:
+            for lane in range(1, nl):
+                if gb[tl, lane] != g0:
                     shared = False
-                for j in range(q):
-                    ys[j * VLANES + lane] = y[b, t, j]
-                for c in range(m):
-                    us[c * VLANES + lane] = u[b, t, c]
             # innovation r = y - H z[k|k-1]
             for j in range(q):
-                acc = vload(ys, j * VLANES)
+                acc = vload(ys, yo + j * VLANES)
                 for p in range(h_ptr[j], h_ptr[j + 1]):
                     acc = vsub(acc, vmul(vsplat(h_val[p]), vload(zc, h_off[p])))
                 vstore(rs, j * VLANES, acc)
@@ -531,7 +545,7 @@ def run_multi(rows, o0, bdt, h_ptr, h_idx, h_val, gains, gidx, o_ptr, o_idx, o_v
                     vstore(xw, (i + half) * row + VLANES, av)
             else:  # series with different missing sensors at this sample: lane by lane
                 for lane in range(VLANES):
-                    g = gidx[c0 + lane, t] if lane < nl else g0
+                    g = gb[tl, lane] if lane < nl else g0
                     for part in range(2):
                         for i in range(n):
                             s = part * npad + i
@@ -573,7 +587,7 @@ def run_multi(rows, o0, bdt, h_ptr, h_idx, h_val, gains, gidx, o_ptr, o_idx, o_v
                 ae = vzero()
                 av = vzero()
                 for c in range(m):
-                    uc = vload(us, c * VLANES)
+                    uc = vload(us, uo + c * VLANES)
                     ae = vadd(ae, vmul(vbcast(bdt, c * nst + i), uc))
                     av = vadd(av, vmul(vbcast(bdt, c * nst + npad + i), uc))
                 rb = i * w4

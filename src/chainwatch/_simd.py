@@ -11,6 +11,9 @@ Arithmetic is plain IEEE ``fadd``/``fsub``/``fmul`` on every lane, with no fast-
 reassociation, no contraction into FMA, so a lane gives the same bits as the scalar code that
 does the same operations in the same order.  Loads and stores take a C-contiguous array and a
 flat element offset (``a.data + i``); they are not bounds-checked and need no alignment.
+
+numba's on-disk cache of a kernel is keyed on the kernel's own source file: after editing this
+module, touch ``_kernels.py`` (or clear its ``__pycache__``) so that the kernels recompile.
 """
 
 from __future__ import annotations
