@@ -35,12 +35,14 @@ up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same 
   The gain update takes two elements per pass (four independent sums; one element's two sums
   were bound by the 3-cycle add latency) and outputs, innovations and states leave through
   8 x 8 register transposes (unit-stride rows per series).  Measured on the 2-core AMD EPYC
-  (Zen 4, AVX-512; shared, best of repeats, in one process): 1.25-1.3 us per sample per
-  series for every B >= 8, against 5.5 / 3.3 / 2.3 / 1.9 us at B = 8 / 16 / 32 / 64 for the
-  previous kernel (series-innermost loops over all B with the accumulators in memory, four
-  diagonals per pass: bound by its loads and its per-pass set-up; numba keeps no array
-  element in a register across a loop, as it cannot prove that the arrays do not alias,
-  hence the vector intrinsics); 1.45-1.55 us compiled for AVX2 only.  Tried and slower:
+  (Zen 4, AVX-512; load average 1.1-1.6, best of repeats, old and new in one process, the
+  kernel alone): 1.22-1.25 us per sample per series for every B >= 8, against
+  5.8 / 3.4 / 2.4 / 2.1 us at B = 8 / 16 / 32 / 64 for the previous kernel (series-innermost
+  loops over all B with the accumulators in memory, four diagonals per pass: bound by its
+  loads and its per-pass set-up; numba keeps no array element in a register across a loop,
+  as it cannot prove that the arrays do not alias, hence the vector intrinsics).  Compiled
+  for AVX2 only (``NUMBA_CPU_NAME=znver2``, AVX-512 features off) on the same machine:
+  1.42-1.43 us, the previous kernel 5.7 / 3.8 / 2.9 / 2.3.  Tried and slower:
   two or four chunks per row sharing the broadcast coefficients (4 or 8 accumulators; the
   band loop took 1.3x and 1.2x as long).  A chunk costs the same with fewer than eight
   series (idle lanes), so :func:`chainwatch.estimation.estimate` runs a small remainder one

@@ -62,7 +62,7 @@ __all__ = ["EstimationResult", "Estimator", "compiled_observer", "estimate"]
 
 #: Smallest group of series that :func:`estimate` steps in lockstep by default.  The lockstep
 #: kernel runs the series in groups of eight lanes; a group of fewer costs as much as eight,
-#: about 10 us per sample against ~3.3 us per series one by one, so full groups of eight go
+#: about 9-10 us per sample against ~3.2 us per series one by one, so full groups of eight go
 #: in lockstep and a remainder of fewer than this many series runs one by one (measured: 3
 #: series cost the same both ways, 4 ran 1.3x faster in lockstep).
 LOCKSTEP_MIN_SERIES = 4
@@ -279,7 +279,7 @@ def estimate(
         loaded once per sample for the eight), False one after the other through the
         single-series loop.  The numbers are bit-identical either way; the default (None)
         runs the series in groups of eight in lockstep and a remainder of fewer than
-        ``LOCKSTEP_MIN_SERIES`` (4) one by one, which measured fastest (B = 1, 2: one by one).
+        ``LOCKSTEP_MIN_SERIES`` (4) one by one, which measured fastest (B <= 3: one by one).
 
     Returns
     -------
