@@ -175,3 +175,27 @@ def test_any_sensor_hypothesis_explains_one_channel_not_two(det):
     lam2, _ = det.any_sensor_lambda(w2, 40, 69)
     excess2 = float((w2[40:70] ** 2).sum() - 30 * c)
     assert lam2 < 0.75 * excess2
+
+
+def test_jam_detectability_follows_the_signature_energy(tiny_bank):
+    from scipy.stats import chi2
+
+    from chainwatch.detection.bank import TEMPLATE_JAM_FACTOR, jam_detectability
+
+    res = jam_detectability(tiny_bank, (1.1, 1.5, 2.0), target_mtbfa_s=3600.0)
+    jam = tiny_bank.kind == "jam"
+    # lambda*: one exceedance of the max over the jam hypotheses and starts per target period
+    starts = 3600.0 / tiny_bank.dt
+    assert jam.sum() * starts * chi2.sf(res["lambda_star"], 1) == pytest.approx(1.0, rel=1e-6)
+    # at the template factor a position is detectable iff its best phase's |s|^2 >= lambda*
+    e = np.einsum("hkc,hkc->h", tiny_bank.signatures[jam], tiny_bank.signatures[jam])
+    keys = [f"{s}:{p}" for s, p in zip(tiny_bank.side[jam], tiny_bank.point[jam], strict=True)]
+    best = {k: max(e[[i for i, kk in enumerate(keys) if kk == k]]) for k in set(keys)}
+    m = jam_detectability(tiny_bank, (TEMPLATE_JAM_FACTOR,), target_mtbfa_s=3600.0)
+    want = sorted(k for k, v in best.items() if v >= m["lambda_star"])
+    assert sorted(m[f"x{TEMPLATE_JAM_FACTOR}"]["points"]) == want
+    # a stiffer jam is never less detectable
+    shares = [res[f"x{f}"]["share"] for f in (1.1, 1.5, 2.0)]
+    assert shares == sorted(shares)
+    with pytest.raises(ConfigError, match="factor"):
+        jam_detectability(tiny_bank, (0.9,))

@@ -47,7 +47,7 @@ from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 
 __all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "glr_fit",
-           "load_bank"]
+           "jam_detectability", "load_bank"]
 
 BANK_VERSION = 3
 #: Template severities of the measured chain-fault signatures.
@@ -541,3 +541,55 @@ def glr_fit(bank: Bank, w: np.ndarray, starts: np.ndarray, end: int, *,
         st = np.where(better, tau, st)
         en = np.where(better, den, en)
     return GlrFit(best, mag, st, en, en >= min_energy, length)
+
+
+def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), *,
+                      target_mtbfa_s: float = 86400.0) -> dict[str, Any]:
+    """Where the paper's jams are physically detectable, from the bank's jam signatures.
+
+    A jam of stiffness factor f at a position has, without noise, the GLR energy
+    E(f) = m(f)^2 |s|^2 over the bank's window (m = (1 - 1/f) / (1 - 1/f_template), the
+    signature per unit magnitude s being the observers' response measured on the training
+    prototype, tension and, if ``bank`` has them appended, drive channels).  In noise the GLR
+    of the true hypothesis is about E + chi2(1), so even an ideal detector that knew every jam
+    signature (a matched filter over all jam hypotheses and window starts) detects it about
+    half the time when E equals its threshold lambda*, the level the maximum over H
+    hypotheses x (target / dt) starts exceeds once per target period
+    (H (target / dt) P(chi2_1 > lambda*) = 1, independence assumed, which overstates lambda*
+    a little).  A position is *physically detectable* at factor f when E(f) >= lambda*
+    (for its best scraper phase).
+
+    Returns
+    -------
+    dict
+        ``lambda_star``, ``window_s``, ``hypotheses``, and per factor (key ``"x1.1"`` ...)
+        ``{"share": fraction of (side, point) positions detectable, "energy_median": ...,
+        "points": detectable positions as "side:point"}``.
+    """
+    from scipy.stats import chi2
+
+    if not (target_mtbfa_s > 0):
+        raise ConfigError("jam_detectability: target_mtbfa_s must be > 0")
+    sel = np.flatnonzero(bank.kind == "jam")
+    if sel.size == 0:
+        raise ConfigError("jam_detectability: the bank has no jam hypotheses")
+    energy = np.einsum("hkc,hkc->h", bank.signatures[sel], bank.signatures[sel])
+    starts = target_mtbfa_s / bank.dt
+    lam_star = float(chi2.isf(1.0 / (sel.size * starts), 1))
+    keys = [f"{bank.side[i]}:{int(bank.point[i])}" for i in sel]
+    best: dict[str, float] = {}
+    for k, e in zip(keys, energy, strict=True):  # best scraper phase per position
+        best[k] = max(best.get(k, 0.0), float(e))
+    pos = sorted(best, key=lambda k: (k.split(":")[0], int(k.split(":")[1])))
+    e_pos = np.array([best[k] for k in pos])
+    m_t = 1.0 - 1.0 / TEMPLATE_JAM_FACTOR
+    out: dict[str, Any] = {"lambda_star": lam_star, "window_s": bank.window * bank.dt,
+                           "hypotheses": int(sel.size)}
+    for f in factors:
+        if not f > 1:
+            raise ConfigError(f"jam_detectability: a jam factor must be > 1 (got {f})")
+        e_f = e_pos * ((1.0 - 1.0 / f) / m_t) ** 2
+        ok = e_f >= lam_star
+        out[f"x{f}"] = {"share": float(ok.mean()), "energy_median": float(np.median(e_f)),
+                          "points": [k for k, o in zip(pos, ok, strict=True) if o]}
+    return out

@@ -571,11 +571,35 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
                 if k in SENSOR)
             grp["detectors"][det] = d
         grp["extrapolated_mtbfa_h"] = [v["extrapolated_mtbfa_h"] for v in grp["setups"].values()]
+        grp["jam_detectability"] = _jam_detectability(out, q, cfg)
         summary["groups"][str(q)] = grp
         _plots(out / "plots", q, grp, faults, n, width)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default))
     (out / "summary.md").write_text(summary_markdown(summary))
     return summary
+
+
+def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any] | None:
+    """:func:`chainwatch.detection.bank.jam_detectability` of the layout's setup without model
+    error (else the first), with the drive channels as the detector weights them."""
+    from chainwatch.detection.bank import jam_detectability, load_bank
+    from chainwatch.detection.detector import DetectorSettings
+
+    dirs = sorted((out / "setups").glob(f"q{q}_*"))
+    dirs = [d for d in dirs if (d / "calibration.json").is_file() and (d / "bank.npz").is_file()]
+    if not dirs:
+        return None
+    sdir = next((d for d in dirs if d.name == _setup_id(q, 0.0)), dirs[0])
+    cal = json.loads((sdir / "calibration.json").read_text())
+    bank = load_bank(sdir / "bank.npz")
+    a = DetectorSettings(**cal["settings"]).drive_glr_weight
+    sd = cal["norm"].get("drive_stream_sd")
+    if sd is not None and a > 0 and bank.drive_signatures is not None:
+        bank = bank.with_drive(np.asarray(sd) / a)
+    res = jam_detectability(bank, tuple(float(f) for f in cfg["jam_factor"]),
+                            target_mtbfa_s=cfg["target_mtbfa_s"])
+    res["setup"] = sdir.name
+    return res
 
 
 def _fmt(x: Any, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
@@ -654,6 +678,15 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         if jam:
             lines += ["", "Jam detection rate by stiffness factor (chainwatch): " + ", ".join(
                 f"x{k}: {v * 100:.0f} %" for k, v in sorted(jam["detection_by_severity"].items()))]
+        jd = grp.get("jam_detectability")
+        if jd:
+            shares = ", ".join(f"{k}: {v['share'] * 100:.0f} %" for k, v in jd.items()
+                               if k.startswith("x"))
+            lines += ["", f"Jam physical detectability ({jd['setup']}): share of the jam "
+                      f"positions whose noise-free GLR energy over {jd['window_s'] * 1e3:.0f} ms "
+                      f"reaches lambda* = {jd['lambda_star']:.1f}, the level an ideal matched "
+                      f"filter over all {jd['hypotheses']} jam hypotheses needs for the target "
+                      f"false-alarm rate: {shares}."]
         lines.append("")
     return "\n".join(lines) + "\n"
 
