@@ -242,3 +242,24 @@ def test_breakage_far_from_three_sensors_is_caught_by_the_drive_channels(det3):
     # the tension channels alone had not crossed the energy threshold by then
     k = int(np.searchsorted(res.time, a.extra["detected_at"]))
     assert res.energy_stat[:k + 1].max() < det3.calibration.energy.threshold
+
+
+def test_drive_stream_is_the_signal_minus_its_recent_mean_and_skips_missing_samples():
+    from chainwatch.detection.calibration import DRIVE_GAP, DRIVE_REF, drive_stream
+
+    rng = np.random.default_rng(8)
+    d = rng.standard_normal((600, 4))
+    x = drive_stream(d)
+    k = 400
+    ref = d[k - DRIVE_GAP + 1 - DRIVE_REF:k - DRIVE_GAP + 1].mean(axis=0)
+    np.testing.assert_allclose(x[k], d[k] - ref, rtol=1e-12)
+    # a missing sample gives residual 0 and does not poison the later ones: it is held at the
+    # last finite value inside their references
+    dn = d.copy()
+    dn[300, 1] = np.nan
+    xn = drive_stream(dn)
+    assert np.all(np.isfinite(xn)) and xn[300, 1] == 0.0
+    held = d.copy()
+    held[300, 1] = d[299, 1]
+    np.testing.assert_allclose(xn[301:, 1], drive_stream(held)[301:, 1], rtol=1e-12)
+    np.testing.assert_array_equal(xn[:, [0, 2, 3]], x[:, [0, 2, 3]])

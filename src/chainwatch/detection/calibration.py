@@ -354,16 +354,30 @@ def drive_stream(drive: np.ndarray) -> np.ndarray:
     Physical units (N m, rad/s).  A linear operator of the signals, so a fault's contribution
     to it is the same operator applied to the fault's change of the drive signals (the bank
     measures that on its training prototype, :func:`chainwatch.detection.bank.build_bank`);
-    :meth:`Detector.drive_residuals` divides it by its nominal standard deviation.
+    :meth:`Detector.drive_residuals` divides it by its nominal standard deviation.  A missing
+    (non-finite) sample has residual 0 (no evidence) and is held at the signal's last finite
+    value inside the later references.
     """
-    d = np.asarray(drive, dtype=float)
+    d = np.array(drive, dtype=float)
+    bad = ~np.isfinite(d)
+    if bad.any():
+        for j in np.flatnonzero(bad.any(axis=0)):
+            ok = np.flatnonzero(~bad[:, j])
+            if ok.size == 0:
+                d[:, j] = 0.0
+                continue
+            # index of the last finite sample at or before each sample (the first one before it)
+            last = np.maximum.accumulate(np.where(bad[:, j], -1, np.arange(d.shape[0])))
+            d[:, j] = d[np.where(last < 0, ok[0], last), j]
     c = np.vstack([np.zeros((1, d.shape[1])), np.cumsum(d, axis=0)])
     k = np.arange(d.shape[0])
     r1 = np.clip(k - DRIVE_GAP + 1, 0, None)
     r0 = np.clip(r1 - DRIVE_REF, 0, None)
     cnt = (r1 - r0)[:, None]
     ref = np.divide(c[r1] - c[r0], cnt, out=d.copy(), where=cnt > 0)
-    return d - ref
+    out = d - ref
+    out[bad] = 0.0
+    return out
 
 
 def _drive_norm(drives: list[tuple[np.ndarray, int]]) -> dict[str, Any]:
