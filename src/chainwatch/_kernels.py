@@ -185,8 +185,11 @@ def band_layouts(dia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     (n, w, 4), one contiguous block of coefficients per output row (B-series kernel).
     """
     _, w, n = dia.shape
-    band = aligned_zeros((w, 4, padded_size(n)))
-    band[:, :, :n] = dia.transpose(1, 0, 2)
+    npad = padded_size(n)
+    full = np.zeros((4, w, npad))
+    full[:, :, :n] = dia
+    band = aligned_zeros((npad // LANES, w, 4, LANES))
+    band[...] = full.reshape(4, w, npad // LANES, LANES).transpose(2, 1, 0, 3)
     rows = np.ascontiguousarray(dia.transpose(2, 1, 0))
     return band, rows
 
@@ -244,6 +247,18 @@ def diagonal_bases(idx: np.ndarray, val: np.ndarray, n: int, w: int, nx: int) ->
     return out
 
 
+@njit(cache=True, inline="always")
+def _vcopy(xw, dst, src, cnt):  # pragma: no cover - compiled
+    """xw[dst:dst + cnt] = xw[src:src + cnt] (disjoint ranges), eight at a time."""
+    if cnt >= VLANES:
+        for c in range(0, cnt - VLANES, VLANES):
+            vstore(xw, dst + c, vload(xw, src + c))
+        vstore(xw, dst + cnt - VLANES, vload(xw, src + cnt - VLANES))
+    else:
+        for c in range(cnt):
+            xw[dst + c] = xw[src + c]
+
+
 @njit(cache=True, error_model="numpy")
 def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
           out_row, r, xw):  # pragma: no cover - compiled
@@ -251,16 +266,14 @@ def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y,
 
     ``xw`` (2 nx) holds z[k|k] wrap-padded: stretches xe = xw[:nx], velocities xv = xw[nx:],
     element i at position i - o0, so that the band product reads ``xe[i + k]`` for output row
-    i and diagonal k without a wrapped index.  Index arithmetic in the two long loops is
-    unsigned (numba then emits no negative-index fix-up, which otherwise turns the loads into
-    gathers).
+    i and diagonal k without a wrapped index.  Eight rows (one :data:`~chainwatch._simd.f64x8`)
+    at a time throughout; the sums keep :func:`run_multi`'s order.
     """
-    U = np.uint64
-    w = band.shape[0]
-    npad = band.shape[2]
+    w = band.shape[1]
+    npad = band.shape[0] * VLANES
+    nst = 2 * npad
     nx = xw.shape[0] // 2
     q = y.shape[0]
-    m = u.shape[0]
     half = -o0
     # innovation r = y - H z[k|k-1]
     for j in range(q):
@@ -268,108 +281,102 @@ def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y,
         for p in range(h_ptr[j], h_ptr[j + 1]):
             s -= h_val[p] * z[h_idx[p]]
         r[j] = s
-    # measurement update z[k|k] = z[k|k-1] + L r, written into xw at i - o0: rank-one updates
-    # j = 0..q-1 in order, four per pass over the state (same sums as one pass per j)
+    # measurement update z[k|k] = z[k|k-1] + L r into xw at i - o0 (pad rows: 0), rank-one
+    # updates j = 0..q-1 in order; two blocks of eight rows of both halves per pass
+    nb = npad // VLANES
+    nb2 = nb - nb % 2
+    for bi in range(0, nb2, 2):
+        i = bi * VLANES
+        ae = vload(z, i)
+        av = vload(z, npad + i)
+        be = vload(z, i + VLANES)
+        bv = vload(z, npad + i + VLANES)
+        for j in range(q):
+            rj = vsplat(r[j])
+            lj = j * nst + i
+            ae = vadd(ae, vmul(vload(lt, lj), rj))
+            av = vadd(av, vmul(vload(lt, lj + npad), rj))
+            be = vadd(be, vmul(vload(lt, lj + VLANES), rj))
+            bv = vadd(bv, vmul(vload(lt, lj + npad + VLANES), rj))
+        vstore(xw, half + i, ae)
+        vstore(xw, nx + half + i, av)
+        vstore(xw, half + i + VLANES, be)
+        vstore(xw, nx + half + i + VLANES, bv)
+    for bi in range(nb2, nb):
+        i = bi * VLANES
+        ae = vload(z, i)
+        av = vload(z, npad + i)
+        for j in range(q):
+            rj = vsplat(r[j])
+            lj = j * nst + i
+            ae = vadd(ae, vmul(vload(lt, lj), rj))
+            av = vadd(av, vmul(vload(lt, lj + npad), rj))
+        vstore(xw, half + i, ae)
+        vstore(xw, nx + half + i, av)
+    # cyclic ghost copies: position p holds element (p + o0) mod n
+    span = n + w - 1
+    lo = min(half, span)
+    hi = min(n + half, span)
     for part in range(2):
-        src = U(part * npad)
-        dst = U(part * nx + half)
-        j = 0
-        if q >= 4:
-            r0, r1, r2, r3 = r[0], r[1], r[2], r[3]
-            for ii in range(n):
-                i = U(ii)
-                si = src + i
-                xw[dst + i] = ((((z[si] + lt[0, si] * r0) + lt[1, si] * r1) + lt[2, si] * r2)
-                               + lt[3, si] * r3)
-            j = 4
-        else:
-            for ii in range(n):
-                i = U(ii)
-                xw[dst + i] = z[src + i]
-        while j + 4 <= q:
-            r0, r1, r2, r3 = r[j], r[j + 1], r[j + 2], r[j + 3]
-            for ii in range(n):
-                i = U(ii)
-                si = src + i
-                di = dst + i
-                xw[di] = ((((xw[di] + lt[j, si] * r0) + lt[j + 1, si] * r1)
-                           + lt[j + 2, si] * r2) + lt[j + 3, si] * r3)
-            j += 4
-        while j < q:
-            rj = r[j]
-            for ii in range(n):
-                i = U(ii)
-                xw[dst + i] += lt[j, src + i] * rj
-            j += 1
-        # cyclic ghost copies: position p holds element (p + o0) mod n
         base = part * nx
-        lo = min(half, n + w - 1)
-        hi = min(n + half, n + w - 1)
-        for p in range(lo):
-            xw[base + p] = xw[base + p + n]
-        for p in range(hi, n + w - 1):
-            xw[base + p] = xw[base + p - n]
-    # tensions from z[k|k] (ELL over xw; unit-stride entries read without a gather)
+        _vcopy(xw, base, base + n, lo)
+        _vcopy(xw, base + hi, base + hi - n, span - hi)
+    # tensions from z[k|k] (ELL over xw)
     n_out = out_row.shape[0]
-    for o in range(n_out):
-        out_row[o] = 0.0
-    for p in range(e_idx.shape[0]):
-        vp = e_val[p]
-        b0 = e_base[p]
-        if b0 >= 0:
-            ub = U(b0)
-            for oo in range(n_out):
-                o = U(oo)
-                out_row[o] += vp[o] * xw[ub + o]
-        else:
+    k_ell = e_idx.shape[0]
+    unit = n_out >= VLANES
+    for p in range(k_ell):
+        if e_base[p] < 0:
+            unit = False
+    if unit:  # every entry read with unit stride: eight outputs at a time (the last block
+        # overlaps the one before; its outputs are recomputed identically)
+        for ob in range(0, n_out, VLANES):
+            o = min(ob, n_out - VLANES)
+            acc = vzero()
+            for p in range(k_ell):
+                acc = vadd(acc, vmul(vload(e_val, p * n_out + o), vload(xw, e_base[p] + o)))
+            vstore(out_row, o, acc)
+    else:
+        for o in range(n_out):
+            out_row[o] = 0.0
+        for p in range(k_ell):
+            vp = e_val[p]
             ip = e_idx[p]
             for o in range(n_out):
                 out_row[o] += vp[o] * xw[ip[o]]
     # time update z[k+1|k] = Bd u + Ad z[k|k]
-    for i in range(2 * npad):
-        z[i] = 0.0
-    for c in range(m):
-        uc = u[c]
-        for i in range(2 * npad):
-            z[i] += bdt[c, i] * uc
-    _band_product(band, U(npad), U(nx), z, xw)
+    _band_product(band, npad, nx, bdt, u, z, xw)
 
 
-@njit(cache=True, error_model="numpy")
-def _band_product(band, un, unx, z, xw):  # pragma: no cover - compiled
-    """z[i] += sum_k Ad(i, i + o0 + k) xw[i + k] over all padded rows, both halves.
+@njit(cache=True, inline="always")
+def _band_product(band, npad, nx, bdt, u, z, xw):  # pragma: no cover - compiled
+    """z = Bd u + Ad xw over all padded rows, both halves, eight rows at a time.
 
-    Diagonals are summed in order k = 0..w-1, two per pass (the pair is added as
-    ((z + d_k) + d_k+1), the same sum as one pass per diagonal): the passes over z are halved
-    and the loop stays vectorised (blocking four diagonals measured no faster).  Splitting
-    the rows of a uniform strand off to share one row of coefficients was tried and measured
-    slower: each extra row range costs ~80 cycles of loop set-up and alias checks per pass.
+    ``band[blk, k, b]`` holds the eight rows' coefficients of diagonal k of block b, so a
+    block of rows streams one contiguous run of coefficients.  Each row's sum (Bd u, then
+    diagonals k = 0..w-1, each adding ``ee xe + ev xv``) stays in a register over all w.
     """
-    U = np.uint64
-    w = band.shape[0]
-    one = U(1)
-    k = 0
-    while k + 2 <= w:
-        uk = U(k)
-        for i in range(un):
-            jj = i + uk
-            a0 = xw[jj]
-            b0 = xw[unx + jj]
-            a1 = xw[jj + one]
-            b1 = xw[unx + jj + one]
-            z[i] = ((z[i] + (band[k, 0, i] * a0 + band[k, 1, i] * b0))
-                    + (band[k + 1, 0, i] * a1 + band[k + 1, 1, i] * b1))
-            z[un + i] = ((z[un + i] + (band[k, 2, i] * a0 + band[k, 3, i] * b0))
-                         + (band[k + 1, 2, i] * a1 + band[k + 1, 3, i] * b1))
-        k += 2
-    if k < w:
-        uk = U(k)
-        for i in range(un):
-            jj = i + uk
-            a0 = xw[jj]
-            b0 = xw[unx + jj]
-            z[i] += band[k, 0, i] * a0 + band[k, 1, i] * b0
-            z[un + i] += band[k, 2, i] * a0 + band[k, 3, i] * b0
+    w = band.shape[1]
+    nst = 2 * npad
+    m = u.shape[0]
+    for blk in range(band.shape[0]):
+        i = blk * VLANES
+        ae = vzero()
+        av = vzero()
+        for c in range(m):
+            uc = vsplat(u[c])
+            ae = vadd(ae, vmul(vload(bdt, c * nst + i), uc))
+            av = vadd(av, vmul(vload(bdt, c * nst + npad + i), uc))
+        rb = blk * w * 4 * VLANES
+        for k in range(w):
+            xa = vload(xw, i + k)
+            xv = vload(xw, nx + i + k)
+            rk = rb + k * 4 * VLANES
+            ae = vadd(ae, vadd(vmul(vload(band, rk), xa), vmul(vload(band, rk + VLANES), xv)))
+            av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
+                               vmul(vload(band, rk + 3 * VLANES), xv)))
+        vstore(z, i, ae)
+        vstore(z, npad + i, av)
 
 
 @njit(cache=True)
