@@ -9,19 +9,35 @@ wrap-padded copies xe, xv of the two halves of the state, so that no index wraps
 States are padded: element i's stretch at index i, its velocity at npad + i, npad = n rounded
 up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same band are used:
 
-* single series, ``band[k, b, i]`` (w, 4, npad), 64-byte aligned.  The measurement update
-  writes z[k|k] straight into a wrap-padded work array ``xw`` (stretches then velocities,
-  element i at position i - o0, the cyclic ghost copies filled from it), so no separate
-  posterior array is copied each sample.  The four blocks are fused in one pass over i
-  (``ze[i] += ee[k, i] xe[i+k] + ev[k, i] xv[i+k]``, ``zv[i] += ve .. + vv ..``), two
-  diagonals per pass; the innermost loop is unit-stride over i and every band row starts on a
-  cache line.  Index arithmetic in the long loops is unsigned: with signed indices numba adds a
-  negative-index fix-up that LLVM turns into gathers, and with one view per band row LLVM
-  needs more runtime alias checks than it allows and does not vectorise at all (measured:
-  blocking diagonals was slower until both were removed).  The loop is bound by load
-  throughput (~14 loads + 2 stores per 8 lanes and two diagonals).  The tension map reads
-  ``xw`` with unit stride where an entry of every row sits at a fixed offset (the ring's
-  tension rows do, point n reading element 1's ghost copy), else gathered;
+* single series, ``band[blk, k, b, l]`` (npad / 8, w, 4, 8), 64-byte aligned: the
+  coefficients of row 8 blk + l, one contiguous run per block of eight rows.  The measurement
+  update writes z[k|k] straight into a wrap-padded work array ``xw`` (stretches then
+  velocities, element i at position i - o0, the cyclic ghost copies filled from it), so no
+  separate posterior array is copied each sample.  Everything runs on
+  :data:`~chainwatch._simd.f64x8` vectors of eight rows: a block's two band sums (``ze`` and
+  ``zv``: Bd u, then ``+ (ee[k] xe[i+k:] + ev[k] xv[i+k:])`` for k = 0..w-1) stay in
+  registers over all w diagonals (per diagonal four aligned coefficient loads, two unaligned
+  state loads, 4 multiplies and 4 adds, no accumulator traffic); the gain's rank-one updates
+  take two blocks of both halves per pass (four independent sums); the ghost copies and the
+  tension map (ELL, every entry of every row at a fixed offset in ``xw`` for the ring: point
+  n reads element 1's ghost copy; else gathered scalar code) are vector copies and sums of
+  eight outputs.  The step is bound by the L2 cache: the band (w 4 npad doubles, 180 kB at
+  n = 146, w = 37) and L^T (37 kB) do not fit the 32 kB L1 and are streamed from L2 each
+  sample, ~225 kB, and one core streams at most ~118 GB/s from L2 (measured: 32 bytes per
+  cycle), i.e. >= 1.9 us per sample whatever the arithmetic (so the 2 us goal is not
+  met for one series alone; in lockstep each coefficient serves eight series).  Measured on
+  the 2-core Zen 4 (load average 3-4.5, best of repeats, old and new kernels interleaved in
+  one process): 2.40-2.50 us per sample, the previous scalar kernel (LLVM-vectorised loops,
+  accumulators in memory, two diagonals per pass) 3.0-3.2; the band product alone 1.78 us
+  (1.55 with the band resident in L1: bound there by the load ports, an unaligned 512-bit
+  state load splits a cache line), the gain update 0.44, the rest 0.21.  Compiled for AVX2 only
+  (``NUMBA_CPU_NAME=znver2`` and every ``avx512*`` feature off): 2.43-2.45 us, the previous
+  kernel 3.1.  Tried and not kept: two blocks of rows per pass sharing the state loads
+  (4 accumulators; 1.30 us for the band product from L1 but no faster from L2), four blocks
+  (spills, slower); software prefetch of the band (no faster); L^T in one contiguous run per
+  block pair (0.02 us); the outer 14 of the 37 diagonals stored as float32 (exactly widened;
+  would change Ad by rounding entries below ~1e-8 of each block's norm, and the lockstep
+  kernel would have to use the same values): 34 kB fewer bytes, only 0.13 us faster;
 * B series in lockstep, ``rows[i, k, b]`` (n, w, 4), one contiguous block of coefficients per
   output row.  The series are taken eight at a time, one ``<8 x double>`` vector per state of
   the eight (:mod:`chainwatch._simd`: one AVX-512 register, two AVX2 ones), each chunk of
@@ -180,9 +196,10 @@ def pad_index(idx: np.ndarray, n: int) -> np.ndarray:
 def band_layouts(dia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The kernels' layouts of ``dia`` (4, w, n).
 
-    Returns ``band`` (w, 4, npad), 64-byte aligned with zero rows i >= n so that every row starts
-    on a cache line (unaligned rows cost ~25 % in the single-series loop), and ``rows``
-    (n, w, 4), one contiguous block of coefficients per output row (B-series kernel).
+    Returns ``band`` (npad / 8, w, 4, 8), ``band[blk, k, b, l] = dia[b, k, 8 blk + l]``,
+    64-byte aligned with zero rows i >= n (single-series kernel: one contiguous run of
+    coefficients per block of eight rows), and ``rows`` (n, w, 4), one contiguous block of
+    coefficients per output row (B-series kernel).
     """
     _, w, n = dia.shape
     npad = padded_size(n)

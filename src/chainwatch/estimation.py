@@ -62,7 +62,7 @@ __all__ = ["EstimationResult", "Estimator", "compiled_observer", "estimate"]
 
 #: Smallest group of series that :func:`estimate` steps in lockstep by default.  The lockstep
 #: kernel runs the series in groups of eight lanes; a group of fewer costs as much as eight,
-#: about 9-10 us per sample against ~3.2 us per series one by one, so full groups of eight go
+#: about 9-10 us per sample against ~2.5 us per series one by one, so full groups of eight go
 #: in lockstep and a remainder of fewer than this many series runs one by one (measured: 3
 #: series cost the same both ways, 4 ran 1.3x faster in lockstep).
 LOCKSTEP_MIN_SERIES = 4
@@ -74,11 +74,12 @@ class CompiledObserver:
 
     States are stored padded: element i's stretch at index i, its velocity at ``npad + i``
     (``npad`` = n rounded up to 8, the padding always zero), so that every row of the band
-    starts on a cache line.  ``band`` (w, 4, npad) and ``rows`` (n, w, 4) hold the cyclic
-    diagonals of Ad for the single-series and lockstep kernels, ``bdt`` is Bd^T, ``lt`` L^T and
-    ``gain`` L (padded); H is CSR (``h_*``) and the output map CSR (``o_*``, lockstep), with
-    padded state indices, and ELL (``e_*``, single series) with indices into the single-series
-    work array ``xw`` (2 ``nx``: z[k|k] wrap-padded, :func:`chainwatch._kernels.xw_index`);
+    starts on a cache line.  ``band`` (npad / 8, w, 4, 8) and ``rows`` (n, w, 4) hold the
+    cyclic diagonals of Ad for the single-series and lockstep kernels, ``bdt`` is Bd^T,
+    ``lt`` L^T and ``gain`` L (padded); H is CSR (``h_*``) and the output map CSR (``o_*``,
+    lockstep), with padded state indices, and ELL (``e_*``, single series) with indices into
+    the single-series work array ``xw`` (2 ``nx``: z[k|k] wrap-padded,
+    :func:`chainwatch._kernels.xw_index`);
     ``e_base[p]`` >= 0 where entry p of every row is read with unit stride from there.
 
     ``band_width`` is w (number of kept cyclic diagonals per block, n if dense);
@@ -422,6 +423,12 @@ class Estimator:
                 raise DataError(f"u: expected shape ({self._m},), got {u.shape}")
         if out is None:
             out = np.empty(self._out.shape[0])
+        elif not (isinstance(out, np.ndarray) and out.dtype == np.float64
+                  and out.flags.c_contiguous and out.shape == self._out.shape):
+            # the kernel stores eight outputs at a time into a contiguous row
+            res = self.step(y, u)
+            out[...] = res
+            return out
         pre, post = self._pre, self._post
         rc = step_checked(*pre, c.lt, *self._mid, y, u, out, *post)
         if rc == 2:
