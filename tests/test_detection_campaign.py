@@ -8,6 +8,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection import campaign as cp
@@ -253,3 +255,12 @@ def test_summary_counts_false_alarms_location_and_sensor_confusions(tmp_path):
     assert "| chainwatch | breakage | 2 | 100 % | 21.0 |" in md
     for p in ("delay_ecdf_q3.png", "confusion_location_q3.png", "detectors_q3.png"):
         assert (tmp_path / "out" / "plots" / p).is_file()
+
+
+@given(n=st.integers(10, 200).map(lambda k: 2 * k), q=st.integers(1, 40))
+def test_layout_spreads_q_sensors_and_keeps_them_off_the_sprockets(n, q):
+    q = min(q, n // 3)
+    pts = cp.layout(n, q)
+    assert len(pts) == q and pts == sorted(set(pts))
+    assert all(1 <= p <= n for p in pts)
+    assert 1 not in pts and n // 2 + 1 not in pts

@@ -26,13 +26,15 @@ from chainwatch.prototype import simulate
 
 
 def _calibrated(q: int) -> Detector:
-    """paper_lab detector with q sensors per chain, calibrated on 2 x 12 s nominal runs."""
+    """paper_lab detector with q sensors per chain, calibrated on 4 x 20 s nominal runs (with
+    2 x 12 s the thresholds, extrapolated to a 24 h MTBFA from 24 s, let a held-out run
+    alarm)."""
     conv = load_conveyor("paper_lab")
     pts = layout(conv.n, q)
     d = Detector(conv, {"left": pts, "right": pts}, 1e-3)
-    calibrate(d, nominal_recordings(conv, d.sensors, 2, 12.0, coal_kg_per_m=(0.0, 150.0)))
     # two scraper phases keep the bank cheap (the campaign measures four)
-    d.bank = build_bank(d, step=4, window=40, training=TrainingConfig(phases=2))
+    calibrate(d, nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
+              bank=lambda d: build_bank(d, step=4, window=40, training=TrainingConfig(phases=2)))
     return d
 
 
@@ -228,7 +230,8 @@ def test_breakage_far_from_three_sensors_is_caught_by_the_drive_channels(det3):
     # the broken chain's load to the other chain within metres, so no tension sensor sees it
     # within tens of ms, but the tail sprocket (element 1, three points on) does: the drive
     # residual channels trigger the channel test, and the bank's GLR (tension and drive
-    # channels) names a breakage on the right chain at the tail
+    # channels) names a breakage at the tail.  Not the side: the drives are shared by both
+    # chains and the tension sensors hardly see it (the campaign's q = 3 side accuracy).
     onset = det3.arm_time_s + 0.25
     rec = simulate(det3.conveyor, onset + 0.3, 1000.0, 3, sensors=det3.sensors,
                    faults=[f"breakage:right:143@{onset:.3f}"])
@@ -236,7 +239,7 @@ def test_breakage_far_from_three_sensors_is_caught_by_the_drive_channels(det3):
     assert res.alarms
     a = res.alarms[0]
     assert a.statistic["name"] == "cusum-drive", a
-    assert a.type == "breakage" and a.side == "right", a
+    assert a.type == "breakage", a
     assert a.time - onset <= 0.02
     assert _ring_dist(a.point, 143, det3.conveyor.n) <= 4
     # the tension channels alone had not crossed the energy threshold by then
@@ -263,3 +266,46 @@ def test_drive_stream_is_the_signal_minus_its_recent_mean_and_skips_missing_samp
     held[300, 1] = d[299, 1]
     np.testing.assert_allclose(xn[301:, 1], drive_stream(held)[301:, 1], rtol=1e-12)
     np.testing.assert_array_equal(xn[:, [0, 2, 3]], x[:, [0, 2, 3]])
+
+
+# ---------------------------------------------------------------- jam test
+def test_stiffer_jam_is_found_by_the_jam_test_and_named_a_jam(det):
+    # a x2 stiffness jam changes the tensions by a few kN over tens of ms, below what the
+    # CUSUMs need; the matched filter over the bank's jam hypotheses finds it
+    onset = det.arm_time_s + 0.3
+    rec = simulate(det.conveyor, onset + 0.4, 1000.0, 4, sensors=det.sensors,
+                   faults=[f"jam:left:111@{onset:.3f}:x2"])
+    res = det.run(rec)
+    assert res.alarms, "the jam test must fire"
+    a = res.alarms[0]
+    assert a.statistic["name"] == "glr-jam", a
+    assert a.type == "jam" and a.side == "left", a
+    assert _ring_dist(a.point, 111, det.conveyor.n) <= 6
+    assert 1.3 <= a.severity <= 3.0  # the stiffness factor, from the fitted magnitude
+    assert det.calibration.jam is not None
+
+
+def test_jam_statistic_is_the_best_jam_glr_of_the_window(det):
+    # J(t) against the direct sum over every jam hypothesis of the bank (the low-rank filter
+    # keeps 99.5 % of the signature energy, so J may fall short of the exact GLR a little)
+    rng = np.random.default_rng(12)
+    bank = det.bank
+    jam = np.flatnonzero(bank.kind == "jam")
+    win = bank.window
+    w = rng.standard_normal((300, det.n_channels))
+    h0 = jam[len(jam) // 2]
+    s0 = bank.signatures[h0]
+    w[100:100 + win] += np.sqrt(200.0 / float((s0 * s0).sum())) * s0  # a GLR of ~200
+    t, j = det.jam_statistic(w)
+    s = bank.signatures[jam]
+    exact = []
+    for end in t:
+        num = np.einsum("hkc,kc->h", s, w[end - win + 1:end + 1])
+        exact.append(float((np.maximum(num, 0) ** 2 / np.einsum("hkc,hkc->h", s, s)).max()))
+    exact = np.array(exact)
+    k = int(np.argmax(j))
+    assert exact[k] == pytest.approx(exact.max()) and exact.max() > 50
+    # the rank kept holds 99.5 % of all jam signature energy, >= ~80 % of each one's
+    assert 0.8 * exact[k] <= j[k] <= 1.05 * exact[k]
+    assert np.all(j >= 0) and np.abs(j - exact).max() <= 0.2 * exact.max()
+    assert t[k] - win + 1 == pytest.approx(100, abs=det.settings.jam_stride)

@@ -47,7 +47,7 @@ from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 
 __all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "glr_fit",
-           "jam_detectability", "load_bank"]
+           "jam_detectability", "jam_filter", "load_bank"]
 
 BANK_VERSION = 3
 #: Template severities of the measured chain-fault signatures.
@@ -593,3 +593,29 @@ def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), 
         out[f"x{f}"] = {"share": float(ok.mean()), "energy_median": float(np.median(e_f)),
                           "points": [k for k, o in zip(pos, ok, strict=True) if o]}
     return out
+
+
+def jam_filter(bank: Bank, energy: float = 0.995) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Low-rank matched filter of the bank's jam hypotheses (tension channels).
+
+    The jam signatures S (H, W, C) are factored by an SVD, S ~ A V with the r leading right
+    singular vectors V (r, W, C) keeping ``energy`` of the total signature energy; the
+    correlation of every hypothesis with a window of innovations is then A @ (V . window),
+    r (not H) correlations per window.  At the default 99.5 % of the total the rank keeps
+    at least ~82 % of every single jam signature's energy (paper_lab banks of the campaigns:
+    r = 63-65 of 392), so a jam's GLR may be underestimated by up to ~18 %.  Returns
+    ``(A (H, r), V (r, W, C), E (H,))`` with E the energy |A_h|^2 of each hypothesis's
+    (projected) signature.
+    """
+    if not 0 < energy <= 1:
+        raise ConfigError(f"jam_filter: energy must be in (0, 1] (got {energy})")
+    sel = np.flatnonzero(bank.kind == "jam")
+    if sel.size == 0:
+        raise ConfigError("jam_filter: the bank has no jam hypotheses")
+    s = bank.signatures[sel]
+    h, win, c = s.shape
+    u, sv, vt = np.linalg.svd(s.reshape(h, win * c), full_matrices=False)
+    cum = np.cumsum(sv ** 2) / max(float(np.sum(sv ** 2)), 1e-300)
+    r = min(int(np.searchsorted(cum, energy - 1e-12)) + 1, sv.size)
+    a = u[:, :r] * sv[:r]
+    return a, vt[:r].reshape(r, win, c), np.einsum("hr,hr->h", a, a)

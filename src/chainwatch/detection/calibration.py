@@ -7,15 +7,17 @@ deviation of the chi-square energy and of each channel's squared whitened innova
 standardisation; accumulated run by run, and only what the tests use is kept of each
 recording, so hours of nominal running fit in memory), scale the drive residual channels
 (:func:`drive_stream`) by their nominal sd, compute the CUSUM paths and fit each threshold with
-:func:`chainwatch.sequential.calibrate_threshold` for twice the target mean time between
-false alarms each (two tests share the budget: their rates add up to the target).  The
-baselines are calibrated on the same recordings.
+:func:`chainwatch.sequential.calibrate_threshold` for (number of tests) x the target mean time
+between false alarms each (the energy, channel and, with a bank, jam tests share the budget:
+their rates add up to the target).  The baselines are calibrated on the same recordings.
 
 The JSON file holds: ``format``, ``conveyor`` (name) and ``conveyor_hash``, ``sensors``,
 ``dt_s``, ``observer`` (stiffness/mass factors), ``settings``, ``target_mtbfa_s``,
 ``nominal_s`` and ``n_recordings``, ``norm``, ``arming`` (the arming measurement; the arming
-instant itself is ``settings.arm_time_s``), ``energy`` / ``channel`` (threshold, drift and the
-tail fit), ``baselines`` and ``bank_file`` (the hypothesis bank, ``.npz`` next to it).
+instant itself is ``settings.arm_time_s``), ``energy`` / ``channel`` / ``jam`` (threshold,
+drift and the tail fit; ``jam`` is null without a bank at calibration, and its threshold is on
+the jam statistic minus ``norm.jam_base``), ``baselines`` and ``bank_file`` (the hypothesis
+bank, ``.npz`` next to it).
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ class Calibration:
     arming: dict[str, Any]
     bank_file: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    jam: CusumCalibration | None = None
 
     def as_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "conveyor": self.conveyor, "conveyor_hash": self.conveyor_hash,
@@ -112,7 +115,8 @@ class Calibration:
                 "nominal_s": self.nominal_s, "n_recordings": self.n_recordings,
                 "norm": self.norm, "energy": self.energy.__dict__,
                 "channel": self.channel.__dict__, "baselines": self.baselines,
-                "arming": self.arming, "bank_file": self.bank_file, "extra": self.extra}
+                "arming": self.arming, "bank_file": self.bank_file, "extra": self.extra,
+                "jam": None if self.jam is None else self.jam.__dict__}
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -123,9 +127,9 @@ class Calibration:
         return path
 
     def extrapolated_mtbfa_s(self) -> float:
-        """Mean time between false alarms of the combined tests from the two tail fits (s)."""
+        """Mean time between false alarms of the combined tests from their tail fits (s)."""
         rate = 0.0
-        for c in (self.energy, self.channel):
+        for c in (self.energy, self.channel) + ((self.jam,) if self.jam is not None else ()):
             rate += c.excursions_per_s * np.exp(-(c.threshold - c.base_level) / c.tail_scale)
         return float(1.0 / rate) if rate > 0 else float("inf")
 
@@ -163,7 +167,8 @@ def load_calibration(path: str | Path) -> Calibration:
             n_recordings=int(d["n_recordings"]), norm=d["norm"],
             energy=CusumCalibration(**d["energy"]), channel=CusumCalibration(**d["channel"]),
             baselines=d["baselines"], arming=d["arming"], bank_file=d.get("bank_file"),
-            extra=d.get("extra", {}))
+            extra=d.get("extra", {}),
+            jam=CusumCalibration(**d["jam"]) if d.get("jam") is not None else None)
         if cal.settings.get("arm_time_s") is None:
             raise KeyError("settings.arm_time_s")
     except (KeyError, TypeError, ValueError) as exc:
@@ -394,9 +399,15 @@ def _drive_norm(drives: list[tuple[np.ndarray, int]]) -> dict[str, Any]:
 
 
 def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT_MTBFA_S,
-              progress: bool = False) -> Calibration:
+              progress: bool = False, bank: Any = None) -> Calibration:
     """Calibrate ``detector`` on nominal ``recordings`` (an iterable of :class:`Recording`).
 
+    ``bank``, if given, is called with the detector once its arming instant is measured and
+    returns the hypothesis bank (its signatures are measured in steady running, so after the
+    arming measurement); the bank is set on the detector and the jam test
+    (:meth:`Detector.jam_statistic`) is calibrated too.  Without it the calibration has no jam
+    threshold and the jam test is off.  The tests share the target: each is calibrated for
+    (number of tests) x the target mean time between false alarms.
     Sets ``detector.calibration`` and returns it.
     """
     detector.calibration = None  # a previous calibration's arming instant must not apply
@@ -428,6 +439,11 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     arming["arm_time_s"] = float(given if given is not None else arming["arm_time_s"])
     detector.settings = dataclasses.replace(detector.settings, arm_time_s=arming["arm_time_s"])
     st: DetectorSettings = detector.settings
+    if bank is not None:
+        detector.bank = bank(detector)
+    jam_on = (detector.bank is not None and st.jam_stride > 0
+              and bool(np.any(detector.bank.kind == "jam")))
+    n_tests = 3 if jam_on else 2
     for time, w, mon, rec in runs:
         k_arm = detector.arm_index(time)
         if rec.time.size - k_arm < 100:
@@ -489,7 +505,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     h_c = np.zeros(cd)
     for j in range(cd):
         cj = calibrate_threshold([p[:, j] for p in pcm], detector.dt, st.channel_drift, "up",
-                                 2 * cd * target_mtbfa_s, min_excursions=10,
+                                 n_tests * cd * target_mtbfa_s, min_excursions=10,
                                  base_quantile=TAIL_QUANTILE)
         h_c[j] = cj.threshold
         if cj.threshold <= cj.max_nominal * (1 + 1e-6) + 1e-12:
@@ -497,20 +513,32 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     h_ref = float(np.median(h_c))
     norm["channel_weight"] = (h_ref / h_c).tolist()
     pc = [(p * np.asarray(norm["channel_weight"])).max(axis=1) for p in pcm]
-    cal_e = calibrate_threshold(pe, detector.dt, st.energy_drift, "up", 2 * target_mtbfa_s,
+    cal_e = calibrate_threshold(pe, detector.dt, st.energy_drift, "up", n_tests * target_mtbfa_s,
                                 min_excursions=10, base_quantile=TAIL_QUANTILE)
-    cal_c = calibrate_threshold(pc, detector.dt, st.channel_drift, "up", 2 * target_mtbfa_s,
+    cal_c = calibrate_threshold(pc, detector.dt, st.channel_drift, "up", n_tests * target_mtbfa_s,
                                 min_excursions=10, base_quantile=TAIL_QUANTILE)
     if cal_c.threshold < h_ref:  # keep the per-channel (Bonferroni) thresholds
         cal_c = dataclasses.replace(cal_c, threshold=h_ref)
     bases = calibrate_baselines(base_paths, detector.dt, target_mtbfa_s)
+    cal_j = None
+    if jam_on:
+        # the jam test: J (a GLR, >= 0) minus its nominal median, whose excursions above 0
+        # give the exponential tail (evaluated every jam_stride samples)
+        pj = [detector.jam_statistic(w, k_arm, detector.channel_scale(w, norm, init))[1]
+              for w, k_arm, init in full]
+        base = float(np.median(np.concatenate(pj)))
+        norm["jam_base"] = base
+        cal_j = calibrate_threshold([np.maximum(p - base, 0.0) for p in pj],
+                                    detector.dt * st.jam_stride, 0.0, "up",
+                                    n_tests * target_mtbfa_s, min_excursions=10,
+                                    base_quantile=TAIL_QUANTILE)
     cal = Calibration(
         conveyor=detector.conveyor.name, conveyor_hash=conveyor_hash(detector.conveyor),
         sensors=detector.sensors, dt_s=detector.dt,
         stiffness_factor=detector.stiffness_factor, mass_factor=detector.mass_factor,
         settings=st.as_json(), target_mtbfa_s=target_mtbfa_s, nominal_s=total,
         n_recordings=len(whitened), norm=norm, energy=cal_e, channel=cal_c, baselines=bases,
-        arming=arming)
+        arming=arming, jam=cal_j)
     cal.extra["extrapolated_mtbfa_s"] = cal.extrapolated_mtbfa_s()
     detector.calibration = cal
     return cal

@@ -162,9 +162,18 @@ def onset_range(cfg: dict[str, Any], arm_time_s: float) -> tuple[float, float]:
 
 
 def layout(n: int, q: int) -> list[int]:
-    """q sensor points spread evenly round the whole ring (both strands)."""
+    """q sensor points spread evenly round the whole ring (both strands), none on a sprocket.
+
+    A point that falls on a sprocket's contact point (1, tail; n/2 + 1, head) moves one point
+    on, onto the strand: no load cell sits inside a sprocket, and the reading there carries
+    the tooth engagement (polygon effect) the linear model lacks, which made that channel's
+    nominal statistic heavier-tailed than its calibration (false alarms in hours of nominal
+    running, all on the head-sprocket sensor).
+    """
     pts = np.round(np.linspace(1, n, q + 1)[:-1] + (n / q) / 2).astype(int)
-    return sorted({int(min(max(p, 1), n)) for p in pts})
+    pts = [int(min(max(p, 1), n)) for p in pts]
+    sprockets = {1, n // 2 + 1}
+    return sorted({p % n + 1 if p in sprockets else p for p in pts})
 
 
 def _setup_id(q: int, me: float) -> str:
@@ -221,10 +230,12 @@ def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, A
                                   swing_period_s=cfg["coal_swing_period_s"],
                                   swing_ramp_s=cfg["coal_swing_ramp_s"],
                                   noise_n=tuple(cfg["sensor_noise_n"]))
-        cal = calibrate(det, recs, target_mtbfa_s=cfg["target_mtbfa_s"])
+        twin = tuple(float(f) for f in cfg["bank_twin_speed"])
+        cal = calibrate(det, recs, target_mtbfa_s=cfg["target_mtbfa_s"],
+                        bank=lambda d: build_bank(d, step=cfg["bank_step"], onset_s=d.arm_time_s,
+                                                  twin_speed=twin))
         check_onsets(cfg, _setup_id(q, me), det.arm_time_s)
-        bank = build_bank(det, step=cfg["bank_step"], onset_s=det.arm_time_s,
-                          twin_speed=tuple(float(f) for f in cfg["bank_twin_speed"]))
+        bank = det.bank
         bank.save(Path(sdir) / "bank.npz")
         cal.bank_file = "bank.npz"
         cal.save(Path(sdir) / "calibration.json")

@@ -50,8 +50,9 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
          "fault signatures on a training prototype (physics unlike the evaluation runs)")
     det = Detector(conv, sensors, dt)
     calibrate(det, nominal_recordings(conv, sensors, nominal_runs, nominal_s,
-                                      rate_hz=1.0 / dt), progress=progress)
-    det.bank = build_bank(det, step=bank_step, onset_s=det.arm_time_s, progress=progress)
+                                      rate_hz=1.0 / dt), progress=progress,
+              bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
+                                        progress=progress))
     if save_to is not None:
         det.bank.save(save_to.with_suffix(".bank.npz"))
         det.calibration.bank_file = save_to.with_suffix(".bank.npz").name
@@ -101,8 +102,10 @@ def register(group: click.Group) -> None:
         recs = [read_recording(p) for p in nominal]
         sens = _sensors_from(sensors, conv.n, recs[0].sensor_points)
         det = Detector(conv, sens, 1.0 / recs[0].rate_hz)
-        cal = calibrate(det, recs, target_mtbfa_s=mtbfa_h * 3600)
-        bank = build_bank(det, step=bank_step, onset_s=det.arm_time_s, progress=True)
+        cal = calibrate(det, recs, target_mtbfa_s=mtbfa_h * 3600,
+                        bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
+                                                  progress=True))
+        bank = det.bank
         path = Path(out)
         bank_path = bank.save(path.with_suffix(".bank.npz"))
         cal.bank_file = bank_path.name

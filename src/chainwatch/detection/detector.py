@@ -13,11 +13,17 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    not modelled): one-sided CUSUMs (:mod:`chainwatch.sequential`) on
    (a) the normalised chi-square energy of all channels, standardised with its nominal mean and
    standard deviation (any change, fast for breakage), and (b) per channel, the standardised
-   squared whitened innovation (the max over channels; fast for a fault seen by few sensors).
-   Each stream's nominal sd is scaled with its slow level (runs noisier than the calibration
-   average would alarm otherwise), and each channel has its own threshold (the channel CUSUMs
-   are weighted by median threshold / channel threshold: the sensors next to a sprocket see
-   the polygon effect the linear model lacks).  Thresholds come from a
+   squared whitened innovation (the max over channels; fast for a fault seen by few sensors),
+   with the four **drive residual channels** among them (head/tail torque and speed minus their
+   mean over the 200 samples ending 5 before, over their nominal sd,
+   :meth:`Detector.drive_residuals`): a fault near a sprocket moves the drives within a few
+   milliseconds where no tension sensor is near (q = 3); and (c) the **jam test**, the GLR of
+   the bank's best jam hypothesis over its window (:meth:`Detector.jam_statistic`), for the
+   slow few-kN changes of a stiffer link that the CUSUMs miss.  Each stream's nominal sd is
+   scaled with its slow level (runs noisier than the calibration average would alarm
+   otherwise; the jam test's innovations likewise), and each channel has its own threshold
+   (the channel CUSUMs are weighted by median threshold / channel threshold: the sensors next
+   to a sprocket see the polygon effect the linear model lacks).  Thresholds come from a
    :class:`~chainwatch.detection.calibration.Calibration` for a target mean time between false
    alarms.
 4. **Classification and location**: when a test fires, the windowed GLR of every hypothesis of
@@ -127,6 +133,10 @@ class DetectorSettings:
         so at full weight (1) the drive channels' misfit moved the location of a q = 15
         breakage by 10 points; 0 fits the tension channels only (the drive channels still
         trigger the channel test and witness a chain fault).
+    jam_stride : samples between evaluations of the jam test (:meth:`Detector.jam_statistic`,
+        a matched filter over the bank's jam hypotheses; 0 = no jam test).  A jam's signature
+        spreads over tens of ms and a few kN: the CUSUMs, made for sharp changes, miss the
+        stiffer jams an ideal detector of their signature would see.
     """
 
     arm_delay_s: float = 0.7
@@ -153,11 +163,15 @@ class DetectorSettings:
     max_defer_s: float = 0.060
     defer_step: int = 2
     drive_glr_weight: float = 0.5
+    jam_stride: int = 4
 
     def __post_init__(self) -> None:
         a = self.drive_glr_weight
         if not (isinstance(a, (int, float)) and np.isfinite(a) and a >= 0):
             raise ConfigError(f"settings.drive_glr_weight: must be a number >= 0 (got {a!r})")
+        if not (isinstance(self.jam_stride, int) and self.jam_stride >= 0):
+            raise ConfigError(f"settings.jam_stride: must be an integer >= 0 (got "
+                              f"{self.jam_stride!r})")
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -423,6 +437,48 @@ class Detector:
             self._glr_bank_cache = cache
         return cache[1]
 
+    def jam_statistic(self, w: np.ndarray, k0: int = 0,
+                      scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The jam test's statistic on whitened innovations ``w`` (T, C): the GLR of the best
+        jam hypothesis of the bank (magnitude >= 0) over the bank's window W ending at sample t,
+
+            J(t) = max_h max(0, s_h . w[t-W+1 .. t])^2 / |s_h|^2,
+
+        with the signatures in the low-rank form of :func:`~chainwatch.detection.bank.jam_filter`,
+        at t = k0 + W - 1, k0 + W - 1 + stride, ... (``settings.jam_stride``), on w divided by
+        the square root of ``scale`` (T, C; :meth:`channel_scale`) if given.  Returns
+        ``(t, J)``; empty when the test is off or the recording too short.
+        """
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        from chainwatch.detection.bank import jam_filter
+
+        stride = self.settings.jam_stride
+        cache = getattr(self, "_jam_cache", None)
+        if cache is None or cache[0] != id(self.bank):
+            cache = (id(self.bank), jam_filter(self.bank) if stride > 0 else None)
+            self._jam_cache = cache
+        filt = cache[1]
+        if filt is None or not np.any(self.bank.kind == "jam"):
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        a, v, energy = filt
+        r, win, c = v.shape
+        vf = v.reshape(r, win * c).T
+        w0 = np.nan_to_num(w[k0:])
+        if scale is not None:
+            w0 = w0 / np.sqrt(scale[k0:])
+        ends = np.arange(win - 1, w0.shape[0], stride)
+        out = np.zeros(ends.size)
+        if ends.size == 0:
+            return ends + k0, out
+        view = sliding_window_view(w0, (win, c))[::stride, 0]  # (len(ends), W, C)
+        chunk = 2048
+        for i in range(0, ends.size, chunk):
+            lag = view[i:i + chunk].reshape(-1, win * c)
+            num = (lag @ vf) @ a.T
+            out[i:i + chunk] = (np.maximum(num, 0.0) ** 2 / energy).max(axis=1)
+        return ends + k0, out
+
     def statistics(self, w: np.ndarray, norm: dict[str, Any],
                    init: tuple[int, int] | None = None,
                    drive_x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -437,6 +493,35 @@ class Detector:
         over its nominal standard deviation.  The slow level follows coal-load swings and
         speed changes (seconds), not faults (milliseconds to a few 100 ms).
         """
+        c = w.shape[1]
+        e, ch, lvl_e, lvl_c = self._levels(w, norm, init, drive_x)
+        mu_e, sd_e = norm["energy_mean"], norm["energy_sd"]
+        mu_c, sd_c = np.asarray(norm["channel_mean"]), np.asarray(norm["channel_sd"])
+        if self.settings.adapt_scale and self.settings.adapt_s > 0:
+            # a squared innovation's sd is proportional to its mean: a run with more sensor
+            # noise (or more model error) than the calibration average has both larger, so the
+            # nominal sd is scaled with the slow level (else such runs alarm)
+            base_e = np.sqrt(2 * c)
+            r_e = np.clip((lvl_e * base_e + c) / (mu_e * base_e + c), 0.25, 4.0)
+            r_c = np.clip(lvl_c / np.maximum(mu_c, 1e-12), 0.25, 4.0)
+            return (e - lvl_e) / (sd_e * r_e), (ch - lvl_c) / (sd_c * r_c)
+        return (e - lvl_e) / sd_e, (ch - lvl_c) / sd_c
+
+    def channel_scale(self, w: np.ndarray, norm: dict[str, Any],
+                      init: tuple[int, int] | None = None) -> np.ndarray | None:
+        """(T, C) slow level of each tension channel's squared whitened innovation over its
+        nominal mean (clipped to 0.25..4; as :meth:`statistics` scales its streams), or None
+        without adaptation: the jam test divides the innovations by its square root, so that
+        a run noisier than the calibration runs does not raise its GLR."""
+        if not (self.settings.adapt_scale and self.settings.adapt_s > 0):
+            return None
+        _, _, _, lvl_c = self._levels(w, norm, init, None)
+        mu_c = np.asarray(norm["channel_mean"])[:w.shape[1]]
+        return np.clip(lvl_c / np.maximum(mu_c, 1e-12), 0.25, 4.0)
+
+    def _levels(self, w: np.ndarray, norm: dict[str, Any], init: tuple[int, int] | None,
+                drive_x: np.ndarray | None):
+        """Raw streams (energy (T,), squared channels (T, C [+ 4])) and their slow levels."""
         from scipy.signal import lfilter
 
         c = w.shape[1]
@@ -446,7 +531,8 @@ class Detector:
         if drive_x is not None:
             ch = np.concatenate([ch, drive_x * drive_x], axis=1)
         mu_e, sd_e = norm["energy_mean"], norm["energy_sd"]
-        mu_c, sd_c = np.asarray(norm["channel_mean"]), np.asarray(norm["channel_sd"])
+        mu_c = np.asarray(norm["channel_mean"])[:ch.shape[1]]
+        sd_c = np.asarray(norm["channel_sd"])[:ch.shape[1]]
         a = self.dt / max(self.settings.adapt_s, self.dt)
         if self.settings.adapt_s > 0 and e.size:
             ce = np.minimum(e, mu_e + 6 * sd_e)
@@ -466,15 +552,7 @@ class Detector:
             lvl_c = np.vstack([np.asarray(l0_c)[None], lvl_c[:-1]])
         else:
             lvl_e, lvl_c = mu_e, mu_c
-        if self.settings.adapt_scale and self.settings.adapt_s > 0:
-            # a squared innovation's sd is proportional to its mean: a run with more sensor
-            # noise (or more model error) than the calibration average has both larger, so the
-            # nominal sd is scaled with the slow level (else such runs alarm)
-            base_e = np.sqrt(2 * c)
-            r_e = np.clip((lvl_e * base_e + c) / (mu_e * base_e + c), 0.25, 4.0)
-            r_c = np.clip(lvl_c / np.maximum(mu_c, 1e-12), 0.25, 4.0)
-            return (e - lvl_e) / (sd_e * r_e), (ch - lvl_c) / (sd_c * r_c)
-        return (e - lvl_e) / sd_e, (ch - lvl_c) / sd_c
+        return e, ch, lvl_e, lvl_c
 
     def nominal_paths(self, rec: Recording, norm: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         """Armed CUSUM paths (energy, max-over-channels) of a nominal recording."""
@@ -529,6 +607,17 @@ class Detector:
             hit_e = np.flatnonzero(ge >= thr_e)
             hit_c = np.flatnonzero(gc >= thr_c)
             cands = []
+            if cal.jam is not None and self.settings.jam_stride > 0:
+                wm = w.copy()
+                for key in masked:
+                    wm[:, self.channels.index(key)] = 0.0
+                t_j, jstat = self.jam_statistic(
+                    wm, k_from, self.channel_scale(w, cal.norm, self.init_window(time)))
+                hit_j = np.flatnonzero(jstat - cal.norm["jam_base"] >= cal.jam.threshold)
+                if hit_j.size:
+                    k_j = int(t_j[hit_j[0]])
+                    cands.append((k_j, "jam", float(jstat[hit_j[0]]),
+                                  cal.jam.threshold + cal.norm["jam_base"]))
             if hit_e.size:
                 cands.append((int(hit_e[0]) + k_from, "energy", ge, thr_e))
             if hit_c.size:
@@ -548,13 +637,22 @@ class Detector:
             if first_c is None:
                 break
             k_det, name, g, thr = first_c
-            gl = g[: k_det - k_from + 1]
-            zeros = np.flatnonzero(gl <= 0)
-            onset = k_from + (int(zeros[-1]) + 1 if zeros.size else 0)
-            k_issue = min(max(k_det, onset + n_class), t_len - 1)
-            alarm = self._classify(w, time, k_det, k_issue, onset, n_search, k_arm,
-                                   {"name": f"cusum-{name}", "value": float(g[k_det - k_from]),
-                                    "threshold": float(thr)}, masked, drive, drive_x)
+            if name == "jam":  # the matched filter's window ends at k_det: search all of it
+                win = self.bank.window
+                onset = max(k_from, k_det - win + 1)
+                k_issue = k_det
+                stat = {"name": "glr-jam", "value": g, "threshold": float(thr)}
+                search = win + n_search
+            else:
+                gl = g[: k_det - k_from + 1]
+                zeros = np.flatnonzero(gl <= 0)
+                onset = k_from + (int(zeros[-1]) + 1 if zeros.size else 0)
+                k_issue = min(max(k_det, onset + n_class), t_len - 1)
+                stat = {"name": f"cusum-{name}", "value": float(g[k_det - k_from]),
+                        "threshold": float(thr)}
+                search = n_search
+            alarm = self._classify(w, time, k_det, k_issue, onset, search, k_arm, stat, masked,
+                                   drive, drive_x, jam_trigger=name == "jam")
             alarms.append(alarm)
             if alarm.type == "sensor":
                 c = alarm.extra["channel"]
@@ -603,7 +701,7 @@ class Detector:
                   n_search: int, k_arm: int, stat: dict[str, Any],
                   masked: dict[tuple[str, int], int],
                   drive: np.ndarray | None = None,
-                  drive_x: np.ndarray | None = None) -> Alarm:
+                  drive_x: np.ndarray | None = None, jam_trigger: bool = False) -> Alarm:
         bank = self.glr_bank()
         st = self.settings
         lo = max(k_arm - 5, onset - 5, k_det - n_search)
@@ -658,6 +756,14 @@ class Detector:
             dz = self.drive_z(drive, k_on, k_issue)
             lc = float(np.max(np.where(is_chain, lam, -np.inf)))
             ls = float(np.max(np.where(is_chain, -np.inf, lam)))
+            if jam_trigger:
+                # the jam test's own evidence: its matched filter found a jam signature, which
+                # a sensor fault explains only if a bias/drift template (one free magnitude,
+                # as the jam) fits better; the any-sensor hypothesis, with one free value per
+                # sample, fits the noise of a window better than any weak chain fault
+                glr_chain = lc > ls
+                both = glr_chain or len(z) < 2
+                break
             glr_chain = lc >= st.chain_lambda_ratio * ls and lc - ls >= st.chain_lambda_margin
             if glr_chain:  # and no single sensor, whatever its signal, explains it as well
                 l_any, _ = self.any_sensor_lambda(wm, k_on, k_issue, masked_idx)
