@@ -743,7 +743,11 @@ class Detector:
         # (the observers are separate), a chain fault moves both chains (coupled by the
         # scrapers).  A chain hypothesis is accepted only once the other side shows it too; a
         # change confined to one side is held back up to max_defer_s, then is a sensor fault.
-        is_chain = np.isin(bank.kind, CHAIN_TYPES)
+        # a jam-test alarm is a jam or a sensor fault: a breakage or stuck scraper is sharp and
+        # the CUSUMs catch it first; the jam test's weak slow changes are what a drifting
+        # sensor also makes, so only the jam hypotheses stand against the sensor ones
+        is_sens = ~np.isin(bank.kind, CHAIN_TYPES)
+        is_chain = bank.kind == "jam" if jam_trigger else ~is_sens
         masked_idx = {self.channels.index(k) for k in masked}
         l_any = float("nan")
         k_limit = min(k_issue + n_defer, t_len - 1)
@@ -755,13 +759,16 @@ class Detector:
             z = self.side_excess_z(wm, k_on, k_issue)
             dz = self.drive_z(drive, k_on, k_issue)
             lc = float(np.max(np.where(is_chain, lam, -np.inf)))
-            ls = float(np.max(np.where(is_chain, -np.inf, lam)))
+            ls = float(np.max(np.where(is_sens, lam, -np.inf)))
             if jam_trigger:
-                # the jam test's own evidence: its matched filter found a jam signature, which
-                # a sensor fault explains only if a bias/drift template (one free magnitude,
-                # as the jam) fits better; the any-sensor hypothesis, with one free value per
-                # sample, fits the noise of a window better than any weak chain fault
-                glr_chain = lc > ls
+                # the jam test's own evidence: its matched filter found a jam signature.  A
+                # sensor fault explains it if a bias/drift template (one free magnitude, as
+                # the jam) fits better, or if one reading disturbed by an arbitrary signal
+                # does, after the expected fit of its free values to noise (one a sample:
+                # otherwise it would beat every weak chain fault)
+                l_any, _ = self.any_sensor_lambda(wm, k_on, k_issue, masked_idx)
+                glr_chain = (lc >= st.chain_lambda_ratio * ls
+                             and lc >= l_any - (k_issue - k_on + 1))
                 both = glr_chain or len(z) < 2
                 break
             glr_chain = lc >= st.chain_lambda_ratio * ls and lc - ls >= st.chain_lambda_margin
@@ -777,12 +784,12 @@ class Detector:
             fit, lam = fit_at(k_issue)
         lam_chain, lam_sensor = lc, ls  # of the last fit (the loop leaves before refitting)
         if len(z) >= 2 or dz >= drive_thr or glr_chain:
-            lam = np.where(is_chain == both, lam, -np.inf)
+            lam = np.where(is_chain if both else is_sens, lam, -np.inf)
             if not both and len(z) >= 2:  # confined to one side: a sensor of that side
                 major = max(z, key=z.get)
                 lam = np.where(bank.side == major, lam, -np.inf)
             if not np.isfinite(lam).any():
-                lam = np.where(is_chain == both, fit.lam, -np.inf)
+                lam = np.where(is_chain if both else is_sens, fit.lam, -np.inf)
         h = int(np.argmax(lam))
         seg = np.nan_to_num(wm[int(fit.start[h]):k_issue + 1])
         excess = np.maximum((seg * seg).sum(axis=0)
