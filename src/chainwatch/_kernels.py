@@ -94,8 +94,8 @@ from chainwatch._simd import (
 
 __all__ = [
     "LANES", "aligned_zeros", "band_layouts", "build_band", "diagonal_bases", "ell", "pad_index",
-    "pad_states", "padded_size", "run_batch", "run_multi", "step_checked", "work_size",
-    "xw_index",
+    "pad_states", "padded_size", "run_batch", "run_multi", "share_blocks", "step_checked",
+    "work_size", "xw_index",
 ]
 
 
@@ -193,22 +193,80 @@ def pad_index(idx: np.ndarray, n: int) -> np.ndarray:
     return np.where(idx >= n, idx + (padded_size(n) - n), idx)
 
 
-def band_layouts(dia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The kernels' layouts of ``dia`` (4, w, n).
+def share_blocks(dia: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Snap equal blocks of eight rows of the band ``dia`` (4, w, n) to one representative.
 
-    Returns ``band`` (npad / 8, w, 4, 8), ``band[blk, k, b, l] = dia[b, k, 8 blk + l]``,
-    64-byte aligned with zero rows i >= n (single-series kernel: one contiguous run of
-    coefficients per block of eight rows), and ``rows`` (n, w, 4), one contiguous block of
-    coefficients per output row (B-series kernel).
+    Along a uniform strand the cyclic-diagonal rows of Ad agree to expm's round-off.  Block
+    ``blk`` (rows 8 blk .. 8 blk + 7, rows i >= n zero) takes the coefficients of an earlier
+    representative block (the previous block's first, then the representatives in order) if,
+    in each of the four Ad blocks b, every coefficient differs by at most ``tol`` times b's
+    inf-norm (the entries' order of what the band truncation drops; ``tol = 0``: equal
+    blocks only).  Returns ``(snapped, src, changed)``: ``snapped`` a copy of ``dia`` with
+    those rows overwritten (both kernel layouts are built from it, so they use the same
+    numbers), ``src`` (npad / 8,) the representative of each block (``src[blk] <= blk``), and
+    ``changed`` the largest relative inf-norm of the change to an Ad block.
     """
     _, w, n = dia.shape
     npad = padded_size(n)
     full = np.zeros((4, w, npad))
     full[:, :, :n] = dia
-    band = aligned_zeros((npad // LANES, w, 4, LANES))
-    band[...] = full.reshape(4, w, npad // LANES, LANES).transpose(2, 1, 0, 3)
+    norms = np.abs(dia).sum(axis=1).max(axis=1)
+    limit = tol * norms
+    reps: list[int] = []
+    src = np.empty(npad // LANES, dtype=np.int64)
+    for blk in range(src.shape[0]):
+        run = full[:, :, blk * LANES:(blk + 1) * LANES]
+        found = blk
+        for r in ([int(src[blk - 1])] if blk else []) + reps:
+            diff = np.abs(run - full[:, :, r * LANES:(r + 1) * LANES]).max(axis=(1, 2))
+            if np.all(diff <= limit):
+                found = r
+                break
+        if found == blk:
+            reps.append(blk)
+        else:
+            run[...] = full[:, :, found * LANES:(found + 1) * LANES]
+        src[blk] = found
+    snapped = np.ascontiguousarray(full[:, :, :n])
+    change = np.abs(snapped - dia).sum(axis=1).max(axis=1)
+    rel = np.divide(change, norms, out=np.zeros(4), where=norms > 0)
+    return snapped, src, float(rel.max(initial=0.0))
+
+
+def band_layouts(dia: np.ndarray, src: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The kernels' layouts of ``dia`` (4, w, n).
+
+    Returns ``band`` (runs, w, 4, 8), ``band[run, k, b, l] = dia[b, k, 8 blk + l]`` for the
+    representative blocks ``blk`` of ``src`` (:func:`share_blocks`; default every block its
+    own), 64-byte aligned with zero rows i >= n (single-series kernel: one contiguous run of
+    coefficients per distinct block of eight rows); ``sched`` (passes, 3), the single-series
+    band product's passes ``(first block, blocks, run)``: up to four consecutive blocks of one
+    run at a time (one coefficient load serves them all); and ``rows`` (n, w, 4), one
+    contiguous block of coefficients per output row (B-series kernel).
+    """
+    _, w, n = dia.shape
+    npad = padded_size(n)
+    nb = npad // LANES
+    src = np.arange(nb) if src is None else np.asarray(src, dtype=np.int64)
+    full = np.zeros((4, w, npad))
+    full[:, :, :n] = dia
+    reps = np.unique(src)
+    run_of = np.full(nb, -1, dtype=np.int64)
+    run_of[reps] = np.arange(reps.size)
+    band = aligned_zeros((reps.size, w, 4, LANES))
+    band[...] = full.reshape(4, w, nb, LANES).transpose(2, 1, 0, 3)[reps]
+    sched = []
+    blk = 0
+    while blk < nb:
+        cnt = 1
+        while cnt < 4 and blk + cnt < nb and src[blk + cnt] == src[blk]:
+            cnt += 1
+        cnt = 2 if cnt == 3 else cnt
+        sched.append((blk, cnt, int(run_of[src[blk]])))
+        blk += cnt
     rows = np.ascontiguousarray(dia.transpose(2, 1, 0))
-    return band, rows
+    return band, np.asarray(sched, dtype=np.int64).reshape(-1, 3), rows
 
 
 @njit(cache=True, inline="always")
@@ -277,7 +335,7 @@ def _vcopy(xw, dst, src, cnt):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
+def _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
           out_row, r, xw):  # pragma: no cover - compiled
     """One filter step: prior ``z`` (padded layout) updated in place, z[k|k] left in ``xw``.
 
@@ -287,7 +345,7 @@ def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y,
     at a time throughout; the sums keep :func:`run_multi`'s order.
     """
     w = band.shape[1]
-    npad = band.shape[0] * VLANES
+    npad = z.shape[0] // 2
     nst = 2 * npad
     nx = xw.shape[0] // 2
     q = y.shape[0]
@@ -362,42 +420,109 @@ def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y,
             for o in range(n_out):
                 out_row[o] += vp[o] * xw[ip[o]]
     # time update z[k+1|k] = Bd u + Ad z[k|k]
-    _band_product(band, npad, nx, bdt, u, z, xw)
+    _band_product(band, sched, npad, nx, bdt, u, z, xw)
 
 
 @njit(cache=True, inline="always")
-def _band_product(band, npad, nx, bdt, u, z, xw):  # pragma: no cover - compiled
+def _bdu(bdt, nst, npad, i, u):  # pragma: no cover - compiled
+    """(Bd u) of the eight rows from i of both halves, the sums' first term."""
+    ae = vzero()
+    av = vzero()
+    for c in range(u.shape[0]):
+        uc = vsplat(u[c])
+        ae = vadd(ae, vmul(vload(bdt, c * nst + i), uc))
+        av = vadd(av, vmul(vload(bdt, c * nst + npad + i), uc))
+    return ae, av
+
+
+@njit(cache=True, inline="always")
+def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - compiled
     """z = Bd u + Ad xw over all padded rows, both halves, eight rows at a time.
 
-    ``band[blk, k, b]`` holds the eight rows' coefficients of diagonal k of block b, so a
-    block of rows streams one contiguous run of coefficients.  Each row's sum (Bd u, then
-    diagonals k = 0..w-1, each adding ``ee xe + ev xv``) stays in a register over all w.
+    ``band[run, k, b]`` holds the eight rows' coefficients of diagonal k of block b, so a
+    block of rows streams one contiguous run of coefficients; a pass ``sched[p]`` = (first
+    block, count, run) takes ``count`` (1, 2 or 4) consecutive blocks that share the run, each
+    coefficient loaded once for all of them.  Each row's sum (Bd u, then diagonals
+    k = 0..w-1, each adding ``ee xe + ev xv``) stays in a register over all w.
     """
     w = band.shape[1]
     nst = 2 * npad
-    m = u.shape[0]
-    for blk in range(band.shape[0]):
-        i = blk * VLANES
-        ae = vzero()
-        av = vzero()
-        for c in range(m):
-            uc = vsplat(u[c])
-            ae = vadd(ae, vmul(vload(bdt, c * nst + i), uc))
-            av = vadd(av, vmul(vload(bdt, c * nst + npad + i), uc))
-        rb = blk * w * 4 * VLANES
-        for k in range(w):
-            xa = vload(xw, i + k)
-            xv = vload(xw, nx + i + k)
-            rk = rb + k * 4 * VLANES
-            ae = vadd(ae, vadd(vmul(vload(band, rk), xa), vmul(vload(band, rk + VLANES), xv)))
-            av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
-                               vmul(vload(band, rk + 3 * VLANES), xv)))
-        vstore(z, i, ae)
-        vstore(z, npad + i, av)
+    for p in range(sched.shape[0]):
+        i = sched[p, 0] * VLANES
+        cnt = sched[p, 1]
+        rb = sched[p, 2] * w * 4 * VLANES
+        if cnt == 4:
+            ae, av = _bdu(bdt, nst, npad, i, u)
+            be, bv = _bdu(bdt, nst, npad, i + VLANES, u)
+            ce, cv = _bdu(bdt, nst, npad, i + 2 * VLANES, u)
+            de, dv = _bdu(bdt, nst, npad, i + 3 * VLANES, u)
+            for k in range(w):
+                rk = rb + k * 4 * VLANES
+                c0 = vload(band, rk)
+                c1 = vload(band, rk + VLANES)
+                c2 = vload(band, rk + 2 * VLANES)
+                c3 = vload(band, rk + 3 * VLANES)
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(c0, xa), vmul(c1, xv)))
+                av = vadd(av, vadd(vmul(c2, xa), vmul(c3, xv)))
+                xa = vload(xw, i + VLANES + k)
+                xv = vload(xw, nx + i + VLANES + k)
+                be = vadd(be, vadd(vmul(c0, xa), vmul(c1, xv)))
+                bv = vadd(bv, vadd(vmul(c2, xa), vmul(c3, xv)))
+                xa = vload(xw, i + 2 * VLANES + k)
+                xv = vload(xw, nx + i + 2 * VLANES + k)
+                ce = vadd(ce, vadd(vmul(c0, xa), vmul(c1, xv)))
+                cv = vadd(cv, vadd(vmul(c2, xa), vmul(c3, xv)))
+                xa = vload(xw, i + 3 * VLANES + k)
+                xv = vload(xw, nx + i + 3 * VLANES + k)
+                de = vadd(de, vadd(vmul(c0, xa), vmul(c1, xv)))
+                dv = vadd(dv, vadd(vmul(c2, xa), vmul(c3, xv)))
+            vstore(z, i, ae)
+            vstore(z, npad + i, av)
+            vstore(z, i + VLANES, be)
+            vstore(z, npad + i + VLANES, bv)
+            vstore(z, i + 2 * VLANES, ce)
+            vstore(z, npad + i + 2 * VLANES, cv)
+            vstore(z, i + 3 * VLANES, de)
+            vstore(z, npad + i + 3 * VLANES, dv)
+        elif cnt == 2:
+            ae, av = _bdu(bdt, nst, npad, i, u)
+            be, bv = _bdu(bdt, nst, npad, i + VLANES, u)
+            for k in range(w):
+                rk = rb + k * 4 * VLANES
+                c0 = vload(band, rk)
+                c1 = vload(band, rk + VLANES)
+                c2 = vload(band, rk + 2 * VLANES)
+                c3 = vload(band, rk + 3 * VLANES)
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(c0, xa), vmul(c1, xv)))
+                av = vadd(av, vadd(vmul(c2, xa), vmul(c3, xv)))
+                xa = vload(xw, i + VLANES + k)
+                xv = vload(xw, nx + i + VLANES + k)
+                be = vadd(be, vadd(vmul(c0, xa), vmul(c1, xv)))
+                bv = vadd(bv, vadd(vmul(c2, xa), vmul(c3, xv)))
+            vstore(z, i, ae)
+            vstore(z, npad + i, av)
+            vstore(z, i + VLANES, be)
+            vstore(z, npad + i + VLANES, bv)
+        else:
+            ae, av = _bdu(bdt, nst, npad, i, u)
+            for k in range(w):
+                rk = rb + k * 4 * VLANES
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(vload(band, rk), xa),
+                                   vmul(vload(band, rk + VLANES), xv)))
+                av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
+                                   vmul(vload(band, rk + 3 * VLANES), xv)))
+            vstore(z, i, ae)
+            vstore(z, npad + i, av)
 
 
 @njit(cache=True)
-def step_checked(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base,
+def step_checked(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base,
                  z, y, u, out_row, r, xw):  # pragma: no cover - compiled
     """One step; returns 1 if ``y`` holds a NaN, 2 if ``u`` is not finite (state untouched)."""
     for c in range(u.shape[0]):
@@ -406,13 +531,13 @@ def step_checked(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base
     for j in range(y.shape[0]):
         if np.isnan(y[j]):
             return 1
-    _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
+    _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
           out_row, r, xw)
     return 0
 
 
 @njit(cache=True)
-def run_batch(band, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
+def run_batch(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
               e_base, z, y, u, out, innov, states, xw):  # pragma: no cover - compiled
     """Run one series over T samples.
 
@@ -424,7 +549,7 @@ def run_batch(band, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
     half = -o0
     store = states.shape[0] > 0
     for t in range(y.shape[0]):
-        _step(band, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val,
+        _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val,
               e_base, z, y[t], u[t], out[t], innov[t], xw)
         if store:
             for i in range(n):

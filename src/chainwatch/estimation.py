@@ -50,6 +50,7 @@ from chainwatch._kernels import (
     padded_size,
     run_batch,
     run_multi,
+    share_blocks,
     step_checked,
     work_size,
     xw_index,
@@ -74,8 +75,9 @@ class CompiledObserver:
 
     States are stored padded: element i's stretch at index i, its velocity at ``npad + i``
     (``npad`` = n rounded up to 8, the padding always zero), so that every row of the band
-    starts on a cache line.  ``band`` (npad / 8, w, 4, 8) and ``rows`` (n, w, 4) hold the
-    cyclic diagonals of Ad for the single-series and lockstep kernels, ``bdt`` is Bd^T,
+    starts on a cache line.  ``band`` (runs, w, 4, 8) with its pass schedule ``band_sched``
+    and ``rows`` (n, w, 4) hold the cyclic diagonals of Ad for the single-series and lockstep
+    kernels (:func:`chainwatch._kernels.band_layouts`), ``bdt`` is Bd^T,
     ``lt`` L^T and ``gain`` L (padded); H is CSR (``h_*``) and the output map CSR (``o_*``,
     lockstep), with padded state indices, and ELL (``e_*``, single series) with indices into
     the single-series work array ``xw`` (2 ``nx``: z[k|k] wrap-padded,
@@ -84,6 +86,11 @@ class CompiledObserver:
 
     ``band_width`` is w (number of kept cyclic diagonals per block, n if dense);
     ``band_dropped`` the largest relative inf-norm of the dropped part of a block of Ad;
+    ``band_runs`` the number of distinct coefficient runs of the npad / 8 blocks of eight rows
+    (blocks whose coefficients agree to ``band_tol`` share one,
+    :func:`chainwatch._kernels.share_blocks`) and ``band_snapped`` the largest relative
+    inf-norm of the change that snapping made to a block of Ad (every entry moves by at most
+    ``band_tol`` times its block's inf-norm; both kernels use the snapped values);
     ``flops_per_sample`` the multiply-adds x 2 of one step (unpadded).
     """
 
@@ -91,6 +98,7 @@ class CompiledObserver:
     n: int
     npad: int
     band: np.ndarray
+    band_sched: np.ndarray
     rows: np.ndarray
     o0: int
     bdt: np.ndarray
@@ -108,6 +116,8 @@ class CompiledObserver:
     nx: int
     band_width: int
     band_dropped: float
+    band_runs: int
+    band_snapped: float
     flops_per_sample: int
 
 
@@ -137,9 +147,11 @@ def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> Compile
     Parameters
     ----------
     band_tol : float
-        Relative inf-norm of each Ad block that may be dropped outside the cyclic band.  The
+        Relative inf-norm of each Ad block that may be dropped outside the cyclic band, and
+        the largest change of an entry (relative to its block's inf-norm) by which blocks of
+        eight rows are snapped to an equal earlier block to share its coefficients.  The
         default 1e-15 keeps results equal to the dense product to round-off; 0 keeps the whole
-        matrix.
+        matrix exactly.
     """
     if not (np.isfinite(band_tol) and band_tol >= 0):
         raise DataError(f"band_tol: must be finite and >= 0 (got {band_tol})")
@@ -148,7 +160,8 @@ def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> Compile
         raise DataError(f"observer: expected an even number of states, got {n_states}")
     n = n_states // 2
     dia, o0, dropped = build_band(observer.ad, n, band_tol)
-    band, rows = band_layouts(dia)
+    dia, src, snapped = share_blocks(dia, band_tol)
+    band, sched, rows = band_layouts(dia, src)
     h = observer.h
     h_ptr, h_idx, h_val = [0], [], []
     for row in h:
@@ -168,6 +181,7 @@ def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> Compile
         n=n,
         npad=padded_size(n),
         band=band,
+        band_sched=sched,
         rows=rows,
         o0=int(o0),
         bdt=pad_states(observer.bd.T, n),
@@ -185,6 +199,8 @@ def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> Compile
         nx=int(nx),
         band_width=int(w),
         band_dropped=float(dropped),
+        band_runs=int(band.shape[0]),
+        band_snapped=float(snapped),
         flops_per_sample=int(flops),
     )
 
@@ -332,7 +348,7 @@ def estimate(
         else:
             gains_t = c.lt[None]
         for b in range(n_lock, nb):
-            run_batch(c.band, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val,
+            run_batch(c.band, c.band_sched, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val,
                       gains_t, gidx[b], c.e_idx, c.e_val, c.e_base, zp[b], ya[b], ua[b],
                       tens[b], innov[b], states[b], aligned_zeros((2 * c.nx,)))
     z = _unpad(zp, c.n)
@@ -378,7 +394,7 @@ class Estimator:
         self._yc = np.empty(self._q)
         self._gains_t: dict[bytes, np.ndarray] = {}
         # kernel arguments around (gain, ..., y, u, out): prebuilt, the call is per sample
-        self._pre = (c.band, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val)
+        self._pre = (c.band, c.band_sched, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val)
         self._mid = (c.e_idx, c.e_val, c.e_base, self._z)
         self._post = (self._r, self._xw)
 
