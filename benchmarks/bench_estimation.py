@@ -149,6 +149,8 @@ def main(preset: str = "field_300m", steps: int = 20000, repeats: int = 7) -> di
         "spectral_radius": info.spectral_radius,
         "band_width": w,
         "band_dropped": comp.band_dropped,
+        "band_runs": comp.band_runs,
+        "band_snapped": comp.band_snapped,
         "flops_per_sample": comp.flops_per_sample,
         "restructured_flops_per_sample": restructured,
         "dense_flops_per_sample": 2 * (n_states**2 + 2 * n_states * q + n * n_states),
@@ -176,7 +178,9 @@ def main(preset: str = "field_300m", steps: int = 20000, repeats: int = 7) -> di
     print(f"  design {t_design:.2f} s (DARE {info.riccati_seconds:.2f} s, residual "
           f"{info.riccati_residual:.1e}), rho(Ad - G H) = {info.spectral_radius:.6f}")
     print(f"  band width {w} of {n} (dropped {comp.band_dropped:.1e} rel.); "
-          f"{comp.flops_per_sample} flop/sample (dense {res['dense_flops_per_sample']}; "
+          f"{comp.band_runs} distinct coefficient runs of {comp.npad // 8} blocks of 8 rows "
+          f"(Ad snapped by {comp.band_snapped:.1e} rel.)")
+    print(f"  {comp.flops_per_sample} flop/sample (dense {res['dense_flops_per_sample']}; "
           f"G = Ad L form {restructured})")
     print(f"  batch, 1 series alone {res['batch_us']:7.2f} us/sample   goal <= 2: "
           f"{_goal(res['batch_us'] <= 2)}")

@@ -6,6 +6,16 @@ import numpy as np
 import pytest
 
 from _observer_helpers import simulate_linear, spread_points
+from chainwatch._kernels import (
+    _band_product,
+    aligned_zeros,
+    band_layouts,
+    build_band,
+    pad_states,
+    padded_size,
+    share_blocks,
+    work_size,
+)
 from chainwatch.conveyor import load_conveyor
 from chainwatch.errors import DataError
 from chainwatch.estimation import Estimator, compiled_observer, estimate
@@ -174,6 +184,94 @@ def test_band_is_exact_to_round_off(setup):
     assert comp.band_width < obs.n_states // 2  # the ring's Ad is effectively banded
     with pytest.raises(DataError, match="band_tol"):
         compiled_observer(obs, band_tol=-1.0)
+
+
+@pytest.mark.parametrize("band_tol", [1e-15, 1e-12])
+def test_shared_band_blocks_are_snapped_within_the_tolerance(setup, band_tol):
+    _, obs, _, _, _ = setup
+    comp = compiled_observer(obs, band_tol=band_tol)
+    n, w, npad = comp.n, comp.band_width, comp.npad
+    exact, o0, _ = build_band(obs.ad, n, band_tol)
+    assert o0 == comp.o0 and exact.shape == (4, w, n)
+    snapped = comp.rows.transpose(2, 1, 0)  # (4, w, n): what both kernels multiply by
+    norms = np.abs(exact).sum(axis=1).max(axis=1)
+    for b in range(4):  # every entry moved by at most band_tol x its Ad block's inf-norm
+        assert np.abs(snapped[b] - exact[b]).max() <= band_tol * norms[b]
+    change = (np.abs(snapped - exact).sum(axis=1).max(axis=1) / norms).max()
+    assert comp.band_snapped == pytest.approx(change, rel=1e-12, abs=1e-300)
+    assert 0 < comp.band_snapped <= w * band_tol
+    # the uniform strands share runs: fewer distinct runs than blocks of eight rows
+    blocks = npad // 8
+    assert comp.band_runs == comp.band.shape[0] < blocks
+    full = np.zeros((4, w, npad))
+    full[:, :, :n] = snapped
+    covered = []
+    for first, cnt, run, run2 in comp.band_sched.tolist():
+        for j in range(abs(cnt)):
+            r = run2 if cnt == -2 and j == 1 else run
+            blk = first + j
+            np.testing.assert_array_equal(
+                comp.band[r], full[:, :, 8 * blk:8 * blk + 8].transpose(1, 0, 2))
+            covered.append(blk)
+    assert covered == list(range(blocks))
+    assert np.any(comp.band_sched[:, 1] == 4)  # four blocks of one run in one pass
+
+
+def test_share_blocks_snaps_only_within_the_tolerance():
+    rng = np.random.default_rng(5)
+    w, n = 9, 40
+    row = rng.normal(size=(4, w, 1))
+    dia = np.repeat(row, n, axis=2)
+    dia[:, :, 8:16] *= 1 + 4e-16 * rng.normal(size=(4, w, 8))  # round-off: shared
+    dia[:, :, 24:32] += 1e-9 * rng.normal(size=(4, w, 8))  # a real difference: kept
+    dia[:, :, 36] *= 2.0  # last (padded) block differs anyway
+    snapped, src, change = share_blocks(dia, 1e-15)
+    np.testing.assert_array_equal(src, [0, 0, 0, 3, 4])
+    np.testing.assert_array_equal(snapped[:, :, 8:16], dia[:, :, 0:8])
+    np.testing.assert_array_equal(snapped[:, :, 24:40], dia[:, :, 24:40])
+    assert 0 < change <= 1e-15 * w
+    band, sched, rows = band_layouts(snapped, src)
+    assert band.shape == (3, w, 4, 8)
+    assert sched.tolist() == [[0, 2, 0, 0], [2, -2, 0, 1], [4, 1, 2, 2]]
+    np.testing.assert_array_equal(rows, snapped.transpose(2, 1, 0))
+    _, src0, change0 = share_blocks(dia, 0.0)  # 0: only exactly equal blocks share
+    np.testing.assert_array_equal(src0, [0, 1, 0, 3, 4])
+    assert change0 == 0.0
+
+
+def test_band_product_passes_match_one_block_at_a_time():
+    # every kind of pass (4 and 2 blocks of one run, two blocks of two runs, one block) gives
+    # the bits of one block at a time, and the cyclic band product to round-off
+    rng = np.random.default_rng(8)
+    w, n, o0, m = 11, 60, -5, 2
+    npad = padded_size(n)
+    blockrows = rng.normal(size=(5, 4, w, 8))
+    dia = np.concatenate([blockrows[s] for s in (0, 0, 0, 0, 1, 1, 2, 3)], axis=2)[:, :, :n]
+    snapped, src, _ = share_blocks(dia, 0.0)
+    band, sched, _ = band_layouts(snapped, src)
+    assert sorted(sched[:, 1].tolist()) == [-2, 2, 4]
+    singles = np.array([[b, 1, r, r] for b, r in enumerate(np.unique(src, return_inverse=True)[1])])
+    nx = work_size(npad, w)
+    x = rng.normal(size=2 * n)
+    xw = aligned_zeros((2 * nx,))
+    for part in range(2):
+        pos = np.arange(n + w - 1)
+        xw[part * nx + pos] = x[part * n + (pos + o0) % n]
+    bdt = pad_states(rng.normal(size=(m, 2 * n)), n)
+    u = rng.normal(size=m)
+    outs = []
+    for sc in (sched, singles):
+        z = aligned_zeros((2 * npad,))
+        _band_product(band, sc, npad, nx, bdt, u, z, xw)
+        outs.append(z)
+    np.testing.assert_array_equal(outs[0], outs[1])
+    i = np.arange(n)
+    ref = np.concatenate([bdt[:, :npad].T @ u, bdt[:, npad:].T @ u])
+    for r in range(2):
+        for k in range(w):
+            cols = (i + o0 + k) % n
+            ref[r * npad + i] += dia[2 * r, k] * x[cols] + dia[2 * r + 1, k] * x[n + cols]
+    np.testing.assert_allclose(outs[0], ref, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
 def test_lockstep_series_are_bit_identical_to_one_at_a_time(setup):

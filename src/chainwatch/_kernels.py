@@ -9,35 +9,55 @@ wrap-padded copies xe, xv of the two halves of the state, so that no index wraps
 States are padded: element i's stretch at index i, its velocity at npad + i, npad = n rounded
 up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same band are used:
 
-* single series, ``band[blk, k, b, l]`` (npad / 8, w, 4, 8), 64-byte aligned: the
-  coefficients of row 8 blk + l, one contiguous run per block of eight rows.  The measurement
+* single series, ``band[run, k, b, l]`` (runs, w, 4, 8), 64-byte aligned: the
+  coefficients of row 8 blk + l of the blocks of eight rows ``blk`` whose run it is, one
+  contiguous run per distinct block (:func:`share_blocks`, :func:`band_layouts`).  The ring's
+  elements are uniform along each strand, so inside a strand the cyclic-diagonal rows of Ad
+  agree to expm's round-off (~1e-16 of the block's norm); a block of eight rows whose every
+  coefficient is within ``band_tol`` times its Ad block's inf-norm of an earlier block's is
+  snapped to it (``dia`` is overwritten before both layouts are built, so the lockstep
+  kernel multiplies by the same numbers and stays bit-identical), and the two share one run.
+  field_300m (w = 37): 12 distinct runs of the 19 blocks (two strands' interiors, rows
+  16-55 and 96-127; the 18 or so elements next to a sprocket or strand end differ), Ad
+  changed by at most 1.3e-15 of a block's inf-norm (each entry by <= 1e-15), the band
+  streamed per sample 114 kB instead of 180; paper_lab (uniform ring, w = 123): 2 runs (the
+  last block holds the zero padding rows), 1.0e-14 (each entry <= 1e-15).  The measurement
   update writes z[k|k] straight into a wrap-padded work array ``xw`` (stretches then
   velocities, element i at position i - o0, the cyclic ghost copies filled from it), so no
   separate posterior array is copied each sample.  Everything runs on
   :data:`~chainwatch._simd.f64x8` vectors of eight rows: a block's two band sums (``ze`` and
   ``zv``: Bd u, then ``+ (ee[k] xe[i+k:] + ev[k] xv[i+k:])`` for k = 0..w-1) stay in
-  registers over all w diagonals (per diagonal four aligned coefficient loads, two unaligned
-  state loads, 4 multiplies and 4 adds, no accumulator traffic); the gain's rank-one updates
-  take two blocks of both halves per pass (four independent sums); the ghost copies and the
-  tension map (ELL, every entry of every row at a fixed offset in ``xw`` for the ring: point
-  n reads element 1's ghost copy; else gathered scalar code) are vector copies and sums of
-  eight outputs.  The step is bound by the L2 cache: the band (w 4 npad doubles, 180 kB at
-  n = 146, w = 37) and L^T (37 kB) do not fit the 32 kB L1 and are streamed from L2 each
-  sample, ~225 kB, and one core streams at most ~118 GB/s from L2 (measured: 32 bytes per
-  cycle), i.e. >= 1.9 us per sample whatever the arithmetic (so the 2 us goal is not
-  met for one series alone; in lockstep each coefficient serves eight series).  Measured on
-  the 2-core Zen 4 (load average 3-4.5, best of repeats, old and new kernels interleaved in
-  one process): 2.40-2.50 us per sample, the previous scalar kernel (LLVM-vectorised loops,
-  accumulators in memory, two diagonals per pass) 3.0-3.2; the band product alone 1.78 us
-  (1.55 with the band resident in L1: bound there by the load ports, an unaligned 512-bit
-  state load splits a cache line), the gain update 0.44, the rest 0.21.  Compiled for AVX2 only
-  (``NUMBA_CPU_NAME=znver2`` and every ``avx512*`` feature off): 2.43-2.45 us, the previous
-  kernel 3.1.  Tried and not kept: two blocks of rows per pass sharing the state loads
-  (4 accumulators; 1.30 us for the band product from L1 but no faster from L2), four blocks
-  (spills, slower); software prefetch of the band (no faster); L^T in one contiguous run per
-  block pair (0.02 us); the outer 14 of the 37 diagonals stored as float32 (exactly widened;
-  would change Ad by rounding entries below ~1e-8 of each block's norm, and the lockstep
-  kernel would have to use the same values): 34 kB fewer bytes, only 0.13 us faster;
+  registers over all w diagonals.  The band product runs in passes (``sched``): four (or
+  two) consecutive blocks of one run, each coefficient vector loaded once for all of them
+  (4 coefficient and 8 state loads for 16 multiplies and 16 adds per diagonal: at the
+  floating-point bound, where one block alone is bound by its 6 loads, ~8 cycles per
+  diagonal), and two consecutive blocks of different runs with block b + 1's diagonal k - 8
+  beside block b's diagonal k, which read the same states (8 + 2 loads per diagonal instead
+  of 12); the gain's rank-one updates take two blocks of both halves per pass (four
+  independent sums); the ghost copies and the tension map (ELL, every entry of every row at
+  a fixed offset in ``xw`` for the ring: point n reads element 1's ghost copy; else gathered
+  scalar code) are vector copies and sums of eight outputs.  The step is bound by the L2
+  cache: the band's distinct runs (114 kB for field_300m) and L^T (37 kB) do not fit the
+  32 kB L1 and are streamed from L2 each sample, and one core streams at most ~118 GB/s from
+  L2 (measured: 32 bytes per cycle), i.e. >= 1.3 us per sample for field_300m whatever the
+  arithmetic (>= 1.9 us before the runs were shared).  Measured on the 2-core Zen 4 (load
+  average 7-8, best of repeats, old and new kernels interleaved in one process): field_300m
+  2.10 us per sample (the previous kernel, one pass per block, every block its own run:
+  2.42-2.45), of which the band product 1.40 (1.72-1.74 before, the same inputs); the new
+  kernel without sharing (every block its own run, the passes of two blocks of different
+  runs) 2.53-2.56, one block per pass 2.64 (the pass schedule's indirection costs ~0.1 us
+  against the old fixed loop over blocks), sharing with one block per pass 2.18; paper_lab
+  3.96 us (was 6.66).  Before the sharing: 2.40-2.50 us per sample, the scalar kernel before
+  that (LLVM-vectorised loops, accumulators in memory, two diagonals per pass) 3.0-3.2; the
+  band product alone 1.78 us (1.55 with the band resident in L1: bound there by the load
+  ports, an unaligned 512-bit state load splits a cache line), the gain update 0.44, the
+  rest 0.21; compiled for AVX2 only (``NUMBA_CPU_NAME=znver2`` and every ``avx512*`` feature
+  off): 2.43-2.45 us.  Tried and not kept before the sharing: four blocks of different runs
+  per pass (spills, slower); software prefetch of the band (no faster); L^T in one
+  contiguous run per block pair (0.02 us); the outer 14 of the 37 diagonals stored as
+  float32 (exactly widened; would change Ad by rounding entries below ~1e-8 of each block's
+  norm, and the lockstep kernel would have to use the same values): 34 kB fewer bytes, only
+  0.13 us faster;
 * B series in lockstep, ``rows[i, k, b]`` (n, w, 4), one contiguous block of coefficients per
   output row.  The series are taken eight at a time, one ``<8 x double>`` vector per state of
   the eight (:mod:`chainwatch._simd`: one AVX-512 register, two AVX2 ones), each chunk of
@@ -263,10 +283,16 @@ def band_layouts(dia: np.ndarray, src: np.ndarray | None = None
         while cnt < 4 and blk + cnt < nb and src[blk + cnt] == src[blk]:
             cnt += 1
         cnt = 2 if cnt == 3 else cnt
-        sched.append((blk, cnt, int(run_of[src[blk]])))
-        blk += cnt
+        second = blk + 1
+        if cnt == 1 and second < nb and w >= LANES and (
+                second + 1 >= nb or src[second + 1] != src[second]):
+            cnt = -2  # two blocks of different runs, sharing the state loads
+        else:
+            second = blk
+        sched.append((blk, cnt, int(run_of[src[blk]]), int(run_of[src[second]])))
+        blk += abs(cnt)
     rows = np.ascontiguousarray(dia.transpose(2, 1, 0))
-    return band, np.asarray(sched, dtype=np.int64).reshape(-1, 3), rows
+    return band, np.asarray(sched, dtype=np.int64).reshape(-1, 4), rows
 
 
 @njit(cache=True, inline="always")
@@ -345,7 +371,8 @@ def _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base
     at a time throughout; the sums keep :func:`run_multi`'s order.
     """
     w = band.shape[1]
-    npad = z.shape[0] // 2
+    nb = z.shape[0] // (2 * VLANES)
+    npad = nb * VLANES
     nst = 2 * npad
     nx = xw.shape[0] // 2
     q = y.shape[0]
@@ -358,7 +385,6 @@ def _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base
         r[j] = s
     # measurement update z[k|k] = z[k|k-1] + L r into xw at i - o0 (pad rows: 0), rank-one
     # updates j = 0..q-1 in order; two blocks of eight rows of both halves per pass
-    nb = npad // VLANES
     nb2 = nb - nb % 2
     for bi in range(0, nb2, 2):
         i = bi * VLANES
@@ -503,6 +529,44 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
                 xv = vload(xw, nx + i + VLANES + k)
                 be = vadd(be, vadd(vmul(c0, xa), vmul(c1, xv)))
                 bv = vadd(bv, vadd(vmul(c2, xa), vmul(c3, xv)))
+            vstore(z, i, ae)
+            vstore(z, npad + i, av)
+            vstore(z, i + VLANES, be)
+            vstore(z, npad + i + VLANES, bv)
+        elif cnt == -2:
+            # block a diagonal k and block b = a + 1 diagonal k - 8 read the same states
+            sb = sched[p, 3] * w * 4 * VLANES - 4 * VLANES * VLANES
+            ae, av = _bdu(bdt, nst, npad, i, u)
+            be, bv = _bdu(bdt, nst, npad, i + VLANES, u)
+            for k in range(VLANES):
+                rk = rb + k * 4 * VLANES
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(vload(band, rk), xa),
+                                   vmul(vload(band, rk + VLANES), xv)))
+                av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
+                                   vmul(vload(band, rk + 3 * VLANES), xv)))
+            for k in range(VLANES, w):
+                rk = rb + k * 4 * VLANES
+                sk = sb + k * 4 * VLANES
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(vload(band, rk), xa),
+                                   vmul(vload(band, rk + VLANES), xv)))
+                av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
+                                   vmul(vload(band, rk + 3 * VLANES), xv)))
+                be = vadd(be, vadd(vmul(vload(band, sk), xa),
+                                   vmul(vload(band, sk + VLANES), xv)))
+                bv = vadd(bv, vadd(vmul(vload(band, sk + 2 * VLANES), xa),
+                                   vmul(vload(band, sk + 3 * VLANES), xv)))
+            for k in range(w, w + VLANES):
+                sk = sb + k * 4 * VLANES
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                be = vadd(be, vadd(vmul(vload(band, sk), xa),
+                                   vmul(vload(band, sk + VLANES), xv)))
+                bv = vadd(bv, vadd(vmul(vload(band, sk + 2 * VLANES), xa),
+                                   vmul(vload(band, sk + 3 * VLANES), xv)))
             vstore(z, i, ae)
             vstore(z, npad + i, av)
             vstore(z, i + VLANES, be)
