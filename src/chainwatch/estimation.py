@@ -63,7 +63,7 @@ __all__ = ["EstimationResult", "Estimator", "compiled_observer", "estimate"]
 
 #: Smallest group of series that :func:`estimate` steps in lockstep by default.  The lockstep
 #: kernel runs the series in groups of eight lanes; a group of fewer costs as much as eight,
-#: about 9-10 us per sample against ~2.5 us per series one by one, so full groups of eight go
+#: about 9-10 us per sample against ~2.1-2.5 us per series one by one, so full groups of eight go
 #: in lockstep and a remainder of fewer than this many series runs one by one (measured: 3
 #: series cost the same both ways, 4 ran 1.3x faster in lockstep).
 LOCKSTEP_MIN_SERIES = 4
