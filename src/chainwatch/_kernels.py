@@ -41,9 +41,11 @@ up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same 
   32 kB L1 and are streamed from L2 each sample, and one core streams at most ~118 GB/s from
   L2 (measured: 32 bytes per cycle), i.e. >= 1.3 us per sample for field_300m whatever the
   arithmetic (>= 1.9 us before the runs were shared).  Measured on the 2-core Zen 4 (load
-  average 7-8, best of repeats, old and new kernels interleaved in one process): field_300m
-  2.10 us per sample (the previous kernel, one pass per block, every block its own run:
-  2.42-2.45), of which the band product 1.40 (1.72-1.74 before, the same inputs); the new
+  average 5-8, best of repeats, old and new kernels interleaved in one process): field_300m
+  2.10-2.13 us per sample (the previous kernel, one pass per block, every block its own run:
+  2.42-2.50), of which the band product 1.37-1.40 (1.72-1.75 before, the same inputs); the
+  lumped observers of :mod:`chainwatch.tdea` unchanged (I0 = 2: 9 runs of 10 blocks, 1.50 us;
+  I0 = 3: no shared run, 1.16 against 1.15); the new
   kernel without sharing (every block its own run, the passes of two blocks of different
   runs) 2.53-2.56, one block per pass 2.64 (the pass schedule's indirection costs ~0.1 us
   against the old fixed loop over blocks), sharing with one block per pass 2.18; paper_lab
