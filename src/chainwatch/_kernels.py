@@ -9,35 +9,57 @@ wrap-padded copies xe, xv of the two halves of the state, so that no index wraps
 States are padded: element i's stretch at index i, its velocity at npad + i, npad = n rounded
 up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same band are used:
 
-* single series, ``band[blk, k, b, l]`` (npad / 8, w, 4, 8), 64-byte aligned: the
-  coefficients of row 8 blk + l, one contiguous run per block of eight rows.  The measurement
+* single series, ``band[run, k, b, l]`` (runs, w, 4, 8), 64-byte aligned: the
+  coefficients of row 8 blk + l of the blocks of eight rows ``blk`` whose run it is, one
+  contiguous run per distinct block (:func:`share_blocks`, :func:`band_layouts`).  The ring's
+  elements are uniform along each strand, so inside a strand the cyclic-diagonal rows of Ad
+  agree to expm's round-off (~1e-16 of the block's norm); a block of eight rows whose every
+  coefficient is within ``band_tol`` times its Ad block's inf-norm of an earlier block's is
+  snapped to it (``dia`` is overwritten before both layouts are built, so the lockstep
+  kernel multiplies by the same numbers and stays bit-identical), and the two share one run.
+  field_300m (w = 37): 12 distinct runs of the 19 blocks (two strands' interiors, rows
+  16-55 and 96-127; the 18 or so elements next to a sprocket or strand end differ), Ad
+  changed by at most 1.3e-15 of a block's inf-norm (each entry by <= 1e-15), the band
+  streamed per sample 114 kB instead of 180; paper_lab (uniform ring, w = 123): 2 runs (the
+  last block holds the zero padding rows), 1.0e-14 (each entry <= 1e-15).  The measurement
   update writes z[k|k] straight into a wrap-padded work array ``xw`` (stretches then
   velocities, element i at position i - o0, the cyclic ghost copies filled from it), so no
   separate posterior array is copied each sample.  Everything runs on
   :data:`~chainwatch._simd.f64x8` vectors of eight rows: a block's two band sums (``ze`` and
   ``zv``: Bd u, then ``+ (ee[k] xe[i+k:] + ev[k] xv[i+k:])`` for k = 0..w-1) stay in
-  registers over all w diagonals (per diagonal four aligned coefficient loads, two unaligned
-  state loads, 4 multiplies and 4 adds, no accumulator traffic); the gain's rank-one updates
-  take two blocks of both halves per pass (four independent sums); the ghost copies and the
-  tension map (ELL, every entry of every row at a fixed offset in ``xw`` for the ring: point
-  n reads element 1's ghost copy; else gathered scalar code) are vector copies and sums of
-  eight outputs.  The step is bound by the L2 cache: the band (w 4 npad doubles, 180 kB at
-  n = 146, w = 37) and L^T (37 kB) do not fit the 32 kB L1 and are streamed from L2 each
-  sample, ~225 kB, and one core streams at most ~118 GB/s from L2 (measured: 32 bytes per
-  cycle), i.e. >= 1.9 us per sample whatever the arithmetic (so the 2 us goal is not
-  met for one series alone; in lockstep each coefficient serves eight series).  Measured on
-  the 2-core Zen 4 (load average 3-4.5, best of repeats, old and new kernels interleaved in
-  one process): 2.40-2.50 us per sample, the previous scalar kernel (LLVM-vectorised loops,
-  accumulators in memory, two diagonals per pass) 3.0-3.2; the band product alone 1.78 us
-  (1.55 with the band resident in L1: bound there by the load ports, an unaligned 512-bit
-  state load splits a cache line), the gain update 0.44, the rest 0.21.  Compiled for AVX2 only
-  (``NUMBA_CPU_NAME=znver2`` and every ``avx512*`` feature off): 2.43-2.45 us, the previous
-  kernel 3.1.  Tried and not kept: two blocks of rows per pass sharing the state loads
-  (4 accumulators; 1.30 us for the band product from L1 but no faster from L2), four blocks
-  (spills, slower); software prefetch of the band (no faster); L^T in one contiguous run per
-  block pair (0.02 us); the outer 14 of the 37 diagonals stored as float32 (exactly widened;
-  would change Ad by rounding entries below ~1e-8 of each block's norm, and the lockstep
-  kernel would have to use the same values): 34 kB fewer bytes, only 0.13 us faster;
+  registers over all w diagonals.  The band product runs in passes (``sched``): four (or
+  two) consecutive blocks of one run, each coefficient vector loaded once for all of them
+  (4 coefficient and 8 state loads for 16 multiplies and 16 adds per diagonal: at the
+  floating-point bound, where one block alone is bound by its 6 loads, ~8 cycles per
+  diagonal), and two consecutive blocks of different runs with block b + 1's diagonal k - 8
+  beside block b's diagonal k, which read the same states (8 + 2 loads per diagonal instead
+  of 12); the gain's rank-one updates take two blocks of both halves per pass (four
+  independent sums); the ghost copies and the tension map (ELL, every entry of every row at
+  a fixed offset in ``xw`` for the ring: point n reads element 1's ghost copy; else gathered
+  scalar code) are vector copies and sums of eight outputs.  The step is bound by the L2
+  cache: the band's distinct runs (114 kB for field_300m) and L^T (37 kB) do not fit the
+  32 kB L1 and are streamed from L2 each sample, and one core streams at most ~118 GB/s from
+  L2 (measured: 32 bytes per cycle), i.e. >= 1.3 us per sample for field_300m whatever the
+  arithmetic (>= 1.9 us before the runs were shared).  Measured on the 2-core Zen 4 (load
+  average 5-8, best of repeats, old and new kernels interleaved in one process): field_300m
+  2.10-2.13 us per sample (the previous kernel, one pass per block, every block its own run:
+  2.42-2.50), of which the band product 1.37-1.40 (1.72-1.75 before, the same inputs); the
+  lumped observers of :mod:`chainwatch.tdea` unchanged (I0 = 2: 9 runs of 10 blocks, 1.50 us;
+  I0 = 3: no shared run, 1.16 against 1.15); the new
+  kernel without sharing (every block its own run, the passes of two blocks of different
+  runs) 2.53-2.56, one block per pass 2.64 (the pass schedule's indirection costs ~0.1 us
+  against the old fixed loop over blocks), sharing with one block per pass 2.18; paper_lab
+  3.96 us (was 6.66).  Before the sharing: 2.40-2.50 us per sample, the scalar kernel before
+  that (LLVM-vectorised loops, accumulators in memory, two diagonals per pass) 3.0-3.2; the
+  band product alone 1.78 us (1.55 with the band resident in L1: bound there by the load
+  ports, an unaligned 512-bit state load splits a cache line), the gain update 0.44, the
+  rest 0.21; compiled for AVX2 only (``NUMBA_CPU_NAME=znver2`` and every ``avx512*`` feature
+  off): 2.43-2.45 us.  Tried and not kept before the sharing: four blocks of different runs
+  per pass (spills, slower); software prefetch of the band (no faster); L^T in one
+  contiguous run per block pair (0.02 us); the outer 14 of the 37 diagonals stored as
+  float32 (exactly widened; would change Ad by rounding entries below ~1e-8 of each block's
+  norm, and the lockstep kernel would have to use the same values): 34 kB fewer bytes, only
+  0.13 us faster;
 * B series in lockstep, ``rows[i, k, b]`` (n, w, 4), one contiguous block of coefficients per
   output row.  The series are taken eight at a time, one ``<8 x double>`` vector per state of
   the eight (:mod:`chainwatch._simd`: one AVX-512 register, two AVX2 ones), each chunk of
@@ -94,8 +116,8 @@ from chainwatch._simd import (
 
 __all__ = [
     "LANES", "aligned_zeros", "band_layouts", "build_band", "diagonal_bases", "ell", "pad_index",
-    "pad_states", "padded_size", "run_batch", "run_multi", "step_checked", "work_size",
-    "xw_index",
+    "pad_states", "padded_size", "run_batch", "run_multi", "share_blocks", "step_checked",
+    "work_size", "xw_index",
 ]
 
 
@@ -193,22 +215,86 @@ def pad_index(idx: np.ndarray, n: int) -> np.ndarray:
     return np.where(idx >= n, idx + (padded_size(n) - n), idx)
 
 
-def band_layouts(dia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The kernels' layouts of ``dia`` (4, w, n).
+def share_blocks(dia: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Snap equal blocks of eight rows of the band ``dia`` (4, w, n) to one representative.
 
-    Returns ``band`` (npad / 8, w, 4, 8), ``band[blk, k, b, l] = dia[b, k, 8 blk + l]``,
-    64-byte aligned with zero rows i >= n (single-series kernel: one contiguous run of
-    coefficients per block of eight rows), and ``rows`` (n, w, 4), one contiguous block of
-    coefficients per output row (B-series kernel).
+    Along a uniform strand the cyclic-diagonal rows of Ad agree to expm's round-off.  Block
+    ``blk`` (rows 8 blk .. 8 blk + 7, rows i >= n zero) takes the coefficients of an earlier
+    representative block (the previous block's first, then the representatives in order) if,
+    in each of the four Ad blocks b, every coefficient differs by at most ``tol`` times b's
+    inf-norm (the entries' order of what the band truncation drops; ``tol = 0``: equal
+    blocks only).  Returns ``(snapped, src, changed)``: ``snapped`` a copy of ``dia`` with
+    those rows overwritten (both kernel layouts are built from it, so they use the same
+    numbers), ``src`` (npad / 8,) the representative of each block (``src[blk] <= blk``), and
+    ``changed`` the largest relative inf-norm of the change to an Ad block.
     """
     _, w, n = dia.shape
     npad = padded_size(n)
     full = np.zeros((4, w, npad))
     full[:, :, :n] = dia
-    band = aligned_zeros((npad // LANES, w, 4, LANES))
-    band[...] = full.reshape(4, w, npad // LANES, LANES).transpose(2, 1, 0, 3)
+    norms = np.abs(dia).sum(axis=1).max(axis=1)
+    limit = tol * norms
+    reps: list[int] = []
+    src = np.empty(npad // LANES, dtype=np.int64)
+    for blk in range(src.shape[0]):
+        run = full[:, :, blk * LANES:(blk + 1) * LANES]
+        found = blk
+        for r in ([int(src[blk - 1])] if blk else []) + reps:
+            diff = np.abs(run - full[:, :, r * LANES:(r + 1) * LANES]).max(axis=(1, 2))
+            if np.all(diff <= limit):
+                found = r
+                break
+        if found == blk:
+            reps.append(blk)
+        else:
+            run[...] = full[:, :, found * LANES:(found + 1) * LANES]
+        src[blk] = found
+    snapped = np.ascontiguousarray(full[:, :, :n])
+    change = np.abs(snapped - dia).sum(axis=1).max(axis=1)
+    rel = np.divide(change, norms, out=np.zeros(4), where=norms > 0)
+    return snapped, src, float(rel.max(initial=0.0))
+
+
+def band_layouts(dia: np.ndarray, src: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The kernels' layouts of ``dia`` (4, w, n).
+
+    Returns ``band`` (runs, w, 4, 8), ``band[run, k, b, l] = dia[b, k, 8 blk + l]`` for the
+    representative blocks ``blk`` of ``src`` (:func:`share_blocks`; default every block its
+    own), 64-byte aligned with zero rows i >= n (single-series kernel: one contiguous run of
+    coefficients per distinct block of eight rows); ``sched`` (passes, 3), the single-series
+    band product's passes ``(first block, blocks, run)``: up to four consecutive blocks of one
+    run at a time (one coefficient load serves them all); and ``rows`` (n, w, 4), one
+    contiguous block of coefficients per output row (B-series kernel).
+    """
+    _, w, n = dia.shape
+    npad = padded_size(n)
+    nb = npad // LANES
+    src = np.arange(nb) if src is None else np.asarray(src, dtype=np.int64)
+    full = np.zeros((4, w, npad))
+    full[:, :, :n] = dia
+    reps = np.unique(src)
+    run_of = np.full(nb, -1, dtype=np.int64)
+    run_of[reps] = np.arange(reps.size)
+    band = aligned_zeros((reps.size, w, 4, LANES))
+    band[...] = full.reshape(4, w, nb, LANES).transpose(2, 1, 0, 3)[reps]
+    sched = []
+    blk = 0
+    while blk < nb:
+        cnt = 1
+        while cnt < 4 and blk + cnt < nb and src[blk + cnt] == src[blk]:
+            cnt += 1
+        cnt = 2 if cnt == 3 else cnt
+        second = blk + 1
+        if cnt == 1 and second < nb and w >= LANES and (
+                second + 1 >= nb or src[second + 1] != src[second]):
+            cnt = -2  # two blocks of different runs, sharing the state loads
+        else:
+            second = blk
+        sched.append((blk, cnt, int(run_of[src[blk]]), int(run_of[src[second]])))
+        blk += abs(cnt)
     rows = np.ascontiguousarray(dia.transpose(2, 1, 0))
-    return band, rows
+    return band, np.asarray(sched, dtype=np.int64).reshape(-1, 4), rows
 
 
 @njit(cache=True, inline="always")
@@ -277,7 +363,7 @@ def _vcopy(xw, dst, src, cnt):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
+def _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
           out_row, r, xw):  # pragma: no cover - compiled
     """One filter step: prior ``z`` (padded layout) updated in place, z[k|k] left in ``xw``.
 
@@ -287,7 +373,8 @@ def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y,
     at a time throughout; the sums keep :func:`run_multi`'s order.
     """
     w = band.shape[1]
-    npad = band.shape[0] * VLANES
+    nb = z.shape[0] // (2 * VLANES)
+    npad = nb * VLANES
     nst = 2 * npad
     nx = xw.shape[0] // 2
     q = y.shape[0]
@@ -300,7 +387,6 @@ def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y,
         r[j] = s
     # measurement update z[k|k] = z[k|k-1] + L r into xw at i - o0 (pad rows: 0), rank-one
     # updates j = 0..q-1 in order; two blocks of eight rows of both halves per pass
-    nb = npad // VLANES
     nb2 = nb - nb % 2
     for bi in range(0, nb2, 2):
         i = bi * VLANES
@@ -362,42 +448,147 @@ def _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y,
             for o in range(n_out):
                 out_row[o] += vp[o] * xw[ip[o]]
     # time update z[k+1|k] = Bd u + Ad z[k|k]
-    _band_product(band, npad, nx, bdt, u, z, xw)
+    _band_product(band, sched, npad, nx, bdt, u, z, xw)
 
 
 @njit(cache=True, inline="always")
-def _band_product(band, npad, nx, bdt, u, z, xw):  # pragma: no cover - compiled
+def _bdu(bdt, nst, npad, i, u):  # pragma: no cover - compiled
+    """(Bd u) of the eight rows from i of both halves, the sums' first term."""
+    ae = vzero()
+    av = vzero()
+    for c in range(u.shape[0]):
+        uc = vsplat(u[c])
+        ae = vadd(ae, vmul(vload(bdt, c * nst + i), uc))
+        av = vadd(av, vmul(vload(bdt, c * nst + npad + i), uc))
+    return ae, av
+
+
+@njit(cache=True, inline="always")
+def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - compiled
     """z = Bd u + Ad xw over all padded rows, both halves, eight rows at a time.
 
-    ``band[blk, k, b]`` holds the eight rows' coefficients of diagonal k of block b, so a
-    block of rows streams one contiguous run of coefficients.  Each row's sum (Bd u, then
-    diagonals k = 0..w-1, each adding ``ee xe + ev xv``) stays in a register over all w.
+    ``band[run, k, b]`` holds the eight rows' coefficients of diagonal k of block b, so a
+    block of rows streams one contiguous run of coefficients; a pass ``sched[p]`` = (first
+    block, count, run) takes ``count`` (1, 2 or 4) consecutive blocks that share the run, each
+    coefficient loaded once for all of them.  Each row's sum (Bd u, then diagonals
+    k = 0..w-1, each adding ``ee xe + ev xv``) stays in a register over all w.
     """
     w = band.shape[1]
     nst = 2 * npad
-    m = u.shape[0]
-    for blk in range(band.shape[0]):
-        i = blk * VLANES
-        ae = vzero()
-        av = vzero()
-        for c in range(m):
-            uc = vsplat(u[c])
-            ae = vadd(ae, vmul(vload(bdt, c * nst + i), uc))
-            av = vadd(av, vmul(vload(bdt, c * nst + npad + i), uc))
-        rb = blk * w * 4 * VLANES
-        for k in range(w):
-            xa = vload(xw, i + k)
-            xv = vload(xw, nx + i + k)
-            rk = rb + k * 4 * VLANES
-            ae = vadd(ae, vadd(vmul(vload(band, rk), xa), vmul(vload(band, rk + VLANES), xv)))
-            av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
-                               vmul(vload(band, rk + 3 * VLANES), xv)))
-        vstore(z, i, ae)
-        vstore(z, npad + i, av)
+    for p in range(sched.shape[0]):
+        i = sched[p, 0] * VLANES
+        cnt = sched[p, 1]
+        rb = sched[p, 2] * w * 4 * VLANES
+        if cnt == 4:
+            ae, av = _bdu(bdt, nst, npad, i, u)
+            be, bv = _bdu(bdt, nst, npad, i + VLANES, u)
+            ce, cv = _bdu(bdt, nst, npad, i + 2 * VLANES, u)
+            de, dv = _bdu(bdt, nst, npad, i + 3 * VLANES, u)
+            for k in range(w):
+                rk = rb + k * 4 * VLANES
+                c0 = vload(band, rk)
+                c1 = vload(band, rk + VLANES)
+                c2 = vload(band, rk + 2 * VLANES)
+                c3 = vload(band, rk + 3 * VLANES)
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(c0, xa), vmul(c1, xv)))
+                av = vadd(av, vadd(vmul(c2, xa), vmul(c3, xv)))
+                xa = vload(xw, i + VLANES + k)
+                xv = vload(xw, nx + i + VLANES + k)
+                be = vadd(be, vadd(vmul(c0, xa), vmul(c1, xv)))
+                bv = vadd(bv, vadd(vmul(c2, xa), vmul(c3, xv)))
+                xa = vload(xw, i + 2 * VLANES + k)
+                xv = vload(xw, nx + i + 2 * VLANES + k)
+                ce = vadd(ce, vadd(vmul(c0, xa), vmul(c1, xv)))
+                cv = vadd(cv, vadd(vmul(c2, xa), vmul(c3, xv)))
+                xa = vload(xw, i + 3 * VLANES + k)
+                xv = vload(xw, nx + i + 3 * VLANES + k)
+                de = vadd(de, vadd(vmul(c0, xa), vmul(c1, xv)))
+                dv = vadd(dv, vadd(vmul(c2, xa), vmul(c3, xv)))
+            vstore(z, i, ae)
+            vstore(z, npad + i, av)
+            vstore(z, i + VLANES, be)
+            vstore(z, npad + i + VLANES, bv)
+            vstore(z, i + 2 * VLANES, ce)
+            vstore(z, npad + i + 2 * VLANES, cv)
+            vstore(z, i + 3 * VLANES, de)
+            vstore(z, npad + i + 3 * VLANES, dv)
+        elif cnt == 2:
+            ae, av = _bdu(bdt, nst, npad, i, u)
+            be, bv = _bdu(bdt, nst, npad, i + VLANES, u)
+            for k in range(w):
+                rk = rb + k * 4 * VLANES
+                c0 = vload(band, rk)
+                c1 = vload(band, rk + VLANES)
+                c2 = vload(band, rk + 2 * VLANES)
+                c3 = vload(band, rk + 3 * VLANES)
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(c0, xa), vmul(c1, xv)))
+                av = vadd(av, vadd(vmul(c2, xa), vmul(c3, xv)))
+                xa = vload(xw, i + VLANES + k)
+                xv = vload(xw, nx + i + VLANES + k)
+                be = vadd(be, vadd(vmul(c0, xa), vmul(c1, xv)))
+                bv = vadd(bv, vadd(vmul(c2, xa), vmul(c3, xv)))
+            vstore(z, i, ae)
+            vstore(z, npad + i, av)
+            vstore(z, i + VLANES, be)
+            vstore(z, npad + i + VLANES, bv)
+        elif cnt == -2:
+            # block a diagonal k and block b = a + 1 diagonal k - 8 read the same states
+            sb = sched[p, 3] * w * 4 * VLANES - 4 * VLANES * VLANES
+            ae, av = _bdu(bdt, nst, npad, i, u)
+            be, bv = _bdu(bdt, nst, npad, i + VLANES, u)
+            for k in range(VLANES):
+                rk = rb + k * 4 * VLANES
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(vload(band, rk), xa),
+                                   vmul(vload(band, rk + VLANES), xv)))
+                av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
+                                   vmul(vload(band, rk + 3 * VLANES), xv)))
+            for k in range(VLANES, w):
+                rk = rb + k * 4 * VLANES
+                sk = sb + k * 4 * VLANES
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(vload(band, rk), xa),
+                                   vmul(vload(band, rk + VLANES), xv)))
+                av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
+                                   vmul(vload(band, rk + 3 * VLANES), xv)))
+                be = vadd(be, vadd(vmul(vload(band, sk), xa),
+                                   vmul(vload(band, sk + VLANES), xv)))
+                bv = vadd(bv, vadd(vmul(vload(band, sk + 2 * VLANES), xa),
+                                   vmul(vload(band, sk + 3 * VLANES), xv)))
+            for k in range(w, w + VLANES):
+                sk = sb + k * 4 * VLANES
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                be = vadd(be, vadd(vmul(vload(band, sk), xa),
+                                   vmul(vload(band, sk + VLANES), xv)))
+                bv = vadd(bv, vadd(vmul(vload(band, sk + 2 * VLANES), xa),
+                                   vmul(vload(band, sk + 3 * VLANES), xv)))
+            vstore(z, i, ae)
+            vstore(z, npad + i, av)
+            vstore(z, i + VLANES, be)
+            vstore(z, npad + i + VLANES, bv)
+        else:
+            ae, av = _bdu(bdt, nst, npad, i, u)
+            for k in range(w):
+                rk = rb + k * 4 * VLANES
+                xa = vload(xw, i + k)
+                xv = vload(xw, nx + i + k)
+                ae = vadd(ae, vadd(vmul(vload(band, rk), xa),
+                                   vmul(vload(band, rk + VLANES), xv)))
+                av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
+                                   vmul(vload(band, rk + 3 * VLANES), xv)))
+            vstore(z, i, ae)
+            vstore(z, npad + i, av)
 
 
 @njit(cache=True)
-def step_checked(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base,
+def step_checked(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base,
                  z, y, u, out_row, r, xw):  # pragma: no cover - compiled
     """One step; returns 1 if ``y`` holds a NaN, 2 if ``u`` is not finite (state untouched)."""
     for c in range(u.shape[0]):
@@ -406,13 +597,13 @@ def step_checked(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base
     for j in range(y.shape[0]):
         if np.isnan(y[j]):
             return 1
-    _step(band, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
+    _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
           out_row, r, xw)
     return 0
 
 
 @njit(cache=True)
-def run_batch(band, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
+def run_batch(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
               e_base, z, y, u, out, innov, states, xw):  # pragma: no cover - compiled
     """Run one series over T samples.
 
@@ -424,7 +615,7 @@ def run_batch(band, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
     half = -o0
     store = states.shape[0] > 0
     for t in range(y.shape[0]):
-        _step(band, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val,
+        _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val,
               e_base, z, y[t], u[t], out[t], innov[t], xw)
         if store:
             for i in range(n):
