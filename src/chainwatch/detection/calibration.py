@@ -58,6 +58,11 @@ DRIVE_RECENT = 10
 DRIVE_REF = 200
 DRIVE_GAP = 5
 DEFAULT_MTBFA_S = 86400.0
+#: The jam test runs only when a jam of this stiffness factor (the paper's stiffest) is
+#: physically detectable (:func:`chainwatch.detection.bank.jam_detectability`) at no less than
+#: this share of the positions; paper_lab: 98 % with 15 sensors per chain, 2 % with 3.
+JAM_TEST_FACTOR = 2.0
+JAM_TEST_MIN_SHARE = 0.1
 #: The drive signals, in the order of the drive residual channels (after the C tension
 #: channels in the channel stream and in the bank's signatures).
 DRIVE_STREAMS = DRIVE_COLUMNS
@@ -405,8 +410,9 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     ``bank``, if given, is called with the detector once its arming instant is measured and
     returns the hypothesis bank (its signatures are measured in steady running, so after the
     arming measurement); the bank is set on the detector and the jam test
-    (:meth:`Detector.jam_statistic`) is calibrated too.  Without it the calibration has no jam
-    threshold and the jam test is off.  The tests share the target: each is calibrated for
+    (:meth:`Detector.jam_statistic`) is calibrated too, if the layout can see a jam at all
+    (``JAM_TEST_FACTOR``, ``JAM_TEST_MIN_SHARE``; ``extra["jam_test"]`` says which).  Without
+    a bank the calibration has no jam threshold and the jam test is off.  The tests share the target: each is calibrated for
     (number of tests) x the target mean time between false alarms.
     Sets ``detector.calibration`` and returns it.
     """
@@ -443,6 +449,18 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         detector.bank = bank(detector)
     jam_on = (detector.bank is not None and st.jam_stride > 0
               and bool(np.any(detector.bank.kind == "jam")))
+    jam_note = "off: no jam hypotheses in the bank, or jam_stride 0"
+    if jam_on:
+        # a test that cannot detect anything only adds false alarms: the jam test runs where
+        # the layout can see the paper's stiffest jam at all (bank.jam_detectability)
+        from chainwatch.detection.bank import jam_detectability
+
+        seen = jam_detectability(detector.bank, (JAM_TEST_FACTOR,),
+                                 target_mtbfa_s=target_mtbfa_s)[f"x{JAM_TEST_FACTOR}"]["share"]
+        jam_on = seen >= JAM_TEST_MIN_SHARE
+        jam_note = (f"{'on' if jam_on else 'off'}: a x{JAM_TEST_FACTOR} jam is physically "
+                    f"detectable at {seen * 100:.0f} % of the positions (the test runs from "
+                    f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
     n_tests = 3 if jam_on else 2
     for time, w, mon, rec in runs:
         k_arm = detector.arm_index(time)
@@ -540,5 +558,6 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         n_recordings=len(whitened), norm=norm, energy=cal_e, channel=cal_c, baselines=bases,
         arming=arming, jam=cal_j)
     cal.extra["extrapolated_mtbfa_s"] = cal.extrapolated_mtbfa_s()
+    cal.extra["jam_test"] = jam_note
     detector.calibration = cal
     return cal
