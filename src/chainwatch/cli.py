@@ -145,9 +145,15 @@ def demo(conveyor: str, out_dir: str) -> None:
 
     sensors = {s: p for s, p in rec.sensor_points.items() if p}
     cal_path = out / f"calibration_{conv.name}_{conveyor_hash(conv)}.json"
-    det = prepare_detector(conv, sensors, 1.0 / rec.rate_hz,
-                           calibration=str(cal_path) if cal_path.is_file() else None,
-                           save_to=cal_path)
+    det = None
+    if cal_path.is_file():
+        try:
+            det = prepare_detector(conv, sensors, 1.0 / rec.rate_hz, calibration=str(cal_path))
+        except ConfigError as exc:  # e.g. a bank of an older version: said, then rebuilt
+            click.echo(f"cached calibration {cal_path.name} not usable ({exc}); recalibrating")
+    if det is None:
+        det = prepare_detector(conv, sensors, 1.0 / rec.rate_hz, calibration=None,
+                               save_to=cal_path)
     res, _ = detect_recording(det, rec)
     for a in res.alarms:
         click.echo(a.line())

@@ -412,8 +412,9 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     arming measurement); the bank is set on the detector and the jam test
     (:meth:`Detector.jam_statistic`) is calibrated too, if the layout can see a jam at all
     (``JAM_TEST_FACTOR``, ``JAM_TEST_MIN_SHARE``; ``extra["jam_test"]`` says which).  Without
-    a bank the calibration has no jam threshold and the jam test is off.  The tests share the target: each is calibrated for
-    (number of tests) x the target mean time between false alarms.
+    a bank the calibration has no jam threshold and the jam test is off.  The tests share the
+    target: each is calibrated for (number of tests) x the target mean time between false
+    alarms.
     Sets ``detector.calibration`` and returns it.
     """
     detector.calibration = None  # a previous calibration's arming instant must not apply
