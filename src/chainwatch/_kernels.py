@@ -103,6 +103,7 @@ from numba import njit
 from chainwatch._simd import (
     VLANES,
     address,
+    prefetchw,
     vadd,
     vbcast,
     vload,
@@ -602,6 +603,9 @@ def step_checked(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val,
     return 0
 
 
+_AHEAD = 16  # samples ahead of the step whose output rows run_batch prefetches
+
+
 @njit(cache=True)
 def run_batch(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
               e_base, z, y, u, out, innov, states, xw):  # pragma: no cover - compiled
@@ -614,7 +618,19 @@ def run_batch(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, 
     nx = xw.shape[0] // 2
     half = -o0
     store = states.shape[0] > 0
-    for t in range(y.shape[0]):
+    t_len = y.shape[0]
+    n_out = out.shape[1]
+    q = innov.shape[1]
+    for t in range(t_len):
+        # the output rows _AHEAD samples on, fetched for writing (they are streamed to memory)
+        ta = t + _AHEAD
+        if ta < t_len:
+            base = ta * n_out
+            for e in range(0, n_out, VLANES):
+                prefetchw(out, base + e)
+            prefetchw(out, base + n_out - 1)
+            prefetchw(innov, ta * q)
+            prefetchw(innov, ta * q + q - 1)
         _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val,
               e_base, z, y[t], u[t], out[t], innov[t], xw)
         if store:

@@ -22,8 +22,8 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic, models, register_model
 
-__all__ = ["VLANES", "address", "f64x8", "vadd", "vbcast", "vget", "vload", "vmul", "vsplat",
-           "vstore", "vsub", "vtstore", "vzero"]
+__all__ = ["VLANES", "address", "f64x8", "prefetchw", "vadd", "vbcast", "vget", "vload", "vmul",
+           "vsplat", "vstore", "vsub", "vtstore", "vzero"]
 
 VLANES = 8
 _VTY = ir.VectorType(ir.DoubleType(), VLANES)
@@ -142,6 +142,24 @@ def vget(typingctx, v, lane):
 
     return types.float64(f64x8, types.intp), codegen
 
+
+@intrinsic
+def prefetchw(typingctx, arr, idx):
+    """Hint: fetch the cache line of ``a.flat[idx]`` for writing (no fault on any address)."""
+    _check_array(arr)
+
+    def codegen(context, builder, sig, args):
+        p = _elem_ptr(context, builder, sig.args[0], args[0], args[1])
+        i8p = builder.bitcast(p, ir.IntType(8).as_pointer())
+        fnty = ir.FunctionType(ir.VoidType(), [i8p.type, _I32, _I32, _I32])
+        name = "llvm.prefetch.p0"
+        fn = builder.module.globals.get(name)
+        if fn is None:
+            fn = ir.Function(builder.module, fnty, name)
+        builder.call(fn, [i8p, ir.Constant(_I32, 1), ir.Constant(_I32, 3), ir.Constant(_I32, 1)])
+        return context.get_dummy_value()
+
+    return types.none(arr, types.intp), codegen
 
 
 @intrinsic
