@@ -42,8 +42,11 @@ up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same 
   L2 (measured: 32 bytes per cycle), i.e. >= 1.3 us per sample for field_300m whatever the
   arithmetic (>= 1.9 us before the runs were shared).  Measured on the 2-core Zen 4 (load
   average 5-8, best of repeats, old and new kernels interleaved in one process): field_300m
-  2.10-2.13 us per sample (the previous kernel, one pass per block, every block its own run:
-  2.42-2.50), of which the band product 1.37-1.40 (1.72-1.75 before, the same inputs); the
+  2.04-2.06 us per sample at T = 4000-20000 with :func:`run_batch` prefetching (for writing)
+  the output and innovation rows 16 samples ahead (2.09-2.10 without, the same process: the
+  output stream, 1.2 kB per sample, 23 MB at T = 20000, waited on its write-allocate misses;
+  2.01 at T = 250, where it stays in L2); before that 2.10-2.13 (the previous kernel, one
+  pass per block, every block its own run: 2.42-2.50), of which the band product 1.37-1.40 (1.72-1.75 before, the same inputs); the
   lumped observers of :mod:`chainwatch.tdea` unchanged (I0 = 2: 9 runs of 10 blocks, 1.50 us;
   I0 = 3: no shared run, 1.16 against 1.15); the new
   kernel without sharing (every block its own run, the passes of two blocks of different
@@ -59,7 +62,10 @@ up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same 
   contiguous run per block pair (0.02 us); the outer 14 of the 37 diagonals stored as
   float32 (exactly widened; would change Ad by rounding entries below ~1e-8 of each block's
   norm, and the lockstep kernel would have to use the same values): 34 kB fewer bytes, only
-  0.13 us faster;
+  0.13 us faster.  Tried and not kept after it: the gain update pipelined with the band
+  product (the blocks the ghost copies read first, then before each pass the blocks it is
+  the first to read: 0.1-0.14 us slower); software prefetch of the first lines of each row
+  of the next sample's L^T (no faster);
 * B series in lockstep, ``rows[i, k, b]`` (n, w, 4), one contiguous block of coefficients per
   output row.  The series are taken eight at a time, one ``<8 x double>`` vector per state of
   the eight (:mod:`chainwatch._simd`: one AVX-512 register, two AVX2 ones), each chunk of
