@@ -47,14 +47,15 @@ up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same 
   output stream, 1.2 kB per sample, 23 MB at T = 20000, waited on its write-allocate misses;
   2.01 at T = 250, where it stays in L2); before that 2.10-2.13 (the previous kernel, one
   pass per block, every block its own run: 2.42-2.50), of which the band product 1.37-1.40
-  (1.72-1.75 before, the same inputs); the lumped observers of :mod:`chainwatch.tdea` unchanged (I0
-  = 2: 9 runs of 10 blocks, 1.50 us; I0 = 3: no shared run, 1.16 against 1.15); the new kernel
-  without sharing (every block its own run, the passes of two blocks of different runs) 2.53-2.56,
-  one block per pass 2.64 (the pass schedule's indirection costs ~0.1 us against the old fixed loop
-  over blocks), sharing with one block per pass 2.18; paper_lab 3.96 us (was 6.66).  Before the
-  sharing: 2.40-2.50 us per sample, the scalar kernel before
-  that (LLVM-vectorised loops, accumulators in memory, two diagonals per pass) 3.0-3.2; the
-  band product alone 1.78 us (1.55 with the band resident in L1: bound there by the load
+  (1.72-1.75 before, the same inputs); the lumped observers of :mod:`chainwatch.tdea`
+  unchanged (I0 = 2: 9 runs of 10 blocks, 1.50 us; I0 = 3: no shared run, 1.16 against 1.15);
+  the new kernel without sharing (every block its own run, the passes of two blocks of
+  different runs) 2.53-2.56, one block per pass 2.64 (the pass schedule's indirection costs
+  ~0.1 us against the old fixed loop over blocks), sharing with one block per pass 2.18;
+  paper_lab 3.96 us (was 6.66).  Before the sharing: 2.40-2.50 us per sample, the scalar
+  kernel before that (LLVM-vectorised loops, accumulators in memory, two diagonals per pass)
+  3.0-3.2; the band product alone 1.78 us (1.55 with the band resident in L1: bound there by
+  the load
   ports, an unaligned 512-bit state load splits a cache line), the gain update 0.44, the
   rest 0.21; compiled for AVX2 only (``NUMBA_CPU_NAME=znver2`` and every ``avx512*`` feature
   off): 2.43-2.45 us.  Tried and not kept before the sharing: four blocks of different runs
