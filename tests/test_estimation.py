@@ -179,9 +179,11 @@ def test_inf_and_nan_inputs_are_errors(setup):
 
 def test_band_is_exact_to_round_off(setup):
     _, obs, _, _, _ = setup
-    comp = compiled_observer(obs)
+    comp = compiled_observer(obs, band_tol=1e-15)
     assert comp.band_dropped <= 1e-15
     assert comp.band_width < obs.n_states // 2  # the ring's Ad is effectively banded
+    default = compiled_observer(obs)  # band_tol 1e-12: narrower, dropping at most that
+    assert default.band_dropped <= 1e-12 and default.band_width < comp.band_width
     with pytest.raises(DataError, match="band_tol"):
         compiled_observer(obs, band_tol=-1.0)
 
@@ -348,3 +350,17 @@ def test_streaming_state_round_trips_the_padded_layout(setup):
     np.testing.assert_array_equal(est.state, res.final_state)
     est.reset()
     np.testing.assert_array_equal(est.state, np.zeros(obs.n_states))
+
+
+def test_default_band_tolerance_changes_the_estimates_by_round_off_only(setup):
+    # the default band (far diagonals below 1e-12 of each block's norm dropped, near-equal
+    # blocks snapped) against the whole matrix kept exactly, over a long run: the closed loop
+    # does not amplify the truncation beyond ~1e-11 of the tension scale
+    obs = setup[1]
+    rng = np.random.default_rng(21)
+    steps = 3000
+    y = rng.normal(0.0, 2e3, (steps, obs.h.shape[0]))
+    u = rng.normal(0.0, 1e3, (steps, obs.n_inputs))
+    exact = estimate(compiled_observer(obs, band_tol=0.0), y, u).tensions
+    default = estimate(compiled_observer(obs), y, u).tensions
+    assert np.abs(default - exact).max() <= 1e-11 * np.abs(exact).max()

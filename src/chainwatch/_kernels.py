@@ -9,7 +9,10 @@ wrap-padded copies xe, xv of the two halves of the state, so that no index wraps
 States are padded: element i's stretch at index i, its velocity at npad + i, npad = n rounded
 up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same band are used:
 
-* single series, ``band[run, k, b, l]`` (runs, w, 4, 8), 64-byte aligned: the
+* single series (figures below at ``band_tol`` 1e-15; at the default 1e-12 of
+  :func:`chainwatch.estimation.compiled_observer`, field_300m's band has 33 diagonals and 10
+  runs and takes 1.89-1.95 us per sample on the quiet machine),
+  ``band[run, k, b, l]`` (runs, w, 4, 8), 64-byte aligned: the
   coefficients of row 8 blk + l of the blocks of eight rows ``blk`` whose run it is, one
   contiguous run per distinct block (:func:`share_blocks`, :func:`band_layouts`).  The ring's
   elements are uniform along each strand, so inside a strand the cyclic-diagonal rows of Ad

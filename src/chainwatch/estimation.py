@@ -141,7 +141,7 @@ def _cyclic_rows(out, n: int):
     return out
 
 
-def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> CompiledObserver:
+def compiled_observer(observer: Observer, *, band_tol: float = 1e-12) -> CompiledObserver:
     """Banded/CSR arrays of ``observer`` for the kernels.
 
     Parameters
@@ -150,8 +150,11 @@ def compiled_observer(observer: Observer, *, band_tol: float = 1e-15) -> Compile
         Relative inf-norm of each Ad block that may be dropped outside the cyclic band, and
         the largest change of an entry (relative to its block's inf-norm) by which blocks of
         eight rows are snapped to an equal earlier block to share its coefficients.  The
-        default 1e-15 keeps results equal to the dense product to round-off; 0 keeps the whole
-        matrix exactly.
+        default 1e-12 changes the estimates by ~5e-13 of their scale (field_300m: band 33
+        diagonals instead of 37 at 1e-15, 10 distinct runs instead of 12, 1.91 us per sample
+        instead of 2.11 on one series), ten orders of magnitude below the observer's accuracy;
+        1e-15 keeps results equal to the dense product to round-off; 0 keeps the whole matrix
+        exactly.
     """
     if not (np.isfinite(band_tol) and band_tol >= 0):
         raise DataError(f"band_tol: must be finite and >= 0 (got {band_tol})")
