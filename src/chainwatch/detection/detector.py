@@ -769,7 +769,7 @@ class Detector:
                 l_any, _ = self.any_sensor_lambda(wm, k_on, k_issue, masked_idx)
                 glr_chain = (lc >= st.chain_lambda_ratio * ls
                              and lc >= l_any - (k_issue - k_on + 1))
-                both = glr_chain or len(z) < 2
+                both = glr_chain  # one chain observed or two: the bank decides alone
                 break
             glr_chain = lc >= st.chain_lambda_ratio * ls and lc - ls >= st.chain_lambda_margin
             if glr_chain:  # and no single sensor, whatever its signal, explains it as well
@@ -783,7 +783,7 @@ class Detector:
             k_issue = min(k_issue + st.defer_step, k_limit)
             fit, lam = fit_at(k_issue)
         lam_chain, lam_sensor = lc, ls  # of the last fit (the loop leaves before refitting)
-        if len(z) >= 2 or dz >= drive_thr or glr_chain:
+        if jam_trigger or len(z) >= 2 or dz >= drive_thr or glr_chain:
             lam = np.where(is_chain if both else is_sens, lam, -np.inf)
             if not both and len(z) >= 2:  # confined to one side: a sensor of that side
                 major = max(z, key=z.get)
