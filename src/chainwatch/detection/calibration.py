@@ -515,7 +515,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         ee, ch = ee[k_arm:], ch[k_arm:]
         pe.append(cusum_path(ee, st.energy_drift, "up"))
         pcm.append(cusum_path(ch, st.channel_drift, "up"))
-    # Per-channel thresholds (each for (C + 4) x twice the target: the tension and drive
+    # Per-channel thresholds (each for (C + 4) x n_tests x the target: the tension and drive
     # channels share the channel test's budget).  Channels differ: the sensors next to a
     # sprocket see the polygon effect the linear model lacks, and their statistic reaches 2-3x
     # that of the others; one shared threshold was set by them and still too low (nominal
