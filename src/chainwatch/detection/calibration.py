@@ -479,19 +479,21 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         monitored.append(mon)
     del runs
     # the drive residual channels (detector.drive_residuals): scaled by their nominal sd
-    raw = [drive_stream(d)[k_arm:] for d, k_arm in drives]
-    n_raw = sum(r.shape[0] for r in raw)
-    m_raw = sum(r.sum(axis=0) for r in raw) / n_raw
-    sd_raw = np.sqrt(sum(((r - m_raw) ** 2).sum(axis=0) for r in raw) / n_raw) + 1e-12
-    drive_x = [r / sd_raw for r in raw]
-    del raw
+    raw = [drive_stream(d) for d, _ in drives]  # whole runs (the tests start before arming)
+    armed = [r[k_arm:] for r, (_, k_arm) in zip(raw, drives, strict=True)]
+    n_raw = sum(r.shape[0] for r in armed)
+    m_raw = sum(r.sum(axis=0) for r in armed) / n_raw
+    sd_raw = np.sqrt(sum(((r - m_raw) ** 2).sum(axis=0) for r in armed) / n_raw) + 1e-12
+    drive_x = [r / sd_raw for r in raw]  # = detector.drive_residuals of each run
+    del armed, raw
     # nominal means and sds, accumulated run by run (no copy of all the armed samples); the
     # channel stream has the C tension channels, then the 4 drive channels
     c = whitened[0].shape[1]
     cd = c + len(DRIVE_STREAMS)
     cnt, s_e, s_e2 = 0, 0.0, 0.0
     s_c, s_c2 = np.zeros(cd), np.zeros(cd)
-    for wa, xa in zip(whitened, drive_x, strict=True):
+    for wa, xa, (_, k_arm) in zip(whitened, drive_x, drives, strict=True):
+        xa = xa[k_arm:]
         sq = np.nan_to_num(wa) ** 2
         e = (sq.sum(axis=1) - c) / np.sqrt(2 * c)
         cnt += e.size
@@ -509,12 +511,13 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     norm.update(_drive_norm(drives))
     from chainwatch.sequential import cusum_path
 
-    pe, pcm = [], []
-    for (w, k_arm, init), (d, _) in zip(full, drives, strict=True):
-        ee, ch = detector.statistics(w, norm, init, detector.drive_residuals(d, norm))
-        ee, ch = ee[k_arm:], ch[k_arm:]
-        pe.append(cusum_path(ee, st.energy_drift, "up"))
-        pcm.append(cusum_path(ch, st.channel_drift, "up"))
+    pe, pcm, pj = [], [], []
+    for (w, k_arm, init), x in zip(full, drive_x, strict=True):
+        ee, ch, scale = detector.statistics(w, norm, init, x, with_scale=True)
+        pe.append(cusum_path(ee[k_arm:], st.energy_drift, "up"))
+        pcm.append(cusum_path(ch[k_arm:], st.channel_drift, "up"))
+        if jam_on:  # the jam test's statistic (evaluated every jam_stride samples)
+            pj.append(detector.jam_statistic(w, k_arm, scale)[1])
     # Per-channel thresholds (each for (C + 4) x n_tests x the target: the tension and drive
     # channels share the channel test's budget).  Channels differ: the sensors next to a
     # sprocket see the polygon effect the linear model lacks, and their statistic reaches 2-3x
@@ -542,9 +545,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     cal_j = None
     if jam_on:
         # the jam test: J (a GLR, >= 0) minus its nominal median, whose excursions above 0
-        # give the exponential tail (evaluated every jam_stride samples)
-        pj = [detector.jam_statistic(w, k_arm, detector.channel_scale(w, norm, init))[1]
-              for w, k_arm, init in full]
+        # give the exponential tail
         base = float(np.median(np.concatenate(pj)))
         norm["jam_base"] = base
         cal_j = calibrate_threshold([np.maximum(p - base, 0.0) for p in pj],

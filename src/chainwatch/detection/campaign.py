@@ -592,22 +592,16 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
 
 def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any] | None:
     """:func:`chainwatch.detection.bank.jam_detectability` of the layout's setup without model
-    error (else the first), with the drive channels as the detector weights them."""
+    error (else the first), on the tension channels the jam test uses."""
     from chainwatch.detection.bank import jam_detectability, load_bank
-    from chainwatch.detection.detector import DetectorSettings
 
     dirs = sorted((out / "setups").glob(f"q{q}_*"))
-    dirs = [d for d in dirs if (d / "calibration.json").is_file() and (d / "bank.npz").is_file()]
+    dirs = [d for d in dirs if (d / "bank.npz").is_file()]
     if not dirs:
         return None
     sdir = next((d for d in dirs if d.name == _setup_id(q, 0.0)), dirs[0])
-    cal = json.loads((sdir / "calibration.json").read_text())
-    bank = load_bank(sdir / "bank.npz")
-    a = DetectorSettings(**cal["settings"]).drive_glr_weight
-    sd = cal["norm"].get("drive_stream_sd")
-    if sd is not None and a > 0 and bank.drive_signatures is not None:
-        bank = bank.with_drive(np.asarray(sd) / a)
-    res = jam_detectability(bank, tuple(float(f) for f in cfg["jam_factor"]),
+    res = jam_detectability(load_bank(sdir / "bank.npz"),
+                            tuple(float(f) for f in cfg["jam_factor"]),
                             target_mtbfa_s=cfg["target_mtbfa_s"])
     res["setup"] = sdir.name
     return res

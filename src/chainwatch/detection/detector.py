@@ -446,8 +446,8 @@ class Detector:
 
         with the signatures in the low-rank form of :func:`~chainwatch.detection.bank.jam_filter`,
         at t = k0 + W - 1, k0 + W - 1 + stride, ... (``settings.jam_stride``), on w divided by
-        the square root of ``scale`` (T, C; :meth:`channel_scale`) if given.  Returns
-        ``(t, J)``; empty when the test is off or the recording too short.
+        the square root of ``scale`` (T, C; :meth:`statistics` with ``with_scale``) if given.
+        Returns ``(t, J)``; empty when the test is off or the recording too short.
         """
         from numpy.lib.stride_tricks import sliding_window_view
 
@@ -481,7 +481,7 @@ class Detector:
 
     def statistics(self, w: np.ndarray, norm: dict[str, Any],
                    init: tuple[int, int] | None = None,
-                   drive_x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   drive_x: np.ndarray | None = None, *, with_scale: bool = False):
         """Standardised streams: energy (T,) and per-channel (T, C [+ 4]), from whitened (T, C)
         and, if given, the drive residuals ``drive_x`` (T, 4) (channels C..C+3; the energy is
         of the tension channels only).
@@ -492,11 +492,19 @@ class Detector:
         noisier than the calibration runs then does not alarm while the level catches up),
         over its nominal standard deviation.  The slow level follows coal-load swings and
         speed changes (seconds), not faults (milliseconds to a few 100 ms).
+
+        With ``with_scale`` a third value: (T, C) the slow level of each tension channel over
+        its nominal mean (clipped to 0.25..4, the factor its stream's sd is scaled by), or None
+        without adaptation; the jam test divides the innovations by its square root
+        (:meth:`jam_statistic`), so that a run noisier than the calibration runs does not raise
+        its GLR.
         """
         c = w.shape[1]
         e, ch, lvl_e, lvl_c = self._levels(w, norm, init, drive_x)
         mu_e, sd_e = norm["energy_mean"], norm["energy_sd"]
-        mu_c, sd_c = np.asarray(norm["channel_mean"]), np.asarray(norm["channel_sd"])
+        mu_c = np.asarray(norm["channel_mean"])[:ch.shape[1]]
+        sd_c = np.asarray(norm["channel_sd"])[:ch.shape[1]]
+        scale = None
         if self.settings.adapt_scale and self.settings.adapt_s > 0:
             # a squared innovation's sd is proportional to its mean: a run with more sensor
             # noise (or more model error) than the calibration average has both larger, so the
@@ -504,20 +512,18 @@ class Detector:
             base_e = np.sqrt(2 * c)
             r_e = np.clip((lvl_e * base_e + c) / (mu_e * base_e + c), 0.25, 4.0)
             r_c = np.clip(lvl_c / np.maximum(mu_c, 1e-12), 0.25, 4.0)
-            return (e - lvl_e) / (sd_e * r_e), (ch - lvl_c) / (sd_c * r_c)
-        return (e - lvl_e) / sd_e, (ch - lvl_c) / sd_c
+            out = (e - lvl_e) / (sd_e * r_e), (ch - lvl_c) / (sd_c * r_c)
+            scale = r_c[:, :c]
+        else:
+            out = (e - lvl_e) / sd_e, (ch - lvl_c) / sd_c
+        return (*out, scale) if with_scale else out
 
-    def channel_scale(self, w: np.ndarray, norm: dict[str, Any],
-                      init: tuple[int, int] | None = None) -> np.ndarray | None:
-        """(T, C) slow level of each tension channel's squared whitened innovation over its
-        nominal mean (clipped to 0.25..4; as :meth:`statistics` scales its streams), or None
-        without adaptation: the jam test divides the innovations by its square root, so that
-        a run noisier than the calibration runs does not raise its GLR."""
-        if not (self.settings.adapt_scale and self.settings.adapt_s > 0):
-            return None
-        _, _, _, lvl_c = self._levels(w, norm, init, None)
-        mu_c = np.asarray(norm["channel_mean"])[:w.shape[1]]
-        return np.clip(lvl_c / np.maximum(mu_c, 1e-12), 0.25, 4.0)
+    def _masked(self, w: np.ndarray, masked: dict[tuple[str, int], int]) -> np.ndarray:
+        """Copy of ``w`` (T, C) with the channels of the dropped sensors zeroed."""
+        wm = w.copy()
+        for key in masked:
+            wm[:, self.channels.index(key)] = 0.0
+        return wm
 
     def _levels(self, w: np.ndarray, norm: dict[str, Any], init: tuple[int, int] | None,
                 drive_x: np.ndarray | None):
@@ -597,7 +603,8 @@ class Detector:
         drive_x = self.drive_residuals(drive)
         while k_from < t_len:
             w = np.concatenate([res[s].whitened for s in self.sides], axis=1)
-            e, ch = self.statistics(w, cal.norm, self.init_window(time), drive_x)
+            e, ch, scale = self.statistics(w, cal.norm, self.init_window(time), drive_x,
+                                           with_scale=True)
             e, ch = e[k_from:], ch[k_from:]
             ge = cusum_path(e, st.energy_drift, "up")
             gcm = cusum_path(ch, st.channel_drift, "up") * self.channel_weight(cal.norm)
@@ -608,11 +615,7 @@ class Detector:
             hit_c = np.flatnonzero(gc >= thr_c)
             cands = []
             if cal.jam is not None and self.settings.jam_stride > 0:
-                wm = w.copy()
-                for key in masked:
-                    wm[:, self.channels.index(key)] = 0.0
-                t_j, jstat = self.jam_statistic(
-                    wm, k_from, self.channel_scale(w, cal.norm, self.init_window(time)))
+                t_j, jstat = self.jam_statistic(self._masked(w, masked), k_from, scale)
                 hit_j = np.flatnonzero(jstat - cal.norm["jam_base"] >= cal.jam.threshold)
                 if hit_j.size:
                     k_j = int(t_j[hit_j[0]])
@@ -706,9 +709,7 @@ class Detector:
         st = self.settings
         lo = max(k_arm - 5, onset - 5, k_det - n_search)
         starts = np.arange(lo, min(k_det, k_issue) + 1)
-        wm = w.copy()
-        for (s, p) in masked:
-            wm[:, self.channels.index((s, p))] = 0.0
+        wm = self._masked(w, masked)
         n_class = max(1, round(st.classify_s / self.dt))
         n_defer = max(0, round(st.max_defer_s / self.dt))
         t_len = w.shape[0]
