@@ -475,6 +475,21 @@ def _bdu(bdt, nst, npad, i, u):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
+def _terms(ae, av, ee, ev, ve, vv, xa, xv):  # pragma: no cover - compiled
+    """One diagonal's terms of two band sums: (ae + (ee xa + ev xv), av + (ve xa + vv xv))."""
+    return (vadd(ae, vadd(vmul(ee, xa), vmul(ev, xv))),
+            vadd(av, vadd(vmul(ve, xa), vmul(vv, xv))))
+
+
+@njit(cache=True, inline="always")
+def _diag(ae, av, band, rk, xa, xv):  # pragma: no cover - compiled
+    """:func:`_terms` with the coefficients the four vectors of ``band`` from flat offset
+    ``rk`` (ee, ev, ve, vv of one diagonal of a block)."""
+    return _terms(ae, av, vload(band, rk), vload(band, rk + VLANES),
+                  vload(band, rk + 2 * VLANES), vload(band, rk + 3 * VLANES), xa, xv)
+
+
+@njit(cache=True, inline="always")
 def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - compiled
     """z = Bd u + Ad xw over all padded rows, both halves, eight rows at a time.
 
@@ -503,20 +518,16 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
                 c3 = vload(band, rk + 3 * VLANES)
                 xa = vload(xw, i + k)
                 xv = vload(xw, nx + i + k)
-                ae = vadd(ae, vadd(vmul(c0, xa), vmul(c1, xv)))
-                av = vadd(av, vadd(vmul(c2, xa), vmul(c3, xv)))
+                ae, av = _terms(ae, av, c0, c1, c2, c3, xa, xv)
                 xa = vload(xw, i + VLANES + k)
                 xv = vload(xw, nx + i + VLANES + k)
-                be = vadd(be, vadd(vmul(c0, xa), vmul(c1, xv)))
-                bv = vadd(bv, vadd(vmul(c2, xa), vmul(c3, xv)))
+                be, bv = _terms(be, bv, c0, c1, c2, c3, xa, xv)
                 xa = vload(xw, i + 2 * VLANES + k)
                 xv = vload(xw, nx + i + 2 * VLANES + k)
-                ce = vadd(ce, vadd(vmul(c0, xa), vmul(c1, xv)))
-                cv = vadd(cv, vadd(vmul(c2, xa), vmul(c3, xv)))
+                ce, cv = _terms(ce, cv, c0, c1, c2, c3, xa, xv)
                 xa = vload(xw, i + 3 * VLANES + k)
                 xv = vload(xw, nx + i + 3 * VLANES + k)
-                de = vadd(de, vadd(vmul(c0, xa), vmul(c1, xv)))
-                dv = vadd(dv, vadd(vmul(c2, xa), vmul(c3, xv)))
+                de, dv = _terms(de, dv, c0, c1, c2, c3, xa, xv)
             vstore(z, i, ae)
             vstore(z, npad + i, av)
             vstore(z, i + VLANES, be)
@@ -536,12 +547,10 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
                 c3 = vload(band, rk + 3 * VLANES)
                 xa = vload(xw, i + k)
                 xv = vload(xw, nx + i + k)
-                ae = vadd(ae, vadd(vmul(c0, xa), vmul(c1, xv)))
-                av = vadd(av, vadd(vmul(c2, xa), vmul(c3, xv)))
+                ae, av = _terms(ae, av, c0, c1, c2, c3, xa, xv)
                 xa = vload(xw, i + VLANES + k)
                 xv = vload(xw, nx + i + VLANES + k)
-                be = vadd(be, vadd(vmul(c0, xa), vmul(c1, xv)))
-                bv = vadd(bv, vadd(vmul(c2, xa), vmul(c3, xv)))
+                be, bv = _terms(be, bv, c0, c1, c2, c3, xa, xv)
             vstore(z, i, ae)
             vstore(z, npad + i, av)
             vstore(z, i + VLANES, be)
@@ -555,31 +564,19 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
                 rk = rb + k * 4 * VLANES
                 xa = vload(xw, i + k)
                 xv = vload(xw, nx + i + k)
-                ae = vadd(ae, vadd(vmul(vload(band, rk), xa),
-                                   vmul(vload(band, rk + VLANES), xv)))
-                av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
-                                   vmul(vload(band, rk + 3 * VLANES), xv)))
+                ae, av = _diag(ae, av, band, rk, xa, xv)
             for k in range(VLANES, w):
                 rk = rb + k * 4 * VLANES
                 sk = sb + k * 4 * VLANES
                 xa = vload(xw, i + k)
                 xv = vload(xw, nx + i + k)
-                ae = vadd(ae, vadd(vmul(vload(band, rk), xa),
-                                   vmul(vload(band, rk + VLANES), xv)))
-                av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
-                                   vmul(vload(band, rk + 3 * VLANES), xv)))
-                be = vadd(be, vadd(vmul(vload(band, sk), xa),
-                                   vmul(vload(band, sk + VLANES), xv)))
-                bv = vadd(bv, vadd(vmul(vload(band, sk + 2 * VLANES), xa),
-                                   vmul(vload(band, sk + 3 * VLANES), xv)))
+                ae, av = _diag(ae, av, band, rk, xa, xv)
+                be, bv = _diag(be, bv, band, sk, xa, xv)
             for k in range(w, w + VLANES):
                 sk = sb + k * 4 * VLANES
                 xa = vload(xw, i + k)
                 xv = vload(xw, nx + i + k)
-                be = vadd(be, vadd(vmul(vload(band, sk), xa),
-                                   vmul(vload(band, sk + VLANES), xv)))
-                bv = vadd(bv, vadd(vmul(vload(band, sk + 2 * VLANES), xa),
-                                   vmul(vload(band, sk + 3 * VLANES), xv)))
+                be, bv = _diag(be, bv, band, sk, xa, xv)
             vstore(z, i, ae)
             vstore(z, npad + i, av)
             vstore(z, i + VLANES, be)
@@ -590,10 +587,7 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
                 rk = rb + k * 4 * VLANES
                 xa = vload(xw, i + k)
                 xv = vload(xw, nx + i + k)
-                ae = vadd(ae, vadd(vmul(vload(band, rk), xa),
-                                   vmul(vload(band, rk + VLANES), xv)))
-                av = vadd(av, vadd(vmul(vload(band, rk + 2 * VLANES), xa),
-                                   vmul(vload(band, rk + 3 * VLANES), xv)))
+                ae, av = _diag(ae, av, band, rk, xa, xv)
             vstore(z, i, ae)
             vstore(z, npad + i, av)
 
