@@ -8,13 +8,16 @@ import pytest
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection.bank import (
     BANK_VERSION,
+    Bank,
     GlrCorrelation,
     TrainingConfig,
     _difference_inputs,
     _linear_responses,
     build_bank,
     glr_fit,
+    glr_fit_long,
     load_bank,
+    signature_tail,
 )
 from chainwatch.detection.calibration import drive_columns, drive_stream
 from chainwatch.detection.campaign import layout
@@ -121,6 +124,63 @@ def test_glr_fit_matches_the_direct_sums(tiny_bank):
         best = np.maximum(best, lam)
     np.testing.assert_allclose(fit.lam, best, rtol=1e-9)
     assert int(np.argmax(fit.lam)) == h0 and fit.start[h0] == 100
+
+
+def _extended(bank, h, length):
+    """Signature h of ``bank`` continued past its window by its tail, (length, C): the
+    direct form the long-span GLR must agree with."""
+    level, slope, k_ref = signature_tail(bank, np.array([h]))
+    win = bank.window
+    k = np.arange(win, length)[:, None]
+    return np.vstack([bank.signatures[h, :min(win, length)],
+                      level[0] + slope[0] * (k - k_ref)])
+
+
+def test_long_span_glr_is_the_direct_fit_of_the_continued_signatures(tiny_bank):
+    rng = np.random.default_rng(5)
+    c = tiny_bank.signatures.shape[2]
+    w = rng.standard_normal((400, c))
+    kinds = tiny_bank.kind.astype(str)
+    jam = int(np.flatnonzero(kinds == "jam")[3])
+    drift = int(np.flatnonzero(kinds == "sensor-drift")[1])
+    bias = int(np.flatnonzero(kinds == "sensor-bias")[2])
+    sig = _extended(tiny_bank, jam, 200)
+    m0 = np.sqrt(400.0 / float(np.sum(sig * sig)))  # a GLR of ~400
+    w[100:300] += m0 * sig
+    hyps = np.array([jam, drift, bias])
+    starts = np.arange(95, 106)
+    fit = glr_fit_long(tiny_bank, w, hyps, starts, 300)
+    for h in hyps:
+        best = -np.inf
+        for tau in starts:
+            s = _extended(tiny_bank, h, 300 - tau)
+            num = float(np.sum(s * w[tau:300]))
+            lam = num * num / float(np.sum(s * s))
+            if kinds[h] == "jam" and num < 0:
+                lam = 0.0
+            best = max(best, lam)
+        assert fit.lam[h] == pytest.approx(best, rel=1e-9)
+    assert fit.start[jam] == pytest.approx(100, abs=2)
+    assert fit.magnitude[jam] == pytest.approx(m0, rel=0.2)
+    others = np.setdiff1d(np.arange(tiny_bank.kind.size), hyps)
+    assert np.all(np.isneginf(fit.lam[others]))
+    # within the window it is the ordinary windowed GLR
+    short = glr_fit_long(tiny_bank, w, hyps, starts, 110)
+    np.testing.assert_allclose(short.lam[hyps], glr_fit(tiny_bank, w, starts, 110).lam[hyps],
+                               rtol=1e-9)
+    # a drift's tail is a ramp, a bias's and a jam's a constant level
+    _, slope, _ = signature_tail(tiny_bank, hyps)
+    assert np.abs(slope[1]).max() > 0 and not np.any(slope[[0, 2]])
+    # restricted to some channels = the same fit on those columns of data and signatures
+    cols = np.arange(c // 2, c)
+    part = glr_fit_long(tiny_bank, w, hyps, starts, 300, channels=cols)
+    sub = Bank(tiny_bank.kind, tiny_bank.side, tiny_bank.point, tiny_bank.channel,
+               tiny_bank.signatures[:, :, cols], tiny_bank.scale, tiny_bank.dt, tiny_bank.meta)
+    np.testing.assert_allclose(part.lam[hyps],
+                               glr_fit_long(sub, w[:, cols], hyps, starts, 300).lam[hyps],
+                               rtol=1e-9)
+    with pytest.raises(ConfigError, match="span"):
+        glr_fit_long(tiny_bank, w, hyps, starts, 500)
 
 
 def test_bank_of_another_version_is_refused(tiny_bank, tmp_path):

@@ -285,6 +285,67 @@ def test_stiffer_jam_is_found_by_the_jam_test_and_named_a_jam(det):
     assert det.calibration.jam is not None
 
 
+def test_weak_jam_at_a_sensor_pair_is_a_jam_and_a_bias_as_small_is_a_sensor(det):
+    # a x1.5 jam next to the sensors at 35 moves the tension there by ~0.5 kN, about half the
+    # sensor noise: up on its own chain, down on the other.  Decided on the bank's 40 ms it
+    # was called a sensor fault; on 0.25 s the other chain shows it by itself, which one
+    # failed sensor never does (its side's observer alone sees it)
+    on = det.arm_time_s + 0.3
+    rec = simulate(det.conveyor, on + 0.6, 1000.0, 4, sensors=det.sensors,
+                   faults=[f"jam:right:34@{on:.3f}:x1.5"])
+    alarms = det.run(rec).alarms
+    assert alarms, "the jam test must fire"
+    a = alarms[0]
+    assert a.statistic["name"] == "glr-jam", a
+    assert a.type == "jam" and a.side == "right", a
+    assert a.point_low <= 34 <= a.point_high, a
+    assert a.extra["lambda_jam_other_side"] >= a.extra["jam_other_side_threshold"]
+    assert 1.2 <= a.severity <= 2.0, a  # the stiffness factor
+    # a bias of the jam's size on the left sensor at 35 reaches the same decision: a sensor
+    rec = simulate(det.conveyor, on + 0.6, 1000.0, 4, sensors=det.sensors,
+                   faults=[f"sensor-bias:left:35@{on:.3f}:800N"])
+    alarms = det.run(rec).alarms
+    assert alarms and all(b.type == "sensor" for b in alarms), alarms
+    b = alarms[0]
+    assert b.statistic["name"] == "glr-jam" and (b.side, b.point) == ("left", 35), b
+    assert b.extra["lambda_jam_other_side"] < b.extra["jam_other_side_threshold"]
+
+
+def test_jam_side_kappa_on_white_innovations_is_the_baselines_share(det):
+    # on white innovations the one-side GLR of a jam hypothesis with the baseline removed is
+    # (1 + sum_c (sum_k s_kc)^2 / (R |s|^2)) chi2(1): the baseline's own noise, R samples
+    from chainwatch.detection.bank import signature_tail
+    from chainwatch.detection.calibration import _jam_side_kappa
+
+    rng = np.random.default_rng(8)
+    norm = det.calibration.norm
+    bank = det.glr_bank(norm)
+    c_all = bank.signatures.shape[2]
+    full, drive_x = [], []
+    for _ in range(3):
+        w = rng.standard_normal((12000, det.n_channels))
+        full.append((w, 1000, (200, 1000)))
+        drive_x.append(rng.standard_normal((12000, c_all - det.n_channels))
+                       / det.settings.drive_glr_weight)
+    kappa = _jam_side_kappa(det, full, drive_x, norm)
+    span = round(det.settings.jam_classify_s / det.dt)
+    r = round(det.settings.jam_baseline_s / det.dt)
+    jam = np.flatnonzero(bank.kind == "jam")
+    level, slope, _ = signature_tail(bank, jam)
+    s = bank.signatures[jam]
+    total = s.sum(axis=1) + (span - bank.window) * level  # sum over the span, per channel
+    expect = []
+    for side in det.sides:
+        cols = det.jam_side_columns(side, c_all)
+        e = (np.einsum("hkc,hkc->h", s[:, :, cols], s[:, :, cols])
+             + (span - bank.window) * np.einsum("hc,hc->h", level[:, cols], level[:, cols]))
+        expect.append(1.0 + (total[:, cols] ** 2).sum(axis=1) / (r * e))
+    expect = float(np.mean(expect))
+    assert 1.0 < expect <= 1.0 + span / r + 1e-9
+    assert not np.any(slope)  # jam tails are levels
+    assert kappa == pytest.approx(expect, rel=0.15)
+
+
 def test_jam_statistic_is_the_best_jam_glr_of_the_window(det):
     # J(t) against the direct sum over every jam hypothesis of the bank (the low-rank filter
     # keeps 99.5 % of the signature energy, so J may fall short of the exact GLR a little)

@@ -47,7 +47,8 @@ from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 
 __all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "glr_fit",
-           "jam_detectability", "jam_filter", "load_bank"]
+           "glr_fit_long", "jam_detectability", "jam_filter", "load_bank",
+           "signature_tail"]
 
 BANK_VERSION = 3
 #: Template severities of the measured chain-fault signatures.
@@ -502,6 +503,19 @@ class GlrCorrelation:
         return self.t0 <= t0 and t1 <= self.t1
 
 
+def _keep_best(num: np.ndarray, den: np.ndarray, chain: np.ndarray, tau: int,
+               best: np.ndarray, mag: np.ndarray, st: np.ndarray, en: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One window start's GLR, lambda = num^2 / den with magnitude m = num / den (m >= 0 for
+    ``chain`` hypotheses), kept per hypothesis where it beats the best so far."""
+    m = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+    lam = np.where(den > 0, num * m, 0.0)
+    lam = np.where(chain & (m < 0), 0.0, lam)
+    better = lam > best
+    return (np.where(better, lam, best), np.where(better, m, mag), np.where(better, tau, st),
+            np.where(better, den, en))
+
+
 def glr_fit(bank: Bank, w: np.ndarray, starts: np.ndarray, end: int, *,
             min_energy: float = 9.0, corr: GlrCorrelation | None = None) -> GlrFit:
     """Windowed GLR of every hypothesis of ``bank`` on whitened innovations ``w`` (T, C).
@@ -532,15 +546,101 @@ def glr_fit(bank: Bank, w: np.ndarray, starts: np.ndarray, end: int, *,
         k = np.arange(length)
         num = corr.g[:, k, tau - corr.t0 + k].sum(axis=1)
         den = cum[:, length - 1]
-        m = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
-        lam = np.where(den > 0, num * m, 0.0)
-        lam = np.where(chain & (m < 0), 0.0, lam)
-        better = lam > best
-        best = np.where(better, lam, best)
-        mag = np.where(better, m, mag)
-        st = np.where(better, tau, st)
-        en = np.where(better, den, en)
+        best, mag, st, en = _keep_best(num, den, chain, tau, best, mag, st, en)
     return GlrFit(best, mag, st, en, en >= min_energy, length)
+
+
+#: Samples at the end of a signature that give its tail level (and, for a drift, its slope).
+TAIL_SAMPLES = 5
+
+
+def signature_tail(bank: Bank, hyps: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """How the signatures of ``hyps`` go on past the bank's window: (level (h, C), slope
+    (h, C), k_ref) with s_h(k) ~ level + slope (k - k_ref) for k >= W.
+
+    A lasting fault's whitened innovations settle to a lasting pattern within the window: a
+    sensor bias to a constant one (the observers do not absorb a step at one sensor), a jam to
+    the constant redistribution of tension between the chains near it (on paper_lab's q = 15
+    banks the last ten samples change by a median 7 %), a drift to a ramp.  The level is the
+    mean of the last ``TAIL_SAMPLES`` samples, centred on k_ref = W - (TAIL_SAMPLES + 1) / 2;
+    the slope (drift hypotheses only, zero for the rest) is the change of that mean from the
+    ``TAIL_SAMPLES`` before, per sample.
+    """
+    hyps = np.asarray(hyps, dtype=np.int64)
+    s = bank.signatures[hyps]
+    win, n = s.shape[1], TAIL_SAMPLES
+    if win < 2 * n:
+        raise ConfigError(f"bank: window {win} too short for a signature tail (needs >= {2 * n})")
+    level = s[:, win - n:].mean(axis=1)
+    before = s[:, win - 2 * n:win - n].mean(axis=1)
+    ramp = np.char.endswith(bank.kind[hyps].astype(str), "drift")[:, None]
+    slope = np.where(ramp, (level - before) / n, 0.0)
+    return level, slope, win - (n + 1) // 2
+
+
+def glr_fit_long(bank: Bank, w: np.ndarray, hyps: np.ndarray, starts: np.ndarray, end: int,
+                 *, channels: np.ndarray | None = None, signed: bool = False) -> GlrFit:
+    """Windowed GLR of the hypotheses ``hyps`` over spans longer than the bank's window.
+
+    Like :func:`glr_fit` (each span from a start tau in ``starts`` to ``end``, exclusive;
+    chain hypotheses with magnitude >= 0), but a span may run past the window W: the
+    signature goes on as its tail (:func:`signature_tail`), so a weak lasting change is
+    judged on all the data it has left, not on W samples.  ``channels`` restricts the fit to
+    those columns of ``w`` and of the signatures (the evidence one chain side gives alone);
+    ``signed`` fits chain hypotheses with either sign too (for a null distribution).
+    Returns a :class:`GlrFit` over all H hypotheses of the bank, -inf for those not in
+    ``hyps``; ``length`` is the longest span.
+    """
+    hyps = np.asarray(hyps, dtype=np.int64)
+    starts = np.asarray(starts, dtype=np.int64)
+    if starts.size == 0 or hyps.size == 0:
+        raise ConfigError("glr: no hypothesis or window start")
+    h_all, win, _ = bank.signatures.shape
+    cols = (np.arange(w.shape[1]) if channels is None
+            else np.asarray(channels, dtype=np.int64))
+    s = bank.signatures[hyps][:, :, cols]
+    level, slope, k_ref = signature_tail(bank, hyps)
+    level, slope = level[:, cols], slope[:, cols]
+    x = np.nan_to_num(w[:, cols])
+    t_lo = int(starts.min())
+    if t_lo < 0 or end > x.shape[0] or end <= t_lo:
+        raise ConfigError(f"glr: span {t_lo}..{end} outside the innovations (0..{x.shape[0]})")
+    seg = x[t_lo:end]
+    c0 = np.vstack([np.zeros((1, seg.shape[1])), np.cumsum(seg, axis=0)])
+    tt = np.arange(t_lo, end, dtype=float)[:, None]
+    c1 = np.vstack([np.zeros((1, seg.shape[1])), np.cumsum(tt * seg, axis=0)])
+    cum = np.cumsum(np.einsum("hkc,hkc->hk", s, s), axis=1)
+    aa = np.einsum("hc,hc->h", level, level)
+    ab = np.einsum("hc,hc->h", level, slope)
+    bb = np.einsum("hc,hc->h", slope, slope)
+    chain = np.isin(bank.kind[hyps], CHAIN_TYPES) & (not signed)
+    best = np.full(hyps.size, -np.inf)
+    mag = np.zeros(hyps.size)
+    st = np.zeros(hyps.size, dtype=np.int64)
+    en = np.zeros(hyps.size)
+    longest = 0
+    for tau in starts:
+        length = int(end - tau)
+        if length <= 0:
+            continue
+        longest = max(longest, length)
+        head = min(length, win)
+        num = np.einsum("hkc,kc->h", s[:, :head], seg[tau - t_lo:tau - t_lo + head])
+        den = cum[:, head - 1].copy()
+        n_tail = length - head
+        if n_tail > 0:
+            a0, a1 = tau - t_lo + win, end - t_lo  # tail samples k = W..length-1
+            sum0 = c0[a1] - c0[a0]
+            # sum of (k - k_ref) w(tau + k) = sum of (t - tau - k_ref) w(t)
+            sum1 = c1[a1] - c1[a0] - (tau + k_ref) * sum0
+            num = num + level @ sum0 + slope @ sum1
+            j = np.arange(win, length, dtype=float) - k_ref
+            den = den + n_tail * aa + 2.0 * ab * j.sum() + bb * (j * j).sum()
+        best, mag, st, en = _keep_best(num, den, chain, tau, best, mag, st, en)
+    out_lam = np.full(h_all, -np.inf)
+    out_mag, out_st, out_en = np.zeros(h_all), np.zeros(h_all, dtype=np.int64), np.zeros(h_all)
+    out_lam[hyps], out_mag[hyps], out_st[hyps], out_en[hyps] = best, mag, st, en
+    return GlrFit(out_lam, out_mag, out_st, out_en, np.isfinite(out_lam), longest)
 
 
 def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), *,

@@ -153,6 +153,45 @@ class Calibration:
                               f"recording has {dt:g} s")
 
 
+#: Spacing of the nominal instants the jam classification's one-side GLR is measured at (s).
+JAM_KAPPA_EVERY_S = 0.5
+
+
+def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, Any]) -> float:
+    """Variance factor kappa of the one-side jam GLR on nominal data (see
+    :meth:`Detector._jam_fit`): lambda of one jam hypothesis, on one chain side's channels
+    and the drive residuals, over the jam classification span after an instant tau, with the
+    baseline before tau removed, is kappa x chi2(1) when fitted with either sign; on white
+    innovations kappa = 1 + span / baseline (the baseline's own noise; paper_lab's nominal
+    runs give ~2.0 for 1.5: what is left of the slow offsets).  Measured as the mean of
+    lambda (fitted with either sign, E chi2(1) = 1) over every jam hypothesis, both sides and
+    instants every ``JAM_KAPPA_EVERY_S`` of the armed calibration runs."""
+    from chainwatch.detection.bank import glr_fit_long
+
+    bank = detector.glr_bank(norm)
+    st = detector.settings
+    jam = np.flatnonzero(bank.kind == "jam")
+    span = max(1, round(st.jam_classify_s / detector.dt))
+    every = max(1, round(JAM_KAPPA_EVERY_S / detector.dt))
+    vals = []
+    for (w, k_arm, init), x in zip(full, drive_x, strict=True):
+        wg = np.concatenate([np.nan_to_num(w), st.drive_glr_weight * x], axis=1)
+        k_floor = init[0]
+        t_len = wg.shape[0]
+        for tau in range(max(k_arm, k_floor + detector.jam_baseline_need()), t_len - span, every):
+            wb = detector.jam_baselined(wg, tau, k_floor)
+            for side in detector.sides:
+                cols = detector.jam_side_columns(side, wg.shape[1])
+                f = glr_fit_long(bank, wb, jam, np.array([tau]), tau + span, channels=cols,
+                                 signed=True)
+                vals.append(float(f.lam[jam].mean()))
+    if not vals:
+        raise ConfigError("calibration: the nominal runs are too short for the jam "
+                          f"classification span ({st.jam_classify_s} s after a baseline); "
+                          "record longer runs")
+    return float(np.mean(vals))
+
+
 def load_calibration(path: str | Path) -> Calibration:
     """Read a calibration JSON written by :meth:`Calibration.save`."""
     path = Path(path)
@@ -176,6 +215,8 @@ def load_calibration(path: str | Path) -> Calibration:
             jam=CusumCalibration(**d["jam"]) if d.get("jam") is not None else None)
         if cal.settings.get("arm_time_s") is None:
             raise KeyError("settings.arm_time_s")
+        if cal.jam is not None and "jam_side_kappa" not in cal.norm:
+            raise KeyError("norm.jam_side_kappa (made by an older chainwatch: recalibrate)")
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"calibration file '{path}': missing or bad field {exc}") from None
     if cal.bank_file and not Path(cal.bank_file).is_absolute():
@@ -552,6 +593,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                     detector.dt * st.jam_stride, 0.0, "up",
                                     n_tests * target_mtbfa_s, min_excursions=10,
                                     base_quantile=TAIL_QUANTILE)
+        norm["jam_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm)
     cal = Calibration(
         conveyor=detector.conveyor.name, conveyor_hash=conveyor_hash(detector.conveyor),
         sensors=detector.sensors, dt_s=detector.dt,

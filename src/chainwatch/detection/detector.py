@@ -72,6 +72,8 @@ __all__ = ["DetectionResult", "Detector", "DetectorSettings"]
 
 #: Length (s) of the fault-free stretch before arming that starts the slow levels.
 INIT_WINDOW_S = 1.5
+#: Samples between the end of a jam-test alarm's baseline and its earliest onset searched.
+JAM_BASELINE_GAP = 10
 
 
 @dataclass(frozen=True)
@@ -137,6 +139,25 @@ class DetectorSettings:
         a matched filter over the bank's jam hypotheses; 0 = no jam test).  A jam's signature
         spreads over tens of ms and a few kN: the CUSUMs, made for sharp changes, miss the
         stiffer jams an ideal detector of their signature would see.
+    jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
+        alarm is raised then, or at the end of the recording).  A jam's lasting change is
+        weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
+        that chain and down on the other at the same point), so its evidence grows with the
+        span; the signatures go on as their tails past the bank's window
+        (:func:`~chainwatch.detection.bank.glr_fit_long`).
+    jam_baseline_s : the innovations' level over this long before the onset (ending
+        ``JAM_BASELINE_GAP`` samples before the earliest onset searched) is removed before a
+        jam-test alarm is classified: coal-load swings and the model error leave slow offsets
+        in the innovations that a lasting template over a long span would otherwise fit (on
+        paper_lab q = 15 they made the best one-side jam GLR of nominal data 36-41 (median)
+        instead of ~6).
+    jam_other_alpha : a jam-test alarm is a jam only if the chain side *not* holding the best
+        sensor hypothesis (with the drive channels) shows the jam by itself: a failed sensor
+        moves its own side's observer only.  On that side the GLR of the best jam hypothesis
+        (chosen on all channels, so by the side with the failed sensor, if one failed) must
+        exceed the level one hypothesis passes with probability ``jam_other_alpha`` on
+        nominal data: kappa chi2_(2 alpha)(1), kappa measured at calibration
+        (``norm.jam_side_kappa``; the fit is one-sided).
     """
 
     arm_delay_s: float = 0.7
@@ -164,6 +185,9 @@ class DetectorSettings:
     defer_step: int = 2
     drive_glr_weight: float = 0.5
     jam_stride: int = 4
+    jam_classify_s: float = 0.25
+    jam_baseline_s: float = 0.5
+    jam_other_alpha: float = 1e-3
 
     def __post_init__(self) -> None:
         a = self.drive_glr_weight
@@ -172,6 +196,15 @@ class DetectorSettings:
         if not (isinstance(self.jam_stride, int) and self.jam_stride >= 0):
             raise ConfigError(f"settings.jam_stride: must be an integer >= 0 (got "
                               f"{self.jam_stride!r})")
+        if not (isinstance(self.jam_classify_s, (int, float)) and self.jam_classify_s >= 0):
+            raise ConfigError(f"settings.jam_classify_s: must be a number of seconds >= 0 (got "
+                              f"{self.jam_classify_s!r})")
+        if not (isinstance(self.jam_baseline_s, (int, float)) and self.jam_baseline_s > 0):
+            raise ConfigError(f"settings.jam_baseline_s: must be a number of seconds > 0 (got "
+                              f"{self.jam_baseline_s!r})")
+        if not (isinstance(self.jam_other_alpha, (int, float)) and 0 < self.jam_other_alpha < 1):
+            raise ConfigError(f"settings.jam_other_alpha: must be a probability in (0, 1) (got "
+                              f"{self.jam_other_alpha!r})")
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -418,11 +451,13 @@ class Detector:
             return None
         return drive_stream(drive) / np.asarray(norm["drive_stream_sd"])
 
-    def glr_bank(self) -> Bank:
+    def glr_bank(self, norm: dict[str, Any] | None = None) -> Bank:
         """The bank with its drive signatures scaled like :meth:`drive_residuals` and appended
         to the tension channels (cached): the GLR then fits tension and drive residuals
-        together."""
-        norm = self.calibration.norm if self.calibration is not None else None
+        together.  ``norm``: the calibration's nominal statistics (default: the detector's
+        calibration's)."""
+        if norm is None and self.calibration is not None:
+            norm = self.calibration.norm
         a = float(self.settings.drive_glr_weight)
         key = (id(self.bank), a,
                None if norm is None else tuple(norm.get("drive_stream_sd", ())))
@@ -707,6 +742,7 @@ class Detector:
                   drive_x: np.ndarray | None = None, jam_trigger: bool = False) -> Alarm:
         bank = self.glr_bank()
         st = self.settings
+        k_floor = self.init_window(time)[0]
         lo = max(k_arm - 5, onset - 5, k_det - n_search)
         starts = np.arange(lo, min(k_det, k_issue) + 1)
         wm = self._masked(w, masked)
@@ -754,7 +790,14 @@ class Detector:
         k_limit = min(k_issue + n_defer, t_len - 1)
         drive_thr = max(st.drive_z, st.drive_margin
                         * float(self.calibration.norm.get("drive_z_max", 0.0)))
+        jam_info: dict[str, Any] = {}
         while True:
+            if jam_trigger:
+                # the jam test's own evidence: its matched filter found a jam signature; a
+                # jam or a sensor fault, decided on the longer span (see _jam_fit)
+                fit, lam, k_issue, jam_info = self._jam_fit(bank, wg, fit, lam, k_issue,
+                                                            n_search, masked_idx, k_floor)
+                glr_chain = both = jam_info.pop("chain")
             h_best = int(np.argmax(lam))
             k_on = int(fit.start[h_best])
             z = self.side_excess_z(wm, k_on, k_issue)
@@ -762,15 +805,6 @@ class Detector:
             lc = float(np.max(np.where(is_chain, lam, -np.inf)))
             ls = float(np.max(np.where(is_sens, lam, -np.inf)))
             if jam_trigger:
-                # the jam test's own evidence: its matched filter found a jam signature.  A
-                # sensor fault explains it if a bias/drift template (one free magnitude, as
-                # the jam) fits better, or if one reading disturbed by an arbitrary signal
-                # does, after the expected fit of its free values to noise (one a sample:
-                # otherwise it would beat every weak chain fault)
-                l_any, _ = self.any_sensor_lambda(wm, k_on, k_issue, masked_idx)
-                glr_chain = (lc >= st.chain_lambda_ratio * ls
-                             and lc >= l_any - (k_issue - k_on + 1))
-                both = glr_chain  # one chain observed or two: the bank decides alone
                 break
             glr_chain = lc >= st.chain_lambda_ratio * ls and lc - ls >= st.chain_lambda_margin
             if glr_chain:  # and no single sensor, whatever its signal, explains it as well
@@ -786,7 +820,7 @@ class Detector:
         lam_chain, lam_sensor = lc, ls  # of the last fit (the loop leaves before refitting)
         if jam_trigger or len(z) >= 2 or dz >= drive_thr or glr_chain:
             lam = np.where(is_chain if both else is_sens, lam, -np.inf)
-            if not both and len(z) >= 2:  # confined to one side: a sensor of that side
+            if not both and len(z) >= 2 and not jam_trigger:  # one side: a sensor of it
                 major = max(z, key=z.get)
                 lam = np.where(bank.side == major, lam, -np.inf)
             if not np.isfinite(lam).any():
@@ -849,7 +883,7 @@ class Detector:
                  "lambda_chain": lam_chain, "lambda_sensor": lam_sensor,
                  "side_excess_z": {k: float(v) for k, v in z.items()},
                  "drive_z": dz, "drive_z_threshold": drive_thr,
-                 "chain_by_glr": bool(glr_chain), "lambda_any_sensor": l_any,
+                 "chain_by_glr": bool(glr_chain), "lambda_any_sensor": l_any, **jam_info,
                  "channel": channel,
                  "detected_at": float(time[k_det]),
                  "runner_up": [{"kind": str(bank.kind[i]), "side": str(bank.side[i]),
@@ -859,6 +893,79 @@ class Detector:
                      point_low=p_low, point_high=p_high, severity=sev,
                      severity_unit=unit, confidence=conf, statistic=stat,
                      onset=float(time[int(fit.start[h])]), subtype=kind, extra=extra)
+
+    def jam_baseline_need(self) -> int:
+        """Samples a jam-test alarm's baseline takes before its earliest onset."""
+        return round(self.settings.jam_baseline_s / self.dt) + JAM_BASELINE_GAP
+
+    def jam_baselined(self, wg: np.ndarray, tau: int, k_floor: int) -> np.ndarray:
+        """``wg`` (T, C') minus each column's mean over the ``settings.jam_baseline_s`` ending
+        ``JAM_BASELINE_GAP`` samples before sample ``tau``, not before ``k_floor`` (the start
+        of the usable pre-arming data, :meth:`init_window`)."""
+        hi = tau - JAM_BASELINE_GAP
+        lo = max(k_floor, hi - round(self.settings.jam_baseline_s / self.dt))
+        if hi - lo < JAM_BASELINE_GAP:
+            raise ConfigError(f"detector: no baseline before the jam onset at sample {tau} "
+                              f"(usable data from sample {k_floor})")
+        return wg - np.nan_to_num(wg[lo:hi]).mean(axis=0)
+
+    def jam_side_columns(self, side: str, n_cols: int) -> np.ndarray:
+        """Columns of the combined residuals [tension channels | drive residuals] (``n_cols``
+        in all) one chain side gives alone: its tension channels and the drive residuals."""
+        own = [i for i, (sd, _) in enumerate(self.channels) if sd == side]
+        return np.array(own + list(range(self.n_channels, n_cols)), dtype=np.int64)
+
+    def _jam_fit(self, bank: Bank, wg: np.ndarray, fit: Any, lam: np.ndarray, k_issue: int,
+                 n_search: int, masked_idx: set[int], k_floor: int
+                 ) -> tuple[Any, np.ndarray, int, dict[str, Any]]:
+        """Jam or sensor fault, for an alarm of the jam test: the jam and sensor-template
+        hypotheses fitted over ``settings.jam_classify_s`` after the onset
+        (:func:`~chainwatch.detection.bank.glr_fit_long`).
+
+        It is a jam if (a) the best jam hypothesis fits at least as well as the best sensor
+        template, and (b) the chain side that does not hold that sensor shows the jam by
+        itself (its tension channels and the drive residuals: a failed sensor moves neither),
+        its GLR above the chi-square(1) level all jam hypotheses together pass with
+        probability ``settings.jam_other_alpha`` in noise.  A jam next to a sensor pair moves
+        the tension up on its own chain and down on the other at that point, about equally,
+        so (b) holds for a jam however small once the span is long enough, and never for one
+        failed sensor, whatever its signal.
+
+        Returns (fit, lambda with -inf outside the jam and sensor-template hypotheses, the
+        sample the decision is made at, the alarm's extra fields).
+        """
+        from scipy.stats import chi2
+
+        from chainwatch.detection.bank import glr_fit_long
+
+        st = self.settings
+        t_len = wg.shape[0]
+        is_jam = bank.kind == "jam"
+        is_tpl = (np.char.startswith(bank.kind.astype(str), "sensor")
+                  & ~np.isin(bank.channel, sorted(masked_idx)))
+        hyps = np.flatnonzero(is_jam | is_tpl)
+        tau0 = int(fit.start[int(np.argmax(np.where(is_jam, lam, -np.inf)))])
+        k_end = min(max(tau0 + round(st.jam_classify_s / self.dt), k_issue), t_len - 1)
+        lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search)
+        starts = np.arange(min(lo_start, tau0), min(tau0 + n_search, k_end) + 1)
+        wb = self.jam_baselined(wg, int(starts[0]), k_floor)
+        lf = glr_fit_long(bank, wb, hyps, starts, k_end + 1)
+        hj = int(np.argmax(np.where(is_jam, lf.lam, -np.inf)))
+        hs = int(np.argmax(np.where(is_tpl, lf.lam, -np.inf)))
+        other = [sd for sd in self.sides if sd != bank.side[hs]]
+        cols = (self.jam_side_columns(other[0], wg.shape[1]) if other
+                else np.arange(self.n_channels, wg.shape[1]))
+        kappa = float(self.calibration.norm["jam_side_kappa"])
+        lam_o, thr_o = 0.0, kappa * float(chi2.isf(2.0 * st.jam_other_alpha, 1))
+        if cols.size:
+            lo = glr_fit_long(bank, wb, np.array([hj]), np.array([lf.start[hj]]), k_end + 1,
+                              channels=cols)
+            lam_o = float(lo.lam[hj])
+        chain = bool(lf.lam[hj] >= lf.lam[hs] and lam_o >= thr_o)
+        info = {"jam_span_s": float((k_end + 1 - int(lf.start[hj])) * self.dt),
+                "lambda_jam_other_side": lam_o, "jam_other_side_threshold": thr_o,
+                "chain": chain}
+        return lf, lf.lam, k_end, info
 
 
 def ring_arc(points: np.ndarray, n: int, widen: int = 0) -> tuple[int, int]:
