@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from chainwatch.conveyor import load_conveyor
-from chainwatch.detection.bank import TrainingConfig, build_bank
+from chainwatch.detection.bank import Bank, TrainingConfig, build_bank
 from chainwatch.detection.calibration import (
     calibrate,
     load_calibration,
@@ -245,6 +245,44 @@ def test_breakage_far_from_three_sensors_is_caught_by_the_drive_channels(det3):
     # the tension channels alone had not crossed the energy threshold by then
     k = int(np.searchsorted(res.time, a.extra["detected_at"]))
     assert res.energy_stat[:k + 1].max() < det3.calibration.energy.threshold
+
+
+def test_chain_alarm_waits_for_its_side_to_settle_but_no_longer_than_side_defer_s(det3):
+    import dataclasses
+
+    onset = det3.arm_time_s + 0.25
+    rec = simulate(det3.conveyor, onset + 0.3, 1000.0, 3, sensors=det3.sensors,
+                   faults=[f"breakage:right:143@{onset:.3f}"])
+    base = det3.settings
+    try:
+        det3.settings = dataclasses.replace(base, side_confidence=1e-9)  # always settled
+        a0 = det3.run(rec).alarms[0]
+        det3.settings = dataclasses.replace(base, side_confidence=1.0)  # never settled
+        a1 = det3.run(rec).alarms[0]
+    finally:
+        det3.settings = base
+    assert a0.type == a1.type == "breakage"
+    k0 = np.searchsorted(rec.time, [a0.onset, a0.extra["detected_at"]])
+    # not waiting: raised classify_s after the fitted onset (or at detection, if later)
+    assert a0.time == pytest.approx(max(rec.time[k0[0] + round(base.classify_s / det3.dt)],
+                                        rec.time[k0[1]]))
+    # waiting for a side that never settles: until side_defer_s after that onset, no longer
+    assert a1.time == pytest.approx(a0.onset + base.side_defer_s, abs=1.5 * det3.dt)
+    assert a1.time - onset <= 0.020
+
+
+def test_side_share_is_the_likelihood_weight_of_the_best_side():
+    from chainwatch.detection.detector import _side_share
+
+    bank = Bank(np.array(["breakage", "breakage", "breakage", "stuck", "sensor-bias"]),
+                np.array(["left", "right", "right", "left", "left"]), np.array([1, 2, 3, 4, 5]),
+                np.array([-1, -1, -1, -1, 0]), np.zeros((5, 1, 1)), np.ones(5), 1e-3, {})
+    chain = np.array([True, True, True, True, False])
+    lam = np.array([10.0, 9.0, 8.0, 9.5, 50.0])  # the sensor and the stuck do not count
+    w = np.exp(0.5 * (lam[:3] - 10.0))
+    assert _side_share(bank, lam, chain) == pytest.approx(w[0] / w.sum())
+    lam = np.array([10.0, -np.inf, -np.inf, 30.0, 0.0])  # best type stuck: one side only
+    assert _side_share(bank, lam, chain) == 1.0
 
 
 def test_drive_stream_is_the_signal_minus_its_recent_mean_and_skips_missing_samples():

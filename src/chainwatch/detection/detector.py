@@ -129,6 +129,12 @@ class DetectorSettings:
     max_defer_s : how long past the first classification time the alarm may be held back
         waiting for the other side (then a one-side change is a sensor fault).
     defer_step : samples added per deferral step.
+    side_confidence, side_defer_s : a chain alarm whose chain side is not yet settled (the
+        likelihood share of the best side among the hypotheses of the best fault type below
+        ``side_confidence``) is held back, up to ``side_defer_s`` after the fitted onset,
+        for the side to settle: with three sensors a chain, a breakage far from them is seen
+        by the shared drives first and both chains look alike for ~10 ms (paper_lab q = 3:
+        the side was right in 11 of 15 breakages at 10 ms, 14-15 of 15 at 16-20 ms).
     drive_glr_weight : weight a of the drive residual channels in the bank's GLR (their noise
         taken as nominal sd / a): the drives' response to a fault depends on the sprocket
         contact, which the training prototype deliberately gets wrong (tooth stiffness x1.25),
@@ -183,6 +189,8 @@ class DetectorSettings:
     chain_lambda_margin: float = 50.0
     max_defer_s: float = 0.060
     defer_step: int = 2
+    side_confidence: float = 0.9
+    side_defer_s: float = 0.018
     drive_glr_weight: float = 0.5
     jam_stride: int = 4
     jam_classify_s: float = 0.25
@@ -199,6 +207,12 @@ class DetectorSettings:
         if not (isinstance(self.jam_classify_s, (int, float)) and self.jam_classify_s >= 0):
             raise ConfigError(f"settings.jam_classify_s: must be a number of seconds >= 0 (got "
                               f"{self.jam_classify_s!r})")
+        if not (isinstance(self.side_confidence, (int, float)) and 0 < self.side_confidence <= 1):
+            raise ConfigError(f"settings.side_confidence: must be in (0, 1] (got "
+                              f"{self.side_confidence!r})")
+        if not (isinstance(self.side_defer_s, (int, float)) and self.side_defer_s >= 0):
+            raise ConfigError(f"settings.side_defer_s: must be a number of seconds >= 0 (got "
+                              f"{self.side_defer_s!r})")
         if not (isinstance(self.jam_baseline_s, (int, float)) and self.jam_baseline_s > 0):
             raise ConfigError(f"settings.jam_baseline_s: must be a number of seconds > 0 (got "
                               f"{self.jam_baseline_s!r})")
@@ -791,6 +805,7 @@ class Detector:
         drive_thr = max(st.drive_z, st.drive_margin
                         * float(self.calibration.norm.get("drive_z_max", 0.0)))
         jam_info: dict[str, Any] = {}
+        k_side = min(tau + round(st.side_defer_s / self.dt), t_len - 1)
         while True:
             if jam_trigger:
                 # the jam test's own evidence: its matched filter found a jam signature; a
@@ -813,6 +828,10 @@ class Detector:
                              and lc - l_any >= st.chain_lambda_margin)
             both = (len(z) < 2 or min(z.values()) >= st.both_sides_z
                     or dz >= drive_thr or glr_chain)
+            if both and k_issue < k_side and _side_share(bank, lam, is_chain) < st.side_confidence:
+                k_issue = min(k_issue + st.defer_step, k_side)  # wait for the side to settle
+                fit, lam = fit_at(k_issue)
+                continue
             if both or k_issue >= k_limit:
                 break
             k_issue = min(k_issue + st.defer_step, k_limit)
@@ -966,6 +985,18 @@ class Detector:
                 "lambda_jam_other_side": lam_o, "jam_other_side_threshold": thr_o,
                 "chain": chain}
         return lf, lf.lam, k_end, info
+
+
+def _side_share(bank: Bank, lam: np.ndarray, is_chain: np.ndarray) -> float:
+    """Likelihood share of the best chain side among the chain hypotheses of the best chain
+    fault type (weights exp(lambda / 2), as the alarm's confidence)."""
+    lc = np.where(is_chain & np.isfinite(lam), lam, -np.inf)
+    if not np.isfinite(lc).any():
+        return 1.0
+    h = int(np.argmax(lc))
+    group = is_chain & (bank.kind == bank.kind[h]) & np.isfinite(lam)
+    wts = np.where(group, np.exp(0.5 * (np.where(group, lam, lc[h]) - lc[h])), 0.0)
+    return float(wts[bank.side == bank.side[h]].sum() / wts.sum())
 
 
 def ring_arc(points: np.ndarray, n: int, widen: int = 0) -> tuple[int, int]:
