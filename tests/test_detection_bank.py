@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection.bank import (
@@ -21,7 +23,7 @@ from chainwatch.detection.bank import (
 )
 from chainwatch.detection.calibration import drive_columns, drive_stream
 from chainwatch.detection.campaign import layout
-from chainwatch.detection.detector import Detector, ring_arc
+from chainwatch.detection.detector import Detector, arc_centre, ring_arc
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import CoalProfile, simulate
 from chainwatch.prototype.physics import PhysicsOptions
@@ -213,6 +215,16 @@ def test_ring_arc_takes_the_short_way_round():
     assert ring_arc(np.array([145, 1, 2]), 146) == (145, 2)  # wraps past n
     assert ring_arc(np.array([146]), 146, widen=1) == (145, 1)
     assert ring_arc(np.arange(1, 147, 3), 146, widen=1) == (1, 146)
+
+
+@given(st.integers(1, 146), st.integers(1, 146))
+def test_arc_centre_halves_the_arc(low, high):
+    n = 146
+    c = arc_centre(low, high, n)
+    width = (high - low) % n + 1
+    before, after = (c - low) % n, (high - c) % n  # steps from each end, along the arc
+    assert before + after == width - 1  # on the arc
+    assert 0 <= after - before <= 1  # in its middle
 
 
 def test_any_sensor_hypothesis_explains_one_channel_not_two(det):

@@ -20,7 +20,7 @@ from chainwatch.detection.calibration import (
     nominal_recordings,
 )
 from chainwatch.detection.campaign import _ring_dist, layout, poisson_upper
-from chainwatch.detection.detector import Detector
+from chainwatch.detection.detector import Detector, arc_centre
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 
@@ -337,6 +337,8 @@ def test_weak_jam_at_a_sensor_pair_is_a_jam_and_a_bias_as_small_is_a_sensor(det)
     assert a.statistic["name"] == "glr-jam", a
     assert a.type == "jam" and a.side == "right", a
     assert a.point_low <= 34 <= a.point_high, a
+    # a jam is placed at the centre of its range (its scraper segment's hypotheses fit alike)
+    assert a.point == arc_centre(a.point_low, a.point_high, det.conveyor.n)
     assert a.extra["lambda_jam_other_side"] >= a.extra["jam_other_side_threshold"]
     assert 1.2 <= a.severity <= 2.0, a  # the stiffness factor
     # a bias of the jam's size on the left sensor at 35 reaches the same decision: a sensor

@@ -880,6 +880,12 @@ class Detector:
         else:
             half = int(bank.meta.get("step", 1)) // 2
             p_low, p_high = ring_arc(bank.point[same], n_pts, half)
+            if kind == "jam":
+                # a stiffer link changes its scraper segment's compliance the same wherever it
+                # sits in it (links in series), so the jam hypotheses of one segment fit alike
+                # (noise-free paper_lab: within 2 %) and the best of them is picked by noise;
+                # the point is the centre of the range of near-equal ones
+                point = arc_centre(p_low, p_high, n_pts)
         m = float(fit.magnitude[h])
         scale = float(bank.scale[h])
         if kind == "breakage":
@@ -1018,6 +1024,13 @@ def ring_arc(points: np.ndarray, n: int, widen: int = 0) -> tuple[int, int]:
     lo = (lo - 1 - widen) % n + 1
     hi = (hi - 1 + widen) % n + 1
     return lo, hi
+
+
+def arc_centre(low: int, high: int, n: int) -> int:
+    """Middle point of the arc low..high of the ring 1..n (read upwards from low, wrapping
+    past n; the lower of the two middle points of an even arc)."""
+    width = (high - low) % n + 1
+    return (low - 1 + (width - 1) // 2) % n + 1
 
 
 def _run_lengths(mask: np.ndarray) -> np.ndarray:
