@@ -947,14 +947,17 @@ class Detector:
         hypotheses fitted over ``settings.jam_classify_s`` after the onset
         (:func:`~chainwatch.detection.bank.glr_fit_long`).
 
-        It is a jam if (a) the best jam hypothesis fits at least as well as the best sensor
-        template, and (b) the chain side that does not hold that sensor shows the jam by
-        itself (its tension channels and the drive residuals: a failed sensor moves neither),
-        its GLR above the chi-square(1) level all jam hypotheses together pass with
-        probability ``settings.jam_other_alpha`` in noise.  A jam next to a sensor pair moves
-        the tension up on its own chain and down on the other at that point, about equally,
-        so (b) holds for a jam however small once the span is long enough, and never for one
-        failed sensor, whatever its signal.
+        The innovations' level before the earliest onset searched is removed first
+        (:meth:`jam_baselined`).  It is a jam if (a) the best jam hypothesis fits at least as
+        well as the best sensor template, and (b) the chain side that does not hold that
+        sensor shows the jam by itself (its tension channels and the drive residuals: a
+        failed sensor moves neither): that side's GLR of the best jam hypothesis is above
+        kappa chi2(1)'s upper ``2 jam_other_alpha`` point (one-sided fit: exceeded with
+        probability ``jam_other_alpha`` on nominal data; kappa from the calibration).  A jam
+        next to a sensor pair moves the tension up on its own chain and down on the other at
+        that point, about equally, so (b) holds for a jam however small once the span is long
+        enough, and for one failed sensor, whatever its signal, only by chance.  With one
+        chain side observed only the drive residuals can show (b).
 
         Returns (fit, lambda with -inf outside the jam and sensor-template hypotheses, the
         sample the decision is made at, the alarm's extra fields).
