@@ -271,3 +271,16 @@ def test_jam_detectability_follows_the_signature_energy(tiny_bank):
     assert shares == sorted(shares)
     with pytest.raises(ConfigError, match="factor"):
         jam_detectability(tiny_bank, (0.9,))
+    # over a longer span the energy is the signature continued by its tail (direct sum)
+    span = 3 * tiny_bank.window
+    lng = jam_detectability(tiny_bank, (TEMPLATE_JAM_FACTOR,), target_mtbfa_s=3600.0,
+                            span_s=span * tiny_bank.dt)
+    e_long = np.array([float(np.sum(_extended(tiny_bank, h, span) ** 2))
+                       for h in np.flatnonzero(jam)])
+    best = {k: max(e_long[[i for i, kk in enumerate(keys) if kk == k]]) for k in set(keys)}
+    k_med = f"x{TEMPLATE_JAM_FACTOR}"
+    assert lng[k_med]["energy_median"] == pytest.approx(float(np.median(list(best.values()))))
+    assert lng[k_med]["share"] >= m[k_med]["share"]
+    assert lng["window_s"] == pytest.approx(span * tiny_bank.dt)
+    with pytest.raises(ConfigError, match="shorter"):
+        jam_detectability(tiny_bank, (1.5,), span_s=0.5 * tiny_bank.window * tiny_bank.dt)

@@ -644,7 +644,8 @@ def glr_fit_long(bank: Bank, w: np.ndarray, hyps: np.ndarray, starts: np.ndarray
 
 
 def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), *,
-                      target_mtbfa_s: float = 86400.0) -> dict[str, Any]:
+                      target_mtbfa_s: float = 86400.0,
+                      span_s: float | None = None) -> dict[str, Any]:
     """Where the paper's jams are physically detectable, from the bank's jam signatures.
 
     A jam of stiffness factor f at a position has, without noise, the GLR energy
@@ -657,7 +658,10 @@ def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), 
     hypotheses x (target / dt) starts exceeds once per target period
     (H (target / dt) P(chi2_1 > lambda*) = 1, independence assumed, which overstates lambda*
     a little).  A position is *physically detectable* at factor f when E(f) >= lambda*
-    (for its best scraper phase).
+    (for its best scraper phase).  ``span_s`` (longer than the window) measures E over that
+    span instead, the signature continued by its lasting tail (:func:`signature_tail`): what
+    a test integrating the jam's lasting change that long could see (the jammed link moves
+    on with the chain meanwhile, which the tail ignores).
 
     Returns
     -------
@@ -674,6 +678,16 @@ def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), 
     if sel.size == 0:
         raise ConfigError("jam_detectability: the bank has no jam hypotheses")
     energy = np.einsum("hkc,hkc->h", bank.signatures[sel], bank.signatures[sel])
+    span = bank.window
+    if span_s is not None:
+        span = round(span_s / bank.dt)
+        if span < bank.window:
+            raise ConfigError(f"jam_detectability: span_s {span_s} s is shorter than the "
+                              f"bank's window ({bank.window * bank.dt:g} s)")
+        level, slope, k_ref = signature_tail(bank, sel)
+        j = np.arange(bank.window, span, dtype=float) - k_ref
+        energy = energy + ((level[:, None, :] + slope[:, None, :] * j[None, :, None]) ** 2
+                           ).sum(axis=(1, 2))
     starts = target_mtbfa_s / bank.dt
     lam_star = float(chi2.isf(1.0 / (sel.size * starts), 1))
     keys = [f"{bank.side[i]}:{int(bank.point[i])}" for i in sel]
@@ -683,7 +697,7 @@ def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), 
     pos = sorted(best, key=lambda k: (k.split(":")[0], int(k.split(":")[1])))
     e_pos = np.array([best[k] for k in pos])
     m_t = 1.0 - 1.0 / TEMPLATE_JAM_FACTOR
-    out: dict[str, Any] = {"lambda_star": lam_star, "window_s": bank.window * bank.dt,
+    out: dict[str, Any] = {"lambda_star": lam_star, "window_s": span * bank.dt,
                            "hypotheses": int(sel.size)}
     for f in factors:
         if not f > 1:

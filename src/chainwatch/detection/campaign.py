@@ -595,16 +595,23 @@ def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any]
     """:func:`chainwatch.detection.bank.jam_detectability` of the layout's setup without model
     error (else the first), on the tension channels the jam test uses."""
     from chainwatch.detection.bank import jam_detectability, load_bank
+    from chainwatch.detection.detector import DetectorSettings
 
     dirs = sorted((out / "setups").glob(f"q{q}_*"))
     dirs = [d for d in dirs if (d / "bank.npz").is_file()]
     if not dirs:
         return None
     sdir = next((d for d in dirs if d.name == _setup_id(q, 0.0)), dirs[0])
-    res = jam_detectability(load_bank(sdir / "bank.npz"),
-                            tuple(float(f) for f in cfg["jam_factor"]),
-                            target_mtbfa_s=cfg["target_mtbfa_s"])
+    bank = load_bank(sdir / "bank.npz")
+    factors = tuple(float(f) for f in cfg["jam_factor"])
+    res = jam_detectability(bank, factors, target_mtbfa_s=cfg["target_mtbfa_s"])
     res["setup"] = sdir.name
+    # over the longer spans a test of the jam's lasting change could integrate: the
+    # classification span and 1 s (in which the jammed link crosses most of its scraper
+    # segment at 1 m/s)
+    res["spans"] = {f"{s:g}": jam_detectability(bank, factors, target_mtbfa_s=cfg["target_mtbfa_s"],
+                                                span_s=s)
+                    for s in (DetectorSettings().jam_classify_s, 1.0)}
     return res
 
 
@@ -693,6 +700,11 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                       f"reaches lambda* = {jd['lambda_star']:.1f}, the level an ideal matched "
                       f"filter over all {jd['hypotheses']} jam hypotheses needs for the target "
                       f"false-alarm rate: {shares}."]
+            for span, d in jd.get("spans", {}).items():
+                shares = ", ".join(f"{k}: {v['share'] * 100:.0f} %" for k, v in d.items()
+                                   if k.startswith("x"))
+                lines.append(f"Over {float(span) * 1e3:.0f} ms of its lasting change (the "
+                             f"signature continued by its tail): {shares}.")
         lines.append("")
     return "\n".join(lines) + "\n"
 
