@@ -16,8 +16,9 @@ CONFIG (TOML or JSON) keys, with defaults::
     noise_burst_n = [3e3, 10e3]
     onset_after_arm_s = [0.2, 1.2]  # fault onset range after the setup's measured arming (s)
     onset_s = [low, high]           # or: absolute onset range (s); refused if before arming
-    after_s = 0.6                   # simulated time after the onset (a jam is classified on
-                                    # 0.25 s after its fitted onset: jam_classify_s)
+    after_s = 1.0                   # simulated time after the onset (a jam is classified on
+                                    # 0.25 s after its fitted onset, jam_classify_s, which the
+                                    # jam test may find 0.5 s late)
     coal_kg_per_m = [0.0, 200.0]    # coal load range (whole conveyor)
     coal_swing_period_s = 4.0       # nominal runs: a new coal load drawn every period ...
     coal_swing_ramp_s = 1.0         # ... reached over this ramp (the whole conveyor at once)
@@ -71,7 +72,7 @@ DEFAULTS: dict[str, Any] = {
     "conveyor": "paper_lab", "q": [15, 3], "rate_hz": 1000.0, "seed": 1,
     "faults": list(CHAIN + SENSOR), "runs_per_cell": 4, "stuck_n": [20e3, 50e3],
     "jam_factor": [1.1, 1.5, 2.0], "bias_n": [5e3, 20e3], "drift_n_s": [20e3, 100e3],
-    "noise_burst_n": [3e3, 10e3], "onset_s": None, "onset_after_arm_s": None, "after_s": 0.6,
+    "noise_burst_n": [3e3, 10e3], "onset_s": None, "onset_after_arm_s": None, "after_s": 1.0,
     "coal_kg_per_m": [0.0, 200.0], "coal_swing_period_s": 4.0, "coal_swing_ramp_s": 1.0,
     "sensor_noise_n": [500.0, 1000.0],
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
