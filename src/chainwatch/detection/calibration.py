@@ -162,8 +162,9 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
     :meth:`Detector._jam_fit`): lambda of one jam hypothesis, on one chain side's channels
     and the drive residuals, over the jam classification span after an instant tau, with the
     baseline before tau removed, is kappa x chi2(1) when fitted with either sign; on white
-    innovations kappa = 1 + span / baseline (the baseline's own noise; paper_lab's nominal
-    runs give ~2.0 for 1.5: what is left of the slow offsets).  Measured as the mean of
+    innovations kappa is at most 1 + span / baseline (the baseline's own noise; = 1.5 for a
+    constant template), paper_lab's nominal campaign runs give 1.7-2.0: what is left of the
+    slow offsets.  Measured as the mean of
     lambda (fitted with either sign, E chi2(1) = 1) over every jam hypothesis, both sides and
     instants every ``JAM_KAPPA_EVERY_S`` of the armed calibration runs."""
     from chainwatch.detection.bank import glr_fit_long

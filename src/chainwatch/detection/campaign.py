@@ -608,8 +608,8 @@ def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any]
     res = jam_detectability(bank, factors, target_mtbfa_s=cfg["target_mtbfa_s"])
     res["setup"] = sdir.name
     # over the longer spans a test of the jam's lasting change could integrate: the
-    # classification span and 1 s (in which the jammed link crosses most of its scraper
-    # segment at 1 m/s)
+    # classification span and 1 s (the jammed link moves on with the chain meanwhile, which
+    # the tail ignores: on paper_lab, at 1 m/s, it crosses most of its scraper segment in 1 s)
     res["spans"] = {f"{s:g}": jam_detectability(bank, factors, target_mtbfa_s=cfg["target_mtbfa_s"],
                                                 span_s=s)
                     for s in (DetectorSettings().jam_classify_s, 1.0)}
