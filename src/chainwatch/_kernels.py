@@ -490,6 +490,20 @@ def _diag(ae, av, band, rk, xa, xv):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
+def _xterms(ae, av, c0, c1, c2, c3, xw, nx, j):  # pragma: no cover - compiled
+    """:func:`_terms` of one diagonal's coefficients with the states of the block whose
+    shifted rows start at ``j`` in ``xw`` (elongations at j, velocities at nx + j)."""
+    return _terms(ae, av, c0, c1, c2, c3, vload(xw, j), vload(xw, nx + j))
+
+
+@njit(cache=True, inline="always")
+def _store(z, npad, i, ae, av):  # pragma: no cover - compiled
+    """Write one block's two sums: rows i.. of both halves of ``z``."""
+    vstore(z, i, ae)
+    vstore(z, npad + i, av)
+
+
+@njit(cache=True, inline="always")
 def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - compiled
     """z = Bd u + Ad xw over all padded rows, both halves, eight rows at a time.
 
@@ -516,26 +530,14 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
                 c1 = vload(band, rk + VLANES)
                 c2 = vload(band, rk + 2 * VLANES)
                 c3 = vload(band, rk + 3 * VLANES)
-                xa = vload(xw, i + k)
-                xv = vload(xw, nx + i + k)
-                ae, av = _terms(ae, av, c0, c1, c2, c3, xa, xv)
-                xa = vload(xw, i + VLANES + k)
-                xv = vload(xw, nx + i + VLANES + k)
-                be, bv = _terms(be, bv, c0, c1, c2, c3, xa, xv)
-                xa = vload(xw, i + 2 * VLANES + k)
-                xv = vload(xw, nx + i + 2 * VLANES + k)
-                ce, cv = _terms(ce, cv, c0, c1, c2, c3, xa, xv)
-                xa = vload(xw, i + 3 * VLANES + k)
-                xv = vload(xw, nx + i + 3 * VLANES + k)
-                de, dv = _terms(de, dv, c0, c1, c2, c3, xa, xv)
-            vstore(z, i, ae)
-            vstore(z, npad + i, av)
-            vstore(z, i + VLANES, be)
-            vstore(z, npad + i + VLANES, bv)
-            vstore(z, i + 2 * VLANES, ce)
-            vstore(z, npad + i + 2 * VLANES, cv)
-            vstore(z, i + 3 * VLANES, de)
-            vstore(z, npad + i + 3 * VLANES, dv)
+                ae, av = _xterms(ae, av, c0, c1, c2, c3, xw, nx, i + k)
+                be, bv = _xterms(be, bv, c0, c1, c2, c3, xw, nx, i + VLANES + k)
+                ce, cv = _xterms(ce, cv, c0, c1, c2, c3, xw, nx, i + 2 * VLANES + k)
+                de, dv = _xterms(de, dv, c0, c1, c2, c3, xw, nx, i + 3 * VLANES + k)
+            _store(z, npad, i, ae, av)
+            _store(z, npad, i + VLANES, be, bv)
+            _store(z, npad, i + 2 * VLANES, ce, cv)
+            _store(z, npad, i + 3 * VLANES, de, dv)
         elif cnt == 2:
             ae, av = _bdu(bdt, nst, npad, i, u)
             be, bv = _bdu(bdt, nst, npad, i + VLANES, u)
@@ -545,16 +547,10 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
                 c1 = vload(band, rk + VLANES)
                 c2 = vload(band, rk + 2 * VLANES)
                 c3 = vload(band, rk + 3 * VLANES)
-                xa = vload(xw, i + k)
-                xv = vload(xw, nx + i + k)
-                ae, av = _terms(ae, av, c0, c1, c2, c3, xa, xv)
-                xa = vload(xw, i + VLANES + k)
-                xv = vload(xw, nx + i + VLANES + k)
-                be, bv = _terms(be, bv, c0, c1, c2, c3, xa, xv)
-            vstore(z, i, ae)
-            vstore(z, npad + i, av)
-            vstore(z, i + VLANES, be)
-            vstore(z, npad + i + VLANES, bv)
+                ae, av = _xterms(ae, av, c0, c1, c2, c3, xw, nx, i + k)
+                be, bv = _xterms(be, bv, c0, c1, c2, c3, xw, nx, i + VLANES + k)
+            _store(z, npad, i, ae, av)
+            _store(z, npad, i + VLANES, be, bv)
         elif cnt == -2:
             # block a diagonal k and block b = a + 1 diagonal k - 8 read the same states
             sb = sched[p, 3] * w * 4 * VLANES - 4 * VLANES * VLANES
@@ -577,10 +573,8 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
                 xa = vload(xw, i + k)
                 xv = vload(xw, nx + i + k)
                 be, bv = _diag(be, bv, band, sk, xa, xv)
-            vstore(z, i, ae)
-            vstore(z, npad + i, av)
-            vstore(z, i + VLANES, be)
-            vstore(z, npad + i + VLANES, bv)
+            _store(z, npad, i, ae, av)
+            _store(z, npad, i + VLANES, be, bv)
         else:
             ae, av = _bdu(bdt, nst, npad, i, u)
             for k in range(w):
@@ -588,8 +582,7 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
                 xa = vload(xw, i + k)
                 xv = vload(xw, nx + i + k)
                 ae, av = _diag(ae, av, band, rk, xa, xv)
-            vstore(z, i, ae)
-            vstore(z, npad + i, av)
+            _store(z, npad, i, ae, av)
 
 
 @njit(cache=True)
