@@ -578,6 +578,14 @@ def signature_tail(bank: Bank, hyps: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return level, slope, win - (n + 1) // 2
 
 
+def _tail_energy(level: np.ndarray, slope: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """(h,) sum over the tail samples of |level + slope j|^2 (``j`` = k - k_ref for the tail's
+    k, see :func:`signature_tail`), in closed form."""
+    return (j.size * np.einsum("hc,hc->h", level, level)
+            + 2.0 * j.sum() * np.einsum("hc,hc->h", level, slope)
+            + (j * j).sum() * np.einsum("hc,hc->h", slope, slope))
+
+
 def glr_fit_long(bank: Bank, w: np.ndarray, hyps: np.ndarray, starts: np.ndarray, end: int,
                  *, channels: np.ndarray | None = None, signed: bool = False) -> GlrFit:
     """Windowed GLR of the hypotheses ``hyps`` over spans longer than the bank's window.
@@ -610,9 +618,6 @@ def glr_fit_long(bank: Bank, w: np.ndarray, hyps: np.ndarray, starts: np.ndarray
     tt = np.arange(t_lo, end, dtype=float)[:, None]
     c1 = np.vstack([np.zeros((1, seg.shape[1])), np.cumsum(tt * seg, axis=0)])
     cum = np.cumsum(np.einsum("hkc,hkc->hk", s, s), axis=1)
-    aa = np.einsum("hc,hc->h", level, level)
-    ab = np.einsum("hc,hc->h", level, slope)
-    bb = np.einsum("hc,hc->h", slope, slope)
     chain = np.isin(bank.kind[hyps], CHAIN_TYPES) & (not signed)
     best = np.full(hyps.size, -np.inf)
     mag = np.zeros(hyps.size)
@@ -634,8 +639,7 @@ def glr_fit_long(bank: Bank, w: np.ndarray, hyps: np.ndarray, starts: np.ndarray
             # sum of (k - k_ref) w(tau + k) = sum of (t - tau - k_ref) w(t)
             sum1 = c1[a1] - c1[a0] - (tau + k_ref) * sum0
             num = num + level @ sum0 + slope @ sum1
-            j = np.arange(win, length, dtype=float) - k_ref
-            den = den + n_tail * aa + 2.0 * ab * j.sum() + bb * (j * j).sum()
+            den = den + _tail_energy(level, slope, np.arange(win, length, dtype=float) - k_ref)
         best, mag, st, en = _keep_best(num, den, chain, tau, best, mag, st, en)
     out_lam = np.full(h_all, -np.inf)
     out_mag, out_st, out_en = np.zeros(h_all), np.zeros(h_all, dtype=np.int64), np.zeros(h_all)
@@ -685,9 +689,8 @@ def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), 
             raise ConfigError(f"jam_detectability: span_s {span_s} s is shorter than the "
                               f"bank's window ({bank.window * bank.dt:g} s)")
         level, slope, k_ref = signature_tail(bank, sel)
-        j = np.arange(bank.window, span, dtype=float) - k_ref
-        energy = energy + ((level[:, None, :] + slope[:, None, :] * j[None, :, None]) ** 2
-                           ).sum(axis=(1, 2))
+        energy = energy + _tail_energy(level, slope,
+                                       np.arange(bank.window, span, dtype=float) - k_ref)
     starts = target_mtbfa_s / bank.dt
     lam_star = float(chi2.isf(1.0 / (sel.size * starts), 1))
     keys = [f"{bank.side[i]}:{int(bank.point[i])}" for i in sel]
