@@ -284,3 +284,84 @@ def test_jam_detectability_follows_the_signature_energy(tiny_bank):
     assert lng["window_s"] == pytest.approx(span * tiny_bank.dt)
     with pytest.raises(ConfigError, match="shorter"):
         jam_detectability(tiny_bank, (1.5,), span_s=0.5 * tiny_bank.window * tiny_bank.dt)
+
+
+def _synthetic_bank(sigs, points, kind="stuck", sides=None):
+    from chainwatch.detection.bank import Bank
+
+    h = len(points)
+    sides = sides or ["left"] * h
+    return Bank(np.array([kind] * h), np.array(sides), np.array(points, dtype=np.int64),
+                np.full(h, -1, dtype=np.int64), np.asarray(sigs, dtype=float),
+                np.ones(h), 1e-3, {}, np.zeros(h, dtype=np.int64))
+
+
+def test_location_resolvability_matches_monte_carlo():
+    # the nearest rival's win probability Phi(-sqrt(D)/2) checked against simulated GLRs
+    from scipy.stats import norm
+
+    from chainwatch.detection.bank import TEMPLATE_STUCK_N, location_resolvability
+
+    rng = np.random.default_rng(7)
+    win, c = 20, 3
+    base = rng.standard_normal((win, c))
+    rival = 0.8 * base + 0.6 * rng.standard_normal((win, c))
+    near = base + 0.01 * rng.standard_normal((win, c))  # within the radius: not a rival
+    sigs = np.stack([base, near, rival])
+    bank = _synthetic_bank(sigs, [10, 12, 30])
+    s_h, s_g = base.ravel(), rival.ravel()
+    d1 = s_h @ s_h - (s_h @ s_g) ** 2 / (s_g @ s_g)  # D at magnitude 1
+    m = 3.0 / np.sqrt(d1)  # D = 9: the rival wins with probability Phi(-1.5) = 6.7 %
+    sev = m * TEMPLATE_STUCK_N
+    res = location_resolvability(bank, "stuck", sev, n=146, span_s=win * 1e-3, radius=3)
+    p = norm.sf(1.5)
+    assert res["points"]["left:10"] == pytest.approx(p, rel=1e-9)
+    # Monte Carlo: data m s_h + white noise, how often the rival's GLR is the larger
+    x = m * s_h[None] + rng.standard_normal((40000, s_h.size))
+    lam_h = (x @ s_h) ** 2 / (s_h @ s_h)
+    lam_g = (x @ s_g) ** 2 / (s_g @ s_g)
+    assert np.mean(lam_g > lam_h) == pytest.approx(p, abs=0.01)
+    # a rival with the same signature cannot be told apart; with no rival at all, nothing is
+    same = location_resolvability(_synthetic_bank(np.stack([base, base]), [10, 40]), "stuck",
+                                  sev, n=146, span_s=win * 1e-3)
+    assert same["p_wrong_mean"] == pytest.approx(0.5)
+    alone = location_resolvability(_synthetic_bank(np.stack([base, near]), [10, 12]), "stuck",
+                                   sev, n=146, span_s=win * 1e-3)
+    assert alone["p_wrong_mean"] == 0.0
+    # the ring wraps: points 1 and 146 are neighbours, so no rival
+    wrap = location_resolvability(_synthetic_bank(np.stack([base, base]), [1, 146]), "stuck",
+                                  sev, n=146, span_s=win * 1e-3)
+    assert wrap["p_wrong_mean"] == 0.0
+    # the other chain side is no rival of a position
+    other = location_resolvability(
+        _synthetic_bank(np.stack([base, base]), [10, 40], sides=["left", "right"]), "stuck",
+        sev, n=146, span_s=win * 1e-3)
+    assert other["p_wrong_mean"] == 0.0
+    with pytest.raises(ConfigError, match="longer"):
+        location_resolvability(bank, "stuck", sev, n=146, span_s=2 * win * 1e-3)
+    with pytest.raises(ConfigError, match="force"):
+        location_resolvability(bank, "stuck", -1.0, n=146, span_s=win * 1e-3)
+
+
+def test_detectability_over_a_short_span_and_by_severity():
+    from scipy.stats import chi2
+
+    from chainwatch.detection.bank import TEMPLATE_STUCK_N, detectability
+
+    rng = np.random.default_rng(3)
+    sigs = rng.standard_normal((4, 30, 2)) * np.array([0.5, 1.0, 2.0, 4.0])[:, None, None]
+    bank = _synthetic_bank(sigs, [5, 20, 50, 90], kind="breakage")
+    res = detectability(bank, "breakage", (), target_mtbfa_s=3600.0, span_s=0.010)
+    lam = float(chi2.isf(1.0 / (4 * 3600.0 / 1e-3), 1))
+    assert res["lambda_star"] == pytest.approx(lam)
+    e10 = (sigs[:, :10] ** 2).sum(axis=(1, 2))  # the first 10 ms only
+    assert res["breakage"]["share"] == pytest.approx(float(np.mean(e10 >= lam)))
+    assert res["breakage"]["energy_median"] == pytest.approx(float(np.median(e10)))
+    st = detectability(_synthetic_bank(sigs, [5, 20, 50, 90]), "stuck",
+                       (TEMPLATE_STUCK_N, 0.5 * TEMPLATE_STUCK_N), target_mtbfa_s=3600.0)
+    e = (sigs ** 2).sum(axis=(1, 2))
+    assert st["50kN"]["energy_median"] == pytest.approx(float(np.median(e)))
+    assert st["25kN"]["energy_median"] == pytest.approx(0.25 * float(np.median(e)))
+    assert st["25kN"]["share"] <= st["50kN"]["share"]
+    with pytest.raises(ConfigError, match="only a jam"):
+        detectability(bank, "breakage", (), span_s=0.1)

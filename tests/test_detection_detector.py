@@ -410,3 +410,31 @@ def test_jam_statistic_is_the_best_jam_glr_of_the_window(det):
     assert 0.8 * exact[k] <= j[k] <= 1.05 * exact[k]
     assert np.all(j >= 0) and np.abs(j - exact).max() <= 0.2 * exact.max()
     assert t[k] - win + 1 == pytest.approx(100, abs=det.settings.jam_stride)
+
+
+def test_campaign_physical_limits_of_a_setup(det, tmp_path):
+    # the summary's physical limits come from the setup's own bank with its drive channels
+    from chainwatch.detection import campaign as cp
+    from chainwatch.detection.bank import detectability, location_resolvability
+
+    sdir = tmp_path / "setups" / cp._setup_id(15, 0.0)
+    det.bank.save(sdir / "bank.npz")
+    det.calibration.save(sdir / "calibration.json")
+    cfg = {**cp.DEFAULTS, "faults": ["breakage", "stuck"]}
+    res = cp._physical_limits(tmp_path, 15, cfg, det.conveyor.n)
+    rows = {(r["kind"], r["severity"], r["span_s"]): r for r in res["rows"]}
+    assert {k[0] for k in rows} == {"breakage", "stuck"}  # no jam: not in the faults
+    bank = det.bank.with_drive(np.asarray(det.calibration.norm["drive_stream_sd"]))
+    r = rows[("stuck", "20kN", 0.02)]
+    want = location_resolvability(bank, "stuck", 20e3, n=det.conveyor.n, span_s=0.02)
+    assert r["location_error_bound"] == pytest.approx(want["p_wrong_mean"])
+    d = detectability(bank, "stuck", (20e3,), span_s=0.02)
+    assert r["detectable_share"] == pytest.approx(d["20kN"]["share"])
+    # more data never makes a fault harder to see or to place; a harder pull is easier
+    for sev in ("20kN", "50kN"):
+        b = [rows[("stuck", sev, s)]["location_error_bound"] for s in (0.02, 0.03)]
+        assert b[1] <= b[0] + 1e-12
+    assert (rows[("stuck", "50kN", 0.02)]["location_error_bound"]
+            <= rows[("stuck", "20kN", 0.02)]["location_error_bound"] + 1e-12)
+    assert (rows[("breakage", "breakage", 0.02)]["detectable_share"]
+            >= rows[("breakage", "breakage", 0.01)]["detectable_share"])

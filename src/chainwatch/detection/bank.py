@@ -46,9 +46,9 @@ import numpy as np
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 
-__all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "glr_fit",
-           "glr_fit_long", "jam_detectability", "jam_filter", "load_bank",
-           "signature_tail"]
+__all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "detectability",
+           "glr_fit", "glr_fit_long", "jam_detectability", "jam_filter", "load_bank",
+           "location_resolvability", "severity_key", "signature_tail"]
 
 BANK_VERSION = 3
 #: Template severities of the measured chain-fault signatures.
@@ -647,69 +647,188 @@ def glr_fit_long(bank: Bank, w: np.ndarray, hyps: np.ndarray, starts: np.ndarray
     return GlrFit(out_lam, out_mag, out_st, out_en, np.isfinite(out_lam), longest)
 
 
-def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), *,
-                      target_mtbfa_s: float = 86400.0,
-                      span_s: float | None = None) -> dict[str, Any]:
-    """Where the paper's jams are physically detectable, from the bank's jam signatures.
+def _magnitude(kind: str, severity: float) -> float:
+    """Signature magnitude of a chain fault of ``kind`` and ``severity`` relative to the bank's
+    template (the signatures are linear in it): a breakage is one (severity ignored), a stuck
+    scraper of holding force F (N, the template's rise time) F / TEMPLATE_STUCK_N, a jam of
+    stiffness factor f (1 - 1/f) / (1 - 1/TEMPLATE_JAM_FACTOR)."""
+    if kind == "breakage":
+        return 1.0
+    if kind == "stuck":
+        if not (np.isfinite(severity) and severity > 0):
+            raise ConfigError(f"detectability: a stuck scraper's force must be > 0 N "
+                              f"(got {severity})")
+        return float(severity) / TEMPLATE_STUCK_N
+    if kind == "jam":
+        if not severity > 1:
+            raise ConfigError(f"detectability: a jam factor must be > 1 (got {severity})")
+        return (1.0 - 1.0 / severity) / (1.0 - 1.0 / TEMPLATE_JAM_FACTOR)
+    raise ConfigError(f"detectability: kind must be one of {', '.join(CHAIN_TYPES)} "
+                      f"(got {kind!r})")
 
-    A jam of stiffness factor f at a position has, without noise, the GLR energy
-    E(f) = m(f)^2 |s|^2 over the bank's window (m = (1 - 1/f) / (1 - 1/f_template), the
-    signature per unit magnitude s being the observers' response measured on the training
-    prototype, tension and, if ``bank`` has them appended, drive channels).  In noise the GLR
-    of the true hypothesis is about E + chi2(1), so even an ideal detector that knew every jam
-    signature (a matched filter over all jam hypotheses and window starts) detects it about
-    half the time when E equals its threshold lambda*, the level the maximum over H
-    hypotheses x (target / dt) starts exceeds once per target period
-    (H (target / dt) P(chi2_1 > lambda*) = 1, independence assumed, which overstates lambda*
-    a little).  A position is *physically detectable* at factor f when E(f) >= lambda*
-    (for its best scraper phase).  ``span_s`` (longer than the window) measures E over that
-    span instead, the signature continued by its lasting tail (:func:`signature_tail`): what
-    a test integrating the jam's lasting change that long could see (the jammed link moves
-    on with the chain meanwhile, which the tail ignores).
+
+def severity_key(kind: str, severity: float) -> str:
+    """Name of a chain fault's severity in results: ``"x1.5"`` (jam factor), ``"20kN"``
+    (stuck scraper's force) or ``"breakage"``."""
+    if kind == "jam":
+        return f"x{float(severity)}"
+    if kind == "stuck":
+        return f"{severity / 1e3:g}kN"
+    return "breakage"
+
+
+def _span_energy(bank: Bank, sel: np.ndarray, kind: str, span_s: float | None,
+                 who: str) -> tuple[np.ndarray, int]:
+    """(h,) noise-free signature energy of the hypotheses ``sel`` over ``span_s`` from the
+    onset (default the bank's window; shorter: the first samples; longer, for jams only: the
+    signature continued by its tail), and the span in samples."""
+    span = bank.window if span_s is None else round(span_s / bank.dt)
+    if span < 1:
+        raise ConfigError(f"{who}: span_s {span_s} s is shorter than one sample")
+    if span <= bank.window:
+        return bank.cum_energy[sel, span - 1], span
+    if kind != "jam":
+        raise ConfigError(f"{who}: span_s {span_s} s is longer than the bank's window "
+                          f"({bank.window * bank.dt:g} s); only a jam's lasting tail is "
+                          "extrapolated")
+    level, slope, k_ref = signature_tail(bank, sel)
+    energy = bank.cum_energy[sel, -1] + _tail_energy(
+        level, slope, np.arange(bank.window, span, dtype=float) - k_ref)
+    return energy, span
+
+
+def detectability(bank: Bank, kind: str, severities: tuple[float, ...], *,
+                  target_mtbfa_s: float = 86400.0,
+                  span_s: float | None = None) -> dict[str, Any]:
+    """Where chain faults of ``kind`` are physically detectable, from the bank's signatures.
+
+    A fault of magnitude m (:func:`_magnitude` of its severity: 1 for a breakage, F / 50 kN
+    for a stuck scraper, (1 - 1/f) / (1 - 1/1.5) for a jam) at a position has, without noise,
+    the GLR energy E = m^2 |s|^2 over the span (s: the signature measured on the training
+    prototype, in whitened units, tension and, if ``bank`` has them appended, drive
+    channels).  In noise the GLR of the true hypothesis is about E + chi2(1), so even an
+    ideal detector that knew every signature of that kind (a matched filter over all its
+    hypotheses and window starts) detects it about half the time when E equals its threshold
+    lambda*, the level the maximum over H hypotheses x (target / dt) starts exceeds once per
+    target period (H (target / dt) P(chi2_1 > lambda*) = 1, independence assumed, which
+    overstates lambda* a little).  A position is *physically detectable* when E >= lambda*
+    (for its best scraper phase).
+
+    ``span_s``: the data after the onset (default the bank's window).  A shorter span asks
+    what the first ``span_s`` can show (a breakage within 20 ms); a longer one, for jams, is
+    the signature continued by its lasting tail (:func:`signature_tail`): what a test
+    integrating the jam's lasting change that long could see (the jammed link moves on with
+    the chain meanwhile, which the tail ignores).
 
     Returns
     -------
     dict
-        ``lambda_star``, ``window_s``, ``hypotheses``, and per factor (key ``"x1.1"`` ...)
+        ``kind``, ``lambda_star``, ``window_s`` (the span), ``hypotheses``, and per severity
+        (key ``"x1.5"`` for a jam, ``"20kN"`` for a stuck scraper, ``"breakage"``)
         ``{"share": fraction of (side, point) positions detectable, "energy_median": ...,
         "points": detectable positions as "side:point"}``.
     """
     from scipy.stats import chi2
 
     if not (target_mtbfa_s > 0):
-        raise ConfigError("jam_detectability: target_mtbfa_s must be > 0")
-    sel = np.flatnonzero(bank.kind == "jam")
+        raise ConfigError("detectability: target_mtbfa_s must be > 0")
+    sel = np.flatnonzero(bank.kind == kind)
     if sel.size == 0:
-        raise ConfigError("jam_detectability: the bank has no jam hypotheses")
-    energy = np.einsum("hkc,hkc->h", bank.signatures[sel], bank.signatures[sel])
-    span = bank.window
-    if span_s is not None:
-        span = round(span_s / bank.dt)
-        if span < bank.window:
-            raise ConfigError(f"jam_detectability: span_s {span_s} s is shorter than the "
-                              f"bank's window ({bank.window * bank.dt:g} s)")
-        level, slope, k_ref = signature_tail(bank, sel)
-        energy = energy + _tail_energy(level, slope,
-                                       np.arange(bank.window, span, dtype=float) - k_ref)
-    starts = target_mtbfa_s / bank.dt
-    lam_star = float(chi2.isf(1.0 / (sel.size * starts), 1))
+        raise ConfigError(f"detectability: the bank has no {kind} hypotheses")
+    energy, span = _span_energy(bank, sel, kind, span_s, "detectability")
+    lam_star = float(chi2.isf(1.0 / (sel.size * target_mtbfa_s / bank.dt), 1))
     keys = [f"{bank.side[i]}:{int(bank.point[i])}" for i in sel]
     best: dict[str, float] = {}
     for k, e in zip(keys, energy, strict=True):  # best scraper phase per position
         best[k] = max(best.get(k, 0.0), float(e))
     pos = sorted(best, key=lambda k: (k.split(":")[0], int(k.split(":")[1])))
     e_pos = np.array([best[k] for k in pos])
-    m_t = 1.0 - 1.0 / TEMPLATE_JAM_FACTOR
-    out: dict[str, Any] = {"lambda_star": lam_star, "window_s": span * bank.dt,
+    out: dict[str, Any] = {"kind": kind, "lambda_star": lam_star, "window_s": span * bank.dt,
                            "hypotheses": int(sel.size)}
+    for sev in (severities if kind != "breakage" else (1.0,)):
+        e_f = e_pos * _magnitude(kind, sev) ** 2
+        ok = e_f >= lam_star
+        key = severity_key(kind, sev)
+        out[key] = {"share": float(ok.mean()), "energy_median": float(np.median(e_f)),
+                    "points": [k for k, o in zip(pos, ok, strict=True) if o]}
+    return out
+
+
+def jam_detectability(bank: Bank, factors: tuple[float, ...] = (1.1, 1.5, 2.0), *,
+                      target_mtbfa_s: float = 86400.0,
+                      span_s: float | None = None) -> dict[str, Any]:
+    """:func:`detectability` of the paper's jams (stiffness ``factors``); ``span_s`` is at
+    least the bank's window (the jam's lasting change integrated that long)."""
+    if span_s is not None and round(span_s / bank.dt) < bank.window:
+        raise ConfigError(f"jam_detectability: span_s {span_s} s is shorter than the bank's "
+                          f"window ({bank.window * bank.dt:g} s)")
     for f in factors:
         if not f > 1:
             raise ConfigError(f"jam_detectability: a jam factor must be > 1 (got {f})")
-        e_f = e_pos * ((1.0 - 1.0 / f) / m_t) ** 2
-        ok = e_f >= lam_star
-        out[f"x{f}"] = {"share": float(ok.mean()), "energy_median": float(np.median(e_f)),
-                          "points": [k for k, o in zip(pos, ok, strict=True) if o]}
-    return out
+    return detectability(bank, "jam", factors, target_mtbfa_s=target_mtbfa_s, span_s=span_s)
+
+
+def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, span_s: float,
+                           radius: int = 3, p_wrong: float = 0.1) -> dict[str, Any]:
+    """How well the bank can tell a chain fault's position to within ``radius`` points.
+
+    For a fault of magnitude m (:func:`_magnitude`) whose innovations are exactly m s_h plus
+    white noise, over ``span_s`` from the onset, the GLR of a rival hypothesis g beats the
+    truth's with probability Phi(-sqrt(D) / 2), D = m^2 (|s_h|^2 - (s_h . s_g)^2 / |s_g|^2)
+    the part of the fault's response that g cannot fit (for large m: lambda_h - lambda_g is
+    normal with mean D and variance 4 D).  The nearest rival on the same chain side *more
+    than* ``radius`` contact points away (over the ring of ``n`` points, any scraper phase)
+    gives, per true hypothesis, the probability of a location error beyond ``radius`` it alone
+    causes: a lower bound of the error rate of any detector given these signatures (model
+    error not counted: the bank is compared with itself; the onset taken as known).
+
+    Returns
+    -------
+    dict
+        ``kind``, ``severity``, ``window_s``, ``radius``, ``d_median`` (of the nearest rival's
+        D over the true hypotheses, every position and scraper phase), ``p_wrong_mean`` (the
+        lower bound of the share of faults located off by more than ``radius``, positions and
+        phases equally likely), ``p_wrong_median``, ``share_resolved`` (share of true
+        hypotheses with p_wrong below ``p_wrong``) and ``points`` (per side:point, the worst
+        phase's p_wrong).
+    """
+    from scipy.stats import norm
+
+    if not (isinstance(n, int) and n >= 2):
+        raise ConfigError(f"location_resolvability: n must be the number of contact points "
+                          f"(got {n!r})")
+    if not (isinstance(radius, int) and radius >= 0):
+        raise ConfigError(f"location_resolvability: radius must be an integer >= 0 "
+                          f"(got {radius!r})")
+    sel = np.flatnonzero(bank.kind == kind)
+    if sel.size < 2:
+        raise ConfigError(f"location_resolvability: the bank has fewer than two {kind} "
+                          "hypotheses")
+    m = _magnitude(kind, severity)
+    _, span = _span_energy(bank, sel, kind, span_s, "location_resolvability")
+    if span > bank.window:
+        raise ConfigError(f"location_resolvability: span_s {span_s} s is longer than the "
+                          f"bank's window ({bank.window * bank.dt:g} s)")
+    s = bank.signatures[sel, :span].reshape(sel.size, -1)
+    gram = s @ s.T
+    e = np.diag(gram).copy()
+    pts, sides = bank.point[sel].astype(np.int64), bank.side[sel]
+    d = np.abs(pts[:, None] - pts[None, :]) % n
+    dist = np.minimum(d, n - d)
+    rival = (dist > radius) & (sides[:, None] == sides[None, :])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fit = np.where(rival & (e[None, :] > 0), gram ** 2 / e[None, :], -np.inf)
+    dd = m * m * (e - fit.max(axis=1))
+    dd = np.where(np.isfinite(dd), np.maximum(dd, 0.0), np.inf)
+    pw = norm.sf(np.sqrt(dd) / 2.0)
+    worst: dict[str, float] = {}
+    for i, h in enumerate(sel):
+        k = f"{bank.side[h]}:{int(bank.point[h])}"
+        worst[k] = max(worst.get(k, 0.0), float(pw[i]))
+    return {"kind": kind, "severity": float(severity), "window_s": span * bank.dt,
+            "radius": radius, "d_median": float(np.median(dd)),
+            "p_wrong_mean": float(np.mean(pw)), "p_wrong_median": float(np.median(pw)),
+            "share_resolved": float(np.mean(pw < p_wrong)), "points": worst}
 
 
 def jam_filter(bank: Bank, energy: float = 0.995) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
