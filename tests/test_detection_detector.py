@@ -438,3 +438,26 @@ def test_campaign_physical_limits_of_a_setup(det, tmp_path):
             <= rows[("stuck", "20kN", 0.02)]["location_error_bound"] + 1e-12)
     assert (rows[("breakage", "breakage", 0.02)]["detectable_share"]
             >= rows[("breakage", "breakage", 0.01)]["detectable_share"])
+
+
+def test_jam_test_alarm_on_a_held_scraper_is_a_stuck_scraper(det):
+    # a scraper held mid-gap (25 kN over 0.1 s) with +10 % model error stayed below the CUSUMs'
+    # thresholds for 250 ms in a campaign run and the jam test found it; a jam-test alarm is a
+    # jam, a stuck scraper or a sensor fault, decided on the jam test's evidence: given that
+    # alarm (the jam test's window ending 60 ms after the onset) it must be a stuck scraper
+    from chainwatch.detection.calibration import drive_columns
+
+    on = det.arm_time_s + 0.3
+    rec = simulate(det.conveyor, on + 0.8, 1000.0, 6, sensors=det.sensors,
+                   faults=[f"stuck:right:49@{on:.3f}:25kN"])
+    res = det.residuals(rec)
+    w = np.concatenate([res[s].whitened for s in det.sides], axis=1)
+    drive = drive_columns(rec)
+    k_on = int(np.searchsorted(rec.time, on))
+    k_det = k_on + det.bank.window
+    a = det._classify(w, rec.time, k_det, k_det, k_det - det.bank.window + 1,
+                      2 * det.bank.window, det.arm_index(rec.time),
+                      {"name": "glr-jam", "value": 0.0, "threshold": 0.0}, {}, drive,
+                      det.drive_residuals(drive), jam_trigger=True)
+    assert a.type == "stuck" and a.side == "right", a
+    assert _ring_dist(a.point, 49, det.conveyor.n) <= 6, a

@@ -74,6 +74,11 @@ __all__ = ["DetectionResult", "Detector", "DetectorSettings"]
 INIT_WINDOW_S = 1.5
 #: Samples between the end of a jam-test alarm's baseline and its earliest onset searched.
 JAM_BASELINE_GAP = 10
+#: Chain faults a jam-test alarm may be (besides a sensor fault): the slow ones.  A stuck
+#: scraper's force rises over ~0.1 s; in the middle of a sensor gap with +10 % model error a
+#: 25 kN one stayed below the CUSUMs' thresholds and the jam test found it first (paper_lab
+#: q = 15), so a jam-test alarm is a jam, a stuck scraper or a sensor fault.
+SLOW_CHAIN_TYPES = ("jam", "stuck")
 
 
 @dataclass(frozen=True)
@@ -798,7 +803,7 @@ class Detector:
         # the CUSUMs catch it first; the jam test's weak slow changes are what a drifting
         # sensor also makes, so only the jam hypotheses stand against the sensor ones
         is_sens = ~np.isin(bank.kind, CHAIN_TYPES)
-        is_chain = bank.kind == "jam" if jam_trigger else ~is_sens
+        is_chain = np.isin(bank.kind, SLOW_CHAIN_TYPES) if jam_trigger else ~is_sens
         masked_idx = {self.channels.index(k) for k in masked}
         l_any = float("nan")
         k_limit = min(k_issue + n_defer, t_len - 1)
@@ -968,7 +973,7 @@ class Detector:
 
         st = self.settings
         t_len = wg.shape[0]
-        is_jam = bank.kind == "jam"
+        is_jam = np.isin(bank.kind, SLOW_CHAIN_TYPES)
         is_tpl = (np.char.startswith(bank.kind.astype(str), "sensor")
                   & ~np.isin(bank.channel, sorted(masked_idx)))
         hyps = np.flatnonzero(is_jam | is_tpl)
