@@ -461,3 +461,25 @@ def test_jam_test_alarm_on_a_held_scraper_is_a_stuck_scraper(det):
                       det.drive_residuals(drive), jam_trigger=True)
     assert a.type == "stuck" and a.side == "right", a
     assert _ring_dist(a.point, 49, det.conveyor.n) <= 6, a
+
+
+def test_drive_arming_waits_for_a_late_drive_transient_and_not_for_an_early_one(det):
+    # the drive residuals' start-up transient: huge for a second on paper_lab, so the tension
+    # arming decides there; a transient that lasts (a long conveyor) moves the arming later
+    from chainwatch.detection.calibration import measure_drive_arming
+
+    assert det.calibration.arming["drive"]["measured_s"] <= det.arm_time_s
+    assert det.arm_time_s == pytest.approx(det.calibration.arming["tension_arm_time_s"])
+    rng = np.random.default_rng(2)
+    t = np.arange(0, 20.0, 1e-3)
+    runs = []
+    for late in (4.0, 6.5, 5.0):
+        d = rng.standard_normal((t.size, 4)) * [100.0, 0.01, 50.0, 0.02]
+        d[t < late] += 40.0 * rng.standard_normal(((t < late).sum(), 4)) * [100.0, 0.01, 50.0,
+                                                                           0.02]
+        runs.append((t, d))
+    m = measure_drive_arming(det, runs)
+    assert 6.5 <= m["measured_s"] <= 6.5 + 2 * det.settings.arm_block_s
+    # a column's scale does not matter (each is over its own second-half rms)
+    m2 = measure_drive_arming(det, [(tt, d * [1e4, 1.0, 1.0, 1e-3]) for tt, d in runs])
+    assert m2["measured_s"] == pytest.approx(m["measured_s"])

@@ -1,8 +1,9 @@
 """Calibration of the detector's thresholds on nominal recordings, stored as JSON and reused.
 
 Procedure (:func:`calibrate`): run the detector's observers over fault-free recordings, measure
-the arming instant (:func:`measure_arming`: when the start-up transient has settled), keep the
-armed samples, estimate the nominal mean and standard
+the arming instant (when the start-up transient has settled, in the whitened innovations,
+:func:`measure_arming`, and in the drive residuals, :func:`measure_drive_arming`; the later of
+the two), keep the armed samples, estimate the nominal mean and standard
 deviation of the chi-square energy and of each channel's squared whitened innovation (the
 standardisation; accumulated run by run, and only what the tests use is kept of each
 recording, so hours of nominal running fit in memory), scale the drive residual channels
@@ -40,7 +41,8 @@ from chainwatch.recording import DRIVE_COLUMNS, Recording, json_default
 from chainwatch.sequential import CusumCalibration, calibrate_threshold
 
 __all__ = ["Calibration", "calibrate", "conveyor_hash", "drive_stream", "load_calibration",
-           "measure_arming", "nominal_recordings", "settling_estimate_s"]
+           "measure_arming", "measure_drive_arming", "nominal_recordings",
+           "settling_estimate_s"]
 
 FORMAT = "chainwatch-calibration"
 #: Quantile of the nominal excursion maxima above which the exponential tail is fitted.  The
@@ -356,6 +358,45 @@ def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]]
             "block_s": nb * dt, "window_s": nw * nb * dt}
 
 
+def measure_drive_arming(detector: Detector, drives: list[tuple[np.ndarray, np.ndarray]]
+                         ) -> dict[str, Any]:
+    """When the drive residual streams have settled after start-up, on nominal runs.
+
+    The drive residuals (:func:`drive_stream` of the torques and speeds, T x 4) of each run,
+    each column over its rms over the runs' second halves, go through :func:`measure_arming`
+    with the moving window one block long (``settings.arm_block_s``): the drives' start-up
+    transient is thousands of times their nominal level for about a second (paper_lab:
+    speed residuals ~2e4 x at 0.5 s, nominal from 1.25 s), and a 2 s window would hold
+    it 2 s longer.  On a long conveyor it lasts: on field_300m the drive residuals settle
+    1.75-12.25 s after start, varying from run to run, where the tension innovations have by
+    ~4 s (and the drive channels' CUSUM alarmed in the half second after arming at 7.09 s).
+
+    Parameters
+    ----------
+    detector : the detector (dt, block length, floor).
+    drives : per nominal run, (time (T,), drive signals (T, 4), :func:`drive_columns`).
+
+    Returns
+    -------
+    dict
+        :func:`measure_arming`'s result on the drive residuals.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`measure_arming`, naming the drive residuals.
+    """
+    streams = [(t, drive_stream(d)) for t, d in drives]
+    half = [x[t >= 0.5 * t[-1]] for t, x in streams]
+    rms = np.sqrt(sum((h * h).sum(axis=0) for h in half) / sum(h.shape[0] for h in half))
+    rms = np.where(rms > 0, rms, 1.0)
+    try:
+        return measure_arming(detector, [(t, x / rms) for t, x in streams],
+                              window_s=detector.settings.arm_block_s)
+    except ConfigError as exc:
+        raise ConfigError(f"drive residuals: {exc}") from None
+
+
 def _side_window_sd(detector: Detector, whitened: list[np.ndarray],
                     norm: dict[str, Any]) -> dict[str, float]:
     """Nominal sd of each side's excess innovation energy summed over SIDE_WINDOW samples.
@@ -481,6 +522,11 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     if not runs:
         raise ConfigError("calibrate: at least one nominal recording is needed")
     arming = measure_arming(detector, [(t, w) for t, w, _, _ in runs])
+    # the drive channels are tested too: armed once their start-up transient has settled also
+    drive_arming = measure_drive_arming(detector, [(t, drive_columns(r)) for t, _, _, r in runs])
+    arming["tension_arm_time_s"] = arming["arm_time_s"]
+    arming["drive"] = drive_arming
+    arming["arm_time_s"] = max(arming["arm_time_s"], drive_arming["measured_s"])
     given = detector.settings.arm_time_s
     if given is not None and given < arming["arm_time_s"] - 1e-9:
         raise ConfigError(f"settings.arm_time_s: {given:g} s is before the start-up transient "

@@ -110,8 +110,10 @@ def register(group: click.Group) -> None:
         bank_path = bank.save(path.with_suffix(".bank.npz"))
         cal.bank_file = bank_path.name
         cal.save(path)
+        drv = cal.arming.get("drive", {}).get("measured_s", float("nan"))
         click.echo(f"armed at {det.arm_time_s:.2f} s (start-up transient measured to settle by "
-                   f"{cal.arming['measured_s']:.2f} s, conveyor estimate "
+                   f"{cal.arming['measured_s']:.2f} s in the tension innovations and by "
+                   f"{drv:.2f} s in the drive residuals, conveyor estimate "
                    f"{cal.arming['conveyor_estimate_s']:.2f} s)")
         click.echo(f"calibrated on {cal.n_recordings} recordings ({cal.nominal_s:.1f} s armed): "
                    f"energy CUSUM h = {cal.energy.threshold:.2f}, channel CUSUM h = "

@@ -91,7 +91,9 @@ class DetectorSettings:
         the measured arming time.
     arm_time_s : arming instant (s from the start of the recording), measured by the
         calibration as the time after which the start-up transient has settled on the nominal
-        runs (see :func:`chainwatch.detection.calibration.measure_arming`); ``None`` before
+        runs, in the tension innovations and in the drive residuals (see
+        :func:`chainwatch.detection.calibration.measure_arming` and
+        :func:`~chainwatch.detection.calibration.measure_drive_arming`); ``None`` before
         calibration (then the floor, ramp + ``arm_delay_s``).  A value set by hand is checked
         against the measurement by the calibration (an earlier one is refused).
     arm_block_s : block length of the arming measurement (s).
