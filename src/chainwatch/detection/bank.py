@@ -778,17 +778,19 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
     the part of the fault's response that g cannot fit (for large m: lambda_h - lambda_g is
     normal with mean D and variance 4 D).  The nearest rival on the same chain side *more
     than* ``radius`` contact points away (over the ring of ``n`` points, any scraper phase)
-    gives, per true hypothesis, the probability of a location error beyond ``radius`` it alone
-    causes: a lower bound of the error rate of any detector given these signatures (model
-    error not counted: the bank is compared with itself; the onset taken as known).
+    gives, per true hypothesis, the probability that it fits better than the truth: about the
+    share of an argmax detector's alarms it alone sends beyond ``radius`` (exactly that share
+    when the hypotheses near the truth fit as the truth does; a detector can do better only by
+    knowing more than the signatures), with the model error not counted (the bank is compared
+    with itself) and the onset taken as known, so the real rate is rather higher.
 
     Returns
     -------
     dict
         ``kind``, ``severity``, ``window_s``, ``radius``, ``d_median`` (of the nearest rival's
-        D over the true hypotheses, every position and scraper phase), ``p_wrong_mean`` (the
-        lower bound of the share of faults located off by more than ``radius``, positions and
-        phases equally likely), ``p_wrong_median``, ``share_resolved`` (share of true
+        D over the true hypotheses, every position and scraper phase), ``p_wrong_mean`` (about
+        the least share of faults located off by more than ``radius``, positions and phases
+        equally likely), ``p_wrong_median``, ``share_resolved`` (share of true
         hypotheses with p_wrong below ``p_wrong``) and ``points`` (per side:point, the worst
         phase's p_wrong).
     """

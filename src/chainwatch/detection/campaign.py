@@ -767,8 +767,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                       "over all hypotheses of the type sees within the span at the target "
                       "false-alarm rate; *location error bound* the mean over positions and "
                       "scraper phases of the probability that the nearest rival hypothesis more "
-                      "than 3 points away fits better (Phi(-sqrt(D) / 2), onset known), a "
-                      "lower bound of the share of alarms located off by more than 3 points.",
+                      "than 3 points away fits better than the truth (Phi(-sqrt(D) / 2), onset "
+                      "known): about the least share of alarms placed more than 3 points off.",
                       "",
                       "| fault | severity | span (ms) | detectable | location error bound |",
                       "|---|---|---|---|---|"]
