@@ -762,13 +762,15 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         pl = grp.get("physical_limits")
         if pl and pl["rows"]:
             lines += ["", f"Physical limits ({pl['setup']}, from the bank's signatures against "
-                      "the noise alone, tension and drive channels; the model error comes on "
-                      "top): *detectable* is the share of positions an ideal matched filter "
-                      "over all hypotheses of the type sees within the span at the target "
-                      "false-alarm rate; *location error bound* the mean over positions and "
-                      "scraper phases of the probability that the nearest rival hypothesis more "
-                      "than 3 points away fits better than the truth (Phi(-sqrt(D) / 2), onset "
-                      "known): about the least share of alarms placed more than 3 points off.",
+                      "white innovations, tension and drive channels; the model error comes on "
+                      "top, and where nominal running leaves the innovations coloured, as on "
+                      "field_300m, the real limits are tighter): *detectable* is the share of "
+                      "positions an ideal matched filter over all hypotheses of the type sees "
+                      "within the span at the target false-alarm rate; *location error bound* "
+                      "the mean over positions and scraper phases of the probability that the "
+                      "nearest rival hypothesis more than 3 points away fits better than the "
+                      "truth (Phi(-sqrt(D) / 2), onset known): about the least share of alarms "
+                      "placed more than 3 points off.",
                       "",
                       "| fault | severity | span (ms) | detectable | location error bound |",
                       "|---|---|---|---|---|"]
