@@ -803,7 +803,8 @@ class Detector:
         # change confined to one side is held back up to max_defer_s, then is a sensor fault.
         # a jam-test alarm is a jam or a sensor fault: a breakage or stuck scraper is sharp and
         # the CUSUMs catch it first; the jam test's weak slow changes are what a drifting
-        # sensor also makes, so only the jam hypotheses stand against the sensor ones
+        # sensor also makes, so only the slow chain hypotheses (jam, a stuck scraper rising
+        # slowly) stand against the sensor ones
         is_sens = ~np.isin(bank.kind, CHAIN_TYPES)
         is_chain = np.isin(bank.kind, SLOW_CHAIN_TYPES) if jam_trigger else ~is_sens
         masked_idx = {self.channels.index(k) for k in masked}
@@ -950,9 +951,13 @@ class Detector:
     def _jam_fit(self, bank: Bank, wg: np.ndarray, fit: Any, lam: np.ndarray, k_issue: int,
                  n_search: int, masked_idx: set[int], k_floor: int
                  ) -> tuple[Any, np.ndarray, int, dict[str, Any]]:
-        """Jam or sensor fault, for an alarm of the jam test: the jam and sensor-template
-        hypotheses fitted over ``settings.jam_classify_s`` after the onset
-        (:func:`~chainwatch.detection.bank.glr_fit_long`).
+        """Jam (or slowly held scraper) or sensor fault, for an alarm of the jam test: the
+        slow chain hypotheses (``SLOW_CHAIN_TYPES``: jam and stuck scraper) and the
+        sensor-template hypotheses fitted over ``settings.jam_classify_s`` after the onset
+        (:func:`~chainwatch.detection.bank.glr_fit_long`; a stuck scraper's signature, still
+        rising at the window's end, is continued at its last level, which understates it).
+        Below, "jam" stands for either slow chain fault (kappa is measured on the jam
+        hypotheses).
 
         The innovations' level before the earliest onset searched is removed first
         (:meth:`jam_baselined`).  It is a jam if (a) the best jam hypothesis fits at least as
@@ -966,7 +971,7 @@ class Detector:
         enough, and for one failed sensor, whatever its signal, only by chance.  With one
         chain side observed only the drive residuals can show (b).
 
-        Returns (fit, lambda with -inf outside the jam and sensor-template hypotheses, the
+        Returns (fit, lambda with -inf outside the slow chain and sensor-template hypotheses, the
         sample the decision is made at, the alarm's extra fields).
         """
         from scipy.stats import chi2
@@ -975,17 +980,17 @@ class Detector:
 
         st = self.settings
         t_len = wg.shape[0]
-        is_jam = np.isin(bank.kind, SLOW_CHAIN_TYPES)
+        is_slow = np.isin(bank.kind, SLOW_CHAIN_TYPES)
         is_tpl = (np.char.startswith(bank.kind.astype(str), "sensor")
                   & ~np.isin(bank.channel, sorted(masked_idx)))
-        hyps = np.flatnonzero(is_jam | is_tpl)
-        tau0 = int(fit.start[int(np.argmax(np.where(is_jam, lam, -np.inf)))])
+        hyps = np.flatnonzero(is_slow | is_tpl)
+        tau0 = int(fit.start[int(np.argmax(np.where(is_slow, lam, -np.inf)))])
         k_end = min(max(tau0 + round(st.jam_classify_s / self.dt), k_issue), t_len - 1)
         lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search)
         starts = np.arange(min(lo_start, tau0), min(tau0 + n_search, k_end) + 1)
         wb = self.jam_baselined(wg, int(starts[0]), k_floor)
         lf = glr_fit_long(bank, wb, hyps, starts, k_end + 1)
-        hj = int(np.argmax(np.where(is_jam, lf.lam, -np.inf)))
+        hj = int(np.argmax(np.where(is_slow, lf.lam, -np.inf)))
         hs = int(np.argmax(np.where(is_tpl, lf.lam, -np.inf)))
         other = [sd for sd in self.sides if sd != bank.side[hs]]
         cols = (self.jam_side_columns(other[0], wg.shape[1]) if other
