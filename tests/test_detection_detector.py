@@ -412,6 +412,41 @@ def test_jam_statistic_is_the_best_jam_glr_of_the_window(det):
     assert t[k] - win + 1 == pytest.approx(100, abs=det.settings.jam_stride)
 
 
+def test_limits_cli_prints_the_layouts_physical_limits(det, tmp_path):
+    # `chainwatch limits` reads a calibration and its bank: the table of physical_limits, and
+    # one-line errors for bad input
+    import dataclasses
+
+    from click.testing import CliRunner
+
+    from chainwatch.cli import cli
+    from chainwatch.detection.limits import physical_limits
+
+    det.bank.save(tmp_path / "cal.bank.npz")
+    path = dataclasses.replace(det.calibration, bank_file="cal.bank.npz").save(
+        tmp_path / "cal.json")
+    r = CliRunner().invoke(cli, ["limits", "paper_lab", "--calibration", str(path), "--json",
+                                 "--stuck-kn", "30"])
+    assert r.exit_code == 0, r.output
+    got = json.loads(r.output)
+    want = physical_limits(det.bank, det.conveyor.n,
+                           drive_sd=det.calibration.norm["drive_stream_sd"], stuck_n=(30e3,),
+                           target_mtbfa_s=det.calibration.target_mtbfa_s)
+    assert len(got["rows"]) == len(want["rows"])
+    for a, b in zip(got["rows"], want["rows"], strict=True):
+        assert (a["kind"], a["severity"], a["span_s"]) == (b["kind"], b["severity"], b["span_s"])
+        assert a["location_error_bound"] == pytest.approx(b["location_error_bound"])
+        assert a["detectable_share"] == pytest.approx(b["detectable_share"])
+    assert {r["severity"] for r in got["rows"] if r["kind"] == "stuck"} == {"30kN"}
+    r = CliRunner().invoke(cli, ["limits", "paper_lab", "--calibration", str(path)])
+    assert r.exit_code == 0 and "| breakage | breakage | 10 |" in r.output, r.output
+    r = CliRunner().invoke(cli, ["limits", "paper_lab", "--calibration", str(path),
+                                 "--jam-factor", "1.5,-2"])
+    assert r.exit_code == 2 and r.output.startswith("error: --jam-factor"), r.output
+    r = CliRunner().invoke(cli, ["limits", "field_300m", "--calibration", str(path)])
+    assert r.exit_code == 2 and r.output.startswith("error: calibration.conveyor"), r.output
+
+
 def test_campaign_physical_limits_of_a_setup(det, tmp_path):
     # the summary's physical limits come from the setup's own bank with its drive channels
     from chainwatch.detection import campaign as cp

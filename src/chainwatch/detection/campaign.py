@@ -617,55 +617,25 @@ def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any]
     return res
 
 
-#: Spans (s) after the onset at which the physical limits are stated: a breakage's 20 ms
-#: target and the 20-30 ms a stuck scraper's alarm is classified on (paper_lab: fitted onset
-#: + the CUSUM's 10-25 ms), and the bank's 60 ms window.
-LIMIT_SPANS = {"breakage": (0.010, 0.020), "stuck": (0.020, 0.030, 0.060), "jam": (0.060,)}
-
-
 def _physical_limits(out: Path, q: int, cfg: dict[str, Any], n: int) -> dict[str, Any] | None:
-    """Detectability (:func:`~chainwatch.detection.bank.detectability`) and location
-    resolvability to +-3 points (:func:`~chainwatch.detection.bank.location_resolvability`)
-    of every campaign chain fault, from the bank of the layout's setup without model error
-    (else the first), tension and drive channels at their nominal sd: what an ideal detector
-    knowing every signature could do against the noise alone (the model error comes on top)."""
-    from chainwatch.detection.bank import (
-        detectability,
-        load_bank,
-        location_resolvability,
-        severity_key,
-    )
+    """:func:`~chainwatch.detection.limits.physical_limits` of the layout's setup without model
+    error (else the first): its bank with the drive channels at their nominal sd."""
+    from chainwatch.detection.bank import load_bank
     from chainwatch.detection.calibration import load_calibration
+    from chainwatch.detection.limits import physical_limits
 
     dirs = [d for d in sorted((out / "setups").glob(f"q{q}_*"))
             if (d / "bank.npz").is_file() and (d / "calibration.json").is_file()]
     if not dirs:
         return None
     sdir = next((d for d in dirs if d.name == _setup_id(q, 0.0)), dirs[0])
-    bank = load_bank(sdir / "bank.npz")
-    sd = load_calibration(sdir / "calibration.json").norm.get("drive_stream_sd")
-    if sd is not None and bank.drive_signatures is not None:
-        bank = bank.with_drive(np.asarray(sd))
-    sev = {"breakage": (1.0,), "stuck": tuple(float(f) for f in cfg["stuck_n"]),
-           "jam": tuple(float(f) for f in cfg["jam_factor"])}
-    res: dict[str, Any] = {"setup": sdir.name, "target_mtbfa_s": cfg["target_mtbfa_s"],
-                           "rows": []}
-    for kind in CHAIN:
-        if kind not in cfg["faults"] or not np.any(bank.kind == kind):
-            continue
-        for span in LIMIT_SPANS[kind]:
-            if round(span / bank.dt) > bank.window:  # location: within the window only
-                continue
-            det = detectability(bank, kind, sev[kind], target_mtbfa_s=cfg["target_mtbfa_s"],
-                                span_s=span)
-            for v in sev[kind]:
-                key = severity_key(kind, v)
-                loc = location_resolvability(bank, kind, v, n=n, span_s=span)
-                res["rows"].append({"kind": kind, "severity": key, "span_s": span,
-                                    "detectable_share": det[key]["share"],
-                                    "lambda_star": det["lambda_star"],
-                                    "location_error_bound": loc["p_wrong_mean"],
-                                    "location_d_median": loc["d_median"]})
+    res = physical_limits(load_bank(sdir / "bank.npz"), n,
+                          drive_sd=load_calibration(sdir / "calibration.json").norm.get(
+                              "drive_stream_sd"),
+                          stuck_n=tuple(cfg["stuck_n"]), jam_factor=tuple(cfg["jam_factor"]),
+                          kinds=tuple(k for k in CHAIN if k in cfg["faults"]),
+                          target_mtbfa_s=cfg["target_mtbfa_s"])
+    res["setup"] = sdir.name
     return res
 
 
@@ -761,23 +731,9 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                              f"signature continued by its tail): {shares}.")
         pl = grp.get("physical_limits")
         if pl and pl["rows"]:
-            lines += ["", f"Physical limits ({pl['setup']}, from the bank's signatures against "
-                      "white innovations, tension and drive channels; the model error comes on "
-                      "top, and where nominal running leaves the innovations coloured, as on "
-                      "field_300m, the real limits are tighter): *detectable* is the share of "
-                      "positions an ideal matched filter over all hypotheses of the type sees "
-                      "within the span at the target false-alarm rate; *location error bound* "
-                      "the mean over positions and scraper phases of the probability that the "
-                      "nearest rival hypothesis more than 3 points away fits better than the "
-                      "truth (Phi(-sqrt(D) / 2), onset known): about the least share of alarms "
-                      "placed more than 3 points off.",
-                      "",
-                      "| fault | severity | span (ms) | detectable | location error bound |",
-                      "|---|---|---|---|---|"]
-            for r in pl["rows"]:
-                lines.append(f"| {r['kind']} | {r['severity']} | {r['span_s'] * 1e3:.0f} | "
-                             f"{r['detectable_share'] * 100:.0f} % | "
-                             f"{r['location_error_bound'] * 100:.0f} % |")
+            from chainwatch.detection.limits import limits_markdown
+
+            lines += ["", *limits_markdown(pl, pl["setup"])]
         lines.append("")
     return "\n".join(lines) + "\n"
 

@@ -1,4 +1,5 @@
-"""CLI commands of the detection package: calibrate, detect, campaign, reproduce faults."""
+"""CLI commands of the detection package: calibrate, detect, limits, campaign, reproduce
+faults."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import click
+import numpy as np
 
 from chainwatch.errors import ConfigError
 
@@ -73,7 +75,7 @@ def detect_recording(det, rec) -> tuple[Any, dict[str, list]]:
 
 
 def register(group: click.Group) -> None:
-    """Add ``calibrate``, ``detect`` and ``campaign`` to ``group``."""
+    """Add ``calibrate``, ``detect``, ``limits`` and ``campaign`` to ``group``."""
 
     @group.command("calibrate")
     @click.argument("conveyor")
@@ -163,6 +165,39 @@ def register(group: click.Group) -> None:
             p = plot_detection(rec, res, plot_path)
             click.echo(f"wrote {p}")
 
+    @group.command("limits")
+    @click.argument("conveyor")
+    @click.option("--calibration", required=True, type=click.Path(dir_okay=False),
+                  help="Calibration JSON from `chainwatch calibrate` (its bank next to it).")
+    @click.option("--stuck-kn", default="20,50", show_default=True, metavar="F,...",
+                  help="Stuck scrapers' holding forces (kN).")
+    @click.option("--jam-factor", default="1.1,1.5,2.0", show_default=True, metavar="X,...",
+                  help="Jam stiffness factors.")
+    @click.option("--json", "as_json", is_flag=True, help="Print the limits as JSON.")
+    def limits_cmd(conveyor: str, calibration: str, stuck_kn: str, jam_factor: str,
+                   as_json: bool) -> None:
+        """What the calibrated sensor layout can see and place at best (physical limits)."""
+        from chainwatch.conveyor import load_conveyor
+        from chainwatch.detection.limits import limits_markdown, physical_limits
+
+        conv = load_conveyor(conveyor)
+        cal_path = Path(calibration)
+        if not cal_path.is_file():
+            raise ConfigError(f"--calibration: '{calibration}': no such file")
+        from chainwatch.detection.calibration import load_calibration
+
+        cal = load_calibration(cal_path)
+        det = prepare_detector(conv, cal.sensors, cal.dt_s, calibration=calibration)
+        res = physical_limits(det.bank, conv.n, drive_sd=cal.norm.get("drive_stream_sd"),
+                              stuck_n=tuple(1e3 * v for v in _numbers(stuck_kn, "--stuck-kn")),
+                              jam_factor=_numbers(jam_factor, "--jam-factor"),
+                              target_mtbfa_s=cal.target_mtbfa_s)
+        if as_json:
+            click.echo(json.dumps(res, indent=1))
+            return
+        sides = ", ".join(f"{s}: {','.join(map(str, p))}" for s, p in cal.sensors.items() if p)
+        click.echo("\n".join(limits_markdown(res, f"{conv.name}, sensors {sides}")))
+
     @group.command("campaign")
     @click.argument("config", type=click.Path(dir_okay=False))
     @click.option("--out", "out", required=True, type=click.Path(file_okay=False),
@@ -181,6 +216,17 @@ def register(group: click.Group) -> None:
         click.echo((Path(out) / "summary.md").read_text())
         click.echo(f"wrote {Path(out) / 'summary.json'}, summary.md and plots/ "
                    f"({len(summary['groups'])} sensor layouts)")
+
+
+def _numbers(text: str, name: str) -> tuple[float, ...]:
+    """Comma-separated positive numbers of option ``name``."""
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ConfigError(f"{name}: '{text}' is not a list of numbers like 20,50") from None
+    if not vals or not all(np.isfinite(v) and v > 0 for v in vals):
+        raise ConfigError(f"{name}: '{text}' must hold positive numbers")
+    return vals
 
 
 def plot_detection(rec, res, path) -> Path:
