@@ -332,6 +332,11 @@ def test_location_resolvability_matches_monte_carlo():
     wrap = location_resolvability(_synthetic_bank(np.stack([base, base]), [1, 146]), "stuck",
                                   sev, n=146, span_s=win * 1e-3)
     assert wrap["p_wrong_mean"] == 0.0
+    # a rival pointing the other way fits nothing (chain faults have magnitude >= 0)
+    anti = location_resolvability(_synthetic_bank(np.stack([base, -base]), [10, 40]), "stuck",
+                                  sev, n=146, span_s=win * 1e-3)
+    d_all = m * m * float(s_h @ s_h)
+    assert anti["points"]["left:10"] == pytest.approx(norm.sf(np.sqrt(d_all) / 2), rel=1e-9)
     # the other chain side is no rival of a position
     other = location_resolvability(
         _synthetic_bank(np.stack([base, base]), [10, 40], sides=["left", "right"]), "stuck",

@@ -776,13 +776,15 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
     white noise, over ``span_s`` from the onset, the GLR of a rival hypothesis g beats the
     truth's with probability Phi(-sqrt(D) / 2), D = m^2 (|s_h|^2 - (s_h . s_g)^2 / |s_g|^2)
     the part of the fault's response that g cannot fit (for large m: lambda_h - lambda_g is
-    normal with mean D and variance 4 D).  The nearest rival on the same chain side *more
-    than* ``radius`` contact points away (over the ring of ``n`` points, any scraper phase)
-    gives, per true hypothesis, the probability that it fits better than the truth: about the
-    share of an argmax detector's alarms it alone sends beyond ``radius`` (exactly that share
-    when the hypotheses near the truth fit as the truth does; a detector can do better only by
-    knowing more than the signatures), with the model error not counted (the bank is compared
-    with itself) and the onset taken as known, so the real rate is rather higher.
+    normal with mean D and variance 4 D; a rival correlated negatively with s_h fits nothing,
+    chain faults being fitted with m >= 0, so D = m^2 |s_h|^2 then).  The nearest rival on
+    the same chain side *more than* ``radius`` contact points away (over the ring of ``n``
+    points, any scraper phase) gives, per true hypothesis, the probability that it fits better
+    than the truth: about the share of an argmax detector's alarms it alone sends beyond
+    ``radius`` (exactly that share when the hypotheses near the truth fit as the truth does; a
+    detector can do better only by knowing more than the signatures), with the model error
+    not counted (the bank is compared with itself) and the onset taken as known, so the real
+    rate is rather higher.
 
     Returns
     -------
@@ -796,10 +798,10 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
     """
     from scipy.stats import norm
 
-    if not (isinstance(n, int) and n >= 2):
+    if not (isinstance(n, (int, np.integer)) and n >= 2):
         raise ConfigError(f"location_resolvability: n must be the number of contact points "
                           f"(got {n!r})")
-    if not (isinstance(radius, int) and radius >= 0):
+    if not (isinstance(radius, (int, np.integer)) and radius >= 0):
         raise ConfigError(f"location_resolvability: radius must be an integer >= 0 "
                           f"(got {radius!r})")
     sel = np.flatnonzero(bank.kind == kind)
@@ -819,7 +821,10 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
     dist = np.minimum(d, n - d)
     rival = (dist > radius) & (sides[:, None] == sides[None, :])
     with np.errstate(divide="ignore", invalid="ignore"):
-        fit = np.where(rival & (e[None, :] > 0), gram ** 2 / e[None, :], -np.inf)
+        # chain hypotheses are fitted with magnitude >= 0: a rival whose signature points
+        # the other way fits nothing of the fault (its lambda is 0)
+        fit = np.where(rival & (e[None, :] > 0) & (gram > 0), gram ** 2 / e[None, :],
+                       np.where(rival, 0.0, -np.inf))
     dd = m * m * (e - fit.max(axis=1))
     dd = np.where(np.isfinite(dd), np.maximum(dd, 0.0), np.inf)
     pw = norm.sf(np.sqrt(dd) / 2.0)
