@@ -809,7 +809,10 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
         raise ConfigError(f"location_resolvability: the bank has fewer than two {kind} "
                           "hypotheses")
     m = _magnitude(kind, severity)
-    _, span = _span_energy(bank, sel, kind, span_s, "location_resolvability")
+    span = round(span_s / bank.dt)
+    if span < 1:
+        raise ConfigError(f"location_resolvability: span_s {span_s} s is shorter than one "
+                          "sample")
     if span > bank.window:
         raise ConfigError(f"location_resolvability: span_s {span_s} s is longer than the "
                           f"bank's window ({bank.window * bank.dt:g} s)")

@@ -523,7 +523,9 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         raise ConfigError("calibrate: at least one nominal recording is needed")
     arming = measure_arming(detector, [(t, w) for t, w, _, _ in runs])
     # the drive channels are tested too: armed once their start-up transient has settled also
-    drive_arming = measure_drive_arming(detector, [(t, drive_columns(r)) for t, _, _, r in runs])
+    cols = [drive_columns(r) for *_, r in runs]
+    drive_arming = measure_drive_arming(detector, [(r[0], c) for r, c in zip(runs, cols,
+                                                                             strict=True)])
     arming["tension_arm_time_s"] = arming["arm_time_s"]
     arming["drive"] = drive_arming
     arming["arm_time_s"] = max(arming["arm_time_s"], drive_arming["measured_s"])
@@ -551,7 +553,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                     f"detectable at {seen * 100:.0f} % of the positions (the test runs from "
                     f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
     n_tests = 3 if jam_on else 2
-    for time, w, mon, rec in runs:
+    for (time, w, mon, rec), dcols in zip(runs, cols, strict=True):
         k_arm = detector.arm_index(time)
         if rec.time.size - k_arm < 100:
             raise ConfigError(f"nominal recording: only {rec.time.size - k_arm} samples after "
@@ -562,10 +564,10 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         total += (rec.time.size - k_arm) * detector.dt
         base_paths.append(baseline_paths(rec, mon, k_arm, detector.dt, omega0))
         recs_t.append(rec.time)
-        drives.append((drive_columns(rec), k_arm))
+        drives.append((dcols, k_arm))
         arms.append(k_arm)
         monitored.append(mon)
-    del runs
+    del runs, cols
     # the drive residual channels (detector.drive_residuals): scaled by their nominal sd
     raw = [drive_stream(d) for d, _ in drives]  # whole runs (the tests start before arming)
     armed = [r[k_arm:] for r, (_, k_arm) in zip(raw, drives, strict=True)]

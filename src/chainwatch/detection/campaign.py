@@ -593,17 +593,25 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
     return summary
 
 
+def _reference_setup(out: Path, q: int) -> Path | None:
+    """The calibrated setup (bank and calibration written) of layout q that the summary's
+    physical statements are made on: the one without model error, else the first."""
+    dirs = [d for d in sorted((out / "setups").glob(f"q{q}_*"))
+            if (d / "bank.npz").is_file() and (d / "calibration.json").is_file()]
+    if not dirs:
+        return None
+    return next((d for d in dirs if d.name == _setup_id(q, 0.0)), dirs[0])
+
+
 def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any] | None:
     """:func:`chainwatch.detection.bank.jam_detectability` of the layout's setup without model
     error (else the first), on the tension channels the jam test uses."""
     from chainwatch.detection.bank import jam_detectability, load_bank
     from chainwatch.detection.detector import DetectorSettings
 
-    dirs = sorted((out / "setups").glob(f"q{q}_*"))
-    dirs = [d for d in dirs if (d / "bank.npz").is_file()]
-    if not dirs:
+    sdir = _reference_setup(out, q)
+    if sdir is None:
         return None
-    sdir = next((d for d in dirs if d.name == _setup_id(q, 0.0)), dirs[0])
     bank = load_bank(sdir / "bank.npz")
     factors = tuple(float(f) for f in cfg["jam_factor"])
     res = jam_detectability(bank, factors, target_mtbfa_s=cfg["target_mtbfa_s"])
@@ -624,11 +632,9 @@ def _physical_limits(out: Path, q: int, cfg: dict[str, Any], n: int) -> dict[str
     from chainwatch.detection.calibration import load_calibration
     from chainwatch.detection.limits import physical_limits
 
-    dirs = [d for d in sorted((out / "setups").glob(f"q{q}_*"))
-            if (d / "bank.npz").is_file() and (d / "calibration.json").is_file()]
-    if not dirs:
+    sdir = _reference_setup(out, q)
+    if sdir is None:
         return None
-    sdir = next((d for d in dirs if d.name == _setup_id(q, 0.0)), dirs[0])
     res = physical_limits(load_bank(sdir / "bank.npz"), n,
                           drive_sd=load_calibration(sdir / "calibration.json").norm.get(
                               "drive_stream_sd"),

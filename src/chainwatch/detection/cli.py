@@ -4,15 +4,16 @@ faults."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
 from chainwatch.errors import ConfigError
 
-__all__ = ["detect_recording", "prepare_detector", "register", "register_reproduce"]
+__all__ = ["detect_recording", "load_calibration_and_bank", "prepare_detector", "register",
+           "register_reproduce"]
 
 
 def _sensors_from(specs: tuple[str, ...], n: int, rec_points: dict[str, list[int]] | None):
@@ -27,25 +28,34 @@ def _sensors_from(specs: tuple[str, ...], n: int, rec_points: dict[str, list[int
     return {s: list(p) for s, p in rec_points.items() if p}
 
 
+def load_calibration_and_bank(path: str):
+    """A calibration file and the hypothesis bank it names (refused when the bank is missing)."""
+    from chainwatch.detection.bank import load_bank
+    from chainwatch.detection.calibration import load_calibration
+
+    cal = load_calibration(path)
+    if not cal.bank_file or not Path(cal.bank_file).is_file():
+        raise ConfigError(f"calibration.bank_file: '{cal.bank_file}' not found")
+    return cal, load_bank(cal.bank_file)
+
+
 def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
                      calibration: str | None = None, nominal_runs: int = 4,
                      nominal_s: float = 20.0, bank_step: int = 3, save_to: Path | None = None,
                      echo=click.echo, progress: bool = True):
     """A calibrated detector with its bank: from a calibration file, or calibrated on nominal
     prototype simulations of ``conv`` (said so on ``echo``)."""
-    from chainwatch.detection.bank import build_bank, load_bank
-    from chainwatch.detection.calibration import calibrate, load_calibration, nominal_recordings
+    from chainwatch.detection.bank import build_bank
+    from chainwatch.detection.calibration import calibrate, nominal_recordings
     from chainwatch.detection.detector import Detector, DetectorSettings
 
     if calibration:
-        cal = load_calibration(calibration)
+        cal, bank = load_calibration_and_bank(calibration)
         cal.check(conv, sensors, dt)
         det = Detector(conv, sensors, dt, stiffness_factor=cal.stiffness_factor,
                        mass_factor=cal.mass_factor, settings=DetectorSettings(**cal.settings))
         det.calibration = cal
-        if not cal.bank_file or not Path(cal.bank_file).is_file():
-            raise ConfigError(f"calibration.bank_file: '{cal.bank_file}' not found")
-        det.bank = load_bank(cal.bank_file)
+        det.bank = bank
         return det
     echo(f"no --calibration: calibrating on {nominal_runs} nominal simulations of "
          f"'{conv.name}' ({nominal_runs * nominal_s:.0f} s, coal-load swings) and measuring the "
@@ -181,14 +191,9 @@ def register(group: click.Group) -> None:
         from chainwatch.detection.limits import limits_markdown, physical_limits
 
         conv = load_conveyor(conveyor)
-        cal_path = Path(calibration)
-        if not cal_path.is_file():
-            raise ConfigError(f"--calibration: '{calibration}': no such file")
-        from chainwatch.detection.calibration import load_calibration
-
-        cal = load_calibration(cal_path)
-        det = prepare_detector(conv, cal.sensors, cal.dt_s, calibration=calibration)
-        res = physical_limits(det.bank, conv.n, drive_sd=cal.norm.get("drive_stream_sd"),
+        cal, bank = load_calibration_and_bank(calibration)
+        cal.check(conv, cal.sensors, cal.dt_s)
+        res = physical_limits(bank, conv.n, drive_sd=cal.norm.get("drive_stream_sd"),
                               stuck_n=tuple(1e3 * v for v in _numbers(stuck_kn, "--stuck-kn")),
                               jam_factor=_numbers(jam_factor, "--jam-factor"),
                               target_mtbfa_s=cal.target_mtbfa_s)
@@ -224,7 +229,7 @@ def _numbers(text: str, name: str) -> tuple[float, ...]:
         vals = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
         raise ConfigError(f"{name}: '{text}' is not a list of numbers like 20,50") from None
-    if not vals or not all(np.isfinite(v) and v > 0 for v in vals):
+    if not vals or not all(math.isfinite(v) and v > 0 for v in vals):
         raise ConfigError(f"{name}: '{text}' must hold positive numbers")
     return vals
 
