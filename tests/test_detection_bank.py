@@ -370,3 +370,35 @@ def test_detectability_over_a_short_span_and_by_severity():
     assert st["25kN"]["share"] <= st["50kN"]["share"]
     with pytest.raises(ConfigError, match="only a jam"):
         detectability(bank, "breakage", (), span_s=0.1)
+
+
+def test_side_resolvability_matches_monte_carlo():
+    # the other side's best hypothesis wins with Phi(-sqrt(D)/2); same-side ones are no rivals
+    from scipy.stats import norm
+
+    from chainwatch.detection.bank import TEMPLATE_STUCK_N, side_resolvability
+
+    rng = np.random.default_rng(11)
+    win, c = 20, 4
+    base = rng.standard_normal((win, c))
+    weak = 0.5 * base + 0.87 * rng.standard_normal((win, c))   # other side, fits less
+    strong = 0.9 * base + 0.44 * rng.standard_normal((win, c))  # other side, the best rival
+    same_side = base + 0.01 * rng.standard_normal((win, c))     # same side: not a rival
+    bank = _synthetic_bank(np.stack([base, same_side, weak, strong]), [10, 60, 30, 100],
+                           sides=["left", "left", "right", "right"])
+    s_h, s_g = base.ravel(), strong.ravel()
+    d1 = s_h @ s_h - (s_h @ s_g) ** 2 / (s_g @ s_g)
+    m = 2.0 / np.sqrt(d1)  # D = 4: the other side wins with Phi(-1) = 15.9 %
+    res = side_resolvability(bank, "stuck", m * TEMPLATE_STUCK_N, span_s=win * 1e-3)
+    p = norm.sf(1.0)
+    assert res["points"]["left:10"] == pytest.approx(p, rel=1e-9)
+    x = m * s_h[None] + rng.standard_normal((40000, s_h.size))
+    lam_h = (x @ s_h) ** 2 / (s_h @ s_h)
+    lam_o = np.maximum(np.maximum(x @ s_g, 0) ** 2 / (s_g @ s_g),
+                       np.maximum(x @ weak.ravel(), 0) ** 2 / (weak.ravel() @ weak.ravel()))
+    assert np.mean(lam_o > lam_h) == pytest.approx(p, abs=0.01)
+    with pytest.raises(ConfigError, match="one chain side"):
+        side_resolvability(_synthetic_bank(np.stack([base, weak]), [10, 30]), "stuck",
+                           TEMPLATE_STUCK_N, span_s=win * 1e-3)
+    with pytest.raises(ConfigError, match="longer"):
+        side_resolvability(bank, "stuck", TEMPLATE_STUCK_N, span_s=2 * win * 1e-3)

@@ -437,6 +437,7 @@ def test_limits_cli_prints_the_layouts_physical_limits(det, tmp_path):
         assert (a["kind"], a["severity"], a["span_s"]) == (b["kind"], b["severity"], b["span_s"])
         assert a["location_error_bound"] == pytest.approx(b["location_error_bound"])
         assert a["detectable_share"] == pytest.approx(b["detectable_share"])
+        assert a["side_error_bound"] == pytest.approx(b["side_error_bound"])
     assert {r["severity"] for r in got["rows"] if r["kind"] == "stuck"} == {"30kN"}
     r = CliRunner().invoke(cli, ["limits", "paper_lab", "--calibration", str(path)])
     assert r.exit_code == 0 and "| breakage | breakage | 10 |" in r.output, r.output
@@ -450,7 +451,11 @@ def test_limits_cli_prints_the_layouts_physical_limits(det, tmp_path):
 def test_campaign_physical_limits_of_a_setup(det, tmp_path):
     # the summary's physical limits come from the setup's own bank with its drive channels
     from chainwatch.detection import campaign as cp
-    from chainwatch.detection.bank import detectability, location_resolvability
+    from chainwatch.detection.bank import (
+        detectability,
+        location_resolvability,
+        side_resolvability,
+    )
 
     sdir = tmp_path / "setups" / cp._setup_id(15, 0.0)
     det.bank.save(sdir / "bank.npz")
@@ -463,12 +468,15 @@ def test_campaign_physical_limits_of_a_setup(det, tmp_path):
     r = rows[("stuck", "20kN", 0.02)]
     want = location_resolvability(bank, "stuck", 20e3, n=det.conveyor.n, span_s=0.02)
     assert r["location_error_bound"] == pytest.approx(want["p_wrong_mean"])
+    want = side_resolvability(bank, "stuck", 20e3, span_s=0.02)
+    assert r["side_error_bound"] == pytest.approx(want["p_wrong_mean"])
     d = detectability(bank, "stuck", (20e3,), span_s=0.02)
     assert r["detectable_share"] == pytest.approx(d["20kN"]["share"])
     # more data never makes a fault harder to see or to place; a harder pull is easier
     for sev in ("20kN", "50kN"):
-        b = [rows[("stuck", sev, s)]["location_error_bound"] for s in (0.02, 0.03)]
-        assert b[1] <= b[0] + 1e-12
+        for key in ("location_error_bound", "side_error_bound"):
+            b = [rows[("stuck", sev, s)][key] for s in (0.02, 0.03)]
+            assert b[1] <= b[0] + 1e-12
     assert (rows[("stuck", "50kN", 0.02)]["location_error_bound"]
             <= rows[("stuck", "20kN", 0.02)]["location_error_bound"] + 1e-12)
     assert (rows[("breakage", "breakage", 0.02)]["detectable_share"]

@@ -48,7 +48,7 @@ from chainwatch.errors import ConfigError
 
 __all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "detectability",
            "glr_fit", "glr_fit_long", "jam_detectability", "jam_filter", "load_bank",
-           "location_resolvability", "severity_key", "signature_tail"]
+           "location_resolvability", "severity_key", "side_resolvability", "signature_tail"]
 
 BANK_VERSION = 3
 #: Template severities of the measured chain-fault signatures.
@@ -796,8 +796,6 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
         hypotheses with p_wrong below ``p_wrong``) and ``points`` (per side:point, the worst
         phase's p_wrong).
     """
-    from scipy.stats import norm
-
     if not (isinstance(n, (int, np.integer)) and n >= 2):
         raise ConfigError(f"location_resolvability: n must be the number of contact points "
                           f"(got {n!r})")
@@ -816,13 +814,28 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
     if span > bank.window:
         raise ConfigError(f"location_resolvability: span_s {span_s} s is longer than the "
                           f"bank's window ({bank.window * bank.dt:g} s)")
-    s = bank.signatures[sel, :span].reshape(sel.size, -1)
-    gram = s @ s.T
-    e = np.diag(gram).copy()
     pts, sides = bank.point[sel].astype(np.int64), bank.side[sel]
     d = np.abs(pts[:, None] - pts[None, :]) % n
     dist = np.minimum(d, n - d)
     rival = (dist > radius) & (sides[:, None] == sides[None, :])
+    dd, pw = _rival_bound(bank, sel, m, span, rival)
+    worst = _worst_by_point(bank, sel, pw)
+    return {"kind": kind, "severity": float(severity), "window_s": span * bank.dt,
+            "radius": radius, "d_median": float(np.median(dd)),
+            "p_wrong_mean": float(np.mean(pw)), "p_wrong_median": float(np.median(pw)),
+            "share_resolved": float(np.mean(pw < p_wrong)), "points": worst}
+
+
+def _rival_bound(bank: Bank, sel: np.ndarray, m: float, span: int,
+                 rival: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """D and Phi(-sqrt(D) / 2) of the best rival of each true hypothesis ``sel[i]`` among the
+    ``sel[j]`` with ``rival[i, j]`` (see :func:`location_resolvability`), for magnitude ``m``
+    over the first ``span`` samples; D is inf (probability 0) where a hypothesis has no rival."""
+    from scipy.stats import norm
+
+    s = bank.signatures[sel, :span].reshape(sel.size, -1)
+    gram = s @ s.T
+    e = np.diag(gram).copy()
     with np.errstate(divide="ignore", invalid="ignore"):
         # chain hypotheses are fitted with magnitude >= 0: a rival whose signature points
         # the other way fits nothing of the fault (its lambda is 0)
@@ -830,15 +843,52 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
                        np.where(rival, 0.0, -np.inf))
     dd = m * m * (e - fit.max(axis=1))
     dd = np.where(np.isfinite(dd), np.maximum(dd, 0.0), np.inf)
-    pw = norm.sf(np.sqrt(dd) / 2.0)
+    return dd, norm.sf(np.sqrt(dd) / 2.0)
+
+
+def _worst_by_point(bank: Bank, sel: np.ndarray, pw: np.ndarray) -> dict[str, float]:
+    """Per side:point of the hypotheses ``sel``, the largest ``pw`` over their scraper phases."""
     worst: dict[str, float] = {}
     for i, h in enumerate(sel):
         k = f"{bank.side[h]}:{int(bank.point[h])}"
         worst[k] = max(worst.get(k, 0.0), float(pw[i]))
+    return worst
+
+
+def side_resolvability(bank: Bank, kind: str, severity: float, *, span_s: float
+                       ) -> dict[str, Any]:
+    """How well the bank can tell which chain side a chain fault is on.
+
+    As :func:`location_resolvability`, with every hypothesis of the same type on the *other*
+    chain side (any position, any scraper phase) as the rivals: per true hypothesis the
+    probability Phi(-sqrt(D) / 2) that the best of them fits better than the truth, about the
+    least share of an argmax detector's alarms given the wrong side (model error not counted,
+    onset known).  A stuck scraper holds both chains, so its side is the chain it loads more.
+
+    Returns
+    -------
+    dict
+        ``kind``, ``severity``, ``window_s``, ``d_median``, ``p_wrong_mean`` (positions and
+        phases equally likely), ``p_wrong_median`` and ``points`` (per side:point, the worst
+        phase's probability).
+    """
+    sel = np.flatnonzero(bank.kind == kind)
+    sides = bank.side[sel]
+    if np.unique(sides).size < 2:
+        raise ConfigError(f"side_resolvability: the bank's {kind} hypotheses are of one chain "
+                          "side only")
+    m = _magnitude(kind, severity)
+    span = round(span_s / bank.dt)
+    if span < 1:
+        raise ConfigError(f"side_resolvability: span_s {span_s} s is shorter than one sample")
+    if span > bank.window:
+        raise ConfigError(f"side_resolvability: span_s {span_s} s is longer than the bank's "
+                          f"window ({bank.window * bank.dt:g} s)")
+    dd, pw = _rival_bound(bank, sel, m, span, sides[:, None] != sides[None, :])
+    worst = _worst_by_point(bank, sel, pw)
     return {"kind": kind, "severity": float(severity), "window_s": span * bank.dt,
-            "radius": radius, "d_median": float(np.median(dd)),
-            "p_wrong_mean": float(np.mean(pw)), "p_wrong_median": float(np.median(pw)),
-            "share_resolved": float(np.mean(pw < p_wrong)), "points": worst}
+            "d_median": float(np.median(dd)), "p_wrong_mean": float(np.mean(pw)),
+            "p_wrong_median": float(np.median(pw)), "points": worst}
 
 
 def jam_filter(bank: Bank, energy: float = 0.995) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

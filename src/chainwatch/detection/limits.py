@@ -4,7 +4,8 @@ For every chain fault type, severity and span after the onset: the share of posi
 ideal matched filter over all hypotheses of the type sees the fault at the target false-alarm
 rate (:func:`~chainwatch.detection.bank.detectability`), and about the least share of alarms an
 ideal detector would place more than 3 points off
-(:func:`~chainwatch.detection.bank.location_resolvability`).  Both assume white innovations and
+(:func:`~chainwatch.detection.bank.location_resolvability`) or on the wrong chain side
+(:func:`~chainwatch.detection.bank.side_resolvability`).  All assume white innovations and
 a bank that is the plant's: the model error, and nominal running that leaves the innovations
 coloured (field_300m), make the real limits tighter.  Printed by ``chainwatch limits`` and in
 every campaign summary.
@@ -22,6 +23,7 @@ from chainwatch.detection.bank import (
     detectability,
     location_resolvability,
     severity_key,
+    side_resolvability,
 )
 
 __all__ = ["LIMIT_SPANS", "limits_markdown", "physical_limits"]
@@ -53,7 +55,8 @@ def physical_limits(bank: Bank, n: int, *, drive_sd: np.ndarray | None = None,
     dict
         ``target_mtbfa_s`` and ``rows``: per (kind, severity, span) ``kind``, ``severity``
         (:func:`~chainwatch.detection.bank.severity_key`), ``span_s``, ``detectable_share``,
-        ``lambda_star``, ``location_error_bound``, ``location_d_median``.
+        ``lambda_star``, ``location_error_bound``, ``location_d_median``, ``side_error_bound``
+        (None when the bank's hypotheses are of one chain side).
     """
     if drive_sd is not None and bank.drive_signatures is not None:
         bank = bank.with_drive(np.asarray(drive_sd))
@@ -71,11 +74,15 @@ def physical_limits(bank: Bank, n: int, *, drive_sd: np.ndarray | None = None,
             for v in sev[kind]:
                 key = severity_key(kind, v)
                 loc = location_resolvability(bank, kind, v, n=n, span_s=span)
+                two = np.unique(bank.side[bank.kind == kind]).size > 1
+                side = (side_resolvability(bank, kind, v, span_s=span)["p_wrong_mean"]
+                        if two else None)
                 rows.append({"kind": kind, "severity": key, "span_s": span,
                              "detectable_share": det[key]["share"],
                              "lambda_star": det["lambda_star"],
                              "location_error_bound": loc["p_wrong_mean"],
-                             "location_d_median": loc["d_median"]})
+                             "location_d_median": loc["d_median"],
+                             "side_error_bound": side})
     return {"target_mtbfa_s": float(target_mtbfa_s), "rows": rows}
 
 
@@ -92,11 +99,16 @@ def limits_markdown(limits: dict[str, Any], label: str) -> list[str]:
              "*location error bound* the mean over positions and scraper phases of the "
              "probability that the nearest rival hypothesis more than 3 points away fits better "
              "than the truth (Phi(-sqrt(D) / 2), onset known): about the least share of alarms "
-             "placed more than 3 points off.", "",
-             "| fault | severity | span (ms) | detectable | location error bound |",
-             "|---|---|---|---|---|"]
+             "placed more than 3 points off; *side error bound* the same with every hypothesis "
+             "of the other chain side as the rivals: about the least share given the wrong "
+             "side.", "",
+             "| fault | severity | span (ms) | detectable | location error bound "
+             "| side error bound |",
+             "|---|---|---|---|---|---|"]
     for r in limits["rows"]:
         lines.append(f"| {r['kind']} | {r['severity']} | {r['span_s'] * 1e3:.0f} | "
                      f"{r['detectable_share'] * 100:.0f} % | "
-                     f"{r['location_error_bound'] * 100:.0f} % |")
+                     f"{r['location_error_bound'] * 100:.0f} % | "
+                     + ("-" if r.get("side_error_bound") is None
+                        else f"{r['side_error_bound'] * 100:.0f} %") + " |")
     return lines
