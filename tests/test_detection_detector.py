@@ -61,6 +61,27 @@ def test_breakage_alarm_has_type_side_and_point_range(det):
     assert a.point_low <= 60 <= a.point_high, "the point range must cover the truth"
 
 
+def test_range_widen_widens_the_point_range_and_keeps_the_point(det):
+    # range_widen adds points to both ends of the range; the point and the type stay
+    import dataclasses
+
+    rec = simulate(det.conveyor, 2.35, 1000.0, 21, sensors=det.sensors,
+                   faults=["breakage:right:60@2.0"])
+    keep = det.settings
+    try:
+        got = {}
+        for widen in (0, 2):
+            det.settings = dataclasses.replace(keep, range_widen=widen)
+            got[widen] = det.run(rec).alarms[0]
+    finally:
+        det.settings = keep
+    a, b = got[0], got[2]
+    assert (a.type, a.side, a.point) == (b.type, b.side, b.point)
+    assert (b.point_low, b.point_high) == (a.point_low - 2, a.point_high + 2)
+    with pytest.raises(ConfigError, match="range_widen"):
+        dataclasses.replace(keep, range_widen=-1)
+
+
 def test_breakage_between_scrapers_with_no_sensor_is_a_chain_fault(det):
     # a breakage at 27 (two points past the sensor at 25, in a scraper segment without a
     # sensor) hardly moves the other chain or the drives; it used to be reported as a noisy

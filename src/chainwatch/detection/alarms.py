@@ -34,11 +34,12 @@ __all__ = ["LOCATED_MAX_WIDTH", "Alarm", "is_located", "range_covers", "range_wi
            "read_alarms", "write_alarms"]
 
 ALARM_TYPES = ("breakage", "jam", "stuck", "sensor")
-#: Widest point range (point_high - point_low round the ring, so at most 12 contact points) of an
+#: Widest point range (point_high - point_low round the ring, so at most 14 contact points) of an
 #: alarm that counts as *located*: about one scraper spacing (8 points on paper_lab; a breakage
 #: anywhere between two scrapers leaves the same static tension pattern) plus the bank's point
-#: spacing.  A wider range is the detector saying it cannot tell the place.
-LOCATED_MAX_WIDTH = 11
+#: spacing and the detector's widening of the range by ``range_widen`` (1) each way.  A wider
+#: range is the detector saying it cannot tell the place.
+LOCATED_MAX_WIDTH = 13
 
 
 def _field(alarm: Alarm | dict[str, Any], name: str) -> Any:

@@ -31,7 +31,7 @@ CONFIG (TOML or JSON) keys, with defaults::
     bank_step = 3
     bank_twin_speed = [1.0]         # wave-speed factors of the bank's twins (see build_bank)
     target_mtbfa_s = 86400.0
-    located_width = 12              # an alarm is *located* when its point range (an arc of the
+    located_width = 14              # an alarm is *located* when its point range (an arc of the
                                     # ring) spans at most this many contact points
 
 Arming: every setup's calibration measures its arming instant (the end of the start-up
@@ -77,7 +77,7 @@ DEFAULTS: dict[str, Any] = {
     "sensor_noise_n": [500.0, 1000.0],
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
     "nominal_run_s": 30.0, "calibration_run_s": None, "bank_step": 3, "target_mtbfa_s": 86400.0,
-    "bank_twin_speed": [1.0], "located_width": 12,
+    "bank_twin_speed": [1.0], "located_width": 14,
 }
 ONSET_AFTER_ARM_DEFAULT = [0.2, 1.2]
 DETECTORS = ("chainwatch", "trend", "zero_speed", "overload")
@@ -519,7 +519,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
 
     out = Path(out_dir)
     n = load_conveyor(cfg["conveyor"]).n
-    width = int(cfg.get("located_width", 12))
+    width = int(cfg.get("located_width", DEFAULTS["located_width"]))
     rows = [json.loads(p.read_text()) for p in sorted((out / "results").glob("*.json"))]
     cals = {}
     for p in sorted((out / "setups").glob("*/calibration.json")):
@@ -653,7 +653,7 @@ def _fmt(x: Any, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
 
 def summary_markdown(summary: dict[str, Any]) -> str:
     """The summary as markdown tables (one section per q)."""
-    width = summary.get("located_width", 12)
+    width = summary.get("located_width", DEFAULTS["located_width"])
     lines = [f"# Campaign summary: {summary['conveyor']}", ""]
     for q, grp in summary["groups"].items():
         lines += [f"## q = {q} sensors per chain", ""]

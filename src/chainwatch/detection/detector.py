@@ -115,7 +115,13 @@ class DetectorSettings:
         true hypothesis grows with the signal (on paper_lab breakages the true point's lambda
         fell up to ~0.3 % short of the best); the range is all points within
         max(range_lambda, range_rel x lambda) of the best, widened by half the bank's point
-        spacing (the truth may lie between bank points), as an arc of the ring.
+        spacing (the truth may lie between bank points) plus ``range_widen``, as an arc of
+        the ring.
+    range_widen : contact points the range is widened by beyond half the bank's spacing, each
+        way: noise and the model error put the best hypothesis a point or two beside the
+        truth's nearest (paper_lab, the 60 + 60 breakages and stuck scrapers of
+        ``paper_lab_locate`` at q = 15: the range without it held the truth in 82 % and 88 %,
+        every miss 1-2 points outside; with 1 point, 95 % and 100 %).
     single_channel_fraction : share of the excess innovation energy in one channel above which
         the change is a sensor fault.
     adapt_s : time constant of the slow level removed from the test streams (s; 0 = frozen
@@ -186,6 +192,7 @@ class DetectorSettings:
     min_energy: float = 9.0
     range_lambda: float = 6.0
     range_rel: float = 0.003
+    range_widen: int = 1
     single_channel_fraction: float = 0.8
     adapt_s: float = 2.0
     adapt_scale: bool = True
@@ -208,6 +215,9 @@ class DetectorSettings:
         a = self.drive_glr_weight
         if not (isinstance(a, (int, float)) and np.isfinite(a) and a >= 0):
             raise ConfigError(f"settings.drive_glr_weight: must be a number >= 0 (got {a!r})")
+        if not (isinstance(self.range_widen, int) and self.range_widen >= 0):
+            raise ConfigError(f"settings.range_widen: must be an integer >= 0 (points; got "
+                              f"{self.range_widen!r})")
         if not (isinstance(self.jam_stride, int) and self.jam_stride >= 0):
             raise ConfigError(f"settings.jam_stride: must be an integer >= 0 (got "
                               f"{self.jam_stride!r})")
@@ -887,7 +897,7 @@ class Detector:
             p_low = p_high = point
         else:
             half = int(bank.meta.get("step", 1)) // 2
-            p_low, p_high = ring_arc(bank.point[same], n_pts, half)
+            p_low, p_high = ring_arc(bank.point[same], n_pts, half + st.range_widen)
             if kind == "jam":
                 # a stiffer link changes its scraper segment's compliance the same wherever it
                 # sits in it (links in series), so the jam hypotheses of one segment fit alike
