@@ -264,3 +264,22 @@ def test_layout_spreads_q_sensors_and_keeps_them_off_the_sprockets(n, q):
     assert len(pts) == q and pts == sorted(set(pts))
     assert all(1 <= p <= n for p in pts)
     assert 1 not in pts and n // 2 + 1 not in pts
+
+
+def test_chain_fault_truth_moves_with_the_chain_to_the_alarms_onset():
+    # paper_lab: 1.0 m/s over 0.152 m points, 6.6 points a second; a jam whose alarm dates
+    # its onset 0.5 s late is compared with where the link then was (3.3 points on)
+    from chainwatch.conveyor import load_conveyor
+
+    conv = load_conveyor("paper_lab")
+    geo = (conv.chain_speed_m_s, conv.loop_length_m / conv.n)
+    assert geo[0] / geo[1] == pytest.approx(6.58, abs=0.05)
+    t = {"kind": "jam", "side": "left", "point": 145, "onset": 2.0}
+    assert cp._truth_point(t, {"time": 2.6, "onset": 2.5}, conv.n, geo) == 2  # wraps past 146
+    assert cp._truth_point(t, {"time": 2.6, "onset": 2.0}, conv.n, geo) == 145
+    assert cp._truth_point(t, {"time": 2.6}, conv.n, geo) == 3  # no onset: the alarm's time
+    sensor = {**t, "kind": "sensor-bias"}
+    assert cp._truth_point(sensor, {"time": 2.6, "onset": 2.5}, conv.n, geo) == 145
+    rk = [{"truth": t, "alarms": {"chainwatch": [_alarm(2.6, "jam", 3, 1, 5) | {"onset": 2.5}]}}]
+    m = cp._fault_metrics("jam", rk, "chainwatch", conv.n, 14, geo)
+    assert m["location_error_median"] == 1 and m["range_covers_truth"] == 1.0

@@ -86,3 +86,16 @@ def test_parse_layout():
     assert parse_layout(["2,4", "right:every:73"], 146) == {"left": [2, 4], "right": [73, 146]}
     with pytest.raises(PointError, match="given twice"):
         parse_layout(["2,4", "left:6"], 146)
+
+
+def test_point_after_travel_wraps_and_rounds():
+    from chainwatch.points import point_after_travel
+
+    assert point_after_travel(10, 0.0, 0.152, 146) == 10
+    assert point_after_travel(10, 0.152 * 3.4, 0.152, 146) == 13
+    assert point_after_travel(145, 0.152 * 3, 0.152, 146) == 2
+    assert point_after_travel(2, -0.152 * 3, 0.152, 146) == 145
+    with pytest.raises(PointError, match="spacing_m"):
+        point_after_travel(2, 1.0, 0.0, 146)
+    with pytest.raises(PointError):
+        point_after_travel(147, 1.0, 0.152, 146)

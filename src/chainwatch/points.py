@@ -26,6 +26,7 @@ __all__ = [
     "carrying_points",
     "parse_layout",
     "parse_points",
+    "point_after_travel",
     "return_points",
     "strand_of",
     "to_index",
@@ -69,6 +70,17 @@ def to_point(index: int) -> int:
 def to_points(indices: Iterable[int]) -> list[int]:
     """Vectorised :func:`to_point`."""
     return [int(i) + 1 for i in indices]
+
+
+def point_after_travel(point: int, distance_m: float, spacing_m: float, n: int) -> int:
+    """Contact point (1..n) nearest the place a chain link at contact point ``point`` reaches
+    after travelling ``distance_m`` (m; negative: before) along the loop, the contact points
+    being ``spacing_m`` (m) apart: the ring's numbering runs in the direction of travel."""
+    _check_n(n)
+    if not spacing_m > 0:
+        raise PointError(f"spacing_m: must be > 0 (got {spacing_m})")
+    to_index(point, n)
+    return (int(point) - 1 + round(distance_m / spacing_m)) % n + 1
 
 
 def carrying_points(n: int) -> list[int]:

@@ -9,7 +9,9 @@ Fields of an alarm (SI units; points are 1-based contact points):
 ``subtype``        finer class (``sensor-bias``, ``sensor-drift``, ``sensor-stuck``,
                    ``sensor-dropout``, ``sensor-noise``; equals ``type`` for chain faults)
 ``side``           ``left`` / ``right`` (``null`` when a baseline cannot tell)
-``point``          most likely contact point (``null`` when unknown)
+``point``          most likely contact point (``null`` when unknown) at ``onset``: the
+                   faulty link or scraper moves on with the chain (a jam found 0.5 s after
+                   it began is about 3 points further on by then on paper_lab)
 ``point_low``      first point of the likely range (inclusive)
 ``point_high``     last point of the likely range (inclusive); the range is an arc of the
                    ring read upwards from ``point_low``, so ``point_low > point_high`` means

@@ -546,11 +546,16 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # the layout can see the paper's stiffest jam at all (bank.jam_detectability)
         from chainwatch.detection.bank import jam_detectability
 
-        seen = jam_detectability(detector.bank, (JAM_TEST_FACTOR,),
-                                 target_mtbfa_s=target_mtbfa_s)[f"x{JAM_TEST_FACTOR}"]["share"]
+        # over the span a jam-test alarm is decided on (jam_classify_s): the 60 ms test gets
+        # a new chance every jam_stride samples while the jam's change lasts (paper_lab q = 15:
+        # x1.5 seen at 8 % of the positions over 60 ms, 98 % over 0.25 s, detected 83-92 %)
+        span = max(st.jam_classify_s, detector.bank.window * detector.bank.dt)
+        seen = jam_detectability(detector.bank, (JAM_TEST_FACTOR,), target_mtbfa_s=target_mtbfa_s,
+                                 span_s=span)[f"x{JAM_TEST_FACTOR}"]["share"]
         jam_on = seen >= JAM_TEST_MIN_SHARE
         jam_note = (f"{'on' if jam_on else 'off'}: a x{JAM_TEST_FACTOR} jam is physically "
-                    f"detectable at {seen * 100:.0f} % of the positions (the test runs from "
+                    f"detectable at {seen * 100:.0f} % of the positions over {span:g} s (the "
+                    f"test runs from "
                     f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
     n_tests = 3 if jam_on else 2
     for (time, w, mon, rec), dcols in zip(runs, cols, strict=True):

@@ -62,6 +62,7 @@ import numpy as np
 
 from chainwatch.detection.alarms import is_located, range_covers
 from chainwatch.errors import ConfigError
+from chainwatch.points import point_after_travel
 from chainwatch.recording import json_default
 
 __all__ = ["load_config", "run_campaign", "summarise"]
@@ -454,7 +455,25 @@ def poisson_upper(k: int, conf: float = 0.95) -> float:
     return float(chi2.ppf(conf, 2 * (k + 1)) / 2)
 
 
-def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int) -> dict[str, Any]:
+def _truth_point(t: dict[str, Any], a: dict[str, Any], n: int, geometry: tuple[float, float]
+                 ) -> int:
+    """Where chain fault ``t`` is at the onset alarm ``a`` states (``a["onset"]``, else its
+    time): the prototype's faulty link (breakage, jam) or held scraper (stuck) moves on with
+    the chain at its speed, so an alarm that dates the fault's onset later (a jam found by the
+    jam test 0.3-1 s after it began) is compared with where the fault then was.  Sensor
+    faults stay at their sensor.  ``geometry``: chain speed (m/s), contact-point spacing (m).
+    """
+    if t["kind"] not in CHAIN:
+        return int(t["point"])
+    speed, spacing = geometry
+    when = a.get("onset")
+    when = a["time"] if when is None else when
+    return point_after_travel(int(t["point"]), speed * (float(when) - float(t["onset"])),
+                              spacing, n)
+
+
+def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int,
+                   geometry: tuple[float, float]) -> dict[str, Any]:
     det_n, delays, correct, side_ok, loc_err, loc_err_all = 0, [], 0, 0, [], []
     covered, ranged = 0, 0
     sensor_to_chain = 0
@@ -476,9 +495,10 @@ def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int) -> d
         correct += a["type"] == want
         side_ok += a["side"] == t["side"]
         if a.get("point") is not None and a["type"] == want:
-            err = _ring_dist(int(a["point"]), t["point"], n)
+            p_true = _truth_point(t, a, n, geometry)
+            err = _ring_dist(int(a["point"]), p_true, n)
             loc_err_all.append(err)
-            cov = range_covers(a, t["point"], n)
+            cov = range_covers(a, p_true, n)
             if cov is not None:
                 ranged += 1
                 covered += bool(cov)
@@ -518,7 +538,9 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
     from chainwatch.conveyor import load_conveyor
 
     out = Path(out_dir)
-    n = load_conveyor(cfg["conveyor"]).n
+    conv = load_conveyor(cfg["conveyor"])
+    n = conv.n
+    geometry = (conv.chain_speed_m_s, conv.loop_length_m / n)
     width = int(cfg.get("located_width", DEFAULTS["located_width"]))
     rows = [json.loads(p.read_text()) for p in sorted((out / "results").glob("*.json"))]
     cals = {}
@@ -564,7 +586,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
             for kind in cfg["faults"]:
                 rk = [r for r in faults if r["truth"]["kind"] == kind]
                 if rk:
-                    d["by_type"][kind] = _fault_metrics(kind, rk, det, n, width)
+                    d["by_type"][kind] = _fault_metrics(kind, rk, det, n, width, geometry)
             fa, hours = fa_nom + fa_pre, nominal_h + pre_h
             d["false_alarms"] = fa
             d["hours_monitored"] = hours
@@ -587,7 +609,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
         grp["jam_detectability"] = _jam_detectability(out, q, cfg)
         grp["physical_limits"] = _physical_limits(out, q, cfg, n)
         summary["groups"][str(q)] = grp
-        _plots(out / "plots", q, grp, faults, n, width)
+        _plots(out / "plots", q, grp, faults, n, width, geometry)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default))
     (out / "summary.md").write_text(summary_markdown(summary))
     return summary
@@ -698,7 +720,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                      "'within +-3' is over the located alarms of the right type, "
                      "'(all)' over every alarm of the right type that names a point; "
                      "'range holds truth': the range (an arc of the ring) contains the true "
-                     "point.")
+                     "point. The true point of a chain fault is where its link or scraper, "
+                     "moving on with the chain, is at the onset the alarm states.")
         lines.append("")
         lines.append("| detector | fault | runs | detected | delay median (ms) | delay p95 (ms)"
                      " | class. acc. | side acc. | located | loc. within +-3 | (all) "
@@ -745,7 +768,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
 
 
 def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
-           width: int) -> None:
+           width: int, geometry: tuple[float, float]) -> None:
     from chainwatch.plots import _pyplot
 
     plt = _pyplot()
@@ -782,7 +805,8 @@ def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
         got = post[0]["type"] if post else "missed"
         cm[true_l.index(want), labels.index(got)] += 1
         if post and got == want and want != "sensor" and is_located(post[0], n, width - 1):
-            errs.append(_ring_dist(int(post[0]["point"]), t["point"], n))
+            errs.append(_ring_dist(int(post[0]["point"]),
+                                   _truth_point(t, post[0], n, geometry), n))
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5), constrained_layout=True)
     a1.imshow(cm, cmap="Blues")
     for i in range(cm.shape[0]):
