@@ -543,19 +543,18 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     jam_note = "off: no jam hypotheses in the bank, or jam_stride 0"
     if jam_on:
         # a test that cannot detect anything only adds false alarms: the jam test runs where
-        # the layout can see the paper's stiffest jam at all (bank.jam_detectability)
+        # the layout can see the paper's stiffest jam at all (bank.jam_detectability) over its
+        # own 60 ms.  Tried and dropped: judging that over the 0.25 s a jam-test alarm is
+        # decided on turns the test on at paper_lab q = 3 (x2.0 visible at 24 % of the
+        # positions); it then found 2 of 30 jams (x1.5 / x2.0, 0.9-1.0 s late) and raised a
+        # false alarm in 1.48 h of held-out nominal running (none without it)
         from chainwatch.detection.bank import jam_detectability
 
-        # over the span a jam-test alarm is decided on (jam_classify_s): the 60 ms test gets
-        # a new chance every jam_stride samples while the jam's change lasts (paper_lab q = 15:
-        # x1.5 seen at 8 % of the positions over 60 ms, 98 % over 0.25 s, detected 83-92 %)
-        span = max(st.jam_classify_s, detector.bank.window * detector.bank.dt)
-        seen = jam_detectability(detector.bank, (JAM_TEST_FACTOR,), target_mtbfa_s=target_mtbfa_s,
-                                 span_s=span)[f"x{JAM_TEST_FACTOR}"]["share"]
+        seen = jam_detectability(detector.bank, (JAM_TEST_FACTOR,),
+                                 target_mtbfa_s=target_mtbfa_s)[f"x{JAM_TEST_FACTOR}"]["share"]
         jam_on = seen >= JAM_TEST_MIN_SHARE
         jam_note = (f"{'on' if jam_on else 'off'}: a x{JAM_TEST_FACTOR} jam is physically "
-                    f"detectable at {seen * 100:.0f} % of the positions over {span:g} s (the "
-                    f"test runs from "
+                    f"detectable at {seen * 100:.0f} % of the positions (the test runs from "
                     f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
     n_tests = 3 if jam_on else 2
     for (time, w, mon, rec), dcols in zip(runs, cols, strict=True):
