@@ -283,3 +283,16 @@ def test_chain_fault_truth_moves_with_the_chain_to_the_alarms_onset():
     rk = [{"truth": t, "alarms": {"chainwatch": [_alarm(2.6, "jam", 3, 1, 5) | {"onset": 2.5}]}}]
     m = cp._fault_metrics("jam", rk, "chainwatch", conv.n, 14, geo)
     assert m["location_error_median"] == 1 and m["range_covers_truth"] == 1.0
+
+
+def test_alarm_line_dates_a_chain_faults_point_at_its_onset():
+    from chainwatch.detection.alarms import Alarm
+
+    kw = {"side": "left", "point": 74, "point_low": 69, "point_high": 80, "severity": 2.0,
+          "severity_unit": "factor", "confidence": 0.99,
+          "statistic": {"name": "glr-jam", "value": 30.0, "threshold": 29.0}}
+    line = Alarm(time=3.583, type="jam", onset=2.704, **kw).line()
+    assert "JAM left chain at point 74 (69-80) at onset 2.704 s, stiffness x2.00" in line
+    sensor = Alarm(time=3.583, type="sensor", onset=2.704, subtype="sensor-bias",
+                   **{**kw, "point_low": 74, "point_high": 74}).line()
+    assert "at onset" not in sensor  # a sensor stays where it is

@@ -105,6 +105,8 @@ class Alarm:
         """Readable one-line form."""
         where = "" if self.point is None else (
             f" at point {self.point} ({self.point_low}-{self.point_high})")
+        if where and self.onset is not None and self.type != "sensor":
+            where += f" at onset {self.onset:.3f} s"  # the link or scraper moves on with the chain
         side = f" {self.side} chain" if self.side else ""
         sev = ""
         if self.severity is not None:
