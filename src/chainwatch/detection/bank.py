@@ -861,9 +861,11 @@ def side_resolvability(bank: Bank, kind: str, severity: float, *, span_s: float
 
     As :func:`location_resolvability`, with every hypothesis of the same type on the *other*
     chain side (any position, any scraper phase) as the rivals: per true hypothesis the
-    probability Phi(-sqrt(D) / 2) that the best of them fits better than the truth, about the
-    least share of an argmax detector's alarms given the wrong side (model error not counted,
-    onset known).  A stuck scraper holds both chains, so its side is the chain it loads more.
+    probability Phi(-sqrt(D) / 2) that the best of them fits better than the truth: about the
+    share of an argmax detector's alarms given the wrong side after ``span_s`` of data (model
+    error not counted, onset known; a detector that waits longer for the side, as ours does
+    for a stuck scraper, can do better: paper_lab q = 3, 20-33 % wrong measured against 30-39 %
+    on 30 ms).  A stuck scraper holds both chains, so its side is the chain it loads more.
 
     Returns
     -------
