@@ -296,3 +296,23 @@ def test_alarm_line_dates_a_chain_faults_point_at_its_onset():
     sensor = Alarm(time=3.583, type="sensor", onset=2.704, subtype="sensor-bias",
                    **{**kw, "point_low": 74, "point_high": 74}).line()
     assert "at onset" not in sensor  # a sensor stays where it is
+
+
+def test_tail_check_counts_held_out_excursions_against_the_fit():
+    # one setup, one test: an exponential tail of scale 2 above 10 at 1 excursion a second
+    fit = {"threshold": 30.0, "drift": 0.5, "mode": "up", "target_mtbfa_s": 1e5,
+           "nominal_s": 1e4, "tail_scale": 2.0, "excursions_per_s": 1.0, "base_level": 10.0,
+           "max_nominal": 25.0}
+    cals = {"q3_me+0.00": {"energy": fit, "channel": None, "jam": None}}
+    maxima = [10.0 + 2.0 * k for k in range(12)]  # 10, 12, ..., 32
+    noms = [{"setup": "q3_me+0.00", "tails": {"energy": {"seconds": 50.0, "maxima": maxima}}},
+            {"setup": "q3_me+0.00", "tails": {"energy": {"seconds": 50.0, "maxima": []}}}]
+    rows = {r["level"]: r for r in cp._tail_check(noms, cals, 3)}
+    # 100 s at 1 / s above 10: 10 expected above 10 + 2 ln 10 = 14.6 (seen: 16..32, 9)
+    assert rows["10 expected"]["expected"] == pytest.approx(10.0)
+    assert rows["10 expected"]["observed"] == 9
+    assert rows["1 expected"]["observed"] == sum(v >= 10 + 2 * np.log(100) for v in maxima)
+    assert rows["threshold"]["expected"] == pytest.approx(100 * np.exp(-10.0))
+    assert rows["threshold"]["observed"] == 2  # 30 and 32
+    assert rows["threshold"]["hours"] == pytest.approx(100 / 3600)
+    assert cp._tail_check(noms, cals, 15) == []  # no setup of that layout

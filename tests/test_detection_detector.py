@@ -61,6 +61,18 @@ def test_breakage_alarm_has_type_side_and_point_range(det):
     assert a.point_low <= 60 <= a.point_high, "the point range must cover the truth"
 
 
+def test_nominal_paths_are_the_paths_the_calibration_fitted(det):
+    # on the calibration's own runs the paths' maxima are the calibration's nominal maxima:
+    # the held-out tail check (campaign summary) measures the statistics the thresholds are for
+    recs = nominal_recordings(det.conveyor, det.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0))
+    paths = [det.nominal_paths(r) for r in recs]
+    cal = det.calibration
+    assert set(paths[0]) == {"energy", "channel", "jam"}
+    for name in ("energy", "channel", "jam"):
+        top = max(float(p[name].max()) for p in paths)
+        assert top == pytest.approx(getattr(cal, name).max_nominal, rel=1e-9), name
+
+
 def test_range_widen_widens_the_point_range_and_keeps_the_point(det):
     # range_widen adds points to both ends of the range; the point and the type stay
     import dataclasses

@@ -12,6 +12,7 @@ from chainwatch.sequential import (
     Cusum,
     calibrate_threshold,
     cusum_path,
+    excursion_maxima,
     siegmund_arl,
 )
 
@@ -66,6 +67,32 @@ def test_calibrated_threshold_gives_target_rate():
             c.reset()
     expected = x.size * dt / target
     assert expected / 2 < alarms < expected * 2, (alarms, expected)
+
+
+def test_tail_fit_predicts_held_out_excursions():
+    # the fitted tail expects one excursion above the threshold per target period, and on
+    # fresh white data the excursions above lower levels come as often as it says
+    rng = np.random.default_rng(9)
+    dt, target = 1e-3, 5.0
+    cal = calibrate_threshold([cusum_path(rng.standard_normal(20000), 0.5, "up")
+                               for _ in range(5)], dt, 0.5, "up", target)
+    assert cal.expected_excursions(cal.threshold, target) == pytest.approx(1.0)
+    assert cal.level_for(1.0, target) == pytest.approx(cal.threshold)
+    assert cal.level_for(1e9, target) == cal.base_level  # no extrapolation below the base
+    with pytest.raises(ConfigError, match="base level"):
+        cal.expected_excursions(cal.base_level - 1.0, 10.0)
+    fresh = cusum_path(rng.standard_normal(400_000), 0.5, "up")
+    m = excursion_maxima(fresh)
+    for k in (100.0, 30.0):
+        level = cal.level_for(k, fresh.size * dt)
+        seen = int(np.sum(m >= level))
+        assert k / 2 < seen < 2 * k, (k, seen)
+
+
+def test_excursion_maxima_of_a_hand_made_path():
+    g = np.array([0.0, 1.0, 3.0, 0.0, 0.0, 2.0, 0.5, 0.0, 4.0])
+    assert excursion_maxima(g).tolist() == [3.0, 2.0, 4.0]
+    assert excursion_maxima(np.zeros(5)).size == 0
 
 
 def test_short_nominal_data_keep_threshold_above_their_maximum():

@@ -28,6 +28,7 @@ __all__ = [
     "CusumCalibration",
     "calibrate_threshold",
     "cusum_path",
+    "excursion_maxima",
     "siegmund_arl",
 ]
 
@@ -156,6 +157,33 @@ class CusumCalibration:
     base_level: float
     max_nominal: float
 
+    def expected_excursions(self, level: float, seconds: float) -> float:
+        """Expected number of excursions whose maximum exceeds ``level`` (>= base_level) in
+        ``seconds`` of nominal running, by the fitted tail: the threshold's false alarms at
+        ``level`` = threshold.  Below the base level the tail model does not hold."""
+        if level < self.base_level:
+            raise ConfigError(f"level: {level:g} is below the tail's base level "
+                              f"{self.base_level:g}")
+        return float(self.excursions_per_s * seconds
+                     * math.exp(-(level - self.base_level) / self.tail_scale))
+
+    def level_for(self, count: float, seconds: float) -> float:
+        """The level whose expected excursion count in ``seconds`` is ``count`` (inverse of
+        :meth:`expected_excursions`; the base level when count is larger than the fit's)."""
+        if not (count > 0 and seconds > 0):
+            raise ConfigError("count and seconds: must be > 0")
+        return self.base_level + self.tail_scale * max(
+            math.log(self.excursions_per_s * seconds / count), 0.0)
+
+
+def excursion_maxima(path: np.ndarray) -> np.ndarray:
+    """Maxima of the excursions (maximal runs above zero) of a CUSUM path (T,)."""
+    g = np.asarray(path, dtype=float)
+    positive = g > 0
+    # excursion boundaries: starts where positive begins, ends where it stops
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], positive.astype(np.int8), [0]])))
+    return np.array([float(g[a:b].max()) for a, b in zip(edges[::2], edges[1::2], strict=True)])
+
 
 def calibrate_threshold(
     paths: list[np.ndarray],
@@ -204,11 +232,7 @@ def calibrate_threshold(
         if g.size == 0:
             continue
         top = max(top, float(np.nanmax(g)))
-        positive = g > 0
-        # excursion boundaries: starts where positive begins, ends where it stops
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], positive.astype(np.int8), [0]])))
-        for start, stop in zip(edges[::2], edges[1::2], strict=True):
-            maxima.append(float(g[start:stop].max()))
+        maxima.extend(excursion_maxima(g).tolist())
     if len(maxima) < min_excursions:
         raise ConfigError(
             f"nominal data: {len(maxima)} CUSUM excursions, need at least {min_excursions} to fit "

@@ -348,10 +348,59 @@ def nominal_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str
                                       noise_n=tuple(cfg["sensor_noise_n"])))
         alarms = _run_all(det, rec)
         armed_s = float(rec.time[-1] - rec.time[det.arm_index(rec.time)])
+        tails = _tail_record(det, rec)
     _atomic_json(Path(out_path), {"task": task_id, "setup": _setup_id(q, me), "q": q,
                                   "model_error": me, "nominal": True, "alarms": alarms,
-                                  "armed_s": armed_s})
+                                  "armed_s": armed_s, "tails": tails})
     return task_id
+
+
+def _tail_record(det, rec) -> dict[str, Any]:
+    """Per test of ``det``'s calibration, the seconds of a held-out nominal run's armed path
+    and its excursion maxima above the tail fit's base level (for :func:`_tail_check`)."""
+    from chainwatch.sequential import excursion_maxima
+
+    cal = det.calibration
+    out = {}
+    for name, path in det.nominal_paths(rec).items():
+        fit = getattr(cal, name)
+        step = det.dt * (det.settings.jam_stride if name == "jam" else 1)
+        m = excursion_maxima(path)
+        out[name] = {"seconds": float(path.size * step),
+                     "maxima": [float(v) for v in m[m >= fit.base_level]]}
+    return out
+
+
+def _tail_check(noms: list[dict], cals: dict[str, dict], q: int,
+                counts: tuple[float, ...] = (10.0, 3.0, 1.0)) -> list[dict[str, Any]]:
+    """The calibration's false-alarm tails against held-out nominal running, per test: for
+    each setup of layout ``q`` the levels its fit expects to be exceeded ``counts`` times in
+    that setup's held-out seconds, and at its threshold; expected and observed excursions
+    summed over the setups (a tail fitted too light shows more than expected)."""
+    from chainwatch.sequential import CusumCalibration
+
+    rows: dict[tuple[str, str], list[float]] = {}
+    for sid, c in cals.items():
+        if not sid.startswith(f"q{q}_"):
+            continue
+        mine = [r["tails"] for r in noms if r.get("setup") == sid and "tails" in r]
+        if not mine:
+            continue
+        for name in ("energy", "channel", "jam"):
+            if c.get(name) is None or any(name not in t for t in mine):
+                continue
+            fit = CusumCalibration(**c[name])
+            secs = sum(t[name]["seconds"] for t in mine)
+            maxima = np.array([v for t in mine for v in t[name]["maxima"]])
+            levels = [(f"{k:g} expected", fit.level_for(k, secs)) for k in counts]
+            levels.append(("threshold", fit.threshold))
+            for label, lv in levels:
+                acc = rows.setdefault((name, label), [0.0, 0.0, 0.0])
+                acc[0] += fit.expected_excursions(lv, secs)
+                acc[1] += float(np.sum(maxima >= lv))
+                acc[2] += secs
+    return [{"test": name, "level": label, "expected": v[0], "observed": int(v[1]),
+             "hours": v[2] / 3600} for (name, label), v in rows.items()]
 
 
 # ---------------------------------------------------------------------- driver
@@ -608,6 +657,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
         grp["extrapolated_mtbfa_h"] = [v["extrapolated_mtbfa_h"] for v in grp["setups"].values()]
         grp["jam_detectability"] = _jam_detectability(out, q, cfg)
         grp["physical_limits"] = _physical_limits(out, q, cfg, n)
+        grp["tail_check"] = _tail_check(noms, cals, q)
         summary["groups"][str(q)] = grp
         _plots(out / "plots", q, grp, faults, n, width, geometry)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default))
@@ -763,6 +813,20 @@ def summary_markdown(summary: dict[str, Any]) -> str:
             from chainwatch.detection.limits import limits_markdown
 
             lines += ["", *limits_markdown(pl, pl["setup"])]
+        tc = grp.get("tail_check")
+        if tc:
+            hours = max(r["hours"] for r in tc)
+            lines += ["", "False-alarm tails against the held-out nominal runs (the thresholds "
+                      "extrapolate an exponential tail of each test's excursion maxima fitted "
+                      "on the calibration runs): at the levels each setup's fit expects to be "
+                      "exceeded 10, 3 and 1 times in its held-out time, and at its threshold, "
+                      "the excursions expected and seen, summed over the setups "
+                      f"({hours:.3f} h). More seen than expected: a tail fitted too light, the "
+                      "extrapolated MTBFA too long.", "",
+                      "| test | level | expected | seen |", "|---|---|---|---|"]
+            for r in tc:
+                lines.append(f"| {r['test']} | {r['level']} | {r['expected']:.2f} | "
+                             f"{r['observed']} |")
         lines.append("")
     return "\n".join(lines) + "\n"
 

@@ -626,19 +626,30 @@ class Detector:
             lvl_e, lvl_c = mu_e, mu_c
         return e, ch, lvl_e, lvl_c
 
-    def nominal_paths(self, rec: Recording, norm: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-        """Armed CUSUM paths (energy, max-over-channels) of a nominal recording."""
+    def nominal_paths(self, rec: Recording, norm: dict[str, Any] | None = None
+                      ) -> dict[str, np.ndarray]:
+        """Armed paths of the tests' statistics on a recording, as the calibration fits their
+        false-alarm tails: ``energy`` and ``channel`` (the CUSUMs, the latter the weighted
+        max over channels) and, when the calibration has the jam test, ``jam`` (its GLR minus
+        the nominal median, clipped at 0, every ``settings.jam_stride`` samples).  ``norm``
+        defaults to the calibration's.  On held-out nominal running they check the tail fits
+        (:meth:`chainwatch.sequential.CusumCalibration.expected_excursions`)."""
         from chainwatch.detection.calibration import drive_columns
 
+        cal = self.calibration
+        norm = norm if norm is not None else cal.norm
         w = self.whitened_stack(rec)
         k_arm = self.arm_index(rec.time)
-        e, ch = self.statistics(w, norm, self.init_window(rec.time),
-                                self.drive_residuals(drive_columns(rec), norm))
-        e, ch = e[k_arm:], ch[k_arm:]
-        ge = cusum_path(e, self.settings.energy_drift, "up")
-        gc = (cusum_path(ch, self.settings.channel_drift, "up")
-              * self.channel_weight(norm)).max(axis=1)
-        return ge, gc
+        e, ch, scale = self.statistics(w, norm, self.init_window(rec.time),
+                                       self.drive_residuals(drive_columns(rec), norm),
+                                       with_scale=True)
+        out = {"energy": cusum_path(e[k_arm:], self.settings.energy_drift, "up"),
+               "channel": (cusum_path(ch[k_arm:], self.settings.channel_drift, "up")
+                           * self.channel_weight(norm)).max(axis=1)}
+        if cal is not None and cal.jam is not None and self.settings.jam_stride > 0:
+            out["jam"] = np.maximum(self.jam_statistic(w, k_arm, scale)[1] - norm["jam_base"],
+                                    0.0)
+        return out
 
     # ------------------------------------------------------------------ running
     def run(self, rec: Recording) -> DetectionResult:
