@@ -764,6 +764,21 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                          f"{d['sensor_false_alarms']} | {pts or '-'} | "
                          f"{d['sensor_runs_reported_as_chain']} |")
         lines.append("")
+        tc = grp.get("tail_check")
+        if tc:
+            hours = max(r["hours"] for r in tc)
+            lines += ["False-alarm tails against the held-out nominal runs (the thresholds "
+                      "extrapolate an exponential tail of each test's excursion maxima fitted "
+                      "on the calibration runs): at the levels each setup's fit expects to be "
+                      "exceeded 10, 3 and 1 times in its held-out time, and at its threshold, "
+                      "the excursions expected and seen, summed over the setups "
+                      f"({hours:.3f} h). More seen than expected: a tail fitted too light, the "
+                      "extrapolated MTBFA too long.", "",
+                      "| test | level | expected | seen |", "|---|---|---|---|"]
+            for r in tc:
+                lines.append(f"| {r['test']} | {r['level']} | {r['expected']:.2f} | "
+                             f"{r['observed']} |")
+            lines.append("")
         if not any(grp["detectors"][d]["by_type"] for d in DETECTORS):
             continue
         lines.append(f"Located: the first alarm's point range spans <= {width} points; "
@@ -813,20 +828,6 @@ def summary_markdown(summary: dict[str, Any]) -> str:
             from chainwatch.detection.limits import limits_markdown
 
             lines += ["", *limits_markdown(pl, pl["setup"])]
-        tc = grp.get("tail_check")
-        if tc:
-            hours = max(r["hours"] for r in tc)
-            lines += ["", "False-alarm tails against the held-out nominal runs (the thresholds "
-                      "extrapolate an exponential tail of each test's excursion maxima fitted "
-                      "on the calibration runs): at the levels each setup's fit expects to be "
-                      "exceeded 10, 3 and 1 times in its held-out time, and at its threshold, "
-                      "the excursions expected and seen, summed over the setups "
-                      f"({hours:.3f} h). More seen than expected: a tail fitted too light, the "
-                      "extrapolated MTBFA too long.", "",
-                      "| test | level | expected | seen |", "|---|---|---|---|"]
-            for r in tc:
-                lines.append(f"| {r['test']} | {r['level']} | {r['expected']:.2f} | "
-                             f"{r['observed']} |")
         lines.append("")
     return "\n".join(lines) + "\n"
 
