@@ -255,6 +255,12 @@ def test_summary_counts_false_alarms_location_and_sensor_confusions(tmp_path):
     assert "| chainwatch | breakage | 2 | 100 % | 21.0 |" in md
     for p in ("delay_ecdf_q3.png", "confusion_location_q3.png", "detectors_q3.png"):
         assert (tmp_path / "out" / "plots" / p).is_file()
+    # the tail check is printed also for a campaign of nominal runs only
+    g["tail_check"] = [{"test": "energy", "level": "threshold", "expected": 0.02,
+                        "observed": 0, "hours": 1.0}]
+    for d in cp.DETECTORS:
+        g["detectors"][d]["by_type"] = {}
+    assert "| energy | threshold | 0.02 | 0 |" in cp.summary_markdown(s)
 
 
 @given(n=st.integers(10, 200).map(lambda k: 2 * k), q=st.integers(1, 40))
