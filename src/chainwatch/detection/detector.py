@@ -637,6 +637,8 @@ class Detector:
         from chainwatch.detection.calibration import drive_columns
 
         cal = self.calibration
+        if norm is None and cal is None:
+            raise ConfigError("detector: no calibration (run `chainwatch calibrate` first)")
         norm = norm if norm is not None else cal.norm
         w = self.whitened_stack(rec)
         k_arm = self.arm_index(rec.time)
