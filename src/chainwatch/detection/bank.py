@@ -807,13 +807,7 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
         raise ConfigError(f"location_resolvability: the bank has fewer than two {kind} "
                           "hypotheses")
     m = _magnitude(kind, severity)
-    span = round(span_s / bank.dt)
-    if span < 1:
-        raise ConfigError(f"location_resolvability: span_s {span_s} s is shorter than one "
-                          "sample")
-    if span > bank.window:
-        raise ConfigError(f"location_resolvability: span_s {span_s} s is longer than the "
-                          f"bank's window ({bank.window * bank.dt:g} s)")
+    span = _window_span(bank, span_s, "location_resolvability")
     pts, sides = bank.point[sel].astype(np.int64), bank.side[sel]
     d = np.abs(pts[:, None] - pts[None, :]) % n
     dist = np.minimum(d, n - d)
@@ -824,6 +818,17 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
             "radius": radius, "d_median": float(np.median(dd)),
             "p_wrong_mean": float(np.mean(pw)), "p_wrong_median": float(np.median(pw)),
             "share_resolved": float(np.mean(pw < p_wrong)), "points": worst}
+
+
+def _window_span(bank: Bank, span_s: float, who: str) -> int:
+    """``span_s`` in samples, refused (naming ``who``) unless within the bank's window."""
+    span = round(span_s / bank.dt)
+    if span < 1:
+        raise ConfigError(f"{who}: span_s {span_s} s is shorter than one sample")
+    if span > bank.window:
+        raise ConfigError(f"{who}: span_s {span_s} s is longer than the bank's window "
+                          f"({bank.window * bank.dt:g} s)")
+    return span
 
 
 def _rival_bound(bank: Bank, sel: np.ndarray, m: float, span: int,
@@ -880,12 +885,7 @@ def side_resolvability(bank: Bank, kind: str, severity: float, *, span_s: float
         raise ConfigError(f"side_resolvability: the bank's {kind} hypotheses are of one chain "
                           "side only")
     m = _magnitude(kind, severity)
-    span = round(span_s / bank.dt)
-    if span < 1:
-        raise ConfigError(f"side_resolvability: span_s {span_s} s is shorter than one sample")
-    if span > bank.window:
-        raise ConfigError(f"side_resolvability: span_s {span_s} s is longer than the bank's "
-                          f"window ({bank.window * bank.dt:g} s)")
+    span = _window_span(bank, span_s, "side_resolvability")
     dd, pw = _rival_bound(bank, sel, m, span, sides[:, None] != sides[None, :])
     worst = _worst_by_point(bank, sel, pw)
     return {"kind": kind, "severity": float(severity), "window_s": span * bank.dt,

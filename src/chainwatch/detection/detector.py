@@ -824,10 +824,10 @@ class Detector:
         # (the observers are separate), a chain fault moves both chains (coupled by the
         # scrapers).  A chain hypothesis is accepted only once the other side shows it too; a
         # change confined to one side is held back up to max_defer_s, then is a sensor fault.
-        # a jam-test alarm is a jam or a sensor fault: a breakage or stuck scraper is sharp and
-        # the CUSUMs catch it first; the jam test's weak slow changes are what a drifting
-        # sensor also makes, so only the slow chain hypotheses (jam, a stuck scraper rising
-        # slowly) stand against the sensor ones
+        # a jam-test alarm is a slow chain fault or a sensor fault: a breakage is sharp and the
+        # CUSUMs catch it first; the jam test's weak slow changes are what a drifting sensor
+        # also makes, so only the slow chain hypotheses (jam, a stuck scraper rising slowly,
+        # SLOW_CHAIN_TYPES) stand against the sensor ones
         is_sens = ~np.isin(bank.kind, CHAIN_TYPES)
         is_chain = np.isin(bank.kind, SLOW_CHAIN_TYPES) if jam_trigger else ~is_sens
         masked_idx = {self.channels.index(k) for k in masked}

@@ -66,6 +66,7 @@ def physical_limits(bank: Bank, n: int, *, drive_sd: np.ndarray | None = None,
     for kind in CHAIN_TYPES:
         if kind not in kinds or not np.any(bank.kind == kind):
             continue
+        two_sides = np.unique(bank.side[bank.kind == kind]).size > 1
         for span in LIMIT_SPANS[kind]:
             if round(span / bank.dt) > bank.window:  # location: within the window only
                 continue
@@ -74,9 +75,8 @@ def physical_limits(bank: Bank, n: int, *, drive_sd: np.ndarray | None = None,
             for v in sev[kind]:
                 key = severity_key(kind, v)
                 loc = location_resolvability(bank, kind, v, n=n, span_s=span)
-                two = np.unique(bank.side[bank.kind == kind]).size > 1
                 side = (side_resolvability(bank, kind, v, span_s=span)["p_wrong_mean"]
-                        if two else None)
+                        if two_sides else None)
                 rows.append({"kind": kind, "severity": key, "span_s": span,
                              "detectable_share": det[key]["share"],
                              "lambda_star": det["lambda_star"],
