@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -76,8 +78,11 @@ def test_tail_fit_predicts_held_out_excursions():
     dt, target = 1e-3, 5.0
     cal = calibrate_threshold([cusum_path(rng.standard_normal(20000), 0.5, "up")
                                for _ in range(5)], dt, 0.5, "up", target)
-    assert cal.expected_excursions(cal.threshold, target) == pytest.approx(1.0)
-    assert cal.level_for(1.0, target) == pytest.approx(cal.threshold)
+    # the threshold is the fit's estimate raised to its upper confidence bound
+    assert cal.expected_excursions(cal.point_threshold, target) == pytest.approx(1.0)
+    assert cal.level_for(1.0, target) == pytest.approx(cal.point_threshold)
+    assert cal.threshold > cal.point_threshold
+    assert cal.expected_excursions(cal.threshold, target) < 1.0
     assert cal.level_for(1e9, target) == cal.base_level  # no extrapolation below the base
     with pytest.raises(ConfigError, match="base level"):
         cal.expected_excursions(cal.base_level - 1.0, 10.0)
@@ -118,3 +123,51 @@ def test_calibration_needs_data():
 def test_validation(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         Cusum(**kwargs)
+
+
+def test_gpd_fit_recovers_the_shape_and_never_goes_lighter_than_exponential():
+    from scipy import stats
+
+    from chainwatch.sequential import gpd_fit
+
+    rng = np.random.default_rng(3)
+    heavy = stats.genpareto.rvs(0.2, scale=2.0, size=40000, random_state=rng)
+    xi, sigma = gpd_fit(heavy)
+    assert xi == pytest.approx(0.2, abs=0.03) and sigma == pytest.approx(2.0, rel=0.05)
+    xi, sigma = gpd_fit(rng.exponential(3.0, 40000))
+    assert xi < 0.03 and sigma == pytest.approx(3.0, rel=0.05)
+    light = rng.uniform(0.0, 1.0, 40000)  # xi = -1: clipped to the exponential's fit
+    assert gpd_fit(light) == (0.0, pytest.approx(light.mean()))
+    with pytest.raises(ConfigError, match="excess"):
+        gpd_fit(np.array([1.0, -1.0]))
+
+
+def _paths_with_maxima(maxima: np.ndarray) -> list[np.ndarray]:
+    """CUSUM-like paths whose excursion maxima are exactly ``maxima`` (rows: runs)."""
+    out = []
+    for row in maxima:
+        g = np.zeros(2 * row.size)
+        g[1::2] = row
+        out.append(g)
+    return out
+
+
+def test_confidence_bound_covers_the_true_level():
+    # excursion maxima exponential (scale 1), one excursion every 2 samples: the true level for
+    # the target is known, u + ln(rate_u T) with u the median ln 2.  The 90 % bound from ten
+    # short runs must lie above it about 90 % of the time; the fit's own estimate far less.
+    rng = np.random.default_rng(11)
+    dt, target = 1e-3, 3600.0
+    rate_u = 0.5 / (2 * dt)
+    truth = math.log(2.0) + math.log(rate_u * target)
+    above, above_point, ratio = 0, 0, []
+    reps = 60
+    for _ in range(reps):
+        paths = _paths_with_maxima(rng.exponential(1.0, (10, 200)))
+        cal = calibrate_threshold(paths, dt, 0.5, "up", target, confidence=0.9, n_boot=100)
+        above += cal.threshold >= truth
+        above_point += cal.point_threshold >= truth
+        ratio.append(cal.threshold / truth)
+    assert 0.8 <= above / reps <= 1.0, above
+    assert above_point < above
+    assert np.median(ratio) < 1.35  # a bound, not an arbitrary inflation

@@ -9,7 +9,9 @@ the smallest shift (in standard deviations) worth detecting quickly.  The mean t
 alarms (average run length ARL0, in samples) grows about exponentially with the threshold; for
 white Gaussian x Siegmund's approximation gives it (:func:`siegmund_arl`).  Residuals of a real
 plant are neither white nor Gaussian, so thresholds are calibrated on nominal data
-(:func:`calibrate_threshold`), by extrapolating the exponential tail of the statistic's excursions.
+(:func:`calibrate_threshold`), by extrapolating the tail of the statistic's excursion maxima (a
+generalised Pareto law, exponential at its lightest) to the target, at an upper confidence bound
+that the nominal runs support (a bootstrap over the runs).
 
 Design after river's ``drift.CUSUM``: validated constructor, small stepping state, ``reset()``.
 """
@@ -29,6 +31,7 @@ __all__ = [
     "calibrate_threshold",
     "cusum_path",
     "excursion_maxima",
+    "gpd_fit",
     "siegmund_arl",
 ]
 
@@ -123,6 +126,49 @@ def siegmund_arl(drift: float, threshold: float, shift: float = 0.0) -> float:
     return (math.exp(-2 * d * b) + 2 * d * b - 1) / (2 * d * d)
 
 
+#: Largest generalised-Pareto shape a tail fit accepts (a heavier tail than this is not a CUSUM
+#: excursion law; the probability-weighted-moment estimate is also unbiased only below 0.5).
+MAX_TAIL_SHAPE = 0.45
+
+
+def gpd_fit(excess: np.ndarray) -> tuple[float, float]:
+    """Shape xi and scale sigma of a generalised Pareto law fitted to excesses ``y >= 0``.
+
+    P(Y > y) = (1 + xi y / sigma)^(-1/xi), exp(-y / sigma) when xi = 0.  Probability-weighted
+    moments (Hosking & Wallis 1987, Technometrics 29: 339): a0 = mean(y), a1 = mean((1 - p_i)
+    y_(i)) with p_i = (i - 0.35) / n over the sorted y, then xi = 2 - a0 / (a0 - 2 a1).  The
+    shape is clipped to [0, ``MAX_TAIL_SHAPE``]: a tail lighter than exponential (xi < 0, a
+    finite end point) is not extrapolated as such, the exponential's maximum-likelihood scale
+    mean(y) is used instead; with xi > 0 sigma = mean(y) (1 - xi) keeps the fitted mean excess.
+    """
+    y = np.sort(np.asarray(excess, dtype=float))
+    if y.size < 2 or not np.all(np.isfinite(y)) or y[0] < 0:
+        raise ConfigError("excess: need at least 2 finite values >= 0 for a tail fit")
+    a0 = float(y.mean())
+    p = (np.arange(1, y.size + 1) - 0.35) / y.size
+    a1 = float(np.mean((1.0 - p) * y))
+    d = a0 - 2.0 * a1
+    xi = 2.0 - a0 / d if d > 0 else 0.0
+    if not xi > 0:
+        return 0.0, a0
+    xi = min(xi, MAX_TAIL_SHAPE)
+    return xi, a0 * (1.0 - xi)
+
+
+def _survival(y: float, shape: float, scale: float) -> float:
+    """P(excess > y) of the tail law (y >= 0)."""
+    if shape < 1e-12:
+        return math.exp(-y / scale)
+    return (1.0 + shape * y / scale) ** (-1.0 / shape)
+
+
+def _quantile(p: float, shape: float, scale: float) -> float:
+    """Excess exceeded with probability p (0 < p <= 1): the inverse of :func:`_survival`."""
+    if shape < 1e-12:
+        return -scale * math.log(p)
+    return scale / shape * (p ** -shape - 1.0)
+
+
 @dataclass(frozen=True)
 class CusumCalibration:
     """A threshold fitted on nominal data for a target mean time between false alarms.
@@ -130,7 +176,9 @@ class CusumCalibration:
     Attributes
     ----------
     threshold : float
-        Decision interval h giving the target rate by tail extrapolation.
+        Decision interval h: the level the tail fit expects to be exceeded once a target period,
+        at the upper ``confidence`` bound of the bootstrap over the nominal runs (so the fitted
+        tail expects fewer than one false alarm a target period at it).
     drift : float
     mode : str
     target_mtbfa_s : float
@@ -138,13 +186,20 @@ class CusumCalibration:
     nominal_s : float
         Seconds of nominal data the fit used.
     tail_scale : float
-        Scale of the exponential tail of excursion maxima (statistic units).
+        Scale sigma of the tail of excursion maxima above the base level (statistic units).
     excursions_per_s : float
         Rate of excursions above the tail's base level.
     base_level : float
         Level above which excursion maxima were fitted.
     max_nominal : float
         Largest statistic seen on the nominal data.
+    tail_shape : float
+        Generalised-Pareto shape xi of the tail (0: exponential; :func:`gpd_fit`).
+    confidence : float
+        Confidence of the threshold's bound (0: the fit's own estimate).
+    point_threshold : float or None
+        The fit's own estimate of the level for the target (the threshold at ``confidence``
+        0); None in calibrations made before the bound.
     """
 
     threshold: float
@@ -156,24 +211,28 @@ class CusumCalibration:
     excursions_per_s: float
     base_level: float
     max_nominal: float
+    tail_shape: float = 0.0
+    confidence: float = 0.0
+    point_threshold: float | None = None
 
     def expected_excursions(self, level: float, seconds: float) -> float:
         """Expected number of excursions whose maximum exceeds ``level`` (>= base_level) in
-        ``seconds`` of nominal running, by the fitted tail: the threshold's false alarms at
-        ``level`` = threshold.  Below the base level the tail model does not hold."""
+        ``seconds`` of nominal running, by the fitted tail (its own estimate, not the bound):
+        the threshold's false alarms at ``level`` = threshold.  Below the base level the tail
+        model does not hold."""
         if level < self.base_level:
             raise ConfigError(f"level: {level:g} is below the tail's base level "
                               f"{self.base_level:g}")
         return float(self.excursions_per_s * seconds
-                     * math.exp(-(level - self.base_level) / self.tail_scale))
+                     * _survival(level - self.base_level, self.tail_shape, self.tail_scale))
 
     def level_for(self, count: float, seconds: float) -> float:
         """The level whose expected excursion count in ``seconds`` is ``count`` (inverse of
         :meth:`expected_excursions`; the base level when count is larger than the fit's)."""
         if not (count > 0 and seconds > 0):
             raise ConfigError("count and seconds: must be > 0")
-        return self.base_level + self.tail_scale * max(
-            math.log(self.excursions_per_s * seconds / count), 0.0)
+        p = min(count / (self.excursions_per_s * seconds), 1.0)
+        return self.base_level + _quantile(p, self.tail_shape, self.tail_scale)
 
 
 def excursion_maxima(path: np.ndarray) -> np.ndarray:
@@ -185,6 +244,23 @@ def excursion_maxima(path: np.ndarray) -> np.ndarray:
     return np.array([float(g[a:b].max()) for a, b in zip(edges[::2], edges[1::2], strict=True)])
 
 
+def _tail_fit(maxima: np.ndarray, seconds: float, base_quantile: float
+              ) -> tuple[float, float, float, float]:
+    """(base level u, shape, scale, rate above u per s) of excursion maxima."""
+    base = float(np.quantile(maxima, base_quantile))
+    above = maxima[maxima > base] - base
+    if above.size < 2:
+        return base, 0.0, float(np.std(maxima) + 1e-12), max(above.size, 1) / seconds
+    shape, scale = gpd_fit(above)
+    return base, shape, max(scale, 1e-12), above.size / seconds
+
+
+def _level(fit: tuple[float, float, float, float], target_s: float) -> float:
+    """The level the tail ``fit`` expects to be exceeded once in ``target_s`` (at least u)."""
+    base, shape, scale, rate = fit
+    return base + _quantile(min(1.0 / (rate * target_s), 1.0), shape, scale)
+
+
 def calibrate_threshold(
     paths: list[np.ndarray],
     dt: float,
@@ -194,16 +270,24 @@ def calibrate_threshold(
     *,
     base_quantile: float = 0.5,
     min_excursions: int = 20,
+    confidence: float = 0.9,
+    n_boot: int = 200,
+    seed: int = 0,
 ) -> CusumCalibration:
     """Threshold for a target mean time between false alarms, from nominal CUSUM paths.
 
     The statistic's excursions (maximal runs above zero) have maxima M_j.  Above a base level u
-    (the ``base_quantile`` of the maxima) their tail is modelled as exponential,
-    P(M > u + y | M > u) = exp(-y / scale), scale = mean(M - u | M > u) (the maximum-likelihood
-    estimate).  With r_u excursions above u per second, the false-alarm rate at threshold h is
-    r_u exp(-(h - u) / scale); solving for the target gives
-    h = u + scale * ln(r_u * target_mtbfa_s).  When the nominal data are shorter than one target
-    period the threshold is also kept above the largest value they reached.
+    (the ``base_quantile`` of the maxima) their excesses are modelled as generalised Pareto,
+    P(M > u + y | M > u) = (1 + xi y / sigma)^(-1/xi) (exponential, exp(-y / sigma), when
+    xi = 0; :func:`gpd_fit`, never lighter than exponential).  With r_u excursions above u per
+    second the false-alarm rate at threshold h is r_u P(M > h | M > u); the level where it is
+    1 / target_mtbfa_s is the fit's estimate.  That estimate varies from one set of nominal runs
+    to the next more than the excursion count suggests (runs differ: sensor noise, coal
+    sequence), so the threshold is its upper ``confidence`` bound from a bootstrap that
+    resamples whole runs (``n_boot`` resamples; excursions instead when there are fewer than 5
+    paths): the tail's own estimate then expects fewer than one false alarm a target period.
+    When the nominal data are shorter than one target period the threshold is also kept above
+    the largest value they reached.
 
     Parameters
     ----------
@@ -214,39 +298,70 @@ def calibrate_threshold(
     drift, mode : as for :class:`Cusum` (recorded in the result).
     target_mtbfa_s : float
         Target mean time between false alarms (s), e.g. 86400 for one a day.
+    base_quantile : float
+        Quantile of the excursion maxima above which the tail is fitted (0 < . < 1).
+    min_excursions : int
+        Fewest excursions to fit a tail on.
+    confidence : float
+        Confidence of the bound (0 <= . < 1; 0: the fit's own estimate, no bootstrap).
+    n_boot : int
+        Bootstrap resamples for the bound.
+    seed : int
+        Seed of the bootstrap (the threshold is reproducible).
 
     Raises
     ------
     ConfigError
-        If fewer than ``min_excursions`` excursions are available to fit the tail.
+        If fewer than ``min_excursions`` excursions are available to fit the tail, or an
+        argument is out of range.
     """
     _check(drift, 1.0, mode)
     if not (dt > 0 and target_mtbfa_s > 0):
         raise ConfigError("dt and target_mtbfa_s: must be > 0")
-    maxima: list[float] = []
-    total_s = 0.0
+    if not 0 < base_quantile < 1:
+        raise ConfigError(f"base_quantile: {base_quantile:g} must be in (0, 1)")
+    if not 0 <= confidence < 1:
+        raise ConfigError(f"confidence: {confidence:g} must be in [0, 1)")
+    if confidence > 0 and n_boot < 20:
+        raise ConfigError(f"n_boot: {n_boot} resamples are too few for a bound (>= 20)")
+    per_run: list[np.ndarray] = []
+    secs: list[float] = []
     top = 0.0
     for g in paths:
         g = np.asarray(g, dtype=float)
-        total_s += g.size * dt
-        if g.size == 0:
-            continue
-        top = max(top, float(np.nanmax(g)))
-        maxima.extend(excursion_maxima(g).tolist())
-    if len(maxima) < min_excursions:
+        secs.append(g.size * dt)
+        if g.size:
+            top = max(top, float(np.nanmax(g)))
+        per_run.append(excursion_maxima(g) if g.size else np.zeros(0))
+    total_s = float(sum(secs))
+    m = np.concatenate(per_run) if per_run else np.zeros(0)
+    if m.size < min_excursions:
         raise ConfigError(
-            f"nominal data: {len(maxima)} CUSUM excursions, need at least {min_excursions} to fit "
+            f"nominal data: {m.size} CUSUM excursions, need at least {min_excursions} to fit "
             "the false-alarm tail (record longer nominal runs or lower the drift)"
         )
-    m = np.array(maxima)
-    base = float(np.quantile(m, base_quantile))
-    above = m[m > base]
-    scale = float(np.mean(above - base)) if above.size else float(np.std(m) + 1e-12)
-    rate = above.size / total_s
-    h = base + scale * math.log(max(rate * target_mtbfa_s, 1.0))
+    fit = _tail_fit(m, total_s, base_quantile)
+    h_point = _level(fit, target_mtbfa_s)
+    h = h_point
+    if confidence > 0:
+        rng = np.random.default_rng(seed)
+        levels = []
+        by_run = len(per_run) >= 5
+        sec_arr = np.asarray(secs)
+        for _ in range(n_boot):
+            if by_run:
+                idx = rng.integers(0, len(per_run), len(per_run))
+                mb = np.concatenate([per_run[i] for i in idx])
+                sb = float(sec_arr[idx].sum())
+            else:
+                mb, sb = m[rng.integers(0, m.size, m.size)], total_s
+            if mb.size >= 2 and sb > 0:
+                levels.append(_level(_tail_fit(mb, sb, base_quantile), target_mtbfa_s))
+        h = max(h_point, float(np.quantile(levels, confidence)))
     if total_s <= target_mtbfa_s:
         # less nominal data than one target period: it should show no alarm at all
         h = max(h, top * (1 + 1e-9))
+    base, shape, scale, rate = fit
     return CusumCalibration(
         threshold=h,
         drift=float(drift),
@@ -257,4 +372,7 @@ def calibrate_threshold(
         excursions_per_s=rate,
         base_level=base,
         max_nominal=top,
+        tail_shape=shape,
+        confidence=float(confidence),
+        point_threshold=h_point,
     )

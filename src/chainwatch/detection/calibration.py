@@ -137,7 +137,7 @@ class Calibration:
         """Mean time between false alarms of the combined tests from their tail fits (s)."""
         rate = 0.0
         for c in (self.energy, self.channel) + ((self.jam,) if self.jam is not None else ()):
-            rate += c.excursions_per_s * np.exp(-(c.threshold - c.base_level) / c.tail_scale)
+            rate += c.expected_excursions(c.threshold, 1.0)
         return float(1.0 / rate) if rate > 0 else float("inf")
 
     def check(self, conveyor: Conveyor, sensors: dict[str, list[int]], dt: float) -> None:
@@ -622,7 +622,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     for j in range(cd):
         cj = calibrate_threshold([p[:, j] for p in pcm], detector.dt, st.channel_drift, "up",
                                  n_tests * cd * target_mtbfa_s, min_excursions=10,
-                                 base_quantile=TAIL_QUANTILE)
+                                 base_quantile=TAIL_QUANTILE, confidence=0.0)
         h_c[j] = cj.threshold
         if cj.threshold <= cj.max_nominal * (1 + 1e-6) + 1e-12:
             h_c[j] = CHANNEL_MARGIN * cj.max_nominal
