@@ -244,14 +244,14 @@ def excursion_maxima(path: np.ndarray) -> np.ndarray:
     return np.array([float(g[a:b].max()) for a, b in zip(edges[::2], edges[1::2], strict=True)])
 
 
-def _tail_fit(maxima: np.ndarray, seconds: float, base_quantile: float
+def _tail_fit(maxima: np.ndarray, seconds: float, base_quantile: float, tail: str = "gpd"
               ) -> tuple[float, float, float, float]:
     """(base level u, shape, scale, rate above u per s) of excursion maxima."""
     base = float(np.quantile(maxima, base_quantile))
     above = maxima[maxima > base] - base
     if above.size < 2:
         return base, 0.0, float(np.std(maxima) + 1e-12), max(above.size, 1) / seconds
-    shape, scale = gpd_fit(above)
+    shape, scale = gpd_fit(above) if tail == "gpd" else (0.0, float(above.mean()))
     return base, shape, max(scale, 1e-12), above.size / seconds
 
 
@@ -270,6 +270,7 @@ def calibrate_threshold(
     *,
     base_quantile: float = 0.5,
     min_excursions: int = 20,
+    tail: str = "gpd",
     confidence: float = 0.9,
     n_boot: int = 200,
     seed: int = 0,
@@ -302,6 +303,8 @@ def calibrate_threshold(
         Quantile of the excursion maxima above which the tail is fitted (0 < . < 1).
     min_excursions : int
         Fewest excursions to fit a tail on.
+    tail : {"gpd", "exponential"}
+        The tail law: generalised Pareto (shape fitted, >= 0) or exponential (shape 0).
     confidence : float
         Confidence of the bound (0 <= . < 1; 0: the fit's own estimate, no bootstrap).
     n_boot : int
@@ -320,6 +323,8 @@ def calibrate_threshold(
         raise ConfigError("dt and target_mtbfa_s: must be > 0")
     if not 0 < base_quantile < 1:
         raise ConfigError(f"base_quantile: {base_quantile:g} must be in (0, 1)")
+    if tail not in ("gpd", "exponential"):
+        raise ConfigError(f"tail: {tail!r} is not 'gpd' or 'exponential'")
     if not 0 <= confidence < 1:
         raise ConfigError(f"confidence: {confidence:g} must be in [0, 1)")
     if confidence > 0 and n_boot < 20:
@@ -340,7 +345,7 @@ def calibrate_threshold(
             f"nominal data: {m.size} CUSUM excursions, need at least {min_excursions} to fit "
             "the false-alarm tail (record longer nominal runs or lower the drift)"
         )
-    fit = _tail_fit(m, total_s, base_quantile)
+    fit = _tail_fit(m, total_s, base_quantile, tail)
     h_point = _level(fit, target_mtbfa_s)
     h = h_point
     if confidence > 0:
@@ -356,7 +361,7 @@ def calibrate_threshold(
             else:
                 mb, sb = m[rng.integers(0, m.size, m.size)], total_s
             if mb.size >= 2 and sb > 0:
-                levels.append(_level(_tail_fit(mb, sb, base_quantile), target_mtbfa_s))
+                levels.append(_level(_tail_fit(mb, sb, base_quantile, tail), target_mtbfa_s))
         h = max(h_point, float(np.quantile(levels, confidence)))
     if total_s <= target_mtbfa_s:
         # less nominal data than one target period: it should show no alarm at all

@@ -617,12 +617,17 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     # sprocket see the polygon effect the linear model lacks, and their statistic reaches 2-3x
     # that of the others; one shared threshold was set by them and still too low (nominal
     # runs alarmed).  A channel whose tail fit does not extrapolate (threshold at its nominal
-    # maximum) gets CHANNEL_MARGIN x that.
+    # maximum) gets CHANNEL_MARGIN x that.  These thresholds only weigh the channels against
+    # each other, so they keep the exponential fit's own estimate: a generalised Pareto fit
+    # gives the drive channels (whose excursions are the coal swings' responses) shapes up to
+    # its limit and weights of 0.01, blinding the drive channels that see a q = 3 breakage
+    # first.  The combined statistic's threshold below has the heavier tail and the bound.
     h_c = np.zeros(cd)
     for j in range(cd):
         cj = calibrate_threshold([p[:, j] for p in pcm], detector.dt, st.channel_drift, "up",
                                  n_tests * cd * target_mtbfa_s, min_excursions=10,
-                                 base_quantile=TAIL_QUANTILE, confidence=0.0)
+                                 base_quantile=TAIL_QUANTILE, tail="exponential",
+                                 confidence=0.0)
         h_c[j] = cj.threshold
         if cj.threshold <= cj.max_nominal * (1 + 1e-6) + 1e-12:
             h_c[j] = CHANNEL_MARGIN * cj.max_nominal

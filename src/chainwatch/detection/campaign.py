@@ -570,6 +570,7 @@ def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int,
         "reported_as_chain_fault": sensor_to_chain if kind in SENSOR else None,
         "detection_by_severity": {k: v[0] / v[1] for k, v in by_sev.items()},
         "delays": delays,
+        "location_errors": loc_err,
     }
 
 
@@ -730,7 +731,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     for q, grp in summary["groups"].items():
         lines += [f"## q = {q} sensors per chain", ""]
         lines += ["| setup | arming (s) | conveyor estimate (s) | calibration (h) | energy h / "
-                  "nominal max | channel h / nominal max | extrapolated MTBFA (h) |",
+                  "nominal max | channel h / nominal max | extrapolated MTBFA (h, tail fit "
+                  "at the thresholds) |",
                   "|---|---|---|---|---|---|---|"]
         for sid, st in grp["setups"].items():
             flag = (" (a threshold is the nominal maximum, above its tail-fit value)"
@@ -768,9 +770,11 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         if tc:
             hours = max(r["hours"] for r in tc)
             lines += ["False-alarm tails against the held-out nominal runs (the thresholds "
-                      "extrapolate an exponential tail of each test's excursion maxima fitted "
-                      "on the calibration runs): at the levels each setup's fit expects to be "
-                      "exceeded 10, 3 and 1 times in its held-out time, and at its threshold, "
+                      "extrapolate a generalised Pareto tail, never lighter than exponential, "
+                      "of each test's excursion maxima fitted on the calibration runs, to the "
+                      "upper confidence bound of a bootstrap over those runs): at the levels "
+                      "each setup's fit expects to be exceeded 10, 3 and 1 times in its "
+                      "held-out time, and at its threshold, "
                       "the excursions expected and seen, summed over the setups "
                       f"({hours:.3f} h). More seen than expected: a tail fitted too light, the "
                       "extrapolated MTBFA too long.", "",
@@ -805,7 +809,15 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                     f"{_fmt(m['location_within_3_all'], 100, '{:.0f} %')} | "
                     f"{_fmt(m.get('range_covers_truth'), 100, '{:.0f} %')} | "
                     f"{_fmt(m['reported_as_chain_fault'], 1, '{:.0f}')} |")
-        jam = grp["detectors"]["chainwatch"]["by_type"].get("jam")
+        ours = grp["detectors"]["chainwatch"]["by_type"]
+        errs = {k: ours[k].get("location_errors") for k in CHAIN if k in ours}
+        if sum(len(v or []) for v in errs.values()):
+            pooled = np.concatenate([np.asarray(v, dtype=float) for v in errs.values() if v])
+            lines += ["", "All located chain faults (chainwatch; "
+                      + ", ".join(f"{k} {len(v or [])}" for k, v in errs.items())
+                      + f"): {np.mean(pooled <= 3) * 100:.0f} % within +-3 points "
+                      f"({int(np.sum(pooled <= 3))} / {pooled.size})."]
+        jam = ours.get("jam")
         if jam:
             lines += ["", "Jam detection rate by stiffness factor (chainwatch): " + ", ".join(
                 f"x{k}: {v * 100:.0f} %" for k, v in sorted(jam["detection_by_severity"].items()))]

@@ -130,7 +130,9 @@ def register(group: click.Group) -> None:
         click.echo(f"calibrated on {cal.n_recordings} recordings ({cal.nominal_s:.1f} s armed): "
                    f"energy CUSUM h = {cal.energy.threshold:.2f}, channel CUSUM h = "
                    f"{cal.channel.threshold:.2f}; extrapolated mean time between false alarms "
-                   f"{cal.extrapolated_mtbfa_s() / 3600:.3g} h (target {mtbfa_h:g} h)")
+                   f"{cal.extrapolated_mtbfa_s() / 3600:.3g} h by the tail fits (target "
+                   f"{mtbfa_h:g} h at the thresholds' {cal.channel.confidence * 100:.0f} % "
+                   "confidence bound)")
         click.echo(f"wrote {path} and {bank_path}")
 
     @group.command("detect")
