@@ -171,3 +171,32 @@ def test_confidence_bound_covers_the_true_level():
     assert 0.8 <= above / reps <= 1.0, above
     assert above_point < above
     assert np.median(ratio) < 1.35  # a bound, not an arbitrary inflation
+
+
+def test_tail_laws_and_their_inverse():
+    # a generalised Pareto tail's expected counts and levels invert each other, and its
+    # threshold lies above the exponential fit's on heavy-tailed maxima
+    from scipy import stats
+
+    rng = np.random.default_rng(5)
+    maxima = stats.genpareto.rvs(0.15, scale=1.0, size=(8, 3000), random_state=rng)
+    paths = _paths_with_maxima(maxima)
+    gpd = calibrate_threshold(paths, 1e-3, 0.5, "up", 20.0, confidence=0.0)
+    exp = calibrate_threshold(paths, 1e-3, 0.5, "up", 20.0, tail="exponential",
+                              confidence=0.0)
+    assert gpd.tail_shape == pytest.approx(0.15, abs=0.05) and exp.tail_shape == 0.0
+    assert gpd.threshold > exp.threshold
+    for cal in (gpd, exp):
+        assert cal.expected_excursions(cal.threshold, 20.0) == pytest.approx(1.0)
+        for k in (50.0, 5.0, 0.5):
+            assert cal.expected_excursions(cal.level_for(k, 20.0), 20.0) == pytest.approx(k)
+    # the heavy tail's counts on fresh data: the exponential fit under-predicts the far tail
+    fresh = stats.genpareto.rvs(0.15, scale=1.0, size=200_000, random_state=rng)
+    secs = fresh.size * 2e-3
+    lv = gpd.level_for(20.0, secs)
+    assert 10 < np.sum(fresh >= lv) < 40
+    assert np.sum(fresh >= exp.level_for(20.0, secs)) > 40
+    with pytest.raises(ConfigError, match="tail"):
+        calibrate_threshold(paths, 1e-3, 0.5, "up", 20.0, tail="weibull")
+    with pytest.raises(ConfigError, match="confidence"):
+        calibrate_threshold(paths, 1e-3, 0.5, "up", 20.0, confidence=1.0)
