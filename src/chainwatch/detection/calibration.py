@@ -10,7 +10,9 @@ recording, so hours of nominal running fit in memory), scale the drive residual 
 (:func:`drive_stream`) by their nominal sd, compute the CUSUM paths and fit each threshold with
 :func:`chainwatch.sequential.calibrate_threshold` for (number of tests) x the target mean time
 between false alarms each (the energy, channel and, with a bank, jam tests share the budget:
-their rates add up to the target).  The baselines are calibrated on the same recordings.
+their rates add up to the target), each at the 90 % upper confidence bound of a bootstrap over
+the nominal runs (the per-channel weights of the channel test excepted, see :func:`calibrate`).
+The baselines are calibrated on the same recordings, in the same way.
 
 The JSON file holds: ``format``, ``conveyor`` (name) and ``conveyor_hash``, ``sensors``,
 ``dt_s``, ``observer`` (stiffness/mass factors), ``settings``, ``target_mtbfa_s``,
@@ -45,7 +47,7 @@ __all__ = ["Calibration", "calibrate", "conveyor_hash", "drive_stream", "load_ca
            "settling_estimate_s"]
 
 FORMAT = "chainwatch-calibration"
-#: Quantile of the nominal excursion maxima above which the exponential tail is fitted.  The
+#: Quantile of the nominal excursion maxima above which the tail is fitted.  The
 #: median (the generic default) fits the bulk of small noise excursions, whose tail is lighter
 #: than that of the rare large ones (coal-load swings, model error): the extrapolated threshold
 #: was too low and nominal runs alarmed.  The top 10 % fit the tail that matters.
@@ -644,7 +646,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     cal_j = None
     if jam_on:
         # the jam test: J (a GLR, >= 0) minus its nominal median, whose excursions above 0
-        # give the exponential tail
+        # give the tail
         base = float(np.median(np.concatenate(pj)))
         norm["jam_base"] = base
         cal_j = calibrate_threshold([np.maximum(p - base, 0.0) for p in pj],
