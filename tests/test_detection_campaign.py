@@ -322,3 +322,23 @@ def test_tail_check_counts_held_out_excursions_against_the_fit():
     assert rows["threshold"]["observed"] == 2  # 30 and 32
     assert rows["threshold"]["hours"] == pytest.approx(100 / 3600)
     assert cp._tail_check(noms, cals, 15) == []  # no setup of that layout
+
+
+def test_held_out_mtbfa_from_the_held_out_tail_alone():
+    # held-out maxima 10 + exponential quantiles of scale 2, 200 in 100 s: rate 2 / s above
+    # 10, so at a threshold of 30 one false alarm in 1 / (2 exp(-10)) s
+    fit = {"threshold": 30.0, "drift": 0.5, "mode": "up", "target_mtbfa_s": 1e5,
+           "nominal_s": 1e4, "tail_scale": 1.0, "excursions_per_s": 1.0, "base_level": 10.0,
+           "max_nominal": 25.0}
+    u = (np.arange(200) + 0.5) / 200
+    maxima = (10.0 - 2.0 * np.log(1.0 - u)).tolist()
+    noms = [{"setup": "q3_me+0.00", "tails": {"energy": {"seconds": 100.0, "maxima": maxima}}}]
+    cals = {"q3_me+0.00": {"energy": fit, "channel": None, "jam": None}}
+    got = cp._held_out_mtbfa(noms, cals, 3)["q3_me+0.00"]
+    assert got == pytest.approx(1 / (2 * np.exp(-10.0)) / 3600, rel=0.15)
+    # a heavier held-out tail gives a shorter time; too few excesses give none
+    heavy = (10.0 + 2.0 * ((1.0 - u) ** -0.2 - 1.0) / 0.2).tolist()
+    noms_h = [{"setup": "q3_me+0.00", "tails": {"energy": {"seconds": 100.0, "maxima": heavy}}}]
+    assert cp._held_out_mtbfa(noms_h, cals, 3)["q3_me+0.00"] < got / 3
+    few = [{"setup": "q3_me+0.00", "tails": {"energy": {"seconds": 100.0, "maxima": maxima[:5]}}}]
+    assert cp._held_out_mtbfa(few, cals, 3) == {}

@@ -371,6 +371,47 @@ def _tail_record(det, rec) -> dict[str, Any]:
     return out
 
 
+def _held_out_mtbfa(noms: list[dict], cals: dict[str, dict], q: int,
+                    min_excess: int = 20) -> dict[str, float]:
+    """Per setup of layout ``q``, the mean time between false alarms (h) at its thresholds by
+    tails fitted on its held-out nominal runs alone: for each test a generalised Pareto law
+    (:func:`chainwatch.sequential.gpd_fit`) on the held-out excursion maxima above the
+    calibration's base level, its rate at the threshold, summed over the tests.  An estimate
+    independent of the calibration runs; a setup with a test of fewer than ``min_excess``
+    held-out excesses is left out."""
+    from chainwatch.sequential import gpd_fit
+
+    out: dict[str, float] = {}
+    for sid, c in cals.items():
+        if not sid.startswith(f"q{q}_"):
+            continue
+        mine = [r["tails"] for r in noms if r.get("setup") == sid and "tails" in r]
+        if not mine:
+            continue
+        rate, ok = 0.0, True
+        for name in ("energy", "channel", "jam"):
+            if c.get(name) is None:
+                continue
+            if any(name not in t for t in mine):
+                ok = False
+                break
+            fit = c[name]
+            secs = sum(t[name]["seconds"] for t in mine)
+            y = np.array([v for t in mine for v in t[name]["maxima"]]) - fit["base_level"]
+            y = y[y >= 0]
+            if y.size < min_excess:
+                ok = False
+                break
+            shape, scale = gpd_fit(y)
+            z = max(fit["threshold"] - fit["base_level"], 0.0)
+            surv = (math.exp(-z / scale) if shape < 1e-12
+                    else (1.0 + shape * z / scale) ** (-1.0 / shape))
+            rate += y.size / secs * surv
+        if ok:
+            out[sid] = 1.0 / rate / 3600 if rate > 0 else math.inf
+    return out
+
+
 def _tail_check(noms: list[dict], cals: dict[str, dict], q: int,
                 counts: tuple[float, ...] = (10.0, 3.0, 1.0)) -> list[dict[str, Any]]:
     """The calibration's false-alarm tails against held-out nominal running, per test: for
@@ -659,6 +700,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
         grp["jam_detectability"] = _jam_detectability(out, q, cfg)
         grp["physical_limits"] = _physical_limits(out, q, cfg, n)
         grp["tail_check"] = _tail_check(noms, cals, q)
+        grp["held_out_mtbfa_h"] = _held_out_mtbfa(noms, cals, q)
         summary["groups"][str(q)] = grp
         _plots(out / "plots", q, grp, faults, n, width, geometry)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default))
@@ -783,6 +825,12 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                 lines.append(f"| {r['test']} | {r['level']} | {r['expected']:.2f} | "
                              f"{r['observed']} |")
             lines.append("")
+            hm = grp.get("held_out_mtbfa_h") or {}
+            if hm:
+                lines += ["Fitted on the held-out runs alone (a generalised Pareto tail above "
+                          "the same base levels, every test), the mean time between false "
+                          "alarms at the thresholds: " + ", ".join(
+                              f"{sid} {v:.3g} h" for sid, v in hm.items()) + ".", ""]
         if not any(grp["detectors"][d]["by_type"] for d in DETECTORS):
             continue
         lines.append(f"Located: the first alarm's point range spans <= {width} points; "
