@@ -362,7 +362,8 @@ def calibrate_threshold(
                 mb, sb = m[rng.integers(0, m.size, m.size)], total_s
             if mb.size >= 2 and sb > 0:
                 levels.append(_level(_tail_fit(mb, sb, base_quantile, tail), target_mtbfa_s))
-        h = max(h_point, float(np.quantile(levels, confidence)))
+        if levels:  # (resamples of only empty runs are skipped)
+            h = max(h_point, float(np.quantile(levels, confidence)))
     if total_s <= target_mtbfa_s:
         # less nominal data than one target period: it should show no alarm at all
         h = max(h, top * (1 + 1e-9))
