@@ -59,7 +59,9 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
         return det
     echo(f"no --calibration: calibrating on {nominal_runs} nominal simulations of "
          f"'{conv.name}' ({nominal_runs * nominal_s:.0f} s, coal-load swings) and measuring the "
-         "fault signatures on a training prototype (physics unlike the evaluation runs)")
+         "fault signatures on a training prototype (physics unlike the evaluation runs); "
+         "the thresholds are upper confidence bounds, the wider the shorter the nominal "
+         "running: for the sensitivity of a deployment, `chainwatch calibrate` on an hour")
     det = Detector(conv, sensors, dt)
     calibrate(det, nominal_recordings(conv, sensors, nominal_runs, nominal_s,
                                       rate_hz=1.0 / dt), progress=progress,
