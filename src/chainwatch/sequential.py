@@ -127,7 +127,8 @@ def siegmund_arl(drift: float, threshold: float, shift: float = 0.0) -> float:
 
 
 #: Largest generalised-Pareto shape a tail fit accepts (a heavier tail than this is not a CUSUM
-#: excursion law; the probability-weighted-moment estimate is also unbiased only below 0.5).
+#: excursion law; the probability-weighted-moment estimator also needs a finite variance,
+#: xi < 0.5).
 MAX_TAIL_SHAPE = 0.45
 
 
