@@ -379,7 +379,7 @@ def _held_out_mtbfa(noms: list[dict], cals: dict[str, dict], q: int,
     calibration's base level, its rate at the threshold, summed over the tests.  An estimate
     independent of the calibration runs; a setup with a test of fewer than ``min_excess``
     held-out excesses is left out."""
-    from chainwatch.sequential import gpd_fit
+    from chainwatch.sequential import CusumCalibration, gpd_fit
 
     out: dict[str, float] = {}
     for sid, c in cals.items():
@@ -403,10 +403,9 @@ def _held_out_mtbfa(noms: list[dict], cals: dict[str, dict], q: int,
                 ok = False
                 break
             shape, scale = gpd_fit(y)
-            z = max(fit["threshold"] - fit["base_level"], 0.0)
-            surv = (math.exp(-z / scale) if shape < 1e-12
-                    else (1.0 + shape * z / scale) ** (-1.0 / shape))
-            rate += y.size / secs * surv
+            held = CusumCalibration(**{**fit, "tail_shape": shape, "tail_scale": scale,
+                                       "excursions_per_s": y.size / secs})
+            rate += held.expected_excursions(max(fit["threshold"], fit["base_level"]), 1.0)
         if ok:
             out[sid] = 1.0 / rate / 3600 if rate > 0 else math.inf
     return out
