@@ -371,6 +371,26 @@ def _tail_record(det, rec) -> dict[str, Any]:
     return out
 
 
+def _held_out_tails(noms: list[dict], cals: dict[str, dict], q: int):
+    """Per setup of layout ``q`` with held-out nominal runs, yield (setup id, its calibration,
+    {test: (held-out seconds, excursion maxima above the fit's base level)}), a test being
+    None when some run lacks its record (:func:`_tail_record`)."""
+    for sid, c in cals.items():
+        if not sid.startswith(f"q{q}_"):
+            continue
+        mine = [r["tails"] for r in noms if r.get("setup") == sid and "tails" in r]
+        if not mine:
+            continue
+        tests: dict[str, tuple[float, np.ndarray] | None] = {}
+        for name in ("energy", "channel", "jam"):
+            if c.get(name) is None:
+                continue
+            tests[name] = None if any(name not in t for t in mine) else (
+                sum(t[name]["seconds"] for t in mine),
+                np.array([v for t in mine for v in t[name]["maxima"]], dtype=float))
+        yield sid, c, tests
+
+
 def _held_out_mtbfa(noms: list[dict], cals: dict[str, dict], q: int,
                     min_excess: int = 20) -> dict[str, float]:
     """Per setup of layout ``q``, the mean time between false alarms (h) at its thresholds by
@@ -382,22 +402,15 @@ def _held_out_mtbfa(noms: list[dict], cals: dict[str, dict], q: int,
     from chainwatch.sequential import CusumCalibration, gpd_fit
 
     out: dict[str, float] = {}
-    for sid, c in cals.items():
-        if not sid.startswith(f"q{q}_"):
-            continue
-        mine = [r["tails"] for r in noms if r.get("setup") == sid and "tails" in r]
-        if not mine:
-            continue
+    for sid, c, tests in _held_out_tails(noms, cals, q):
         rate, ok = 0.0, True
-        for name in ("energy", "channel", "jam"):
-            if c.get(name) is None:
-                continue
-            if any(name not in t for t in mine):
+        for name, data in tests.items():
+            if data is None:
                 ok = False
                 break
+            secs, maxima = data
             fit = c[name]
-            secs = sum(t[name]["seconds"] for t in mine)
-            y = np.array([v for t in mine for v in t[name]["maxima"]]) - fit["base_level"]
+            y = maxima - fit["base_level"]
             y = y[y >= 0]
             if y.size < min_excess:
                 ok = False
@@ -420,18 +433,12 @@ def _tail_check(noms: list[dict], cals: dict[str, dict], q: int,
     from chainwatch.sequential import CusumCalibration
 
     rows: dict[tuple[str, str], list[float]] = {}
-    for sid, c in cals.items():
-        if not sid.startswith(f"q{q}_"):
-            continue
-        mine = [r["tails"] for r in noms if r.get("setup") == sid and "tails" in r]
-        if not mine:
-            continue
-        for name in ("energy", "channel", "jam"):
-            if c.get(name) is None or any(name not in t for t in mine):
+    for _sid, c, tests in _held_out_tails(noms, cals, q):
+        for name, data in tests.items():
+            if data is None:
                 continue
+            secs, maxima = data
             fit = CusumCalibration(**c[name])
-            secs = sum(t[name]["seconds"] for t in mine)
-            maxima = np.array([v for t in mine for v in t[name]["maxima"]])
             levels = [(f"{k:g} expected", fit.level_for(k, secs)) for k in counts]
             levels.append(("threshold", fit.threshold))
             for label, lv in levels:
