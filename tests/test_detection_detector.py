@@ -559,3 +559,33 @@ def test_drive_arming_waits_for_a_late_drive_transient_and_not_for_an_early_one(
     # a column's scale does not matter (each is over its own second-half rms)
     m2 = measure_drive_arming(det, [(tt, d * [1e4, 1.0, 1.0, 1e-3]) for tt, d in runs])
     assert m2["measured_s"] == pytest.approx(m["measured_s"])
+
+
+def test_a_cusum_hit_at_the_jam_tests_instant_starts_the_alarm():
+    # the jam test runs every jam_stride samples: a CUSUM hit within one stride of its hit is
+    # the same instant and is classified on the CUSUMs' path; a jam hit a stride or more
+    # before the CUSUMs' is first
+    from chainwatch.detection.detector import first_trigger
+
+    jam, energy, chan = (100, "jam", 31.0, 30.0), (100, "energy", None, 4.7), (103, "channel",
+                                                                              None, 45.0)
+    assert first_trigger([jam, energy, chan], 4)[1] == "energy"
+    assert first_trigger([jam, chan], 4)[1] == "channel"
+    assert first_trigger([jam, (104, "channel", None, 45.0)], 4)[1] == "jam"
+    assert first_trigger([jam, chan], 0)[1] == "jam"  # stride 0 (test off) counts as 1
+    assert first_trigger([jam], 4) is jam
+    assert first_trigger([], 4) is None
+
+
+def test_breakage_beside_a_sensor_is_a_breakage_not_a_jam(det):
+    # paper_lab_full q = 15: a breakage at 142, next to the sensor at 141, moved the jam test
+    # and the CUSUMs at the same sample; the tie went to the jam test and the alarm, 0.25 s
+    # late, said jam
+    from chainwatch.detection.alarms import range_covers
+
+    res = _run(det, ["breakage:right:142@2.0"], seed=5, duration=2.4)
+    assert res.alarms
+    a = res.alarms[0]
+    assert a.type == "breakage" and a.side == "right", a
+    assert a.time - 2.0 < 0.02
+    assert range_covers(a, 142, det.conveyor.n), a  # the range may wrap past point 146

@@ -709,7 +709,7 @@ class Detector:
             pending = [h for h in health if h["index"] >= k_from
                        and (h["side"], h["point"]) not in masked]
             first_h = min(pending, key=lambda h: h["index"]) if pending else None
-            first_c = min(cands, key=lambda c: c[0]) if cands else None
+            first_c = first_trigger(cands, self.settings.jam_stride)
             if first_h is not None and (first_c is None or first_h["index"] <= first_c[0]):
                 alarms.append(self._health_alarm(first_h, time))
                 masked[(first_h["side"], first_h["point"])] = first_h["onset_index"]
@@ -1029,6 +1029,23 @@ class Detector:
                 "lambda_jam_other_side": lam_o, "jam_other_side_threshold": thr_o,
                 "chain": chain}
         return lf, lf.lam, k_end, info
+
+
+def first_trigger(cands: list[tuple], jam_stride: int) -> tuple | None:
+    """The test hit that starts an alarm: the earliest of ``cands`` ((sample, test name, ...)),
+    where a CUSUM hit (``energy``, ``channel``, ``drive``) within ``jam_stride`` - 1 samples
+    after the jam test's counts as first.
+
+    The jam test is evaluated every ``jam_stride`` samples, the CUSUMs every sample, so a
+    CUSUM hit within one stride of the jam test's is the same instant, and the sharp change it
+    stands for is classified on the CUSUMs' path (every hypothesis; the jam path weighs only
+    the slow chain faults against the sensor ones).  A breakage next to a sensor moves both at
+    the same sample: given to the jam test it was reported a jam, 0.25 s late.
+    """
+    if not cands:
+        return None
+    stride = max(1, int(jam_stride))
+    return min(cands, key=lambda c: c[0] + (stride if c[1] == "jam" else 0))
 
 
 def _side_share(bank: Bank, lam: np.ndarray, is_chain: np.ndarray) -> float:
