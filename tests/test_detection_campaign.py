@@ -362,3 +362,34 @@ def test_held_out_mtbfa_from_the_held_out_tail_alone():
     assert cp._held_out_mtbfa(noms_h, cals, 3)["q3_me+0.00"] < got / 3
     few = [{"setup": "q3_me+0.00", "tails": {"energy": {"seconds": 100.0, "maxima": maxima[:5]}}}]
     assert cp._held_out_mtbfa(few, cals, 3) == {}
+
+
+def test_pooled_held_out_mtbfa_lines_the_setups_up_at_their_thresholds():
+    # two setups of one layout, bases 10 and 5, thresholds 30 and 15: excesses whose share of
+    # (threshold - base) is exponential of scale 0.1 in both, 2 a second, so at either threshold
+    # one false alarm in 1 / (2 exp(-10)) s; the second setup alone has too few excesses for
+    # its own fit, pooled they give the rate
+    base = {"drift": 0.5, "mode": "up", "target_mtbfa_s": 1e5, "nominal_s": 1e4,
+            "tail_scale": 1.0, "excursions_per_s": 1.0, "max_nominal": 25.0}
+    fa = {**base, "threshold": 30.0, "base_level": 10.0}
+    fb = {**base, "threshold": 15.0, "base_level": 5.0}
+    ua = -0.1 * np.log(1.0 - (np.arange(200) + 0.5) / 200)
+    ub = -0.1 * np.log(1.0 - (np.arange(15) + 0.5) / 15)
+    noms = [{"setup": "q3_me+0.00", "tails": {"energy": {"seconds": 100.0,
+                                                          "maxima": (10 + 20 * ua).tolist()}}},
+            {"setup": "q3_me+0.10", "tails": {"energy": {"seconds": 7.5,
+                                                          "maxima": (5 + 10 * ub).tolist()}}}]
+    cals = {"q3_me+0.00": {"energy": fa, "channel": None, "jam": None},
+            "q3_me+0.10": {"energy": fb, "channel": None, "jam": None}}
+    assert set(cp._held_out_mtbfa(noms, cals, 3)) == {"q3_me+0.00"}
+    got = cp._held_out_mtbfa_pooled(noms, cals, 3)
+    assert got == pytest.approx(1 / (2 * np.exp(-10.0)) / 3600, rel=0.2)
+    # the second setup's excesses twice as far up (relative to its span): a heavier pooled
+    # tail, a shorter time
+    heavy = [noms[0], {"setup": "q3_me+0.10", "tails": {"energy": {
+        "seconds": 7.5, "maxima": (5 + 20 * ub).tolist()}}}]
+    assert cp._held_out_mtbfa_pooled(heavy, cals, 3) < got
+    # a run without its record, or no setup of the layout: no estimate
+    assert cp._held_out_mtbfa_pooled([*noms, {"setup": "q3_me+0.00", "tails": {}}], cals,
+                                     3) is None
+    assert cp._held_out_mtbfa_pooled(noms, cals, 15) is None

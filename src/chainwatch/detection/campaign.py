@@ -424,6 +424,43 @@ def _held_out_mtbfa(noms: list[dict], cals: dict[str, dict], q: int,
     return out
 
 
+def _held_out_mtbfa_pooled(noms: list[dict], cals: dict[str, dict], q: int,
+                           min_excess: int = 20) -> float | None:
+    """The mean time between false alarms (h) of a setup of layout ``q`` by tails fitted on
+    the held-out nominal runs of all its setups together: per test the held-out excesses over
+    each setup's base level in units of that setup's threshold minus its base level (the
+    setups' thresholds are set for one target rate, so their tails line up in these units),
+    one generalised Pareto law fitted to them all, its rate at 1 (the thresholds) per
+    held-out second, summed over the tests.  More excesses than a setup's own
+    (:func:`_held_out_mtbfa`), so a steadier estimate of the layout's rate; ``None`` when a
+    test has fewer than ``min_excess`` excesses or some run lacks its record."""
+    from chainwatch.sequential import _survival, gpd_fit
+
+    pooled: dict[str, tuple[float, list[np.ndarray]]] = {}
+    for _sid, c, tests in _held_out_tails(noms, cals, q):
+        for name, data in tests.items():
+            if data is None:
+                return None
+            secs, maxima = data
+            fit = c[name]
+            span = float(fit["threshold"]) - float(fit["base_level"])
+            if not span > 0:
+                return None
+            u = (maxima - fit["base_level"]) / span
+            s0, us = pooled.get(name, (0.0, []))
+            pooled[name] = (s0 + secs, [*us, u[u >= 0]])
+    if not pooled:
+        return None
+    rate = 0.0
+    for secs, parts in pooled.values():
+        u = np.concatenate(parts)
+        if u.size < min_excess or not secs > 0:
+            return None
+        shape, scale = gpd_fit(u)
+        rate += u.size / secs * _survival(1.0, shape, scale)
+    return 1.0 / rate / 3600 if rate > 0 else math.inf
+
+
 def _tail_check(noms: list[dict], cals: dict[str, dict], q: int,
                 counts: tuple[float, ...] = (10.0, 3.0, 1.0)) -> list[dict[str, Any]]:
     """The calibration's false-alarm tails against held-out nominal running, per test: for
@@ -707,6 +744,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
         grp["physical_limits"] = _physical_limits(out, q, cfg, n)
         grp["tail_check"] = _tail_check(noms, cals, q)
         grp["held_out_mtbfa_h"] = _held_out_mtbfa(noms, cals, q)
+        grp["held_out_mtbfa_pooled_h"] = _held_out_mtbfa_pooled(noms, cals, q)
         summary["groups"][str(q)] = grp
         _plots(out / "plots", q, grp, faults, n, width, geometry)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default))
@@ -837,6 +875,11 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                           "the same base levels, every test), the mean time between false "
                           "alarms at the thresholds: " + ", ".join(
                               f"{sid} {v:.3g} h" for sid, v in hm.items()) + ".", ""]
+            hp = grp.get("held_out_mtbfa_pooled_h")
+            if hp is not None:
+                lines += ["Fitted on the held-out runs of all the layout's setups together "
+                          "(each setup's excesses in units of its threshold above its base "
+                          f"level): {hp:.3g} h between false alarms of a setup.", ""]
         if not any(grp["detectors"][d]["by_type"] for d in DETECTORS):
             continue
         lines.append(f"Located: the first alarm's point range spans <= {width} points; "
