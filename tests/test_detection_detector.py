@@ -589,3 +589,13 @@ def test_breakage_beside_a_sensor_is_a_breakage_not_a_jam(det):
     assert a.type == "breakage" and a.side == "right", a
     assert a.time - 2.0 < 0.02
     assert range_covers(a, 142, det.conveyor.n), a  # the range may wrap past point 146
+
+
+def test_ring_mean_averages_across_the_join():
+    from chainwatch.detection.detector import ring_mean
+
+    assert ring_mean(np.array([10, 12]), np.array([1.0, 1.0]), 146) == 11
+    assert ring_mean(np.array([10, 20]), np.array([3.0, 1.0]), 146) in (12, 13)
+    assert ring_mean(np.array([145, 3]), np.array([1.0, 1.0]), 146) == 1  # 145, 146, 1, 2, 3
+    with pytest.raises(ConfigError, match="ring_mean"):
+        ring_mean(np.array([1, 2]), np.array([0.0, 0.0]), 146)

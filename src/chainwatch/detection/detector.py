@@ -936,6 +936,10 @@ class Detector:
         if typ == "sensor":
             conf = max(conf, frac)
         extra = {"lambda": float(lam[h]), "magnitude": m, "single_channel_fraction": frac,
+                 # the likelihood-weighted mean point of the hypotheses of the alarm's type and
+                 # side (the posterior mean, flat prior), beside the best one (``point``)
+                 "point_mean": (ring_mean(bank.point[group & finite], wts[group & finite],
+                                          n_pts) if typ != "sensor" else point),
                  "lambda_chain": lam_chain, "lambda_sensor": lam_sensor,
                  "side_excess_z": {k: float(v) for k, v in z.items()},
                  "drive_z": dz, "drive_z_threshold": drive_thr,
@@ -1079,6 +1083,18 @@ def ring_arc(points: np.ndarray, n: int, widen: int = 0) -> tuple[int, int]:
     lo = (lo - 1 - widen) % n + 1
     hi = (hi - 1 + widen) % n + 1
     return lo, hi
+
+
+def ring_mean(points: np.ndarray, weights: np.ndarray, n: int) -> int:
+    """Weighted mean of 1-based contact points on the ring 1..n (the circular mean: a
+    cluster straddling point n and point 1 averages across the join), rounded to a point."""
+    p = np.asarray(points, dtype=float)
+    wt = np.asarray(weights, dtype=float)
+    if p.size == 0 or p.shape != wt.shape or not np.all(wt >= 0) or not wt.sum() > 0:
+        raise ConfigError("ring_mean: needs points with non-negative weights, not all zero")
+    ang = 2 * np.pi * (p - 1) / n
+    z = (wt * np.exp(1j * ang)).sum()
+    return round(float(np.angle(z)) / (2 * np.pi) * n) % n + 1
 
 
 def arc_centre(low: int, high: int, n: int) -> int:
