@@ -580,7 +580,8 @@ def test_a_cusum_hit_at_the_jam_tests_instant_starts_the_alarm():
 def test_breakage_beside_a_sensor_is_a_breakage_not_a_jam(det):
     # paper_lab_full q = 15: a breakage at 142, next to the sensor at 141, moved the jam test
     # and the CUSUMs at the same sample; the tie went to the jam test and the alarm, 0.25 s
-    # late, said jam
+    # late, said jam.  This detector (calibrated on 80 s, higher thresholds) does not tie the
+    # two on this run: the outcome is checked here, the tie rule by the test above
     from chainwatch.detection.alarms import range_covers
 
     res = _run(det, ["breakage:right:142@2.0"], seed=5, duration=2.4)
