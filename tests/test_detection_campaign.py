@@ -221,6 +221,38 @@ def test_resuming_with_another_config_is_refused(tmp_path, monkeypatch):
     with pytest.raises(ConfigError, match="runs_per_cell: 1 there, 2 now"):
         cp.run_campaign({**cfg, "runs_per_cell": 2}, out, n_workers=1, processes=False,
                         progress=False, echo=lambda *_: None)
+    # a folder written before a config key existed resumes with that key's default only
+    stored = json.loads((out / "config.json").read_text())
+    for key in ("speed_factor", "speed_ramp_s", "speed_change_every_s"):
+        del stored[key]
+    (out / "config.json").write_text(json.dumps(stored))
+    cp.run_campaign(cfg, out, n_workers=1, processes=False, progress=False, echo=lambda *_: None)
+    with pytest.raises(ConfigError, match="speed_factor: None there"):
+        cp.run_campaign({**cfg, "speed_factor": [0.5, 1.0]}, out, n_workers=1,
+                        processes=False, progress=False, echo=lambda *_: None)
+
+
+def test_speed_changes_are_drawn_within_the_config(tmp_path):
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\nspeed_factor = [0.5, 1.2]\n'
+                    'speed_ramp_s = [1.0, 2.0]\nspeed_change_every_s = 15.0\n')
+    c = cp.load_config(cfgp)
+    rng = np.random.default_rng(3)
+    nominal = cp.speed_changes(c, rng, 100.0, 1.0)
+    assert [t for t, _, _ in nominal] == [15.0, 30.0, 45.0, 60.0, 75.0, 90.0]
+    assert all(0.5 <= f <= 1.2 and 1.0 <= r <= 2.0 for _, f, r in nominal)
+    for _ in range(20):
+        (t, f, r), = cp.speed_changes(c, rng, 3.5, 1.0, before_s=2.4)
+        assert 1.0 <= t <= 2.4 and 0.5 <= f <= 1.2 and 1.0 <= r <= 2.0
+    # without speed_factor: the steady speed, nothing drawn
+    assert cp.speed_changes({**c, "speed_factor": None}, rng, 100.0, 1.0) == ()
+    for text, needle in (("speed_factor = [0.5, 3.0]", "speed_factor: must be"),
+                         ("speed_factor = [0.9, 0.5]", "speed_factor: must be"),
+                         ("speed_ramp_s = [0.0, 1.0]", "speed_ramp_s: must be"),
+                         ("speed_change_every_s = 2.0", "longer than the longest")):
+        cfgp.write_text(f'conveyor = "paper_lab"\n{text}\n')
+        with pytest.raises(ConfigError, match=needle):
+            cp.load_config(cfgp)
 
 
 def _alarm(time, typ, point=None, lo=None, hi=None, side="left"):
@@ -393,3 +425,19 @@ def test_pooled_held_out_mtbfa_lines_the_setups_up_at_their_thresholds():
     assert cp._held_out_mtbfa_pooled([*noms, {"setup": "q3_me+0.00", "tails": {}}], cals,
                                      3) is None
     assert cp._held_out_mtbfa_pooled(noms, cals, 15) is None
+
+
+def test_a_varying_speed_without_a_set_point_is_flagged():
+    from chainwatch.detection.calibration import unreferenced_speed_range
+
+    t = np.arange(0.0, 10.0, 1e-3)
+    w = np.where(t < 5.0, 2.0, 1.4) + 0.01 * np.sin(50 * t)
+    rec = SimpleNamespace(drive={"speed_head": w}, speed_setpoint=None)
+    lo, hi = unreferenced_speed_range(rec, 2.0, 1000)
+    assert lo == pytest.approx(0.7, abs=0.01) and hi == pytest.approx(1.0, abs=0.01)
+    assert unreferenced_speed_range(rec, 2.0, 6000) is not None  # steady, but not at 2.0
+    assert unreferenced_speed_range(SimpleNamespace(drive={"speed_head": w},
+                                                    speed_setpoint=w), 2.0, 1000) is None
+    steady = SimpleNamespace(drive={"speed_head": 2.0 + 0.01 * np.sin(50 * t)},
+                             speed_setpoint=None)
+    assert unreferenced_speed_range(steady, 2.0, 1000) is None

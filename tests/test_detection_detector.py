@@ -600,3 +600,33 @@ def test_ring_mean_averages_across_the_join():
     assert ring_mean(np.array([145, 3]), np.array([1.0, 1.0]), 146) == 1  # 145, 146, 1, 2, 3
     with pytest.raises(ConfigError, match="ring_mean"):
         ring_mean(np.array([1, 2]), np.array([0.0, 0.0]), 146)
+
+
+def test_a_commanded_speed_change_is_no_fault_and_a_breakage_during_it_is(det):
+    # The drives slow to 60 % over 1.5 s.  With the recording's speed set point the drive
+    # residuals stay at their nominal level and nothing alarms; without it the speed residuals
+    # (a signal minus its recent mean) follow the ramp's slope far outside their nominal spread,
+    # as a fault's would.  A breakage during the change is still found, typed and placed.
+    from chainwatch.detection.calibration import drive_columns
+    from chainwatch.detection.detector import _masked_copy
+    from chainwatch.prototype import DriveOptions
+
+    drives = DriveOptions(speed_changes=((2.2, 0.6, 1.5),))
+    rec = simulate(det.conveyor, 4.5, 1000.0, 61, sensors=det.sensors, drives=drives)
+    assert det.run(rec).alarms == []
+    ramp = (rec.time >= 2.2) & (rec.time < 3.7)
+    with_sp = det.drive_residuals(drive_columns(rec))[ramp, 2:]
+    assert float(np.mean(with_sp ** 2)) < 3.0
+    assert _masked_copy(rec, "left", {det.sensors["left"][0]: 10}).speed_setpoint is not None
+    rec.speed_setpoint = None
+    without = det.drive_residuals(drive_columns(rec))[ramp, 2:]
+    assert float(np.mean(without ** 2)) > 30.0
+
+    rec = simulate(det.conveyor, 3.4, 1000.0, 62, sensors=det.sensors, drives=drives,
+                   faults=["breakage:left:30@2.9"])
+    res = det.run(rec)
+    assert res.alarms, "a breakage during a speed change must raise an alarm"
+    a = res.alarms[0]
+    assert (a.type, a.side) == ("breakage", "left")
+    assert 2.9 <= a.time < 2.95
+    assert _ring_dist(a.point, 30, det.conveyor.n) <= 3

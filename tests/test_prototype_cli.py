@@ -98,6 +98,9 @@ def test_sensors_left_and_right_and_csv(tmp_path, tiny_toml):
     (["--sensors", "1,2", "--sensors", "3"], "given twice"),
     (["--fault", "sensor-stuck:left:3@0.01"], "no left tension sensor"),
     (["--refine", "1000"], "physics.refine"),
+    (["--speed-change", "20:0.7"], "expected TIME:FACTOR:RAMP"),
+    (["--speed-change", "0.001:0.7:1"], "before the start-up ramp ends"),
+    (["--speed-change", "5:3:1"], "speed factor 3.0 must be in (0, 2]"),
 ])
 def test_bad_input_is_a_one_line_error(tmp_path, tiny_toml, args, needle):
     code, msg = _run(tiny_toml, "--duration", "0.02", "--out", str(tmp_path / "x.parquet"),

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from chainwatch.conveyor import load_conveyor
+from chainwatch.errors import ConfigError
 from chainwatch.prototype import DriveOptions, PhysicsOptions, contact_point_positions, simulate
 from chainwatch.prototype.reference import tiny_conveyor
 
@@ -130,3 +131,37 @@ def test_pi_drives_follow_the_set_point(field):
     force = 2 * field.face_length_m * (field.carrying_resistance_n_per_m
                                        + field.return_resistance_n_per_m)
     assert (th + tt) / r == pytest.approx(force, rel=0.05)
+
+
+def test_speed_change_settles_at_the_new_speed_with_coulomb_friction_torque():
+    """A commanded speed change: the sprockets follow the set point to the new speed, the set
+    point recorded is the half-cosine ramp (its midpoint halfway), and the drive torque in
+    steady running at 60 % of the speed is the same as at full speed (Coulomb friction does
+    not depend on the speed; a viscous resistance would take 40 % off it)."""
+    conv = load_conveyor("paper_lab")
+    w0 = conv.spec.drives.head.speed_rad_s
+    rec = simulate(conv, 6.0, 1000.0, 0, drives=DriveOptions(speed_changes=((2.0, 0.6, 1.0),)))
+    sp = rec.speed_setpoint
+    assert sp is not None
+    k = np.searchsorted(rec.time, [1.9, 2.5, 3.5, 5.0])
+    assert sp[k[0]] == pytest.approx(w0)
+    assert sp[k[1]] == pytest.approx(0.8 * w0, rel=1e-6)  # halfway through the ramp
+    assert sp[k[2]] == pytest.approx(0.6 * w0)
+    late = rec.time >= 5.0
+    early = (rec.time >= 1.3) & (rec.time < 2.0)
+    for key in ("speed_head", "speed_tail"):
+        assert rec.true_drive[key][late].mean() == pytest.approx(0.6 * w0, rel=5e-3)
+    total = rec.true_drive["torque_head"] + rec.true_drive["torque_tail"]
+    assert total[late].mean() == pytest.approx(total[early].mean(), rel=0.05)
+
+
+def test_speed_changes_are_validated():
+    conv = load_conveyor("paper_lab")
+    with pytest.raises(ConfigError, match=r"speed_changes\[1\].*before the previous"):
+        DriveOptions(speed_changes=((2.0, 0.6, 1.0), (2.5, 1.0, 1.0)))
+    with pytest.raises(ConfigError, match=r"speed_changes\[0\]: speed factor"):
+        DriveOptions(speed_changes=((2.0, 0.0, 1.0),))
+    with pytest.raises(ConfigError, match=r"speed_changes\[0\]: ramp"):
+        DriveOptions(speed_changes=((2.0, 0.5, 0.0),))
+    with pytest.raises(ConfigError, match="before the start-up ramp ends"):
+        simulate(conv, 1.0, 1000.0, 0, drives=DriveOptions(speed_changes=((0.2, 0.5, 1.0),)))

@@ -35,6 +35,10 @@ def _same(a: Recording, b: Recording) -> None:
     np.testing.assert_array_equal(a.time, b.time)
     for k in a.drive:
         np.testing.assert_array_equal(a.drive[k], b.drive[k])
+    if a.speed_setpoint is None:
+        assert b.speed_setpoint is None
+    else:
+        np.testing.assert_array_equal(a.speed_setpoint, b.speed_setpoint)
     for s in a.sides:
         np.testing.assert_array_equal(a.true_tensions(s), b.true_tensions(s))
         pa_, ma = a.measured(s)
@@ -143,3 +147,16 @@ def test_accessors_and_validation():
     with pytest.raises(ConfigError, match="strictly increasing"):
         Recording(time=[0, 0], drive=rec.drive, sensor_points={}, measured_tension={},
                   true_tension={"left": np.zeros((2, 4))})
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_speed_setpoint_round_trips_and_is_checked(tmp_path, suffix):
+    rec = _rec(t=6)
+    rec.speed_setpoint = np.linspace(0.0, 2.5, 6)
+    back = read_recording(write_recording(Recording(**{**rec.__dict__}), tmp_path / f"a{suffix}"))
+    _same(rec, back)
+    assert back.speed_setpoint is not None
+    with pytest.raises(ConfigError, match="speed_setpoint: must be finite and >= 0"):
+        Recording(**{**rec.__dict__, "speed_setpoint": np.full(6, -1.0)})
+    with pytest.raises(ConfigError, match=r"speed_setpoint: shape must be \(T=6,\)"):
+        Recording(**{**rec.__dict__, "speed_setpoint": np.zeros(5)})

@@ -17,6 +17,7 @@ column                         meaning                                          
 ``torque_tail``                measured shaft torque of the tail (tailgate) drive          N m
 ``speed_head``                 measured angular speed of the head sprocket                 rad/s
 ``speed_tail``                 measured angular speed of the tail sprocket                 rad/s
+``speed_setpoint``             optional: the drives' speed set point (reference), head     rad/s
 ``tension_left_<i>``           measured tension at sensor point i, left chain              N
 ``tension_right_<i>``          measured tension at sensor point i, right chain             N
 ``true_tension_left_<i>``      ground-truth tension at contact point i, every i = 1..n     N
@@ -26,7 +27,10 @@ column                         meaning                                          
 
 ``time``, the four drive columns and ``true_tension_left_1..n`` are required; the right-chain
 columns are required when the metadata says ``num_chains = 2``; measured columns exist only at
-sensor points (there may be none); a measured value may be NaN (sensor dropout).  Any other
+sensor points (there may be none); a measured value may be NaN (sensor dropout).
+``speed_setpoint`` is what the drive control asks the head sprocket for (the start-up ramp and
+any speed change; the tail follows the same set point); the detector uses it to tell a commanded
+speed change from a fault (:func:`chainwatch.detection.calibration.drive_columns`).  Any other
 column name is an error, as is a gap in ``1..n``.
 
 Metadata (a JSON object): Parquet keeps it in the schema metadata under the key ``chainwatch``;
@@ -67,6 +71,8 @@ FORMAT_VERSION = 1
 #: The drive-signal columns, all required.
 DRIVE_COLUMNS = ("torque_head", "torque_tail", "speed_head", "speed_tail")
 _TRUE_DRIVE = tuple(f"true_{c}" for c in DRIVE_COLUMNS)
+#: The optional column of the drives' speed set point (rad/s).
+SETPOINT_COLUMN = "speed_setpoint"
 _SIDES = ("left", "right")
 _META_KEY = b"chainwatch"
 _COLUMN_RE = re.compile(r"^(true_)?tension_(left|right)_([1-9][0-9]*)$")
@@ -87,6 +93,7 @@ class Recording:
         side per chain; ``right`` absent for a single-chain conveyor).
     metadata : JSON-serialisable description of the run (configuration, scenario, seed).
     true_drive : optional ground truth of the drive signals, same keys as ``drive``.
+    speed_setpoint : optional (T,) speed set point of the drives (rad/s, head sprocket).
     """
 
     time: np.ndarray
@@ -96,6 +103,7 @@ class Recording:
     true_tension: dict[str, np.ndarray]
     metadata: dict[str, Any] = field(default_factory=dict)
     true_drive: dict[str, np.ndarray] | None = None
+    speed_setpoint: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.time = np.asarray(self.time, dtype=float)
@@ -112,6 +120,10 @@ class Recording:
             self.true_drive = {
                 k: _vector(self.true_drive[k], t, f"true_drive.{k}") for k in DRIVE_COLUMNS
             }
+        if self.speed_setpoint is not None:
+            self.speed_setpoint = _vector(self.speed_setpoint, t, SETPOINT_COLUMN)
+            if not (np.all(np.isfinite(self.speed_setpoint)) and np.all(self.speed_setpoint >= 0)):
+                raise ConfigError(f"recording.{SETPOINT_COLUMN}: must be finite and >= 0 (rad/s)")
         if "left" not in self.true_tension:
             raise ConfigError("recording.true_tension: the left chain is required")
         n = None
@@ -190,6 +202,8 @@ class Recording:
         """The file's columns in order, name -> (T,) array."""
         cols: dict[str, np.ndarray] = {"time": self.time}
         cols.update(self.drive)
+        if self.speed_setpoint is not None:
+            cols[SETPOINT_COLUMN] = self.speed_setpoint
         for side in _SIDES:
             for k, p in enumerate(self.sensor_points.get(side, [])):
                 cols[f"tension_{side}_{p}"] = self.measured_tension[side][:, k]
@@ -222,7 +236,7 @@ class Recording:
         true: dict[str, dict[int, np.ndarray]] = {"left": {}, "right": {}}
         true_drive: dict[str, np.ndarray] = {}
         for name, values in cols.items():
-            if name in ("time", *DRIVE_COLUMNS):
+            if name in ("time", SETPOINT_COLUMN, *DRIVE_COLUMNS):
                 continue
             if name in _TRUE_DRIVE:
                 true_drive[name[5:]] = np.asarray(values, dtype=float)
@@ -231,8 +245,8 @@ class Recording:
             if m is None:
                 raise ConfigError(
                     f"{where}: column '{name}' is not a recording column (expected time, "
-                    f"{', '.join(DRIVE_COLUMNS)}, tension_<side>_<i>, true_tension_<side>_<i>, "
-                    f"true_<drive signal>)"
+                    f"{', '.join(DRIVE_COLUMNS)}, {SETPOINT_COLUMN}, tension_<side>_<i>, "
+                    f"true_tension_<side>_<i>, true_<drive signal>)"
                 )
             target = true if m.group(1) else measured
             target[m.group(2)][int(m.group(3))] = np.asarray(values, dtype=float)
@@ -283,6 +297,8 @@ class Recording:
                 true_tension=truth,
                 metadata=dict(metadata),
                 true_drive=true_drive or None,
+                speed_setpoint=(np.asarray(cols[SETPOINT_COLUMN], dtype=float)
+                                if SETPOINT_COLUMN in cols else None),
             )
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from None

@@ -233,7 +233,8 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
                        duration_s: float, *, seed: int = 1000, rate_hz: float | None = None,
                        coal_kg_per_m: tuple[float, float] | None = None,
                        swing_period_s: float = 4.0, swing_ramp_s: float = 1.0,
-                       noise_n: tuple[float, float] | None = None):
+                       noise_n: tuple[float, float] | None = None,
+                       speed_changes: tuple[tuple[float, float, float], ...] = ()):
     """Yield ``count`` fault-free prototype recordings with coal-load swings.
 
     The coal load (whole conveyor, kg/m) changes every ``swing_period_s`` to a value drawn
@@ -242,8 +243,11 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
     The start-up loads of ``count`` > 1 runs are spread evenly over the range, both ends
     included, so that the arming measurement sees the lightest and the heaviest start-up.
     ``noise_n`` (low, high), if given, draws each run's tension-sensor noise (N) uniformly.
+    ``speed_changes``: the drives' speed changes of every run
+    (:class:`chainwatch.prototype.drives.DriveOptions`; default the steady speed throughout).
     """
     from chainwatch.prototype import CoalProfile, SensorModel, simulate
+    from chainwatch.prototype.drives import DriveOptions
 
     if not (swing_period_s > 0 and swing_ramp_s > 0):
         raise ConfigError("coal swing: swing_period_s and swing_ramp_s must be > 0 (s)")
@@ -267,7 +271,7 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
                                tuple(float(t) for t in t_pts))
         model = SensorModel(noise_n=float(rng.uniform(*noise_n))) if noise_n else None
         yield simulate(conveyor, duration_s, rate, seed + i, sensors=sensors, coal=coal,
-                       sensor_model=model)
+                       sensor_model=model, drives=DriveOptions(speed_changes=speed_changes))
 
 
 def settling_estimate_s(conveyor: Conveyor, time_constants: float = 3.0) -> float:
@@ -423,8 +427,37 @@ def _side_window_sd(detector: Detector, whitened: list[np.ndarray],
 
 
 def drive_columns(rec: Recording) -> np.ndarray:
-    """(T, 4) recorded drive signals (torques and speeds of head and tail)."""
-    return np.column_stack([np.asarray(rec.drive[c], dtype=float) for c in DRIVE_COLUMNS])
+    """(T, 4) recorded drive signals (torques and speeds of head and tail) as the detector
+    takes them: with the recording's speed set point (``speed_setpoint``) the two speeds are
+    taken relative to it (measured minus set point, rad/s), so that a commanded speed change
+    is not a change of the drive residuals (:func:`drive_stream` removes a constant level, so
+    at a constant set point nothing changes).  Without it the speeds as measured: a speed
+    change then moves the speed residuals like a fault (paper_lab: a false alarm 0.2 s into a
+    2 s change to 70 % of the speed)."""
+    cols = np.column_stack([np.asarray(rec.drive[c], dtype=float) for c in DRIVE_COLUMNS])
+    sp = getattr(rec, "speed_setpoint", None)
+    if sp is not None:
+        cols[:, 2] -= sp
+        cols[:, 3] -= sp
+    return cols
+
+
+def unreferenced_speed_range(rec: Recording, omega0: float, k_arm: int,
+                             tolerance: float = 0.03) -> tuple[float, float] | None:
+    """For a recording without a speed set point (:func:`drive_columns`): the range (min, max)
+    of its head sprocket speed after sample ``k_arm``, over the steady speed ``omega0``
+    (100-sample means), when it leaves 1 +- ``tolerance``; else None (also with a set point).
+    A speed change without the set point moves the speed residuals like a fault."""
+    if getattr(rec, "speed_setpoint", None) is not None:
+        return None
+    w = np.asarray(rec.drive["speed_head"], dtype=float)[k_arm:]
+    w = w[np.isfinite(w)]
+    if w.size < 100 or not omega0 > 0:
+        return None
+    c = np.concatenate([[0.0], np.cumsum(w)])
+    m = (c[100:] - c[:-100]) / 100 / omega0
+    lo, hi = float(m.min()), float(m.max())
+    return (lo, hi) if (lo < 1 - tolerance or hi > 1 + tolerance) else None
 
 
 def drive_shift(drive: np.ndarray, k0: np.ndarray | int, k1: np.ndarray | int) -> np.ndarray:
@@ -519,7 +552,9 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # of nominal running must hold only what it uses
         mon = {s: res[s].tensions[:, detector.monitored_point - 1].copy() for s in detector.sides}
         drive = {k: np.array(v, dtype=float) for k, v in rec.drive.items()}
-        runs.append((rec.time.copy(), w, mon, SimpleNamespace(drive=drive, time=rec.time.copy())))
+        sp = None if rec.speed_setpoint is None else rec.speed_setpoint.copy()
+        runs.append((rec.time.copy(), w, mon, SimpleNamespace(drive=drive, time=rec.time.copy(),
+                                                              speed_setpoint=sp)))
         del res, rec
     if not runs:
         raise ConfigError("calibrate: at least one nominal recording is needed")

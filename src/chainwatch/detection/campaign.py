@@ -23,6 +23,13 @@ CONFIG (TOML or JSON) keys, with defaults::
     coal_swing_period_s = 4.0       # nominal runs: a new coal load drawn every period ...
     coal_swing_ramp_s = 1.0         # ... reached over this ramp (the whole conveyor at once)
     sensor_noise_n = [500.0, 1000.0]
+    speed_factor = [0.5, 1.2]       # drive speed changes (default none: constant speed): the
+                                    # new speed, x the steady speed, drawn uniformly between
+    speed_ramp_s = [1.0, 3.0]       # ... reached over a ramp drawn uniformly between (s)
+    speed_change_every_s = 20.0     # nominal runs: a change starts every this many seconds;
+                                    # fault runs: one change, starting between the end of the
+                                    # start-up ramp and the onset (the fault comes during or
+                                    # after it); calibration runs keep the steady speed
     model_error = [0.0, 0.1, -0.1]  # observer stiffness error (mass error of opposite sign)
     calibration_runs = 8            # nominal runs per setup used to calibrate
     nominal_runs = 8                # held-out nominal runs per setup counted for false alarms
@@ -76,6 +83,7 @@ DEFAULTS: dict[str, Any] = {
     "noise_burst_n": [3e3, 10e3], "onset_s": None, "onset_after_arm_s": None, "after_s": 1.0,
     "coal_kg_per_m": [0.0, 200.0], "coal_swing_period_s": 4.0, "coal_swing_ramp_s": 1.0,
     "sensor_noise_n": [500.0, 1000.0],
+    "speed_factor": None, "speed_ramp_s": [1.0, 3.0], "speed_change_every_s": 20.0,
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
     "nominal_run_s": 30.0, "calibration_run_s": None, "bank_step": 3, "target_mtbfa_s": 86400.0,
     "bank_twin_speed": [1.0], "located_width": 14,
@@ -145,7 +153,41 @@ def load_config(path: str | Path) -> dict[str, Any]:
             raise ConfigError(f"campaign config {key}: must be a positive number (s)")
     if not isinstance(cfg["located_width"], int) or cfg["located_width"] < 1:
         raise ConfigError("campaign config located_width: must be a positive integer (points)")
+    for key, top in (("speed_factor", 2.0), ("speed_ramp_s", math.inf)):
+        v = cfg[key]
+        if v is None and key == "speed_factor":
+            continue
+        if (not isinstance(v, list) or len(v) != 2
+                or not all(isinstance(x, int | float) for x in v)
+                or not 0 < v[0] <= v[1] <= top):
+            raise ConfigError(f"campaign config {key}: must be [low, high] with 0 < low <= high"
+                              + (f" <= {top:g}" if math.isfinite(top) else " (s)"))
+    every = cfg["speed_change_every_s"]
+    if not isinstance(every, int | float) or not every > cfg["speed_ramp_s"][1]:
+        raise ConfigError("campaign config speed_change_every_s: must be a number of seconds "
+                          "longer than the longest speed ramp (speed_ramp_s)")
     return cfg
+
+
+def speed_changes(cfg: dict[str, Any], rng: np.random.Generator, duration_s: float,
+                  start_s: float, before_s: float | None = None
+                  ) -> tuple[tuple[float, float, float], ...]:
+    """The drive speed changes of one run (see the module docstring; none without
+    ``speed_factor``): every ``speed_change_every_s`` from then on in a nominal run, or one
+    starting between ``start_s`` (the end of the start-up ramp) and ``before_s`` (a fault
+    run's onset).  Each (start s, factor, ramp s), as
+    :class:`chainwatch.prototype.drives.DriveOptions` takes them."""
+    if cfg.get("speed_factor") is None:
+        return ()
+    lo, hi = cfg["speed_factor"]
+    r_lo, r_hi = cfg["speed_ramp_s"]
+    if before_s is not None:
+        starts = [float(rng.uniform(start_s, max(start_s, before_s)))]
+    else:
+        every = float(cfg["speed_change_every_s"])
+        starts = list(np.arange(max(every, start_s), duration_s, every))
+    return tuple((round(float(t), 3), round(float(rng.uniform(lo, hi)), 3),
+                  round(float(rng.uniform(r_lo, r_hi)), 3)) for t in starts)
 
 
 def check_onsets(cfg: dict[str, Any], setup: str, arm_time_s: float) -> None:
@@ -306,6 +348,7 @@ def fault_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str,
     from threadpoolctl import threadpool_limits
 
     from chainwatch.prototype import CoalProfile, SensorModel, simulate
+    from chainwatch.prototype.drives import DriveOptions
 
     with threadpool_limits(1):
         det = _detector(cfg, q, me, sdir)
@@ -317,9 +360,17 @@ def fault_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str,
         coal = float(rng.uniform(*cfg["coal_kg_per_m"]))
         noise = float(rng.uniform(*cfg["sensor_noise_n"]))
         seed = int(rng.integers(0, 2**31))
+        # speed changes from a stream of their own: the other draws stay those of the same
+        # config without them
+        changes = speed_changes(cfg, np.random.default_rng(
+            [cfg["seed"], q, round(me * 100) + 50, (CHAIN + SENSOR).index(kind), index, 1]),
+            truth["onset"] + cfg["after_s"], det.conveyor.startup_ramp_s, truth["onset"])
+        if changes:
+            truth["speed_changes"] = [list(c) for c in changes]
         rec = simulate(det.conveyor, truth["onset"] + cfg["after_s"], cfg["rate_hz"], seed,
                        sensors=det.sensors, faults=[spec], coal=CoalProfile.uniform(coal),
-                       sensor_model=SensorModel(noise_n=noise))
+                       sensor_model=SensorModel(noise_n=noise),
+                       drives=DriveOptions(speed_changes=changes))
         alarms = _run_all(det, rec)
         armed_s = max(0.0, truth["onset"] - rec.time[det.arm_index(rec.time)])
     _atomic_json(Path(out_path), {"task": task_id, "setup": _setup_id(q, me), "q": q,
@@ -338,20 +389,24 @@ def nominal_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str
 
     with threadpool_limits(1):
         det = _detector(cfg, q, me, sdir)
+        seed = cfg["seed"] * 100000 + 50000 + 1000 * q + index + round(me * 100) * 7
+        changes = speed_changes(cfg, np.random.default_rng([seed, 1]), cfg["nominal_run_s"],
+                                det.conveyor.startup_ramp_s)
         rec = next(nominal_recordings(det.conveyor, det.sensors, 1, cfg["nominal_run_s"],
-                                      seed=cfg["seed"] * 100000 + 50000 + 1000 * q + index
-                                      + round(me * 100) * 7,
+                                      seed=seed,
                                       rate_hz=cfg["rate_hz"],
                                       coal_kg_per_m=tuple(cfg["coal_kg_per_m"]),
                                       swing_period_s=cfg["coal_swing_period_s"],
                                       swing_ramp_s=cfg["coal_swing_ramp_s"],
-                                      noise_n=tuple(cfg["sensor_noise_n"])))
+                                      noise_n=tuple(cfg["sensor_noise_n"]),
+                                      speed_changes=changes))
         alarms = _run_all(det, rec)
         armed_s = float(rec.time[-1] - rec.time[det.arm_index(rec.time)])
         tails = _tail_record(det, rec)
+    extra = {"speed_changes": [list(c) for c in changes]} if changes else {}
     _atomic_json(Path(out_path), {"task": task_id, "setup": _setup_id(q, me), "q": q,
                                   "model_error": me, "nominal": True, "alarms": alarms,
-                                  "armed_s": armed_s, "tails": tails})
+                                  "armed_s": armed_s, "tails": tails, **extra})
     return task_id
 
 
@@ -499,7 +554,8 @@ def run_campaign(cfg: dict[str, Any], out_dir: str | Path, *, scheduler: str | N
     if stored.is_file():
         old = json.loads(stored.read_text())
         new = json.loads(json.dumps(cfg))
-        diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        diff = sorted(k for k in set(old) | set(new)
+                      if old.get(k, DEFAULTS.get(k)) != new.get(k, DEFAULTS.get(k)))
         if diff:
             raise ConfigError(f"--out: '{out}' holds a campaign with another config ({diff[0]}: "
                               f"{old.get(diff[0])!r} there, {new.get(diff[0])!r} now); resume "

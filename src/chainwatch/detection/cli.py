@@ -164,6 +164,14 @@ def register(group: click.Group) -> None:
         sens = _sensors_from(sensors, conv.n, rec.sensor_points)
         det = prepare_detector(conv, sens, 1.0 / rec.rate_hz, calibration=calibration)
         res, base = detect_recording(det, rec)
+        from chainwatch.detection.calibration import unreferenced_speed_range
+
+        varies = unreferenced_speed_range(rec, conv.spec.drives.head.speed_rad_s, res.arm_index)
+        if varies is not None:
+            click.echo(f"note: {recording} has no speed_setpoint column and its head drive "
+                       f"speed ranges {varies[0]:.2f}-{varies[1]:.2f} x the steady speed while "
+                       "armed; a commanded speed change then looks like a fault to the drive "
+                       "residuals (false alarms): record the drives' speed set point")
         alarms = list(res.alarms)
         if baselines:
             for v in base.values():

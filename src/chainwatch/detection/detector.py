@@ -1127,7 +1127,7 @@ def _masked_copy(rec: Recording, side: str, first: dict[int, int]) -> Recording:
     mt = dict(rec.measured_tension)
     mt[side] = meas
     return Recording(rec.time, rec.drive, rec.sensor_points, mt, rec.true_tension, rec.metadata,
-                     rec.true_drive)
+                     rec.true_drive, rec.speed_setpoint)
 
 
 _ = (_whiten, CHAIN_TYPES)

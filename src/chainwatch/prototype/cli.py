@@ -30,6 +30,9 @@ __all__ = ["register", "simulate_command"]
 @click.option("--drive-mode", type=click.Choice(["pi", "prescribed"]), default="pi",
               show_default=True, help="PI speed-controlled drives, or the paper's prescribed "
                                       "sprocket speeds.")
+@click.option("--speed-change", "speed_changes", multiple=True, metavar="T:FACTOR:RAMP",
+              help="Drive speed change: at T s the set point goes smoothly to FACTOR x the "
+                   "steady speed over RAMP s, e.g. '20:0.7:2'; repeatable, in time order.")
 @click.option("--refine", type=int, default=None,
               help="Prototype bodies per observer element (default 2, or 1 for short elements).")
 @click.option("--step", "max_step_s", type=float, default=1e-3, show_default=True,
@@ -37,9 +40,10 @@ __all__ = ["register", "simulate_command"]
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 def simulate_command(conveyor: str, duration_s: float, rate_hz: float, seed: int, out: Path,
                      sensors: tuple[str, ...], faults: tuple[str, ...], drive_mode: str,
-                     refine: int | None, max_step_s: float, no_progress: bool) -> None:
+                     speed_changes: tuple[str, ...], refine: int | None, max_step_s: float,
+                     no_progress: bool) -> None:
     """Simulate CONVEYOR (a preset name or TOML file) with the nonlinear virtual prototype."""
-    from chainwatch.prototype.drives import DriveOptions
+    from chainwatch.prototype.drives import DriveOptions, parse_speed_change
     from chainwatch.prototype.physics import PhysicsOptions
     from chainwatch.prototype.scenario import simulate
     from chainwatch.recording import write_recording
@@ -48,7 +52,9 @@ def simulate_command(conveyor: str, duration_s: float, rate_hz: float, seed: int
     rec = simulate(
         cv, duration_s, rate_hz, seed,
         sensors=parse_layout(sensors, cv.n), faults=list(faults),
-        physics=PhysicsOptions(refine=refine), drives=DriveOptions(mode=drive_mode),
+        physics=PhysicsOptions(refine=refine),
+        drives=DriveOptions(mode=drive_mode,
+                            speed_changes=tuple(parse_speed_change(x) for x in speed_changes)),
         max_step_s=max_step_s,
         progress=not no_progress and duration_s >= 1.0,
     )

@@ -1,7 +1,10 @@
 """Drives of the prototype: speed-controlled (PI, torque-limited) or prescribed sprocket speeds.
 
 Speed reference (both modes): the smooth start-up omega_ref(t) = omega0 (1 - cos(pi t / ramp)) / 2
-for 0 <= t < ramp, then omega0 (``drives.<head|tail>.speed_rad_s`` and ``ramp_s``).
+for 0 <= t < ramp, then omega0 (``drives.<head|tail>.speed_rad_s`` and ``ramp_s``); then, if
+``DriveOptions.speed_changes`` asks for them, speed changes of the same smooth shape: from
+``t_i`` over ``ramp_i`` seconds the reference goes from its level to ``factor_i`` x omega0
+(both drives; a variable-speed face drive slowing down for a light load, say).
 
 ``mode = "pi"`` (default): each sprocket shaft is a rotating body of inertia ``inertia_kg_m2``
 (motor, coupling and gearbox reflected to the sprocket shaft).  Load sharing is master-slave,
@@ -36,7 +39,7 @@ import numpy as np
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 
-__all__ = ["DriveGains", "DriveOptions", "drive_gains"]
+__all__ = ["DriveGains", "DriveOptions", "drive_gains", "parse_speed_change"]
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,9 @@ class DriveOptions:
     bandwidth_rad_s : speed-loop crossover w_c (rad/s).
     breakdown_ratio : torque limit over the expected peak torque.
     torque_limit_nm : explicit (head, tail) torque limits (N m); overrides the ratio.
+    speed_changes : ``((t_s, factor, ramp_s), ...)``: at ``t_s`` (s, after the start-up ramp)
+        the speed reference starts a smooth change to ``factor`` (0 < factor <= 2) x the
+        steady speed, lasting ``ramp_s`` (s, > 0); in time order, each ending before the next.
     """
 
     mode: Literal["pi", "prescribed"] = "pi"
@@ -57,6 +63,7 @@ class DriveOptions:
     bandwidth_rad_s: float = 10.0
     breakdown_ratio: float = 2.4
     torque_limit_nm: tuple[float, float] | None = None
+    speed_changes: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in ("pi", "prescribed"):
@@ -69,6 +76,38 @@ class DriveOptions:
             lim = self.torque_limit_nm
             if len(lim) != 2 or not all(math.isfinite(x) and x > 0 for x in lim):
                 raise ConfigError("drives.torque_limit_nm: must be two positive numbers (N m)")
+        end = -math.inf
+        for i, ch in enumerate(self.speed_changes):
+            try:
+                t, fac, ramp = (float(x) for x in ch)
+            except (TypeError, ValueError):
+                raise ConfigError(f"drives.speed_changes[{i}]: must be (time s, speed factor, "
+                                  f"ramp s) (got {ch!r})") from None
+            if not (math.isfinite(t) and t >= 0):
+                raise ConfigError(f"drives.speed_changes[{i}]: time {t!r} must be >= 0 (s)")
+            if not (math.isfinite(fac) and 0 < fac <= 2):
+                raise ConfigError(f"drives.speed_changes[{i}]: speed factor {fac!r} must be in "
+                                  "(0, 2]")
+            if not (math.isfinite(ramp) and ramp > 0):
+                raise ConfigError(f"drives.speed_changes[{i}]: ramp {ramp!r} must be > 0 (s)")
+            if t < end:
+                raise ConfigError(f"drives.speed_changes[{i}]: starts at {t:g} s, before the "
+                                  f"previous change ends ({end:g} s)")
+            end = t + ramp
+
+
+def parse_speed_change(spec: str) -> tuple[float, float, float]:
+    """``"T:FACTOR:RAMP"`` (e.g. ``"20:0.7:2"``: at 20 s, to 70 % of the steady speed, over
+    2 s) -> (time s, factor, ramp s); checked by :class:`DriveOptions`."""
+    parts = str(spec).split(":")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        t, fac, ramp = (float(x) for x in parts)
+    except ValueError:
+        raise ConfigError(f"--speed-change {spec!r}: expected TIME:FACTOR:RAMP, e.g. 20:0.7:2 "
+                          "(s, x steady speed, s)") from None
+    return t, fac, ramp
 
 
 @dataclass(frozen=True)
@@ -86,6 +125,9 @@ class DriveGains:
     share: np.ndarray  # (2,)
     torque_limit: np.ndarray  # (2,)
     j_total: float
+    change_t: np.ndarray  # (m,) speed changes: start (s)
+    change_w: np.ndarray  # (m,) target speed (rad/s)
+    change_r: np.ndarray  # (m,) ramp (s)
 
     def summary(self) -> dict:
         return {
@@ -100,6 +142,9 @@ class DriveGains:
             "torque_share": self.share.tolist(),
             "torque_limit_nm": self.torque_limit.tolist(),
             "j_total_kg_m2": self.j_total,
+            "speed_changes": [{"time_s": float(t), "speed_rad_s": float(w), "ramp_s": float(r)}
+                              for t, w, r in zip(self.change_t, self.change_w, self.change_r,
+                                                 strict=True)],
         }
 
 
@@ -119,6 +164,11 @@ def drive_gains(conveyor: Conveyor, options: DriveOptions, total_mass_kg: float)
     ramp = min(spec.drives.head.ramp_s, spec.drives.tail.ramp_s)
     alpha = omega0 * math.pi / (2 * ramp) if ramp > 0 else omega0 / 0.1
     peak = f_steady * r + j_total * alpha
+    ch = np.array(options.speed_changes, dtype=float).reshape(-1, 3)
+    start_up = max(spec.drives.head.ramp_s, spec.drives.tail.ramp_s)
+    if ch.size and ch[0, 0] < start_up:
+        raise ConfigError(f"drives.speed_changes[0]: starts at {ch[0, 0]:g} s, before the "
+                          f"start-up ramp ends ({start_up:g} s)")
     if options.torque_limit_nm is not None:
         limit = np.array(options.torque_limit_nm, dtype=float)
     else:
@@ -135,4 +185,7 @@ def drive_gains(conveyor: Conveyor, options: DriveOptions, total_mass_kg: float)
         share=share,
         torque_limit=limit,
         j_total=j_total,
+        change_t=np.ascontiguousarray(ch[:, 0]),
+        change_w=np.ascontiguousarray(ch[:, 1] * omega0),
+        change_r=np.ascontiguousarray(ch[:, 2]),
     )

@@ -77,6 +77,36 @@ def ramp_speed(t, omega0, ramp):
 
 
 @njit(cache=True, fastmath=True)
+def speed_reference(t, omega0, ramp, ch_t, ch_w, ch_r):
+    """The drive speed reference and its rate at t: the start-up (:func:`ramp_speed`), then
+    the speed changes (start ``ch_t``, target ``ch_w`` rad/s, duration ``ch_r``; in time order,
+    not overlapping), each the same smooth half-cosine from the level before it."""
+    w, a = ramp_speed(t, omega0, ramp)
+    prev = omega0
+    for i in range(ch_t.size):
+        if t < ch_t[i]:
+            break
+        x = (t - ch_t[i]) / ch_r[i]
+        if x >= 1.0:
+            w, a = ch_w[i], 0.0
+        else:
+            dw = ch_w[i] - prev
+            w = prev + 0.5 * dw * (1.0 - math.cos(math.pi * x))
+            a = 0.5 * dw * math.pi / ch_r[i] * math.sin(math.pi * x)
+        prev = ch_w[i]
+    return w, a
+
+
+@njit(cache=True)
+def speed_reference_series(times, omega0, ramp, ch_t, ch_w, ch_r):
+    """:func:`speed_reference` (the speed only) at every time of ``times``."""
+    out = np.empty(times.size)
+    for k in range(times.size):
+        out[k] = speed_reference(times[k], omega0, ramp, ch_t, ch_w, ch_r)[0]
+    return out
+
+
+@njit(cache=True, fastmath=True)
 def polygon_radius(theta, radius, teeth):
     """Effective radius R cos(phi), phi the link angle within its pitch pi/z."""
     pitch = math.pi / teeth
@@ -222,6 +252,7 @@ def advance(
     tk_k, tk_c, tk_m, tk_f0,
     c_times, c_pos, c_val,
     mode, omega0, ramp_h, ramp_t, inertia, kp, ki, kd_tail, share, tq_lim, j_total,
+    ch_t, ch_w, ch_r,
     f_type, f_side, f_pos, f_time, f_val, f_rise,
     point_pos,
     # outputs
@@ -316,8 +347,8 @@ def advance(
                 w_idx[q, c, 1] = (a + 1) % nb
                 w_val[q, c, 0] = 1.0 - frac
                 w_val[q, c, 1] = frac
-        wref_h, aref_h = ramp_speed(t + dt, omega0, ramp_h)
-        wref_t, _ = ramp_speed(t + dt, omega0, ramp_t)
+        wref_h, aref_h = speed_reference(t + dt, omega0, ramp_h, ch_t, ch_w, ch_r)
+        wref_t, _ = speed_reference(t + dt, omega0, ramp_t, ch_t, ch_w, ch_r)
         if mode == MODE_PI:
             err = wref_h - omega[0]
             total = j_total * aref_h + kp * err + ki * ctrl[0]

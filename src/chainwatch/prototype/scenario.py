@@ -193,7 +193,9 @@ def simulate(
     Returns
     -------
     Recording
-        Measured and true signals, with the configuration, scenario and seed in ``metadata``.
+        Measured and true signals, with the configuration, scenario and seed in ``metadata``,
+        and the drives' speed set point (``speed_setpoint``: the start-up ramp, then
+        ``drives.speed_changes``).
 
     Raises
     ------
@@ -286,6 +288,7 @@ def run_scenario(conveyor: Conveyor, sc: Scenario,
                 gains.mode_code, gains.omega0, gains.ramp_head_s, gains.ramp_tail_s,
                 gains.inertia, gains.kp, gains.ki, gains.kd_tail, gains.share,
                 gains.torque_limit, gains.j_total,
+                gains.change_t, gains.change_w, gains.change_r,
                 f_type, f_side, f_pos, f_time, f_val, f_rise,
                 p.point_positions_m,
                 out_t, out_drive, out_tension,
@@ -365,4 +368,7 @@ def run_scenario(conveyor: Conveyor, sc: Scenario,
         true_tension=true,
         metadata=meta,
         true_drive=true_drive,
+        speed_setpoint=integrator.speed_reference_series(
+            time, gains.omega0, gains.ramp_head_s, gains.change_t, gains.change_w,
+            gains.change_r),
     )
