@@ -246,6 +246,9 @@ def test_speed_changes_are_drawn_within_the_config(tmp_path):
         assert 1.0 <= t <= 2.4 and 0.5 <= f <= 1.2 and 1.0 <= r <= 2.0
     # without speed_factor: the steady speed, nothing drawn
     assert cp.speed_changes({**c, "speed_factor": None}, rng, 100.0, 1.0) == ()
+    md = cp.summary_markdown({"conveyor": "paper_lab", "groups": {}, "speed_changes": {
+        k: c[k] for k in ("speed_factor", "speed_ramp_s", "speed_change_every_s")}})
+    assert "Drive speed changes: to 0.5-1.2 x the steady speed over 1-2 s, every 15 s" in md
     for text, needle in (("speed_factor = [0.5, 3.0]", "speed_factor: must be"),
                          ("speed_factor = [0.9, 0.5]", "speed_factor: must be"),
                          ("speed_ramp_s = [0.0, 1.0]", "speed_ramp_s: must be"),
@@ -341,6 +344,15 @@ def test_chain_fault_truth_moves_with_the_chain_to_the_alarms_onset():
     rk = [{"truth": t, "alarms": {"chainwatch": [_alarm(2.6, "jam", 3, 1, 5) | {"onset": 2.5}]}}]
     m = cp._fault_metrics("jam", rk, "chainwatch", conv.n, 14, geo)
     assert m["location_error_median"] == 1 and m["range_covers_truth"] == 1.0
+    # at the set point's speed: slowed to 40 % before the onset, 0.2 m (1.3 points) in 0.5 s;
+    # back to full speed over 2.25-2.75 s as well: 0.4 x 0.25 + 0.7 x 0.5 + 0.25 = 0.7 m in
+    # the 1 s to an onset at 3.0 s (4.6 points; 6.6 at the steady speed)
+    slow = {**t, "speed_changes": [[1.0, 0.4, 0.5]]}
+    assert cp._truth_point(slow, {"time": 2.6, "onset": 2.5}, conv.n, geo) == 146
+    assert cp._truth_point({**t, "point": 10}, {"time": 3.0, "onset": 3.0}, conv.n, geo) == 17
+    both = {**slow, "point": 10, "speed_changes": [[1.0, 0.4, 0.5], [2.25, 1.0, 0.5]]}
+    assert cp._truth_point(both, {"time": 3.0, "onset": 3.0}, conv.n, geo) == 15
+    assert cp._truth_point(both, {"time": 3.0, "onset": 1.0}, conv.n, geo) == 6  # 0.55 m back
 
 
 def test_alarm_line_dates_a_chain_faults_point_at_its_onset():

@@ -649,16 +649,29 @@ def _truth_point(t: dict[str, Any], a: dict[str, Any], n: int, geometry: tuple[f
     """Where chain fault ``t`` is at the onset alarm ``a`` states (``a["onset"]``, else its
     time): the prototype's faulty link (breakage, jam) or held scraper (stuck) moves on with
     the chain at its speed, so an alarm that dates the fault's onset later (a jam found by the
-    jam test 0.3-1 s after it began) is compared with where the fault then was.  Sensor
-    faults stay at their sensor.  ``geometry``: chain speed (m/s), contact-point spacing (m).
+    jam test 0.3-1 s after it began) is compared with where the fault then was; in a run with
+    speed changes (``t["speed_changes"]``) at the speed of the set point meanwhile.  Sensor
+    faults stay at their sensor.  ``geometry``: steady chain speed (m/s), contact-point spacing
+    (m).
     """
     if t["kind"] not in CHAIN:
         return int(t["point"])
     speed, spacing = geometry
     when = a.get("onset")
-    when = a["time"] if when is None else when
-    return point_after_travel(int(t["point"]), speed * (float(when) - float(t["onset"])),
-                              spacing, n)
+    when = float(a["time"] if when is None else when)
+    dist = speed * (when - float(t["onset"]))
+    if t.get("speed_changes"):
+        from chainwatch.prototype.integrator import speed_reference_series
+
+        ch = np.array(t["speed_changes"], dtype=float).reshape(-1, 3)
+        lo, hi = sorted((float(t["onset"]), when))
+        grid = np.linspace(lo, hi, max(2, round((hi - lo) / 1e-3) + 1))
+        factor = speed_reference_series(grid, 1.0, 0.0, np.ascontiguousarray(ch[:, 0]),
+                                        np.ascontiguousarray(ch[:, 1]),
+                                        np.ascontiguousarray(ch[:, 2]))
+        area = float(np.sum(0.5 * (factor[1:] + factor[:-1]) * np.diff(grid)))
+        dist = speed * area * (1.0 if when >= float(t["onset"]) else -1.0)
+    return point_after_travel(int(t["point"]), dist, spacing, n)
 
 
 def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int,
@@ -738,6 +751,9 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
         cals[p.parent.name] = json.loads(p.read_text())
     summary: dict[str, Any] = {"conveyor": cfg["conveyor"], "located_width": width,
                                "groups": {}}
+    if cfg.get("speed_factor") is not None:
+        summary["speed_changes"] = {k: cfg[k] for k in ("speed_factor", "speed_ramp_s",
+                                                        "speed_change_every_s")}
     for q in cfg["q"]:
         grp: dict[str, Any] = {"detectors": {}, "setups": {}}
         rq = [r for r in rows if r["q"] == q]
@@ -870,6 +886,12 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     """The summary as markdown tables (one section per q)."""
     width = summary.get("located_width", DEFAULTS["located_width"])
     lines = [f"# Campaign summary: {summary['conveyor']}", ""]
+    sc = summary.get("speed_changes")
+    if sc:
+        lines += [f"Drive speed changes: to {sc['speed_factor'][0]:g}-{sc['speed_factor'][1]:g} "
+                  f"x the steady speed over {sc['speed_ramp_s'][0]:g}-{sc['speed_ramp_s'][1]:g}"
+                  f" s, every {sc['speed_change_every_s']:g} s in the held-out nominal runs and "
+                  "once before each fault's onset; calibrated at the steady speed.", ""]
     for q, grp in summary["groups"].items():
         lines += [f"## q = {q} sensors per chain", ""]
         lines += ["| setup | arming (s) | conveyor estimate (s) | calibration (h) | energy h / "
