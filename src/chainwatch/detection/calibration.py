@@ -234,7 +234,7 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
                        coal_kg_per_m: tuple[float, float] | None = None,
                        swing_period_s: float = 4.0, swing_ramp_s: float = 1.0,
                        noise_n: tuple[float, float] | None = None,
-                       speed_changes: tuple[tuple[float, float, float], ...] = ()):
+                       speed_changes: Any = ()):
     """Yield ``count`` fault-free prototype recordings with coal-load swings.
 
     The coal load (whole conveyor, kg/m) changes every ``swing_period_s`` to a value drawn
@@ -244,7 +244,8 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
     included, so that the arming measurement sees the lightest and the heaviest start-up.
     ``noise_n`` (low, high), if given, draws each run's tension-sensor noise (N) uniformly.
     ``speed_changes``: the drives' speed changes of every run
-    (:class:`chainwatch.prototype.drives.DriveOptions`; default the steady speed throughout).
+    (:class:`chainwatch.prototype.drives.DriveOptions`; default the steady speed throughout),
+    or a function of the run's index 0..count-1 giving them.
     """
     from chainwatch.prototype import CoalProfile, SensorModel, simulate
     from chainwatch.prototype.drives import DriveOptions
@@ -271,7 +272,9 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
                                tuple(float(t) for t in t_pts))
         model = SensorModel(noise_n=float(rng.uniform(*noise_n))) if noise_n else None
         yield simulate(conveyor, duration_s, rate, seed + i, sensors=sensors, coal=coal,
-                       sensor_model=model, drives=DriveOptions(speed_changes=speed_changes))
+                       sensor_model=model,
+                       drives=DriveOptions(speed_changes=(speed_changes(i) if callable(
+                           speed_changes) else speed_changes)))
 
 
 def settling_estimate_s(conveyor: Conveyor, time_constants: float = 3.0) -> float:

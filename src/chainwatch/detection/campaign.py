@@ -29,7 +29,9 @@ CONFIG (TOML or JSON) keys, with defaults::
     speed_change_every_s = 20.0     # nominal runs: a change starts every this many seconds;
                                     # fault runs: one change, starting between the end of the
                                     # start-up ramp and the onset (the fault comes during or
-                                    # after it); calibration runs keep the steady speed
+                                    # after it)
+    calibration_speed_changes = false  # true: the calibration runs change speed as the
+                                    # held-out nominal runs do (else the steady speed)
     model_error = [0.0, 0.1, -0.1]  # observer stiffness error (mass error of opposite sign)
     calibration_runs = 8            # nominal runs per setup used to calibrate
     nominal_runs = 8                # held-out nominal runs per setup counted for false alarms
@@ -84,6 +86,7 @@ DEFAULTS: dict[str, Any] = {
     "coal_kg_per_m": [0.0, 200.0], "coal_swing_period_s": 4.0, "coal_swing_ramp_s": 1.0,
     "sensor_noise_n": [500.0, 1000.0],
     "speed_factor": None, "speed_ramp_s": [1.0, 3.0], "speed_change_every_s": 20.0,
+    "calibration_speed_changes": False,
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
     "nominal_run_s": 30.0, "calibration_run_s": None, "bank_step": 3, "target_mtbfa_s": 86400.0,
     "bank_twin_speed": [1.0], "located_width": 14,
@@ -162,6 +165,8 @@ def load_config(path: str | Path) -> dict[str, Any]:
                 or not 0 < v[0] <= v[1] <= top):
             raise ConfigError(f"campaign config {key}: must be [low, high] with 0 < low <= high"
                               + (f" <= {top:g}" if math.isfinite(top) else " (s)"))
+    if not isinstance(cfg["calibration_speed_changes"], bool):
+        raise ConfigError("campaign config calibration_speed_changes: must be true or false")
     every = cfg["speed_change_every_s"]
     if not isinstance(every, int | float) or not every > cfg["speed_ramp_s"][1]:
         raise ConfigError("campaign config speed_change_every_s: must be a number of seconds "
@@ -268,13 +273,21 @@ def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, A
 
     with threadpool_limits(1):
         det = _detector(cfg, q, me, sdir)
+        seed0 = cfg["seed"] * 100000 + 1000
+
+        def changes(i: int) -> tuple:
+            if not cfg.get("calibration_speed_changes"):
+                return ()
+            return speed_changes(cfg, np.random.default_rng([seed0 + i, 1]),
+                                 cfg["calibration_run_s"], det.conveyor.startup_ramp_s)
+
         recs = nominal_recordings(det.conveyor, det.sensors, cfg["calibration_runs"],
-                                  cfg["calibration_run_s"], seed=cfg["seed"] * 100000 + 1000,
+                                  cfg["calibration_run_s"], seed=seed0,
                                   rate_hz=cfg["rate_hz"],
                                   coal_kg_per_m=tuple(cfg["coal_kg_per_m"]),
                                   swing_period_s=cfg["coal_swing_period_s"],
                                   swing_ramp_s=cfg["coal_swing_ramp_s"],
-                                  noise_n=tuple(cfg["sensor_noise_n"]))
+                                  noise_n=tuple(cfg["sensor_noise_n"]), speed_changes=changes)
         twin = tuple(float(f) for f in cfg["bank_twin_speed"])
         cal = calibrate(det, recs, target_mtbfa_s=cfg["target_mtbfa_s"],
                         bank=lambda d: build_bank(d, step=cfg["bank_step"], onset_s=d.arm_time_s,
@@ -752,8 +765,8 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
     summary: dict[str, Any] = {"conveyor": cfg["conveyor"], "located_width": width,
                                "groups": {}}
     if cfg.get("speed_factor") is not None:
-        summary["speed_changes"] = {k: cfg[k] for k in ("speed_factor", "speed_ramp_s",
-                                                        "speed_change_every_s")}
+        summary["speed_changes"] = {k: cfg.get(k, DEFAULTS[k]) for k in (
+            "speed_factor", "speed_ramp_s", "speed_change_every_s", "calibration_speed_changes")}
     for q in cfg["q"]:
         grp: dict[str, Any] = {"detectors": {}, "setups": {}}
         rq = [r for r in rows if r["q"] == q]
@@ -891,7 +904,9 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines += [f"Drive speed changes: to {sc['speed_factor'][0]:g}-{sc['speed_factor'][1]:g} "
                   f"x the steady speed over {sc['speed_ramp_s'][0]:g}-{sc['speed_ramp_s'][1]:g}"
                   f" s, every {sc['speed_change_every_s']:g} s in the held-out nominal runs and "
-                  "once before each fault's onset; calibrated at the steady speed.", ""]
+                  "once before each fault's onset; calibrated "
+                  + ("with the same changes." if sc.get("calibration_speed_changes")
+                     else "at the steady speed."), ""]
     for q, grp in summary["groups"].items():
         lines += [f"## q = {q} sensors per chain", ""]
         lines += ["| setup | arming (s) | conveyor estimate (s) | calibration (h) | energy h / "
