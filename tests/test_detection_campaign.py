@@ -453,3 +453,18 @@ def test_a_varying_speed_without_a_set_point_is_flagged():
     steady = SimpleNamespace(drive={"speed_head": 2.0 + 0.01 * np.sin(50 * t)},
                              speed_setpoint=None)
     assert unreferenced_speed_range(steady, 2.0, 1000) is None
+
+
+def test_calibration_runs_change_speed_when_asked(tmp_path):
+    from chainwatch.detection.calibration import nominal_recordings
+
+    conv = load_conveyor("paper_lab")
+    w0 = conv.spec.drives.head.speed_rad_s
+    recs = list(nominal_recordings(conv, {"left": [10], "right": [10]}, 2, 2.2,
+                                   speed_changes=lambda i: ((1.2, 0.5 + 0.2 * i, 0.5),)))
+    assert [r.speed_setpoint[-1] / w0 for r in recs] == [pytest.approx(0.5), pytest.approx(0.7)]
+    assert recs[1].true_drive["speed_head"][-100:].mean() / w0 == pytest.approx(0.7, abs=0.02)
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\ncalibration_speed_changes = 1\n')
+    with pytest.raises(ConfigError, match="calibration_speed_changes: must be true or false"):
+        cp.load_config(cfgp)
