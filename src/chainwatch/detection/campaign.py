@@ -365,8 +365,8 @@ def fault_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str,
 
     with threadpool_limits(1):
         det = _detector(cfg, q, me, sdir)
-        rng = np.random.default_rng([cfg["seed"], q, round(me * 100) + 50,
-                                     (CHAIN + SENSOR).index(kind), index])
+        key = [cfg["seed"], q, round(me * 100) + 50, (CHAIN + SENSOR).index(kind), index]
+        rng = np.random.default_rng(key)
         check_onsets(cfg, _setup_id(q, me), det.arm_time_s)
         spec, truth = _draw(cfg, kind, rng, det.conveyor.n, det.sensors["left"],
                             det.arm_time_s)
@@ -375,9 +375,9 @@ def fault_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str,
         seed = int(rng.integers(0, 2**31))
         # speed changes from a stream of their own: the other draws stay those of the same
         # config without them
-        changes = speed_changes(cfg, np.random.default_rng(
-            [cfg["seed"], q, round(me * 100) + 50, (CHAIN + SENSOR).index(kind), index, 1]),
-            truth["onset"] + cfg["after_s"], det.conveyor.startup_ramp_s, truth["onset"])
+        changes = speed_changes(cfg, np.random.default_rng([*key, 1]),
+                                truth["onset"] + cfg["after_s"], det.conveyor.startup_ramp_s,
+                                truth["onset"])
         if changes:
             truth["speed_changes"] = [list(c) for c in changes]
         rec = simulate(det.conveyor, truth["onset"] + cfg["after_s"], cfg["rate_hz"], seed,
@@ -672,8 +672,9 @@ def _truth_point(t: dict[str, Any], a: dict[str, Any], n: int, geometry: tuple[f
     speed, spacing = geometry
     when = a.get("onset")
     when = float(a["time"] if when is None else when)
-    dist = speed * (when - float(t["onset"]))
-    if t.get("speed_changes"):
+    if not t.get("speed_changes"):
+        dist = speed * (when - float(t["onset"]))
+    else:
         from chainwatch.prototype.integrator import speed_reference_series
 
         ch = np.array(t["speed_changes"], dtype=float).reshape(-1, 3)
