@@ -402,3 +402,48 @@ def test_side_resolvability_matches_monte_carlo():
                            TEMPLATE_STUCK_N, span_s=win * 1e-3)
     with pytest.raises(ConfigError, match="longer"):
         side_resolvability(bank, "stuck", TEMPLATE_STUCK_N, span_s=2 * win * 1e-3)
+
+
+def test_drive_ar_fit_recovers_an_ar_process_and_whitens_it():
+    # Yule-Walker on a simulated AR(2) per channel (pooled over two runs) gives its
+    # coefficients back, and the whitening filter returns the driving white noise
+    from scipy.signal import lfilter
+
+    from chainwatch.detection.calibration import drive_whiten, fit_drive_ar
+
+    rng = np.random.default_rng(11)
+    true = np.array([[0.5, 0.2], [1.2, -0.5], [0.0, 0.0], [-0.3, 0.1]])
+    runs, noise = [], []
+    for _ in range(2):
+        e = rng.standard_normal((100_000, 4))
+        x = np.column_stack([lfilter([1.0], np.r_[1.0, -true[j]], e[:, j]) for j in range(4)])
+        runs.append(x)
+        noise.append(e)
+    ar = fit_drive_ar(runs, 2)
+    assert ar.shape == (4, 2)
+    assert ar == pytest.approx(true, abs=0.01)
+    w = drive_whiten(runs[0], true)
+    assert np.allclose(w, noise[0])
+    with pytest.raises(ConfigError, match="drive_ar_order"):
+        fit_drive_ar(runs, 0)
+    with pytest.raises(ConfigError, match="constant"):
+        fit_drive_ar([np.zeros((50, 4))], 2)
+
+
+def test_whitened_drive_signatures_are_the_whitened_fault_response(tiny_bank):
+    # a signature is zero before its onset, so filtering it alone (with_drive's ar) equals
+    # filtering the whole stream in which the fault's response follows a zero history
+    from chainwatch.detection.calibration import drive_whiten
+
+    assert tiny_bank.drive_signatures is not None
+    ar = np.array([[0.3, 0.1], [0.2, 0.0], [0.6, -0.1], [0.5, 0.05]])
+    sd = np.array([100.0, 120.0, 0.01, 0.02])
+    b = tiny_bank.with_drive(sd, ar=ar)
+    c = tiny_bank.signatures.shape[2]
+    h = 0
+    pre = np.zeros((37, 4))
+    full = drive_whiten(np.vstack([pre, tiny_bank.drive_signatures[h]]), ar)[37:]
+    assert np.allclose(b.signatures[h, :, c:], full / sd)
+    assert np.allclose(b.signatures[h, :, :c], tiny_bank.signatures[h])
+    plain = tiny_bank.with_drive(sd)
+    assert not np.allclose(plain.signatures[h, :, c:], b.signatures[h, :, c:])

@@ -455,6 +455,19 @@ def test_a_varying_speed_without_a_set_point_is_flagged():
     assert unreferenced_speed_range(steady, 2.0, 1000) is None
 
 
+def test_speeds_outside_the_calibrated_range_are_flagged():
+    from chainwatch.detection.calibration import uncalibrated_speed_range
+
+    sp = np.r_[np.full(2000, 2.0), np.full(3000, 1.2)]  # 100 % then 60 % of 2 rad/s
+    rec = SimpleNamespace(speed_setpoint=sp)
+    assert uncalibrated_speed_range(rec, {}, 2.0, 1000) == pytest.approx((0.6, 1.0))
+    assert uncalibrated_speed_range(rec, {"speed_range": [0.5, 1.0]}, 2.0, 1000) is None
+    assert uncalibrated_speed_range(rec, {"speed_range": [0.62, 1.0]}, 2.0, 1000) is None
+    assert uncalibrated_speed_range(rec, {"speed_range": [0.7, 1.0]}, 2.0, 1000) is not None
+    assert uncalibrated_speed_range(rec, {}, 2.0, 2500) == pytest.approx((0.6, 0.6))
+    assert uncalibrated_speed_range(SimpleNamespace(speed_setpoint=None), {}, 2.0, 0) is None
+
+
 def test_calibration_runs_change_speed_when_asked(tmp_path):
     from chainwatch.detection.calibration import nominal_recordings
 
@@ -468,3 +481,24 @@ def test_calibration_runs_change_speed_when_asked(tmp_path):
     cfgp.write_text('conveyor = "paper_lab"\ncalibration_speed_changes = 1\n')
     with pytest.raises(ConfigError, match="calibration_speed_changes: must be true or false"):
         cp.load_config(cfgp)
+
+
+def test_detector_settings_of_a_campaign_are_validated(tmp_path):
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\n[detector_settings]\ndrive_ar_order = 4\n')
+    cfg = cp.load_config(cfgp)
+    assert cp._settings(cfg).drive_ar_order == 4
+    assert cp._settings(cp.load_config(_write(tmp_path, 'conveyor = "paper_lab"\n'))
+                        ).drive_ar_order == 0
+    for body, msg in (("drive_ar_order = -1", "drive_ar_order: must be an integer"),
+                      ("drive_ar_orders = 4", "unknown setting 'drive_ar_orders'"),
+                      ("arm_time_s = 3.0", "unknown setting 'arm_time_s'")):
+        cfgp.write_text(f'conveyor = "paper_lab"\n[detector_settings]\n{body}\n')
+        with pytest.raises(ConfigError, match=msg):
+            cp.load_config(cfgp)
+
+
+def _write(tmp_path, text: str):
+    p = tmp_path / "plain.toml"
+    p.write_text(text)
+    return p

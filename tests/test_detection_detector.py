@@ -630,3 +630,30 @@ def test_a_commanded_speed_change_is_no_fault_and_a_breakage_during_it_is(det):
     assert (a.type, a.side) == ("breakage", "left")
     assert 2.9 <= a.time < 2.95
     assert _ring_dist(a.point, 30, det.conveyor.n) <= 3
+
+
+def test_detect_cli_says_when_the_speed_leaves_the_calibrated_range(det, tmp_path):
+    # A steady-speed calibration holds at the steady speed only: `chainwatch detect` on a
+    # recording whose set point drops to 60 % says so (one note line), and still reports no
+    # fault on that nominal recording.
+    import dataclasses
+
+    from click.testing import CliRunner
+
+    from chainwatch.cli import cli
+    from chainwatch.prototype import DriveOptions
+    from chainwatch.recording import write_recording
+
+    assert det.calibration.norm["speed_range"] == pytest.approx([1.0, 1.0])  # set points seen
+    det.bank.save(tmp_path / "cal.bank.npz")
+    path = dataclasses.replace(det.calibration, bank_file="cal.bank.npz").save(
+        tmp_path / "cal.json")
+    rec = simulate(det.conveyor, 4.0, 1000.0, 63, sensors=det.sensors,
+                   drives=DriveOptions(speed_changes=((2.2, 0.6, 1.0),)))
+    rp = write_recording(rec, tmp_path / "r.parquet")
+    r = CliRunner().invoke(cli, ["detect", "paper_lab", str(rp), "--calibration", str(path),
+                                 "--out", str(tmp_path / "a.jsonl"), "--no-baselines"])
+    assert r.exit_code == 0, r.output
+    notes = [ln for ln in r.output.splitlines() if "speed set point ranges" in ln]
+    assert len(notes) == 1 and "0.60-1.00 x" in notes[0] and "1.00-1.00 x" in notes[0], r.output
+    assert "no fault detected" in r.output

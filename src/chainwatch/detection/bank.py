@@ -99,17 +99,25 @@ class Bank:
             self.phase = np.full(self.kind.size, -1, dtype=np.int64)
         self._cum_energy: np.ndarray | None = None
 
-    def with_drive(self, drive_sd: np.ndarray) -> Bank:
+    def with_drive(self, drive_sd: np.ndarray, ar: Any = None) -> Bank:
         """The bank whose signatures are the tension channels followed by the drive residual
         channels over ``drive_sd`` (4,), the nominal sd of the drive residuals: the layout of
-        the detector's combined residuals [whitened innovations | drive residuals]."""
+        the detector's combined residuals [whitened innovations | drive residuals].  With
+        ``ar`` (4, p), the drive residuals' whitening filters
+        (:func:`~chainwatch.detection.calibration.drive_whiten`), the drive signatures go
+        through them first (exact: a signature is zero before its onset)."""
         if self.drive_signatures is None:
             raise ConfigError("bank: has no drive signatures (rebuild it)")
         sd = np.asarray(drive_sd, dtype=float)
         if sd.shape != (self.drive_signatures.shape[2],) or not np.all(sd > 0):
             raise ConfigError(f"bank.with_drive: drive_sd must be {self.drive_signatures.shape[2]}"
                               f" positive values (got {sd.tolist()})")
-        sig = np.concatenate([self.signatures, self.drive_signatures / sd], axis=2)
+        ds = self.drive_signatures
+        if ar is not None and len(ar):
+            from chainwatch.detection.calibration import drive_whiten
+
+            ds = drive_whiten(ds, ar, axis=1)
+        sig = np.concatenate([self.signatures, ds / sd], axis=2)
         return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
                     {**self.meta, "drive_sd": sd.tolist()}, self.phase)
 

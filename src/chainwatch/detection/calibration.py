@@ -463,6 +463,22 @@ def unreferenced_speed_range(rec: Recording, omega0: float, k_arm: int,
     return (lo, hi) if (lo < 1 - tolerance or hi > 1 + tolerance) else None
 
 
+def uncalibrated_speed_range(rec: Recording, norm: dict[str, Any], omega0: float, k_arm: int,
+                             tolerance: float = 0.03) -> tuple[float, float] | None:
+    """For a recording with a speed set point: the range (min, max) of its set point over the
+    steady speed ``omega0`` after sample ``k_arm`` when it leaves the range the calibration's
+    nominal runs covered (``norm["speed_range"]``; steady speed, 1.0, for a calibration
+    without set points) by more than ``tolerance``; else None.  The drive channels' false-alarm
+    tails change with the speed (:func:`_speed_schedule`), so their thresholds hold only at the
+    speeds calibrated."""
+    r = setpoint_ratio(rec, omega0)
+    if r is None or r.size <= k_arm:
+        return None
+    lo, hi = float(r[k_arm:].min()), float(r[k_arm:].max())
+    c_lo, c_hi = norm.get("speed_range", (1.0, 1.0))
+    return (lo, hi) if (lo < c_lo - tolerance or hi > c_hi + tolerance) else None
+
+
 def drive_shift(drive: np.ndarray, k0: np.ndarray | int, k1: np.ndarray | int) -> np.ndarray:
     """Shift of each drive signal: mean of the DRIVE_RECENT samples ending at k1 minus the mean
     of the DRIVE_REF samples ending DRIVE_GAP before k0 (arrays of k0, k1 broadcast)."""
@@ -511,6 +527,58 @@ def drive_stream(drive: np.ndarray) -> np.ndarray:
     return out
 
 
+def setpoint_ratio(rec: Any, omega0: float) -> np.ndarray | None:
+    """(T,) the recording's drive speed set point over the steady speed ``omega0`` (rad/s over
+    rad/s), or None without a set point."""
+    sp = getattr(rec, "speed_setpoint", None)
+    return None if sp is None else np.asarray(sp, dtype=float) / omega0
+
+
+def fit_drive_ar(streams: list[np.ndarray], order: int) -> np.ndarray:
+    """(D, order) autoregressive coefficients a of each drive residual channel, from armed
+    nominal streams (T_i, D): Yule-Walker equations on the autocovariances pooled over the
+    runs (each run's own mean removed), x_k = sum_i a_i x_(k-i) + e_k.
+
+    The drive residuals (:func:`drive_stream`) are coloured: on paper_lab the speed residuals'
+    autocorrelation is 0.59 at lag 1 and 0.33 at lag 20 (the torques' 0.2 and 0.04), so their
+    squared stream stays above its mean for long stretches and the CUSUM on it climbs far
+    higher than on a white channel (10 s maxima: median 68 against 11); :func:`drive_whiten`
+    with these coefficients takes that colour out."""
+    from scipy.linalg import solve_toeplitz
+
+    if not (isinstance(order, int) and order >= 1):
+        raise ConfigError(f"settings.drive_ar_order: must be an integer >= 1 (got {order!r})")
+    d = streams[0].shape[1]
+    r = np.zeros((order + 1, d))
+    n = 0
+    for x in streams:
+        x = x - x.mean(axis=0)
+        if x.shape[0] <= order:
+            continue
+        for lag in range(order + 1):
+            r[lag] += (x[: x.shape[0] - lag] * x[lag:]).sum(axis=0)
+        n += x.shape[0]
+    if n == 0 or not np.all(r[0] > 0):
+        raise ConfigError("calibrate: the drive residuals are constant or too short to fit "
+                          f"their AR({order}) whitening filter")
+    return np.stack([solve_toeplitz(r[:order, j], r[1:, j]) for j in range(d)])
+
+
+def drive_whiten(x: np.ndarray, ar: Any, axis: int = 0) -> np.ndarray:
+    """The drive residuals ``x`` (time along ``axis``, the D channels last) through their
+    whitening filters e_k = x_k - sum_i a_i x_(k-i) (``ar`` (D, p) from :func:`fit_drive_ar`),
+    from a zero history.  Linear and causal: a fault's drive signature (zero before its onset)
+    goes through the same filter exactly."""
+    from scipy.signal import lfilter
+
+    ar = np.asarray(ar, dtype=float)
+    out = np.empty_like(np.asarray(x, dtype=float))
+    for j in range(ar.shape[0]):
+        sl = (Ellipsis, j)
+        out[sl] = lfilter(np.r_[1.0, -ar[j]], [1.0], x[sl], axis=axis if axis >= 0 else axis + 1)
+    return out
+
+
 def _drive_norm(drives: list[tuple[np.ndarray, int]]) -> dict[str, Any]:
     """Nominal sd of :func:`drive_shift` per drive signal, and the largest nominal shift in sd
     units (windows 10..80 samples after a pseudo-onset every 20 samples)."""
@@ -543,6 +611,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     omega0 = detector.conveyor.spec.drives.head.speed_rad_s
     base_paths = []
     drives: list[tuple[np.ndarray, int]] = []
+    ratios: list[np.ndarray | None] = []  # armed set point / steady speed, per run
     total = 0.0
     runs = []
     for rec in recordings:
@@ -609,11 +678,18 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         base_paths.append(baseline_paths(rec, mon, k_arm, detector.dt, omega0))
         recs_t.append(rec.time)
         drives.append((dcols, k_arm))
+        r = setpoint_ratio(rec, omega0)
+        ratios.append(None if r is None else r[k_arm:])
         arms.append(k_arm)
         monitored.append(mon)
     del runs, cols
-    # the drive residual channels (detector.drive_residuals): scaled by their nominal sd
+    # the drive residual channels (detector.drive_residuals): whitened in time by their AR
+    # filters (settings.drive_ar_order > 0) and scaled by their nominal sd
     raw = [drive_stream(d) for d, _ in drives]  # whole runs (the tests start before arming)
+    if st.drive_ar_order > 0:
+        ar = fit_drive_ar([r[k_arm:] for r, (_, k_arm) in zip(raw, drives, strict=True)],
+                          st.drive_ar_order)
+        raw = [drive_whiten(r, ar) for r in raw]
     armed = [r[k_arm:] for r, (_, k_arm) in zip(raw, drives, strict=True)]
     n_raw = sum(r.shape[0] for r in armed)
     m_raw = sum(r.sum(axis=0) for r in armed) / n_raw
@@ -641,6 +717,8 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
             "channel_mean": mean_c.tolist(),
             "channel_sd": (np.sqrt(np.maximum(s_c2 / cnt - mean_c ** 2, 0.0)) + 1e-9).tolist()}
     norm["drive_stream_sd"] = sd_raw.tolist()
+    if st.drive_ar_order > 0:
+        norm["drive_ar"] = ar.tolist()
     norm["side_window_sd"] = _side_window_sd(detector, whitened, norm)
     norm.update(_drive_norm(drives))
     from chainwatch.sequential import cusum_path
@@ -673,6 +751,20 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
             h_c[j] = CHANNEL_MARGIN * cj.max_nominal
     h_ref = float(np.median(h_c))
     norm["channel_weight"] = (h_ref / h_c).tolist()
+    have = [r for r in ratios if r is not None]
+    if have:
+        # The set-point speeds the calibration saw (armed, over the steady speed): the
+        # thresholds hold there (`chainwatch detect` notes a recording outside them).  Tried and
+        # dropped: drive-channel weights per 0.1 bin of the speed, each fitted on its bin's
+        # path segments (at 50 % speed the speed channels' 10 s maxima reached 32.6 against
+        # 17.5 at full speed, q = 3).  On paper_lab_speed_cal (0.59 h calibration, 120-670 s a
+        # bin) the weights rose up to 2x where a bin looked quiet, and the held-out channel
+        # tail got heavier: 26 / 15 / 8 excursions seen where 10 / 3 / 1 were expected
+        # (13 / 4 / 4 with one weight per channel), held-out fit 7.1 h (12.4 h); the
+        # per-speed differences were mostly the sampling noise of the drive channels' heavy
+        # tails.  One weight per channel, set by its tail over all the speeds, is kept.
+        norm["speed_range"] = [min(float(r.min()) for r in have),
+                               max(float(r.max()) for r in have)]
     pc = [(p * np.asarray(norm["channel_weight"])).max(axis=1) for p in pcm]
     cal_e = calibrate_threshold(pe, detector.dt, st.energy_drift, "up", n_tests * target_mtbfa_s,
                                 min_excursions=10, base_quantile=TAIL_QUANTILE)

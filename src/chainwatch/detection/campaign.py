@@ -42,6 +42,8 @@ CONFIG (TOML or JSON) keys, with defaults::
     target_mtbfa_s = 86400.0
     located_width = 14              # an alarm is *located* when its point range (an arc of the
                                     # ring) spans at most this many contact points
+    [detector_settings]             # DetectorSettings fields over their defaults, e.g.
+    drive_ar_order = 4              # whiten the drive residuals in time (default 0: not)
 
 Arming: every setup's calibration measures its arming instant (the end of the start-up
 transient on its nominal runs, never before the conveyor's estimate of it,
@@ -89,7 +91,7 @@ DEFAULTS: dict[str, Any] = {
     "calibration_speed_changes": False,
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
     "nominal_run_s": 30.0, "calibration_run_s": None, "bank_step": 3, "target_mtbfa_s": 86400.0,
-    "bank_twin_speed": [1.0], "located_width": 14,
+    "bank_twin_speed": [1.0], "located_width": 14, "detector_settings": {},
 }
 ONSET_AFTER_ARM_DEFAULT = [0.2, 1.2]
 DETECTORS = ("chainwatch", "trend", "zero_speed", "overload")
@@ -171,7 +173,31 @@ def load_config(path: str | Path) -> dict[str, Any]:
     if not isinstance(every, int | float) or not every > cfg["speed_ramp_s"][1]:
         raise ConfigError("campaign config speed_change_every_s: must be a number of seconds "
                           "longer than the longest speed ramp (speed_ramp_s)")
+    _settings(cfg)
     return cfg
+
+
+def _settings(cfg: dict[str, Any]):
+    """The detector settings of a campaign's setups (``detector_settings``, a table of
+    :class:`~chainwatch.detection.detector.DetectorSettings` fields over its defaults; the
+    arming instant is measured, not given), validated."""
+    import dataclasses
+
+    from chainwatch.detection.detector import DetectorSettings
+
+    v = cfg.get("detector_settings", {})
+    if not isinstance(v, dict):
+        raise ConfigError("campaign config detector_settings: must be a table of detector "
+                          "settings")
+    known = {f.name for f in dataclasses.fields(DetectorSettings)} - {"arm_time_s"}
+    bad = sorted(set(v) - known)
+    if bad:
+        raise ConfigError(f"campaign config detector_settings: unknown setting '{bad[0]}' "
+                          f"(known: {', '.join(sorted(known))})")
+    try:
+        return DetectorSettings(**v)
+    except ConfigError as exc:
+        raise ConfigError(f"campaign config detector_settings: {exc}") from None
 
 
 def speed_changes(cfg: dict[str, Any], rng: np.random.Generator, duration_s: float,
@@ -254,7 +280,7 @@ def _detector(cfg: dict[str, Any], q: int, me: float, sdir: str):
     conv = load_conveyor(cfg["conveyor"])
     pts = layout(conv.n, q)
     det = Detector(conv, {"left": pts, "right": pts}, 1.0 / cfg["rate_hz"],
-                   stiffness_factor=1.0 + me, mass_factor=1.0 - me)
+                   stiffness_factor=1.0 + me, mass_factor=1.0 - me, settings=_settings(cfg))
     if cal_path.is_file():
         cal = load_calibration(cal_path)
         det.settings = DetectorSettings(**cal.settings)
@@ -880,9 +906,9 @@ def _physical_limits(out: Path, q: int, cfg: dict[str, Any], n: int) -> dict[str
     sdir = _reference_setup(out, q)
     if sdir is None:
         return None
+    norm = load_calibration(sdir / "calibration.json").norm
     res = physical_limits(load_bank(sdir / "bank.npz"), n,
-                          drive_sd=load_calibration(sdir / "calibration.json").norm.get(
-                              "drive_stream_sd"),
+                          drive_sd=norm.get("drive_stream_sd"), drive_ar=norm.get("drive_ar"),
                           stuck_n=tuple(cfg["stuck_n"]), jam_factor=tuple(cfg["jam_factor"]),
                           kinds=tuple(k for k in CHAIN if k in cfg["faults"]),
                           target_mtbfa_s=cfg["target_mtbfa_s"])

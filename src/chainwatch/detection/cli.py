@@ -135,6 +135,13 @@ def register(group: click.Group) -> None:
                    f"{cal.extrapolated_mtbfa_s() / 3600:.3g} h by the tail fits (target "
                    f"{mtbfa_h:g} h at the thresholds' {cal.channel.confidence * 100:.0f} % "
                    "confidence bound)")
+        if "speed_range" in cal.norm:
+            lo, hi = cal.norm["speed_range"]
+            click.echo(f"speed set point {lo:.2f}-{hi:.2f} x the steady speed in the nominal "
+                       "running: the thresholds hold at these speeds")
+        else:
+            click.echo("no speed_setpoint column in the nominal recordings: the thresholds hold "
+                       "at the steady speed")
         click.echo(f"wrote {path} and {bank_path}")
 
     @group.command("detect")
@@ -164,14 +171,26 @@ def register(group: click.Group) -> None:
         sens = _sensors_from(sensors, conv.n, rec.sensor_points)
         det = prepare_detector(conv, sens, 1.0 / rec.rate_hz, calibration=calibration)
         res, base = detect_recording(det, rec)
-        from chainwatch.detection.calibration import unreferenced_speed_range
+        from chainwatch.detection.calibration import (
+            uncalibrated_speed_range,
+            unreferenced_speed_range,
+        )
 
-        varies = unreferenced_speed_range(rec, conv.spec.drives.head.speed_rad_s, res.arm_index)
+        w0 = conv.spec.drives.head.speed_rad_s
+        varies = unreferenced_speed_range(rec, w0, res.arm_index)
         if varies is not None:
             click.echo(f"note: {recording} has no speed_setpoint column and its head drive "
                        f"speed ranges {varies[0]:.2f}-{varies[1]:.2f} x the steady speed while "
                        "armed; a commanded speed change then looks like a fault to the drive "
                        "residuals (false alarms): record the drives' speed set point")
+        outside = uncalibrated_speed_range(rec, det.calibration.norm, w0, res.arm_index)
+        if outside is not None:
+            c_lo, c_hi = det.calibration.norm.get("speed_range", (1.0, 1.0))
+            click.echo(f"note: {recording}'s speed set point ranges {outside[0]:.2f}-"
+                       f"{outside[1]:.2f} x the steady speed while armed, the calibration's "
+                       f"nominal running {c_lo:.2f}-{c_hi:.2f} x; the false-alarm rate is not "
+                       "calibrated at the other speeds (the drive residuals' tails change "
+                       "with the speed): calibrate on nominal running at these speeds")
         alarms = list(res.alarms)
         if baselines:
             for v in base.values():
@@ -206,6 +225,7 @@ def register(group: click.Group) -> None:
         cal, bank = load_calibration_and_bank(calibration)
         cal.check(conv, cal.sensors, cal.dt_s)
         res = physical_limits(bank, conv.n, drive_sd=cal.norm.get("drive_stream_sd"),
+                              drive_ar=cal.norm.get("drive_ar"),
                               stuck_n=tuple(1e3 * v for v in _numbers(stuck_kn, "--stuck-kn")),
                               jam_factor=_numbers(jam_factor, "--jam-factor"),
                               target_mtbfa_s=cal.target_mtbfa_s)

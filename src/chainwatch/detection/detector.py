@@ -154,6 +154,12 @@ class DetectorSettings:
         so at full weight (1) the drive channels' misfit moved the location of a q = 15
         breakage by 10 points; 0 fits the tension channels only (the drive channels still
         trigger the channel test and witness a chain fault).
+    drive_ar_order : order p of the autoregressive filters that whiten the drive residual
+        channels in time before they are tested and fitted (fitted on the calibration's
+        nominal runs, :func:`~chainwatch.detection.calibration.fit_drive_ar`; 0 = not
+        whitened).  The drive residuals are coloured (paper_lab speed residuals: lag-1
+        autocorrelation 0.59), which makes the channel CUSUM's nominal excursions on them
+        several times those of a white channel.
     jam_stride : samples between evaluations of the jam test (:meth:`Detector.jam_statistic`,
         a matched filter over the bank's jam hypotheses; 0 = no jam test).  A jam's signature
         spreads over tens of ms and a few kN: the CUSUMs, made for sharp changes, miss the
@@ -206,6 +212,7 @@ class DetectorSettings:
     side_confidence: float = 0.9
     side_defer_s: float = 0.018
     drive_glr_weight: float = 0.5
+    drive_ar_order: int = 0
     jam_stride: int = 4
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
@@ -218,6 +225,9 @@ class DetectorSettings:
         if not (isinstance(self.range_widen, int) and self.range_widen >= 0):
             raise ConfigError(f"settings.range_widen: must be an integer >= 0 (points; got "
                               f"{self.range_widen!r})")
+        if not (isinstance(self.drive_ar_order, int) and 0 <= self.drive_ar_order <= 64):
+            raise ConfigError(f"settings.drive_ar_order: must be an integer 0..64 (got "
+                              f"{self.drive_ar_order!r})")
         if not (isinstance(self.jam_stride, int) and self.jam_stride >= 0):
             raise ConfigError(f"settings.jam_stride: must be an integer >= 0 (got "
                               f"{self.jam_stride!r})")
@@ -468,19 +478,24 @@ class Detector:
     def drive_residuals(self, drive: np.ndarray, norm: dict[str, Any] | None = None
                         ) -> np.ndarray | None:
         """(T, 4) drive residual channels: :func:`~chainwatch.detection.calibration.drive_stream`
-        of the recorded drive signals (T, 4) over its nominal sd (``norm["drive_stream_sd"]``
-        of the calibration); ``None`` without a calibration that has them.
+        of the recorded drive signals (T, 4), whitened in time when the calibration has the
+        filters (``norm["drive_ar"]``, :func:`~chainwatch.detection.calibration.drive_whiten`),
+        over its nominal sd (``norm["drive_stream_sd"]``); ``None`` without a calibration that
+        has them.
 
         A sensor fault cannot move them; a chain fault near a sprocket moves them within a few
         milliseconds (paper_lab breakage: 8-11 nominal sd over 5 samples, where three tension
         sensors per chain see nothing).
         """
-        from chainwatch.detection.calibration import drive_stream
+        from chainwatch.detection.calibration import drive_stream, drive_whiten
 
         norm = norm if norm is not None else getattr(self.calibration, "norm", None)
         if not norm or "drive_stream_sd" not in norm or drive is None:
             return None
-        return drive_stream(drive) / np.asarray(norm["drive_stream_sd"])
+        x = drive_stream(drive)
+        if norm.get("drive_ar"):
+            x = drive_whiten(x, norm["drive_ar"])
+        return x / np.asarray(norm["drive_stream_sd"])
 
     def glr_bank(self, norm: dict[str, Any] | None = None) -> Bank:
         """The bank with its drive signatures scaled like :meth:`drive_residuals` and appended
@@ -491,14 +506,16 @@ class Detector:
             norm = self.calibration.norm
         a = float(self.settings.drive_glr_weight)
         key = (id(self.bank), a,
-               None if norm is None else tuple(norm.get("drive_stream_sd", ())))
+               None if norm is None else tuple(norm.get("drive_stream_sd", ())),
+               None if norm is None else str(norm.get("drive_ar")))
         cache = getattr(self, "_glr_bank_cache", None)
         if cache is None or cache[0] != key:
             if (norm is None or "drive_stream_sd" not in norm or a == 0
                     or self.bank.drive_signatures is None):
                 bank = self.bank
             else:
-                bank = self.bank.with_drive(np.asarray(norm["drive_stream_sd"]) / a)
+                bank = self.bank.with_drive(np.asarray(norm["drive_stream_sd"]) / a,
+                                            ar=norm.get("drive_ar"))
             cache = (key, bank)
             self._glr_bank_cache = cache
         return cache[1]

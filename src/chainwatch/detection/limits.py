@@ -35,7 +35,7 @@ LIMIT_SPANS = {"breakage": (0.010, 0.020), "stuck": (0.020, 0.030, 0.060), "jam"
 
 
 def physical_limits(bank: Bank, n: int, *, drive_sd: np.ndarray | None = None,
-                    stuck_n: tuple[float, ...] = (20e3, 50e3),
+                    drive_ar: Any = None, stuck_n: tuple[float, ...] = (20e3, 50e3),
                     jam_factor: tuple[float, ...] = (1.1, 1.5, 2.0),
                     kinds: tuple[str, ...] = CHAIN_TYPES,
                     target_mtbfa_s: float = 86400.0) -> dict[str, Any]:
@@ -44,7 +44,9 @@ def physical_limits(bank: Bank, n: int, *, drive_sd: np.ndarray | None = None,
     Parameters
     ----------
     bank : the layout's hypothesis bank (tension signatures; with ``drive_sd``, the nominal
-        sd of the drive residuals, the drive signatures are appended at that scale).
+        sd of the drive residuals, the drive signatures are appended at that scale, through
+        the drive residuals' whitening filters ``drive_ar`` when given, as the detector
+        takes them).
     n : contact points of the conveyor.
     stuck_n : stuck scrapers' holding forces (N); jam_factor : jam stiffness factors.
     kinds : chain fault types to state (those the bank has).
@@ -59,7 +61,7 @@ def physical_limits(bank: Bank, n: int, *, drive_sd: np.ndarray | None = None,
         (None when the bank's hypotheses are of one chain side).
     """
     if drive_sd is not None and bank.drive_signatures is not None:
-        bank = bank.with_drive(np.asarray(drive_sd))
+        bank = bank.with_drive(np.asarray(drive_sd), ar=drive_ar)
     sev = {"breakage": (1.0,), "stuck": tuple(float(f) for f in stuck_n),
            "jam": tuple(float(f) for f in jam_factor)}
     rows = []
