@@ -447,3 +447,21 @@ def test_whitened_drive_signatures_are_the_whitened_fault_response(tiny_bank):
     assert np.allclose(b.signatures[h, :, :c], tiny_bank.signatures[h])
     plain = tiny_bank.with_drive(sd)
     assert not np.allclose(plain.signatures[h, :, c:], b.signatures[h, :, c:])
+
+
+def test_time_whitened_bank_filters_the_tension_signatures_exactly(tiny_bank):
+    # the innovations' time-whitening filter applied to a signature alone equals the filter
+    # over a stream in which the signature follows a zero history; drive signatures untouched
+    from chainwatch.detection.calibration import drive_whiten
+
+    c = tiny_bank.signatures.shape[2]
+    rng = np.random.default_rng(2)
+    ar = rng.uniform(-0.2, 0.3, (c, 3))
+    sd = rng.uniform(0.5, 2.0, c)
+    b = tiny_bank.time_whitened(ar, sd)
+    h = int(np.flatnonzero(tiny_bank.kind == "breakage")[0])
+    full = drive_whiten(np.vstack([np.zeros((25, c)), tiny_bank.signatures[h]]), ar)[25:]
+    assert np.allclose(b.signatures[h], full / sd)
+    assert b.drive_signatures is tiny_bank.drive_signatures
+    assert b.meta["innov_ar_order"] == 3
+    assert not np.allclose(b.signatures[h], tiny_bank.signatures[h])

@@ -657,3 +657,38 @@ def test_detect_cli_says_when_the_speed_leaves_the_calibrated_range(det, tmp_pat
     notes = [ln for ln in r.output.splitlines() if "speed set point ranges" in ln]
     assert len(notes) == 1 and "0.60-1.00 x" in notes[0] and "1.00-1.00 x" in notes[0], r.output
     assert "no fault detected" in r.output
+
+
+def test_innovation_time_whitening_is_the_same_in_calibration_and_detection():
+    # settings.innov_ar_order: the calibration fits the filters on its nominal innovations;
+    # the detector then filters its innovations, its bank (not the saved raw bank) and its
+    # statistics alike, so on the calibration's own runs the paths reach exactly the maxima
+    # the thresholds were fitted on; a breakage is still typed and sided
+    from chainwatch.detection.detector import DetectorSettings
+
+    conv = load_conveyor("paper_lab")
+    pts = layout(conv.n, 3)
+    d = Detector(conv, {"left": pts, "right": pts}, 1e-3,
+                 settings=DetectorSettings(innov_ar_order=4))
+
+    def runs():
+        return nominal_recordings(conv, d.sensors, 4, 12.0, coal_kg_per_m=(0.0, 150.0))
+
+    cal = calibrate(d, runs(), bank=lambda d: build_bank(d, step=4, window=40,
+                                                         training=TrainingConfig(phases=2)))
+    ar = np.asarray(cal.norm["innov_ar"])
+    assert ar.shape == (d.n_channels, 4) and len(cal.norm["innov_ar_sd"]) == d.n_channels
+    assert d.innov_ar is not None and d.bank is not d.raw_bank
+    assert np.allclose(d.bank.signatures, d.raw_bank.time_whitened(*d.innov_ar).signatures)
+    for name in ("energy", "channel"):
+        top = max(float(d.nominal_paths(r)[name].max()) for r in runs())
+        assert top == pytest.approx(getattr(cal, name).max_nominal, rel=1e-9), name
+    rec = next(runs())
+    raw = Detector(conv, d.sensors, 1e-3).whitened_stack(rec)
+    assert np.allclose(d.whitened_stack(rec), d.time_whiten(raw))
+    d.calibration = None  # clears the filters with the calibration
+    assert d.innov_ar is None and d.bank is d.raw_bank
+    d.calibration = cal
+    res = d.run(simulate(conv, 2.6, 1000.0, 71, sensors=d.sensors,
+                         faults=["breakage:right:40@2.2"]))
+    assert res.alarms and (res.alarms[0].type, res.alarms[0].side) == ("breakage", "right")

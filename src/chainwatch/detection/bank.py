@@ -121,6 +121,18 @@ class Bank:
         return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
                     {**self.meta, "drive_sd": sd.tolist()}, self.phase)
 
+    def time_whitened(self, ar: Any, sd: Any) -> Bank:
+        """The bank with every signature's tension channels through the innovations'
+        time-whitening filters ``ar`` (C, p) over their sd ``sd`` (C,)
+        (:attr:`chainwatch.detection.detector.Detector.innov_ar`; exact: a signature is zero
+        before its onset); the drive signatures as they are."""
+        from chainwatch.detection.calibration import drive_whiten
+
+        sig = drive_whiten(self.signatures, ar, axis=1) / np.asarray(sd, dtype=float)
+        return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
+                    {**self.meta, "innov_ar_order": int(np.asarray(ar).shape[1])}, self.phase,
+                    self.drive_signatures)
+
     @property
     def cum_energy(self) -> np.ndarray:
         """(H, W) cumulative signature energy sum_{j<=k} |s_h(j)|^2."""

@@ -645,6 +645,20 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     arming["arm_time_s"] = float(given if given is not None else arming["arm_time_s"])
     detector.settings = dataclasses.replace(detector.settings, arm_time_s=arming["arm_time_s"])
     st: DetectorSettings = detector.settings
+    innov_ar = None
+    if st.innov_ar_order > 0:
+        # the innovations' time-whitening filters (settings.innov_ar_order), fitted on the armed
+        # nominal innovations; from here on every test sees the filtered innovations and the
+        # bank its filtered signatures (Detector.innov_ar)
+        ar = fit_drive_ar([w[detector.arm_index(t):] for t, w, _, _ in runs], st.innov_ar_order)
+        white = [drive_whiten(w, ar) for _, w, _, _ in runs]
+        sd = np.sqrt(sum((x[detector.arm_index(t):] ** 2).sum(axis=0)
+                         for x, (t, *_) in zip(white, runs, strict=True))
+                     / sum(t.size - detector.arm_index(t) for t, *_ in runs)) + 1e-12
+        runs = [(t, x / sd, mon, rec) for x, (t, _, mon, rec) in zip(white, runs, strict=True)]
+        del white
+        innov_ar = (ar, sd)
+        detector.innov_ar = innov_ar
     if bank is not None:
         detector.bank = bank(detector)
     jam_on = (detector.bank is not None and st.jam_stride > 0
@@ -717,6 +731,8 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
             "channel_mean": mean_c.tolist(),
             "channel_sd": (np.sqrt(np.maximum(s_c2 / cnt - mean_c ** 2, 0.0)) + 1e-9).tolist()}
     norm["drive_stream_sd"] = sd_raw.tolist()
+    if innov_ar is not None:
+        norm["innov_ar"], norm["innov_ar_sd"] = innov_ar[0].tolist(), innov_ar[1].tolist()
     if st.drive_ar_order > 0:
         norm["drive_ar"] = ar.tolist()
     norm["side_window_sd"] = _side_window_sd(detector, whitened, norm)

@@ -319,7 +319,7 @@ def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, A
                         bank=lambda d: build_bank(d, step=cfg["bank_step"], onset_s=d.arm_time_s,
                                                   twin_speed=twin))
         check_onsets(cfg, _setup_id(q, me), det.arm_time_s)
-        bank = det.bank
+        bank = det.raw_bank
         bank.save(Path(sdir) / "bank.npz")
         cal.bank_file = "bank.npz"
         cal.save(Path(sdir) / "calibration.json")
@@ -907,7 +907,10 @@ def _physical_limits(out: Path, q: int, cfg: dict[str, Any], n: int) -> dict[str
     if sdir is None:
         return None
     norm = load_calibration(sdir / "calibration.json").norm
-    res = physical_limits(load_bank(sdir / "bank.npz"), n,
+    bank = load_bank(sdir / "bank.npz")
+    if norm.get("innov_ar"):
+        bank = bank.time_whitened(norm["innov_ar"], norm["innov_ar_sd"])
+    res = physical_limits(bank, n,
                           drive_sd=norm.get("drive_stream_sd"), drive_ar=norm.get("drive_ar"),
                           stuck_n=tuple(cfg["stuck_n"]), jam_factor=tuple(cfg["jam_factor"]),
                           kinds=tuple(k for k in CHAIN if k in cfg["faults"]),

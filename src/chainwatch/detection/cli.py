@@ -39,6 +39,39 @@ def load_calibration_and_bank(path: str):
     return cal, load_bank(cal.bank_file)
 
 
+def parse_settings(items: tuple[str, ...] | list[str]):
+    """:class:`~chainwatch.detection.detector.DetectorSettings` from ``NAME=VALUE`` strings
+    (``--setting``), each value read as its field's type (int, float, bool); the arming
+    instant is measured by the calibration, not given."""
+    import dataclasses
+
+    from chainwatch.detection.detector import DetectorSettings
+
+    fields = {f.name: f for f in dataclasses.fields(DetectorSettings)}
+    kw: dict[str, Any] = {}
+    for item in items:
+        name, eq, text = item.partition("=")
+        name = name.strip()
+        if not eq or not name:
+            raise ConfigError(f"--setting: {item!r} is not NAME=VALUE")
+        if name not in fields or name == "arm_time_s":
+            known = ", ".join(sorted(set(fields) - {"arm_time_s"}))
+            raise ConfigError(f"--setting: unknown setting '{name}' (known: {known})")
+        kind = str(fields[name].type)
+        try:
+            if "bool" in kind:
+                if text.strip().lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                kw[name] = text.strip().lower() in ("true", "1")
+            elif kind.startswith("int"):
+                kw[name] = int(text)
+            else:
+                kw[name] = float(text)
+        except ValueError:
+            raise ConfigError(f"--setting {name}: {text!r} is not a {kind.split()[0]}") from None
+    return DetectorSettings(**kw)
+
+
 def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
                      calibration: str | None = None, nominal_runs: int = 4,
                      nominal_s: float = 20.0, bank_step: int = 3, save_to: Path | None = None,
@@ -68,7 +101,7 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
               bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
                                         progress=progress))
     if save_to is not None:
-        det.bank.save(save_to.with_suffix(".bank.npz"))
+        det.raw_bank.save(save_to.with_suffix(".bank.npz"))
         det.calibration.bank_file = save_to.with_suffix(".bank.npz").name
         det.calibration.save(save_to)
         det.calibration.bank_file = str(save_to.with_suffix(".bank.npz"))
@@ -101,8 +134,12 @@ def register(group: click.Group) -> None:
                   help="Target mean time between false alarms (h).")
     @click.option("--bank-step", type=int, default=3, show_default=True,
                   help="Spacing of the chain-fault positions in the hypothesis bank.")
+    @click.option("--setting", "settings", multiple=True, metavar="NAME=VALUE",
+                  help="A detector setting over its default (DetectorSettings), e.g. "
+                       "innov_ar_order=50; repeatable.  Stored in the calibration.")
     def calibrate_cmd(conveyor: str, nominal: tuple[str, ...], sensors: tuple[str, ...],
-                      out: str, mtbfa_h: float, bank_step: int) -> None:
+                      out: str, mtbfa_h: float, bank_step: int,
+                      settings: tuple[str, ...]) -> None:
         """Calibrate the detector of CONVEYOR on fault-free NOMINAL recordings."""
         from chainwatch.conveyor import load_conveyor
         from chainwatch.detection.bank import build_bank
@@ -112,14 +149,15 @@ def register(group: click.Group) -> None:
 
         if not mtbfa_h > 0:
             raise ConfigError(f"--mtbfa-h: must be > 0 (got {mtbfa_h})")
+        chosen = parse_settings(settings)
         conv = load_conveyor(conveyor)
         recs = [read_recording(p) for p in nominal]
         sens = _sensors_from(sensors, conv.n, recs[0].sensor_points)
-        det = Detector(conv, sens, 1.0 / recs[0].rate_hz)
+        det = Detector(conv, sens, 1.0 / recs[0].rate_hz, settings=chosen)
         cal = calibrate(det, recs, target_mtbfa_s=mtbfa_h * 3600,
                         bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
                                                   progress=True))
-        bank = det.bank
+        bank = det.raw_bank
         path = Path(out)
         bank_path = bank.save(path.with_suffix(".bank.npz"))
         cal.bank_file = bank_path.name
@@ -224,6 +262,8 @@ def register(group: click.Group) -> None:
         conv = load_conveyor(conveyor)
         cal, bank = load_calibration_and_bank(calibration)
         cal.check(conv, cal.sensors, cal.dt_s)
+        if cal.norm.get("innov_ar"):
+            bank = bank.time_whitened(cal.norm["innov_ar"], cal.norm["innov_ar_sd"])
         res = physical_limits(bank, conv.n, drive_sd=cal.norm.get("drive_stream_sd"),
                               drive_ar=cal.norm.get("drive_ar"),
                               stuck_n=tuple(1e3 * v for v in _numbers(stuck_kn, "--stuck-kn")),

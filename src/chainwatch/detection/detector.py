@@ -49,6 +49,7 @@ Pipeline on a recording (both chain sides observed, q sensors each):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -160,6 +161,12 @@ class DetectorSettings:
         whitened).  The drive residuals are coloured (paper_lab speed residuals: lag-1
         autocorrelation 0.59), which makes the channel CUSUM's nominal excursions on them
         several times those of a white channel.
+    innov_ar_order : order p of the autoregressive filters that whiten each channel's whitened
+        innovations in time (fitted on the calibration's nominal runs; 0 = not).  Every test,
+        the bank's signatures and the sensor impulse responses see the same filter, so a
+        fault's signature stays exact.  Where the observer's model misfits nominal running the
+        innovations carry a slow common part (field_300m: 50 ms means 3.5 x as variable as
+        white noise's), which a matched filter of a fault's signature mistakes for the fault.
     jam_stride : samples between evaluations of the jam test (:meth:`Detector.jam_statistic`,
         a matched filter over the bank's jam hypotheses; 0 = no jam test).  A jam's signature
         spreads over tens of ms and a few kN: the CUSUMs, made for sharp changes, miss the
@@ -213,6 +220,7 @@ class DetectorSettings:
     side_defer_s: float = 0.018
     drive_glr_weight: float = 0.5
     drive_ar_order: int = 0
+    innov_ar_order: int = 0
     jam_stride: int = 4
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
@@ -225,9 +233,10 @@ class DetectorSettings:
         if not (isinstance(self.range_widen, int) and self.range_widen >= 0):
             raise ConfigError(f"settings.range_widen: must be an integer >= 0 (points; got "
                               f"{self.range_widen!r})")
-        if not (isinstance(self.drive_ar_order, int) and 0 <= self.drive_ar_order <= 64):
-            raise ConfigError(f"settings.drive_ar_order: must be an integer 0..64 (got "
-                              f"{self.drive_ar_order!r})")
+        for name in ("drive_ar_order", "innov_ar_order"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 0 <= v <= 200):
+                raise ConfigError(f"settings.{name}: must be an integer 0..200 (got {v!r})")
         if not (isinstance(self.jam_stride, int) and self.jam_stride >= 0):
             raise ConfigError(f"settings.jam_stride: must be an integer >= 0 (got "
                               f"{self.jam_stride!r})")
@@ -316,8 +325,60 @@ class Detector:
             for s in self.sides
         }
         self.channels = [(s, p) for s in self.sides for p in self.sensors[s]]
-        self.bank: Bank | None = None
-        self.calibration: Any = None
+        self.innov_ar: tuple[np.ndarray, np.ndarray] | None = None
+        self._bank: Bank | None = None
+        self._calibration: Any = None
+
+    # ------------------------------------------------------------------ time whitening
+    @property
+    def calibration(self) -> Any:
+        """The calibration; setting it also sets the innovations' time-whitening filters it
+        holds (``norm["innov_ar"]``, ``norm["innov_ar_sd"]``; :attr:`innov_ar`)."""
+        return self._calibration
+
+    @calibration.setter
+    def calibration(self, cal: Any) -> None:
+        self._calibration = cal
+        norm = getattr(cal, "norm", None) or {}
+        self.innov_ar = ((np.asarray(norm["innov_ar"], dtype=float),
+                          np.asarray(norm["innov_ar_sd"], dtype=float))
+                         if norm.get("innov_ar") else None)
+
+    @property
+    def raw_bank(self) -> Bank | None:
+        """The hypothesis bank as measured (what is saved)."""
+        return self._bank
+
+    @property
+    def bank(self) -> Bank | None:
+        """The hypothesis bank as the tests see it: with :attr:`innov_ar` set, every
+        signature's tension channels through the innovations' time-whitening filters (exact:
+        a signature is zero before its onset)."""
+        if self._bank is None or self.innov_ar is None:
+            return self._bank
+        cache = getattr(self, "_white_bank", None)
+        if cache is None or cache[0] is not self._bank or cache[1] is not self.innov_ar:
+            cache = (self._bank, self.innov_ar, self._bank.time_whitened(*self.innov_ar))
+            self._white_bank = cache
+        return cache[2]
+
+    @bank.setter
+    def bank(self, bank: Bank | None) -> None:
+        self._bank = bank
+
+    def time_whiten(self, x: np.ndarray, axis: int = 0, cols: list[int] | None = None
+                    ) -> np.ndarray:
+        """``x`` (time along ``axis``, channels last: all C, or the channels ``cols``) through
+        the innovations' time-whitening filters over their sd (:attr:`innov_ar`); ``x``
+        itself without them."""
+        if self.innov_ar is None:
+            return x
+        from chainwatch.detection.calibration import drive_whiten
+
+        ar, sd = self.innov_ar
+        if cols is not None:
+            ar, sd = ar[cols], sd[cols]
+        return drive_whiten(x, ar, axis=axis) / sd
 
     # ------------------------------------------------------------------ residual streams
     @property
@@ -367,6 +428,10 @@ class Detector:
             if masked and any(k[0] == s for k in masked):
                 rec = _masked_copy(rec, s, {p: k0 for (sd, p), k0 in masked.items() if sd == s})
             out[s] = side_residuals(obs, self.conveyor, rec, s)
+            if self.innov_ar is not None:
+                cols = [i for i, (sd, _) in enumerate(self.channels) if sd == s]
+                out[s] = dataclasses.replace(out[s], whitened=self.time_whiten(
+                    out[s].whitened, cols=cols))
         return out
 
     def whitened_stack(self, rec: Recording) -> np.ndarray:
@@ -392,11 +457,13 @@ class Detector:
     def _impulse_responses(self, window: int) -> np.ndarray:
         """(C, W, C) whitened innovation response to a unit impulse in each channel's reading."""
         cache = getattr(self, "_impulse_cache", None)
-        if cache is None or cache.shape[1] < window:
+        key = self.innov_ar
+        if cache is None or cache[0] is not key or cache[1].shape[1] < window:
             steps = [self.sensor_signature(c, window) for c in range(self.n_channels)]
-            cache = np.stack([np.diff(st, axis=0, prepend=0.0) for st in steps])
+            imp = np.stack([np.diff(st, axis=0, prepend=0.0) for st in steps])
+            cache = (key, self.time_whiten(imp, axis=1))
             self._impulse_cache = cache
-        return cache[:, :window]
+        return cache[1][:, :window]
 
     def any_sensor_lambda(self, w: np.ndarray, k0: int, k1: int,
                           exclude: set[int] | None = None,
