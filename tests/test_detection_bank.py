@@ -409,7 +409,7 @@ def test_drive_ar_fit_recovers_an_ar_process_and_whitens_it():
     # coefficients back, and the whitening filter returns the driving white noise
     from scipy.signal import lfilter
 
-    from chainwatch.detection.calibration import drive_whiten, fit_drive_ar
+    from chainwatch.detection.calibration import ar_whiten, fit_channel_ar
 
     rng = np.random.default_rng(11)
     true = np.array([[0.5, 0.2], [1.2, -0.5], [0.0, 0.0], [-0.3, 0.1]])
@@ -419,21 +419,21 @@ def test_drive_ar_fit_recovers_an_ar_process_and_whitens_it():
         x = np.column_stack([lfilter([1.0], np.r_[1.0, -true[j]], e[:, j]) for j in range(4)])
         runs.append(x)
         noise.append(e)
-    ar = fit_drive_ar(runs, 2)
+    ar = fit_channel_ar(runs, 2)
     assert ar.shape == (4, 2)
     assert ar == pytest.approx(true, abs=0.01)
-    w = drive_whiten(runs[0], true)
+    w = ar_whiten(runs[0], true)
     assert np.allclose(w, noise[0])
     with pytest.raises(ConfigError, match="drive_ar_order"):
-        fit_drive_ar(runs, 0)
+        fit_channel_ar(runs, 0)
     with pytest.raises(ConfigError, match="constant"):
-        fit_drive_ar([np.zeros((50, 4))], 2)
+        fit_channel_ar([np.zeros((50, 4))], 2)
 
 
 def test_whitened_drive_signatures_are_the_whitened_fault_response(tiny_bank):
     # a signature is zero before its onset, so filtering it alone (with_drive's ar) equals
     # filtering the whole stream in which the fault's response follows a zero history
-    from chainwatch.detection.calibration import drive_whiten
+    from chainwatch.detection.calibration import ar_whiten
 
     assert tiny_bank.drive_signatures is not None
     ar = np.array([[0.3, 0.1], [0.2, 0.0], [0.6, -0.1], [0.5, 0.05]])
@@ -442,7 +442,7 @@ def test_whitened_drive_signatures_are_the_whitened_fault_response(tiny_bank):
     c = tiny_bank.signatures.shape[2]
     h = 0
     pre = np.zeros((37, 4))
-    full = drive_whiten(np.vstack([pre, tiny_bank.drive_signatures[h]]), ar)[37:]
+    full = ar_whiten(np.vstack([pre, tiny_bank.drive_signatures[h]]), ar)[37:]
     assert np.allclose(b.signatures[h, :, c:], full / sd)
     assert np.allclose(b.signatures[h, :, :c], tiny_bank.signatures[h])
     plain = tiny_bank.with_drive(sd)
@@ -452,7 +452,7 @@ def test_whitened_drive_signatures_are_the_whitened_fault_response(tiny_bank):
 def test_time_whitened_bank_filters_the_tension_signatures_exactly(tiny_bank):
     # the innovations' time-whitening filter applied to a signature alone equals the filter
     # over a stream in which the signature follows a zero history; drive signatures untouched
-    from chainwatch.detection.calibration import drive_whiten
+    from chainwatch.detection.calibration import ar_whiten
 
     c = tiny_bank.signatures.shape[2]
     rng = np.random.default_rng(2)
@@ -460,7 +460,7 @@ def test_time_whitened_bank_filters_the_tension_signatures_exactly(tiny_bank):
     sd = rng.uniform(0.5, 2.0, c)
     b = tiny_bank.time_whitened(ar, sd)
     h = int(np.flatnonzero(tiny_bank.kind == "breakage")[0])
-    full = drive_whiten(np.vstack([np.zeros((25, c)), tiny_bank.signatures[h]]), ar)[25:]
+    full = ar_whiten(np.vstack([np.zeros((25, c)), tiny_bank.signatures[h]]), ar)[25:]
     assert np.allclose(b.signatures[h], full / sd)
     assert b.drive_signatures is tiny_bank.drive_signatures
     assert b.meta["innov_ar_order"] == 3

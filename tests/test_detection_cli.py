@@ -41,8 +41,8 @@ def test_calibrate_settings_are_parsed_by_their_field_type():
     for bad, msg in ((["innov_ar_order"], "is not NAME=VALUE"),
                      (["nope=1"], "unknown setting 'nope'"),
                      (["arm_time_s=3"], "unknown setting 'arm_time_s'"),
-                     (["innov_ar_order=4.5"], "innov_ar_order: '4.5' is not a int"),
-                     (["adapt_scale=maybe"], "adapt_scale: 'maybe' is not a bool"),
+                     (["innov_ar_order=4.5"], "innov_ar_order: '4.5' is not an integer"),
+                     (["adapt_scale=maybe"], "adapt_scale: 'maybe' is not true or false"),
                      (["innov_ar_order=-3"], "innov_ar_order: must be an integer")):
         with pytest.raises(ConfigError, match=msg):
             parse_settings(bad)

@@ -104,7 +104,7 @@ class Bank:
         channels over ``drive_sd`` (4,), the nominal sd of the drive residuals: the layout of
         the detector's combined residuals [whitened innovations | drive residuals].  With
         ``ar`` (4, p), the drive residuals' whitening filters
-        (:func:`~chainwatch.detection.calibration.drive_whiten`), the drive signatures go
+        (:func:`~chainwatch.detection.calibration.ar_whiten`), the drive signatures go
         through them first (exact: a signature is zero before its onset)."""
         if self.drive_signatures is None:
             raise ConfigError("bank: has no drive signatures (rebuild it)")
@@ -114,9 +114,9 @@ class Bank:
                               f" positive values (got {sd.tolist()})")
         ds = self.drive_signatures
         if ar is not None and len(ar):
-            from chainwatch.detection.calibration import drive_whiten
+            from chainwatch.detection.calibration import ar_whiten
 
-            ds = drive_whiten(ds, ar, axis=1)
+            ds = ar_whiten(ds, ar, axis=1)
         sig = np.concatenate([self.signatures, ds / sd], axis=2)
         return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
                     {**self.meta, "drive_sd": sd.tolist()}, self.phase)
@@ -126,9 +126,9 @@ class Bank:
         time-whitening filters ``ar`` (C, p) over their sd ``sd`` (C,)
         (:attr:`chainwatch.detection.detector.Detector.innov_ar`; exact: a signature is zero
         before its onset); the drive signatures as they are."""
-        from chainwatch.detection.calibration import drive_whiten
+        from chainwatch.detection.calibration import ar_whiten
 
-        sig = drive_whiten(self.signatures, ar, axis=1) / np.asarray(sd, dtype=float)
+        sig = ar_whiten(self.signatures, ar, axis=1) / np.asarray(sd, dtype=float)
         return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
                     {**self.meta, "innov_ar_order": int(np.asarray(ar).shape[1])}, self.phase,
                     self.drive_signatures)

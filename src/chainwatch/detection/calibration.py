@@ -468,9 +468,8 @@ def uncalibrated_speed_range(rec: Recording, norm: dict[str, Any], omega0: float
     """For a recording with a speed set point: the range (min, max) of its set point over the
     steady speed ``omega0`` after sample ``k_arm`` when it leaves the range the calibration's
     nominal runs covered (``norm["speed_range"]``; steady speed, 1.0, for a calibration
-    without set points) by more than ``tolerance``; else None.  The drive channels' false-alarm
-    tails change with the speed (:func:`_speed_schedule`), so their thresholds hold only at the
-    speeds calibrated."""
+    without set points) by more than ``tolerance``; else None.  The drive residuals' spread
+    and tails change with the speed, so the thresholds hold only at the speeds calibrated."""
     r = setpoint_ratio(rec, omega0)
     if r is None or r.size <= k_arm:
         return None
@@ -534,20 +533,22 @@ def setpoint_ratio(rec: Any, omega0: float) -> np.ndarray | None:
     return None if sp is None else np.asarray(sp, dtype=float) / omega0
 
 
-def fit_drive_ar(streams: list[np.ndarray], order: int) -> np.ndarray:
-    """(D, order) autoregressive coefficients a of each drive residual channel, from armed
-    nominal streams (T_i, D): Yule-Walker equations on the autocovariances pooled over the
-    runs (each run's own mean removed), x_k = sum_i a_i x_(k-i) + e_k.
+def fit_channel_ar(streams: list[np.ndarray], order: int,
+                   what: str = "settings.drive_ar_order") -> np.ndarray:
+    """(D, order) autoregressive coefficients a of each channel of armed nominal streams
+    (T_i, D) (the drive residuals, or the whitened innovations): Yule-Walker equations on the
+    autocovariances pooled over the runs (each run's own mean removed),
+    x_k = sum_i a_i x_(k-i) + e_k.  ``what`` names the setting in errors.
 
     The drive residuals (:func:`drive_stream`) are coloured: on paper_lab the speed residuals'
     autocorrelation is 0.59 at lag 1 and 0.33 at lag 20 (the torques' 0.2 and 0.04), so their
     squared stream stays above its mean for long stretches and the CUSUM on it climbs far
-    higher than on a white channel (10 s maxima: median 68 against 11); :func:`drive_whiten`
+    higher than on a white channel (10 s maxima: median 68 against 11); :func:`ar_whiten`
     with these coefficients takes that colour out."""
     from scipy.linalg import solve_toeplitz
 
     if not (isinstance(order, int) and order >= 1):
-        raise ConfigError(f"settings.drive_ar_order: must be an integer >= 1 (got {order!r})")
+        raise ConfigError(f"{what}: must be an integer >= 1 (got {order!r})")
     d = streams[0].shape[1]
     r = np.zeros((order + 1, d))
     n = 0
@@ -559,16 +560,16 @@ def fit_drive_ar(streams: list[np.ndarray], order: int) -> np.ndarray:
             r[lag] += (x[: x.shape[0] - lag] * x[lag:]).sum(axis=0)
         n += x.shape[0]
     if n == 0 or not np.all(r[0] > 0):
-        raise ConfigError("calibrate: the drive residuals are constant or too short to fit "
+        raise ConfigError(f"calibrate ({what}): the streams are constant or too short to fit "
                           f"their AR({order}) whitening filter")
     return np.stack([solve_toeplitz(r[:order, j], r[1:, j]) for j in range(d)])
 
 
-def drive_whiten(x: np.ndarray, ar: Any, axis: int = 0) -> np.ndarray:
-    """The drive residuals ``x`` (time along ``axis``, the D channels last) through their
-    whitening filters e_k = x_k - sum_i a_i x_(k-i) (``ar`` (D, p) from :func:`fit_drive_ar`),
-    from a zero history.  Linear and causal: a fault's drive signature (zero before its onset)
-    goes through the same filter exactly."""
+def ar_whiten(x: np.ndarray, ar: Any, axis: int = 0) -> np.ndarray:
+    """Streams ``x`` (time along ``axis``, the D channels last: drive residuals, innovations,
+    or signatures of either) through the whitening filters e_k = x_k - sum_i a_i x_(k-i)
+    (``ar`` (D, p) from :func:`fit_channel_ar`), from a zero history.  Linear and causal: a
+    fault's signature (zero before its onset) goes through the same filter exactly."""
     from scipy.signal import lfilter
 
     ar = np.asarray(ar, dtype=float)
@@ -650,8 +651,9 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # the innovations' time-whitening filters (settings.innov_ar_order), fitted on the armed
         # nominal innovations; from here on every test sees the filtered innovations and the
         # bank its filtered signatures (Detector.innov_ar)
-        ar = fit_drive_ar([w[detector.arm_index(t):] for t, w, _, _ in runs], st.innov_ar_order)
-        white = [drive_whiten(w, ar) for _, w, _, _ in runs]
+        ar = fit_channel_ar([w[detector.arm_index(t):] for t, w, _, _ in runs],
+                            st.innov_ar_order, "settings.innov_ar_order")
+        white = [ar_whiten(w, ar) for _, w, _, _ in runs]
         sd = np.sqrt(sum((x[detector.arm_index(t):] ** 2).sum(axis=0)
                          for x, (t, *_) in zip(white, runs, strict=True))
                      / sum(t.size - detector.arm_index(t) for t, *_ in runs)) + 1e-12
@@ -701,9 +703,10 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     # filters (settings.drive_ar_order > 0) and scaled by their nominal sd
     raw = [drive_stream(d) for d, _ in drives]  # whole runs (the tests start before arming)
     if st.drive_ar_order > 0:
-        ar = fit_drive_ar([r[k_arm:] for r, (_, k_arm) in zip(raw, drives, strict=True)],
-                          st.drive_ar_order)
-        raw = [drive_whiten(r, ar) for r in raw]
+        drive_ar = fit_channel_ar([r[k_arm:] for r, (_, k_arm) in zip(raw, drives,
+                                                                       strict=True)],
+                                  st.drive_ar_order)
+        raw = [ar_whiten(r, drive_ar) for r in raw]
     armed = [r[k_arm:] for r, (_, k_arm) in zip(raw, drives, strict=True)]
     n_raw = sum(r.shape[0] for r in armed)
     m_raw = sum(r.sum(axis=0) for r in armed) / n_raw
@@ -734,7 +737,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     if innov_ar is not None:
         norm["innov_ar"], norm["innov_ar_sd"] = innov_ar[0].tolist(), innov_ar[1].tolist()
     if st.drive_ar_order > 0:
-        norm["drive_ar"] = ar.tolist()
+        norm["drive_ar"] = drive_ar.tolist()
     norm["side_window_sd"] = _side_window_sd(detector, whitened, norm)
     norm.update(_drive_norm(drives))
     from chainwatch.sequential import cusum_path

@@ -181,16 +181,14 @@ def _settings(cfg: dict[str, Any]):
     """The detector settings of a campaign's setups (``detector_settings``, a table of
     :class:`~chainwatch.detection.detector.DetectorSettings` fields over its defaults; the
     arming instant is measured, not given), validated."""
-    import dataclasses
-
     from chainwatch.detection.detector import DetectorSettings
 
     v = cfg.get("detector_settings", {})
     if not isinstance(v, dict):
         raise ConfigError("campaign config detector_settings: must be a table of detector "
                           "settings")
-    known = {f.name for f in dataclasses.fields(DetectorSettings)} - {"arm_time_s"}
-    bad = sorted(set(v) - known)
+    known = DetectorSettings.settable()
+    bad = sorted(set(v) - set(known))
     if bad:
         raise ConfigError(f"campaign config detector_settings: unknown setting '{bad[0]}' "
                           f"(known: {', '.join(sorted(known))})")

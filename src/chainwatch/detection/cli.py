@@ -43,32 +43,31 @@ def parse_settings(items: tuple[str, ...] | list[str]):
     """:class:`~chainwatch.detection.detector.DetectorSettings` from ``NAME=VALUE`` strings
     (``--setting``), each value read as its field's type (int, float, bool); the arming
     instant is measured by the calibration, not given."""
-    import dataclasses
-
     from chainwatch.detection.detector import DetectorSettings
 
-    fields = {f.name: f for f in dataclasses.fields(DetectorSettings)}
+    fields = DetectorSettings.settable()
     kw: dict[str, Any] = {}
     for item in items:
         name, eq, text = item.partition("=")
         name = name.strip()
         if not eq or not name:
             raise ConfigError(f"--setting: {item!r} is not NAME=VALUE")
-        if name not in fields or name == "arm_time_s":
-            known = ", ".join(sorted(set(fields) - {"arm_time_s"}))
-            raise ConfigError(f"--setting: unknown setting '{name}' (known: {known})")
-        kind = str(fields[name].type)
+        if name not in fields:
+            raise ConfigError(f"--setting: unknown setting '{name}' (known: "
+                              f"{', '.join(sorted(fields))})")
+        kind = fields[name]
         try:
-            if "bool" in kind:
+            if kind == "bool":
                 if text.strip().lower() not in ("true", "false", "1", "0"):
                     raise ValueError
                 kw[name] = text.strip().lower() in ("true", "1")
-            elif kind.startswith("int"):
+            elif kind == "int":
                 kw[name] = int(text)
             else:
                 kw[name] = float(text)
         except ValueError:
-            raise ConfigError(f"--setting {name}: {text!r} is not a {kind.split()[0]}") from None
+            what = {"bool": "true or false", "int": "an integer"}.get(kind, "a number")
+            raise ConfigError(f"--setting {name}: {text!r} is not {what}") from None
     return DetectorSettings(**kw)
 
 

@@ -157,16 +157,22 @@ class DetectorSettings:
         trigger the channel test and witness a chain fault).
     drive_ar_order : order p of the autoregressive filters that whiten the drive residual
         channels in time before they are tested and fitted (fitted on the calibration's
-        nominal runs, :func:`~chainwatch.detection.calibration.fit_drive_ar`; 0 = not
+        nominal runs, :func:`~chainwatch.detection.calibration.fit_channel_ar`; 0 = not
         whitened).  The drive residuals are coloured (paper_lab speed residuals: lag-1
         autocorrelation 0.59), which makes the channel CUSUM's nominal excursions on them
-        several times those of a white channel.
+        several times those of a white channel.  Off by default: on paper_lab_speed_cal
+        (q = 3) AR(4) gave the drive channels the tension channels' weight and a slightly
+        lighter held-out tail, but stuck scrapers came 7-10 ms later (their slow torque rise
+        is what the filter takes out).
     innov_ar_order : order p of the autoregressive filters that whiten each channel's whitened
         innovations in time (fitted on the calibration's nominal runs; 0 = not).  Every test,
         the bank's signatures and the sensor impulse responses see the same filter, so a
         fault's signature stays exact.  Where the observer's model misfits nominal running the
         innovations carry a slow common part (field_300m: 50 ms means 3.5 x as variable as
         white noise's), which a matched filter of a fault's signature mistakes for the fault.
+        Off by default: AR(50) on field_300m brings the breakage matched filter's nominal
+        maxima to white noise's, but the CUSUM tests found no more breakages with it
+        (field_300m_quick, README); a matched-filter breakage test would use it.
     jam_stride : samples between evaluations of the jam test (:meth:`Detector.jam_statistic`,
         a matched filter over the bank's jam hypotheses; 0 = no jam test).  A jam's signature
         spreads over tens of ms and a few kN: the CUSUMs, made for sharp changes, miss the
@@ -258,6 +264,12 @@ class DetectorSettings:
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
+
+    @classmethod
+    def settable(cls) -> dict[str, str]:
+        """The settings a user may give, name -> type name (the arming instant is measured by
+        the calibration, not given)."""
+        return {f.name: str(f.type) for f in dataclasses.fields(cls) if f.name != "arm_time_s"}
 
 
 @dataclass
@@ -373,12 +385,12 @@ class Detector:
         itself without them."""
         if self.innov_ar is None:
             return x
-        from chainwatch.detection.calibration import drive_whiten
+        from chainwatch.detection.calibration import ar_whiten
 
         ar, sd = self.innov_ar
         if cols is not None:
             ar, sd = ar[cols], sd[cols]
-        return drive_whiten(x, ar, axis=axis) / sd
+        return ar_whiten(x, ar, axis=axis) / sd
 
     # ------------------------------------------------------------------ residual streams
     @property
@@ -546,7 +558,7 @@ class Detector:
                         ) -> np.ndarray | None:
         """(T, 4) drive residual channels: :func:`~chainwatch.detection.calibration.drive_stream`
         of the recorded drive signals (T, 4), whitened in time when the calibration has the
-        filters (``norm["drive_ar"]``, :func:`~chainwatch.detection.calibration.drive_whiten`),
+        filters (``norm["drive_ar"]``, :func:`~chainwatch.detection.calibration.ar_whiten`),
         over its nominal sd (``norm["drive_stream_sd"]``); ``None`` without a calibration that
         has them.
 
@@ -554,14 +566,14 @@ class Detector:
         milliseconds (paper_lab breakage: 8-11 nominal sd over 5 samples, where three tension
         sensors per chain see nothing).
         """
-        from chainwatch.detection.calibration import drive_stream, drive_whiten
+        from chainwatch.detection.calibration import ar_whiten, drive_stream
 
         norm = norm if norm is not None else getattr(self.calibration, "norm", None)
         if not norm or "drive_stream_sd" not in norm or drive is None:
             return None
         x = drive_stream(drive)
         if norm.get("drive_ar"):
-            x = drive_whiten(x, norm["drive_ar"])
+            x = ar_whiten(x, norm["drive_ar"])
         return x / np.asarray(norm["drive_stream_sd"])
 
     def glr_bank(self, norm: dict[str, Any] | None = None) -> Bank:
