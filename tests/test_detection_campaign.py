@@ -486,19 +486,12 @@ def test_calibration_runs_change_speed_when_asked(tmp_path):
 def test_detector_settings_of_a_campaign_are_validated(tmp_path):
     cfgp = tmp_path / "c.toml"
     cfgp.write_text('conveyor = "paper_lab"\n[detector_settings]\ndrive_ar_order = 4\n')
-    cfg = cp.load_config(cfgp)
-    assert cp._settings(cfg).drive_ar_order == 4
-    assert cp._settings(cp.load_config(_write(tmp_path, 'conveyor = "paper_lab"\n'))
-                        ).drive_ar_order == 0
+    assert cp._settings(cp.load_config(cfgp)).drive_ar_order == 4
+    cfgp.write_text('conveyor = "paper_lab"\n')
+    assert cp._settings(cp.load_config(cfgp)).drive_ar_order == 0
     for body, msg in (("drive_ar_order = -1", "drive_ar_order: must be an integer"),
                       ("drive_ar_orders = 4", "unknown setting 'drive_ar_orders'"),
                       ("arm_time_s = 3.0", "unknown setting 'arm_time_s'")):
         cfgp.write_text(f'conveyor = "paper_lab"\n[detector_settings]\n{body}\n')
         with pytest.raises(ConfigError, match=msg):
             cp.load_config(cfgp)
-
-
-def _write(tmp_path, text: str):
-    p = tmp_path / "plain.toml"
-    p.write_text(text)
-    return p

@@ -651,12 +651,12 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # the innovations' time-whitening filters (settings.innov_ar_order), fitted on the armed
         # nominal innovations; from here on every test sees the filtered innovations and the
         # bank its filtered signatures (Detector.innov_ar)
-        ar = fit_channel_ar([w[detector.arm_index(t):] for t, w, _, _ in runs],
+        ks = [detector.arm_index(t) for t, *_ in runs]
+        ar = fit_channel_ar([w[k:] for (_, w, _, _), k in zip(runs, ks, strict=True)],
                             st.innov_ar_order, "settings.innov_ar_order")
         white = [ar_whiten(w, ar) for _, w, _, _ in runs]
-        sd = np.sqrt(sum((x[detector.arm_index(t):] ** 2).sum(axis=0)
-                         for x, (t, *_) in zip(white, runs, strict=True))
-                     / sum(t.size - detector.arm_index(t) for t, *_ in runs)) + 1e-12
+        sd = np.sqrt(sum((x[k:] ** 2).sum(axis=0) for x, k in zip(white, ks, strict=True))
+                     / sum(x.shape[0] - k for x, k in zip(white, ks, strict=True))) + 1e-12
         runs = [(t, x / sd, mon, rec) for x, (t, _, mon, rec) in zip(white, runs, strict=True)]
         del white
         innov_ar = (ar, sd)

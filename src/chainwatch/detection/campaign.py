@@ -895,24 +895,20 @@ def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any]
 
 
 def _physical_limits(out: Path, q: int, cfg: dict[str, Any], n: int) -> dict[str, Any] | None:
-    """:func:`~chainwatch.detection.limits.physical_limits` of the layout's setup without model
+    """:func:`~chainwatch.detection.limits.calibrated_limits` of the layout's setup without model
     error (else the first): its bank with the drive channels at their nominal sd."""
     from chainwatch.detection.bank import load_bank
     from chainwatch.detection.calibration import load_calibration
-    from chainwatch.detection.limits import physical_limits
+    from chainwatch.detection.limits import calibrated_limits
 
     sdir = _reference_setup(out, q)
     if sdir is None:
         return None
-    norm = load_calibration(sdir / "calibration.json").norm
-    bank = load_bank(sdir / "bank.npz")
-    if norm.get("innov_ar"):
-        bank = bank.time_whitened(norm["innov_ar"], norm["innov_ar_sd"])
-    res = physical_limits(bank, n,
-                          drive_sd=norm.get("drive_stream_sd"), drive_ar=norm.get("drive_ar"),
-                          stuck_n=tuple(cfg["stuck_n"]), jam_factor=tuple(cfg["jam_factor"]),
-                          kinds=tuple(k for k in CHAIN if k in cfg["faults"]),
-                          target_mtbfa_s=cfg["target_mtbfa_s"])
+    res = calibrated_limits(load_bank(sdir / "bank.npz"), n,
+                            load_calibration(sdir / "calibration.json").norm,
+                            stuck_n=tuple(cfg["stuck_n"]), jam_factor=tuple(cfg["jam_factor"]),
+                            kinds=tuple(k for k in CHAIN if k in cfg["faults"]),
+                            target_mtbfa_s=cfg["target_mtbfa_s"])
     res["setup"] = sdir.name
     return res
 

@@ -256,18 +256,15 @@ def register(group: click.Group) -> None:
                    as_json: bool) -> None:
         """What the calibrated sensor layout can see and place at best (physical limits)."""
         from chainwatch.conveyor import load_conveyor
-        from chainwatch.detection.limits import limits_markdown, physical_limits
+        from chainwatch.detection.limits import calibrated_limits, limits_markdown
 
         conv = load_conveyor(conveyor)
         cal, bank = load_calibration_and_bank(calibration)
         cal.check(conv, cal.sensors, cal.dt_s)
-        if cal.norm.get("innov_ar"):
-            bank = bank.time_whitened(cal.norm["innov_ar"], cal.norm["innov_ar_sd"])
-        res = physical_limits(bank, conv.n, drive_sd=cal.norm.get("drive_stream_sd"),
-                              drive_ar=cal.norm.get("drive_ar"),
-                              stuck_n=tuple(1e3 * v for v in _numbers(stuck_kn, "--stuck-kn")),
-                              jam_factor=_numbers(jam_factor, "--jam-factor"),
-                              target_mtbfa_s=cal.target_mtbfa_s)
+        res = calibrated_limits(bank, conv.n, cal.norm,
+                                stuck_n=tuple(1e3 * v for v in _numbers(stuck_kn, "--stuck-kn")),
+                                jam_factor=_numbers(jam_factor, "--jam-factor"),
+                                target_mtbfa_s=cal.target_mtbfa_s)
         if as_json:
             click.echo(json.dumps(res, indent=1))
             return

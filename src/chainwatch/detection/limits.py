@@ -26,7 +26,7 @@ from chainwatch.detection.bank import (
     side_resolvability,
 )
 
-__all__ = ["LIMIT_SPANS", "limits_markdown", "physical_limits"]
+__all__ = ["LIMIT_SPANS", "calibrated_limits", "limits_markdown", "physical_limits"]
 
 #: Spans (s) after the onset at which the limits are stated: a breakage's 20 ms target, the
 #: 20-30 ms a stuck scraper's alarm is classified on (paper_lab: fitted onset + the CUSUM's
@@ -87,6 +87,16 @@ def physical_limits(bank: Bank, n: int, *, drive_sd: np.ndarray | None = None,
                              "side_error_bound": side})
     return {"target_mtbfa_s": float(target_mtbfa_s), "rows": rows}
 
+
+def calibrated_limits(bank: Bank, n: int, norm: dict[str, Any], **kw: Any) -> dict[str, Any]:
+    """:func:`physical_limits` of a calibrated layout, its bank as the detector tests it: the
+    tension signatures through the calibration's innovation whitening filters
+    (``norm["innov_ar"]``, if any), the drive signatures at their nominal sd
+    (``norm["drive_stream_sd"]``) through their filters (``norm["drive_ar"]``, if any)."""
+    if norm.get("innov_ar"):
+        bank = bank.time_whitened(norm["innov_ar"], norm["innov_ar_sd"])
+    return physical_limits(bank, n, drive_sd=norm.get("drive_stream_sd"),
+                           drive_ar=norm.get("drive_ar"), **kw)
 
 def limits_markdown(limits: dict[str, Any], label: str) -> list[str]:
     """Lines of a markdown paragraph and table of :func:`physical_limits` (``label`` names the
