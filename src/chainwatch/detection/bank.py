@@ -913,24 +913,29 @@ def side_resolvability(bank: Bank, kind: str, severity: float, *, span_s: float
             "p_wrong_median": float(np.median(pw)), "points": worst}
 
 
-def jam_filter(bank: Bank, energy: float = 0.995) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Low-rank matched filter of the bank's jam hypotheses (tension channels).
+def jam_filter(bank: Bank, energy: float = 0.995, *, kind: str = "jam",
+               window: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Low-rank matched filter of the bank's hypotheses of one ``kind`` (tension channels;
+    the jam hypotheses by default, the breakage test's with ``kind="breakage"``).
 
-    The jam signatures S (H, W, C) are factored by an SVD, S ~ A V with the r leading right
-    singular vectors V (r, W, C) keeping ``energy`` of the total signature energy; the
-    correlation of every hypothesis with a window of innovations is then A @ (V . window),
-    r (not H) correlations per window.  At the default 99.5 % of the total the rank keeps
-    at least ~82 % of every single jam signature's energy (paper_lab banks of the campaigns:
-    r = 63-65 of 392), so a jam's GLR may be underestimated by up to ~18 %.  Returns
-    ``(A (H, r), V (r, W, C), E (H,))`` with E the energy |A_h|^2 of each hypothesis's
-    (projected) signature.
+    The signatures S (H, W, C), their first ``window`` samples if given (default the bank's
+    whole window), are factored by an SVD, S ~ A V with the r leading right singular vectors
+    V (r, W, C) keeping ``energy`` of the total signature energy; the correlation of every
+    hypothesis with a window of innovations is then A @ (V . window), r (not H) correlations
+    per window.  At the default 99.5 % of the total the rank keeps at least ~82 % of every
+    single jam signature's energy (paper_lab banks of the campaigns: r = 63-65 of 392), so a
+    jam's GLR may be underestimated by up to ~18 %.  Returns ``(A (H, r), V (r, W, C),
+    E (H,))`` with E the energy |A_h|^2 of each hypothesis's (projected) signature.
     """
     if not 0 < energy <= 1:
         raise ConfigError(f"jam_filter: energy must be in (0, 1] (got {energy})")
-    sel = np.flatnonzero(bank.kind == "jam")
+    sel = np.flatnonzero(bank.kind == kind)
     if sel.size == 0:
-        raise ConfigError("jam_filter: the bank has no jam hypotheses")
-    s = bank.signatures[sel]
+        raise ConfigError(f"jam_filter: the bank has no {kind} hypotheses")
+    if window is not None and not (isinstance(window, int) and 1 <= window <= bank.window):
+        raise ConfigError(f"jam_filter: window must be an integer 1..{bank.window} (the "
+                          f"bank's window, samples; got {window!r})")
+    s = bank.signatures[sel][:, :window]
     h, win, c = s.shape
     u, sv, vt = np.linalg.svd(s.reshape(h, win * c), full_matrices=False)
     cum = np.cumsum(sv ** 2) / max(float(np.sum(sv ** 2)), 1e-300)

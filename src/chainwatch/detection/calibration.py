@@ -9,7 +9,8 @@ standardisation; accumulated run by run, and only what the tests use is kept of 
 recording, so hours of nominal running fit in memory), scale the drive residual channels
 (:func:`drive_stream`) by their nominal sd, compute the CUSUM paths and fit each threshold with
 :func:`chainwatch.sequential.calibrate_threshold` for (number of tests) x the target mean time
-between false alarms each (the energy, channel and, with a bank, jam tests share the budget:
+between false alarms each (the energy, channel and, with a bank, jam and (opt-in) breakage
+tests share the budget:
 their rates add up to the target), each at the 90 % upper confidence bound of a bootstrap over
 the nominal runs (the per-channel weights of the channel test excepted, see :func:`calibrate`).
 The baselines are calibrated on the same recordings, in the same way.
@@ -19,7 +20,8 @@ The JSON file holds: ``format``, ``conveyor`` (name) and ``conveyor_hash``, ``se
 ``nominal_s`` and ``n_recordings``, ``norm``, ``arming`` (the arming measurement; the arming
 instant itself is ``settings.arm_time_s``), ``energy`` / ``channel`` / ``jam`` (threshold,
 drift and the tail fit; ``jam`` is null without a bank at calibration, and its threshold is on
-the jam statistic minus ``norm.jam_base``), ``baselines`` and ``bank_file`` (the hypothesis
+the jam statistic minus ``norm.jam_base``; ``breakage`` likewise, null unless
+``settings.break_window`` > 0), ``baselines`` and ``bank_file`` (the hypothesis
 bank, ``.npz`` next to it).
 """
 
@@ -114,6 +116,7 @@ class Calibration:
     bank_file: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
     jam: CusumCalibration | None = None
+    breakage: CusumCalibration | None = None
 
     def as_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "conveyor": self.conveyor, "conveyor_hash": self.conveyor_hash,
@@ -125,7 +128,8 @@ class Calibration:
                 "norm": self.norm, "energy": self.energy.__dict__,
                 "channel": self.channel.__dict__, "baselines": self.baselines,
                 "arming": self.arming, "bank_file": self.bank_file, "extra": self.extra,
-                "jam": None if self.jam is None else self.jam.__dict__}
+                "jam": None if self.jam is None else self.jam.__dict__,
+                "breakage": None if self.breakage is None else self.breakage.__dict__}
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -138,7 +142,9 @@ class Calibration:
     def extrapolated_mtbfa_s(self) -> float:
         """Mean time between false alarms of the combined tests from their tail fits (s)."""
         rate = 0.0
-        for c in (self.energy, self.channel) + ((self.jam,) if self.jam is not None else ()):
+        for c in (self.energy, self.channel, self.jam, self.breakage):
+            if c is None:
+                continue
             rate += c.expected_excursions(c.threshold, 1.0)
         return float(1.0 / rate) if rate > 0 else float("inf")
 
@@ -217,7 +223,9 @@ def load_calibration(path: str | Path) -> Calibration:
             energy=CusumCalibration(**d["energy"]), channel=CusumCalibration(**d["channel"]),
             baselines=d["baselines"], arming=d["arming"], bank_file=d.get("bank_file"),
             extra=d.get("extra", {}),
-            jam=CusumCalibration(**d["jam"]) if d.get("jam") is not None else None)
+            jam=CusumCalibration(**d["jam"]) if d.get("jam") is not None else None,
+            breakage=(CusumCalibration(**d["breakage"]) if d.get("breakage") is not None
+                      else None))
         if cal.settings.get("arm_time_s") is None:
             raise KeyError("settings.arm_time_s")
         if cal.jam is not None and "jam_side_kappa" not in cal.norm:
@@ -681,7 +689,13 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         jam_note = (f"{'on' if jam_on else 'off'}: a x{JAM_TEST_FACTOR} jam is physically "
                     f"detectable at {seen * 100:.0f} % of the positions (the test runs from "
                     f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
-    n_tests = 3 if jam_on else 2
+    brk_on = (detector.bank is not None and st.break_window > 0
+              and bool(np.any(detector.bank.kind == "breakage")))
+    if st.break_window > 0 and detector.bank is not None and (st.break_window
+                                                              > detector.bank.window):
+        raise ConfigError(f"settings.break_window: {st.break_window} samples is longer than the "
+                          f"bank's window ({detector.bank.window})")
+    n_tests = 2 + int(jam_on) + int(brk_on)
     for (time, w, mon, rec), dcols in zip(runs, cols, strict=True):
         k_arm = detector.arm_index(time)
         if rec.time.size - k_arm < 100:
@@ -742,13 +756,15 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     norm.update(_drive_norm(drives))
     from chainwatch.sequential import cusum_path
 
-    pe, pcm, pj = [], [], []
+    pe, pcm, pj, pb = [], [], [], []
     for (w, k_arm, init), x in zip(full, drive_x, strict=True):
         ee, ch, scale = detector.statistics(w, norm, init, x, with_scale=True)
         pe.append(cusum_path(ee[k_arm:], st.energy_drift, "up"))
         pcm.append(cusum_path(ch[k_arm:], st.channel_drift, "up"))
         if jam_on:  # the jam test's statistic (evaluated every jam_stride samples)
             pj.append(detector.jam_statistic(w, k_arm, scale)[1])
+        if brk_on:  # the breakage test's (every sample)
+            pb.append(detector.breakage_statistic(w, k_arm, scale)[1])
     # Per-channel thresholds (each for (C + 4) x n_tests x the target: the tension and drive
     # channels share the channel test's budget).  Channels differ: the sensors next to a
     # sprocket see the polygon effect the linear model lacks, and their statistic reaches 2-3x
@@ -803,13 +819,20 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                     n_tests * target_mtbfa_s, min_excursions=10,
                                     base_quantile=TAIL_QUANTILE)
         norm["jam_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm)
+    cal_b = None
+    if brk_on:  # the breakage test likewise, on its own paths
+        base = float(np.median(np.concatenate(pb)))
+        norm["breakage_base"] = base
+        cal_b = calibrate_threshold([np.maximum(p - base, 0.0) for p in pb], detector.dt, 0.0,
+                                    "up", n_tests * target_mtbfa_s, min_excursions=10,
+                                    base_quantile=TAIL_QUANTILE)
     cal = Calibration(
         conveyor=detector.conveyor.name, conveyor_hash=conveyor_hash(detector.conveyor),
         sensors=detector.sensors, dt_s=detector.dt,
         stiffness_factor=detector.stiffness_factor, mass_factor=detector.mass_factor,
         settings=st.as_json(), target_mtbfa_s=target_mtbfa_s, nominal_s=total,
         n_recordings=len(whitened), norm=norm, energy=cal_e, channel=cal_c, baselines=bases,
-        arming=arming, jam=cal_j)
+        arming=arming, jam=cal_j, breakage=cal_b)
     cal.extra["extrapolated_mtbfa_s"] = cal.extrapolated_mtbfa_s()
     cal.extra["jam_test"] = jam_note
     detector.calibration = cal

@@ -474,7 +474,7 @@ def _held_out_tails(noms: list[dict], cals: dict[str, dict], q: int):
         if not mine:
             continue
         tests: dict[str, tuple[float, np.ndarray] | None] = {}
-        for name in ("energy", "channel", "jam"):
+        for name in ("energy", "channel", "jam", "breakage"):
             if c.get(name) is None:
                 continue
             tests[name] = None if any(name not in t for t in mine) else (

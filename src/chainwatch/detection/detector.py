@@ -19,7 +19,9 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    :meth:`Detector.drive_residuals`): a fault near a sprocket moves the drives within a few
    milliseconds where no tension sensor is near (q = 3); and (c) the **jam test**, the GLR of
    the bank's best jam hypothesis over its window (:meth:`Detector.jam_statistic`), for the
-   slow few-kN changes of a stiffer link that the CUSUMs miss.  Each stream's nominal sd is
+   slow few-kN changes of a stiffer link that the CUSUMs miss; and (d), opt-in
+   (``settings.break_window``), the **breakage test**, the same over the breakage hypotheses'
+   first milliseconds (:meth:`Detector.breakage_statistic`).  Each stream's nominal sd is
    scaled with its slow level (runs noisier than the calibration average would alarm
    otherwise; the jam test's innovations likewise), and each channel has its own threshold
    (the channel CUSUMs are weighted by median threshold / channel threshold: the sensors next
@@ -173,6 +175,15 @@ class DetectorSettings:
         Off by default: AR(50) on field_300m brings the breakage matched filter's nominal
         maxima to white noise's, but the CUSUM tests found no more breakages with it
         (field_300m_quick, README); a matched-filter breakage test would use it.
+    break_window : samples of the breakage test's matched filter (0 = no breakage test;
+        :meth:`Detector.breakage_statistic`): the GLR of the bank's best breakage hypothesis
+        over its first samples (up to ``break_window``; onset 1/4, 1/2, 3/4 or all of the
+        window before the current sample), evaluated every sample, with its own
+        calibrated threshold (the tests share the false-alarm budget).  Where the CUSUMs see a
+        break at once (paper_lab) it adds nothing; on a long loop a break's first ms spread
+        over many small changes that a matched filter sums.  Meant with ``innov_ar_order``
+        where nominal innovations are coloured (a matched filter on coloured innovations
+        mistakes their slow part for the fault).
     jam_stride : samples between evaluations of the jam test (:meth:`Detector.jam_statistic`,
         a matched filter over the bank's jam hypotheses; 0 = no jam test).  A jam's signature
         spreads over tens of ms and a few kN: the CUSUMs, made for sharp changes, miss the
@@ -227,6 +238,7 @@ class DetectorSettings:
     drive_glr_weight: float = 0.5
     drive_ar_order: int = 0
     innov_ar_order: int = 0
+    break_window: int = 0
     jam_stride: int = 4
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
@@ -243,6 +255,9 @@ class DetectorSettings:
             v = getattr(self, name)
             if not (isinstance(v, int) and 0 <= v <= 200):
                 raise ConfigError(f"settings.{name}: must be an integer 0..200 (got {v!r})")
+        if not (isinstance(self.break_window, int) and 0 <= self.break_window <= 1000):
+            raise ConfigError(f"settings.break_window: must be an integer 0..1000 (samples; got "
+                              f"{self.break_window!r})")
         if not (isinstance(self.jam_stride, int) and self.jam_stride >= 0):
             raise ConfigError(f"settings.jam_stride: must be an integer >= 0 (got "
                               f"{self.jam_stride!r})")
@@ -611,19 +626,54 @@ class Detector:
         the square root of ``scale`` (T, C; :meth:`statistics` with ``with_scale``) if given.
         Returns ``(t, J)``; empty when the test is off or the recording too short.
         """
+        return self._filter_statistic("jam", None, self.settings.jam_stride, w, k0, scale)
+
+    def breakage_spans(self) -> tuple[int, ...]:
+        """The spans (samples) the breakage test fits a break's first samples over: a quarter,
+        half, three quarters and all of ``settings.break_window`` (empty when it is 0)."""
+        w = self.settings.break_window
+        return tuple(sorted({max(1, round(w * i / 4)) for i in range(1, 5)})) if w > 0 else ()
+
+    def breakage_statistic(self, w: np.ndarray, k0: int = 0,
+                           scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The breakage test's statistic (``settings.break_window`` > 0), every sample t: the
+        GLR of the bank's best breakage hypothesis whose onset is d - 1 samples before t, its
+        signature's first d samples fitted to w[t-d+1 .. t], the best over the spans d of
+        :meth:`breakage_spans` (as :meth:`jam_statistic`, with one low-rank filter a span),
+
+            B(t) = max_d max_h max(0, s_h[:d] . w[t-d+1 .. t])^2 / |s_h[:d]|^2.
+
+        A break is so seen d samples after its onset once its first d samples suffice, not
+        only after the whole window.  Returns ``(t, B)`` for t = k0 + d_min - 1, ...; empty
+        when the test is off or the recording too short."""
+        spans = self.breakage_spans()
+        if not spans:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        t, out = self._filter_statistic("breakage", spans[0], 1, w, k0, scale)
+        for d in spans[1:]:
+            t_d, b_d = self._filter_statistic("breakage", d, 1, w, k0, scale)
+            if b_d.size:
+                out[t_d[0] - t[0]:] = np.maximum(out[t_d[0] - t[0]:], b_d)
+        return t, out
+
+    def _filter_statistic(self, kind: str, window: int | None, stride: int, w: np.ndarray,
+                          k0: int, scale: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """max over the ``kind`` hypotheses of max(0, s_h . w-window)^2 / |s_h|^2 every
+        ``stride`` samples (see :meth:`jam_statistic`); empty if stride is 0."""
         from numpy.lib.stride_tricks import sliding_window_view
 
         from chainwatch.detection.bank import jam_filter
 
-        stride = self.settings.jam_stride
-        cache = getattr(self, "_jam_cache", None)
-        if cache is None or cache[0] != id(self.bank):
-            cache = (id(self.bank), jam_filter(self.bank) if stride > 0 else None)
-            self._jam_cache = cache
-        filt = cache[1]
-        if filt is None or not np.any(self.bank.kind == "jam"):
+        caches = self.__dict__.setdefault("_filter_cache", {})
+        if self.bank is None or stride <= 0 or not np.any(self.bank.kind == kind):
             return np.zeros(0, dtype=np.int64), np.zeros(0)
-        a, v, energy = filt
+        key = (kind, window)
+        if key not in caches or caches[key][0] is not self.bank:
+            caches[key] = (self.bank, jam_filter(self.bank, kind=kind, window=window))
+        a, v, energy = caches[key][1]
+        # a hypothesis without signature in the span (its response not yet at any sensor)
+        # has no GLR there: 0, not 0 / 0
+        energy = np.where(energy > 1e-12 * max(float(energy.max()), 1e-300), energy, np.inf)
         r, win, c = v.shape
         vf = v.reshape(r, win * c).T
         w0 = np.nan_to_num(w[k0:])
@@ -747,6 +797,9 @@ class Detector:
         if cal is not None and cal.jam is not None and self.settings.jam_stride > 0:
             out["jam"] = np.maximum(self.jam_statistic(w, k_arm, scale)[1] - norm["jam_base"],
                                     0.0)
+        if cal is not None and cal.breakage is not None:
+            out["breakage"] = np.maximum(self.breakage_statistic(w, k_arm, scale)[1]
+                                         - norm["breakage_base"], 0.0)
         return out
 
     # ------------------------------------------------------------------ running
@@ -802,6 +855,13 @@ class Detector:
                 k_c = int(hit_c[0])
                 name = "drive" if int(np.argmax(gcm[k_c])) >= self.n_channels else "channel"
                 cands.append((k_c + k_from, name, gc, thr_c))
+            if cal.breakage is not None:  # after the CUSUMs: a tie goes to them
+                t_b, bstat = self.breakage_statistic(self._masked(w, masked), k_from, scale)
+                thr_b = cal.breakage.threshold + cal.norm["breakage_base"]
+                hit_b = np.flatnonzero(bstat >= thr_b)
+                if hit_b.size:
+                    cands.append((int(t_b[hit_b[0]]), "breakage", float(bstat[hit_b[0]]),
+                                  thr_b))
             pending = [h for h in health if h["index"] >= k_from
                        and (h["side"], h["point"]) not in masked]
             first_h = min(pending, key=lambda h: h["index"]) if pending else None
@@ -820,6 +880,12 @@ class Detector:
                 onset = max(k_from, k_det - win + 1)
                 k_issue = k_det
                 stat = {"name": "glr-jam", "value": g, "threshold": float(thr)}
+                search = win + n_search
+            elif name == "breakage":  # the filter's window starts at the fitted onset
+                win = self.settings.break_window
+                onset = max(k_from, k_det - win + 1)
+                k_issue = min(max(k_det, onset + n_class), t_len - 1)
+                stat = {"name": "glr-breakage", "value": g, "threshold": float(thr)}
                 search = win + n_search
             else:
                 gl = g[: k_det - k_from + 1]
