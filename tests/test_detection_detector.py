@@ -694,40 +694,46 @@ def test_innovation_time_whitening_is_the_same_in_calibration_and_detection():
     assert res.alarms and (res.alarms[0].type, res.alarms[0].side) == ("breakage", "right")
 
 
-def test_breakage_test_is_the_best_breakage_glr_and_is_calibrated_with_the_others(det3,
-                                                                                 tmp_path):
-    # settings.break_window: a fourth test, the matched filter of the bank's breakage
-    # hypotheses over their first samples (every sample), calibrated on the same nominal runs
-    # with its share of the false-alarm budget; the other tests' thresholds rise with the
-    # budget shared one way more, and nothing else about them changes
+def test_fault_tests_are_the_best_glr_of_their_kind_and_are_calibrated_with_the_others(
+        det3, tmp_path):
+    # settings.break_window / stuck_window: two more tests, the matched filters of the bank's
+    # breakage and stuck hypotheses over their first samples (every sample), calibrated on the
+    # same nominal runs with their shares of the false-alarm budget; the other tests'
+    # thresholds rise with the budget shared two ways more, and nothing else about them changes
     import dataclasses
 
     from chainwatch.detection.detector import DetectorSettings
 
-    with pytest.raises(ConfigError, match="break_window"):
-        DetectorSettings(break_window=-1)
+    for name in ("break_window", "stuck_window"):
+        with pytest.raises(ConfigError, match=name):
+            DetectorSettings(**{name: -1})
     conv = det3.conveyor
-    d = Detector(conv, det3.sensors, 1e-3, settings=DetectorSettings(break_window=15))
+    d = Detector(conv, det3.sensors, 1e-3,
+                 settings=DetectorSettings(break_window=15, stuck_window=40))
 
     def runs():
         return nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0))
 
     cal = calibrate(d, runs(), bank=lambda _: det3.raw_bank)
     ref = det3.calibration
-    assert ref.breakage is None and cal.breakage is not None
+    assert ref.breakage is None and ref.stuck is None
     assert d.arm_time_s == det3.arm_time_s
-    assert cal.energy.target_mtbfa_s == pytest.approx(ref.energy.target_mtbfa_s * 3 / 2)
-    assert cal.breakage.target_mtbfa_s == pytest.approx(cal.energy.target_mtbfa_s)
+    assert cal.energy.target_mtbfa_s == pytest.approx(ref.energy.target_mtbfa_s * 4 / 2)
     assert cal.energy.threshold > ref.energy.threshold
-    top = max(float(d.nominal_paths(r)["breakage"].max()) for r in runs())
-    assert top == pytest.approx(cal.breakage.max_nominal, rel=1e-9)
+    paths = [d.nominal_paths(r) for r in runs()]
     cal.save(tmp_path / "cal.json")
     back = load_calibration(tmp_path / "cal.json")
-    assert back.breakage == cal.breakage
+    for kind in ("breakage", "stuck"):
+        fit = getattr(cal, kind)
+        assert fit is not None and fit.target_mtbfa_s == pytest.approx(cal.energy.target_mtbfa_s)
+        top = max(float(p[kind].max()) for p in paths)
+        assert top == pytest.approx(fit.max_nominal, rel=1e-9), kind
+        assert getattr(back, kind) == fit
     assert back.extrapolated_mtbfa_s() == pytest.approx(cal.extrapolated_mtbfa_s())
+    assert d.fault_spans("stuck") == (10, 20, 30, 40)
     # B(t) against the direct sum over every breakage hypothesis's first d samples, the best
     # of the spans d = 4, 8, 11, 15 (onset d - 1 samples back)
-    assert d.breakage_spans() == (4, 8, 11, 15)
+    assert d.fault_spans("breakage") == (4, 8, 11, 15)
     rng = np.random.default_rng(5)
     bank = d.bank
     sel = np.flatnonzero(bank.kind == "breakage")
@@ -735,12 +741,12 @@ def test_breakage_test_is_the_best_breakage_glr_and_is_calibrated_with_the_other
     w = rng.standard_normal((200, d.n_channels))
     s0 = s[len(sel) // 3, :15]
     w[90:105] += np.sqrt(300.0 / float((s0 * s0).sum())) * s0
-    t, b = d.breakage_statistic(w)
+    t, b = d.fault_statistic("breakage", w)
     assert np.array_equal(t, np.arange(3, 200))
 
     def exact(e):
         out = 0.0
-        for span in d.breakage_spans():
+        for span in d.fault_spans("breakage"):
             if e - span + 1 >= 0:
                 sd = s[:, :span]
                 num = np.einsum("hkc,kc->h", sd, w[e - span + 1:e + 1])
@@ -755,13 +761,16 @@ def test_breakage_test_is_the_best_breakage_glr_and_is_calibrated_with_the_other
     assert np.all(b >= 0) and np.abs(b - ex).max() <= 0.2 * ex.max()
     # spans so short that some hypotheses have not reached any sensor yet: no GLR, not 0 / 0
     d.settings = dataclasses.replace(d.settings, break_window=4)
-    assert d.breakage_spans() == (1, 2, 3, 4)
-    assert np.all(np.isfinite(d.breakage_statistic(w)[1]))
+    assert d.fault_spans("breakage") == (1, 2, 3, 4)
+    assert np.all(np.isfinite(d.fault_statistic("breakage", w)[1]))
     d.settings = dataclasses.replace(d.settings, break_window=15)
     # a breakage is still typed and sided; a window longer than the bank's is refused
     res = d.run(simulate(conv, 2.35, 1000.0, 21, sensors=d.sensors,
                          faults=["breakage:right:60@2.0"]))
     assert res.alarms and (res.alarms[0].type, res.alarms[0].side) == ("breakage", "right")
-    d.settings = dataclasses.replace(d.settings, break_window=det3.raw_bank.window + 1)
-    with pytest.raises(ConfigError, match="break_window"):
+    res = d.run(simulate(conv, 2.35, 1000.0, 22, sensors=d.sensors,
+                         faults=["stuck:left:30@2.0:50kN"]))
+    assert res.alarms and res.alarms[0].type == "stuck"
+    d.settings = dataclasses.replace(d.settings, stuck_window=det3.raw_bank.window + 1)
+    with pytest.raises(ConfigError, match="stuck_window"):
         calibrate(d, runs(), bank=lambda _: det3.raw_bank)

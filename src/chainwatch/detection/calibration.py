@@ -10,7 +10,7 @@ recording, so hours of nominal running fit in memory), scale the drive residual 
 (:func:`drive_stream`) by their nominal sd, compute the CUSUM paths and fit each threshold with
 :func:`chainwatch.sequential.calibrate_threshold` for (number of tests) x the target mean time
 between false alarms each (the energy, channel and, with a bank, jam and (opt-in) breakage
-tests share the budget:
+and stuck-scraper tests share the budget:
 their rates add up to the target), each at the 90 % upper confidence bound of a bootstrap over
 the nominal runs (the per-channel weights of the channel test excepted, see :func:`calibrate`).
 The baselines are calibrated on the same recordings, in the same way.
@@ -20,8 +20,8 @@ The JSON file holds: ``format``, ``conveyor`` (name) and ``conveyor_hash``, ``se
 ``nominal_s`` and ``n_recordings``, ``norm``, ``arming`` (the arming measurement; the arming
 instant itself is ``settings.arm_time_s``), ``energy`` / ``channel`` / ``jam`` (threshold,
 drift and the tail fit; ``jam`` is null without a bank at calibration, and its threshold is on
-the jam statistic minus ``norm.jam_base``; ``breakage`` likewise, null unless
-``settings.break_window`` > 0), ``baselines`` and ``bank_file`` (the hypothesis
+the jam statistic minus ``norm.jam_base``; ``breakage`` and ``stuck`` likewise, null unless
+``settings.break_window`` / ``stuck_window`` > 0), ``baselines`` and ``bank_file`` (the hypothesis
 bank, ``.npz`` next to it).
 """
 
@@ -39,7 +39,7 @@ import numpy as np
 
 from chainwatch.conveyor import Conveyor
 from chainwatch.detection.baselines import baseline_paths, calibrate_baselines
-from chainwatch.detection.detector import Detector, DetectorSettings
+from chainwatch.detection.detector import FAULT_TEST_WINDOWS, Detector, DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.recording import DRIVE_COLUMNS, Recording, json_default
 from chainwatch.sequential import CusumCalibration, calibrate_threshold
@@ -117,6 +117,7 @@ class Calibration:
     extra: dict[str, Any] = field(default_factory=dict)
     jam: CusumCalibration | None = None
     breakage: CusumCalibration | None = None
+    stuck: CusumCalibration | None = None
 
     def as_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "conveyor": self.conveyor, "conveyor_hash": self.conveyor_hash,
@@ -129,7 +130,8 @@ class Calibration:
                 "channel": self.channel.__dict__, "baselines": self.baselines,
                 "arming": self.arming, "bank_file": self.bank_file, "extra": self.extra,
                 "jam": None if self.jam is None else self.jam.__dict__,
-                "breakage": None if self.breakage is None else self.breakage.__dict__}
+                "breakage": None if self.breakage is None else self.breakage.__dict__,
+                "stuck": None if self.stuck is None else self.stuck.__dict__}
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -142,7 +144,7 @@ class Calibration:
     def extrapolated_mtbfa_s(self) -> float:
         """Mean time between false alarms of the combined tests from their tail fits (s)."""
         rate = 0.0
-        for c in (self.energy, self.channel, self.jam, self.breakage):
+        for c in (self.energy, self.channel, self.jam, self.breakage, self.stuck):
             if c is None:
                 continue
             rate += c.expected_excursions(c.threshold, 1.0)
@@ -225,7 +227,8 @@ def load_calibration(path: str | Path) -> Calibration:
             extra=d.get("extra", {}),
             jam=CusumCalibration(**d["jam"]) if d.get("jam") is not None else None,
             breakage=(CusumCalibration(**d["breakage"]) if d.get("breakage") is not None
-                      else None))
+                      else None),
+            stuck=CusumCalibration(**d["stuck"]) if d.get("stuck") is not None else None)
         if cal.settings.get("arm_time_s") is None:
             raise KeyError("settings.arm_time_s")
         if cal.jam is not None and "jam_side_kappa" not in cal.norm:
@@ -689,13 +692,16 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         jam_note = (f"{'on' if jam_on else 'off'}: a x{JAM_TEST_FACTOR} jam is physically "
                     f"detectable at {seen * 100:.0f} % of the positions (the test runs from "
                     f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
-    brk_on = (detector.bank is not None and st.break_window > 0
-              and bool(np.any(detector.bank.kind == "breakage")))
-    if st.break_window > 0 and detector.bank is not None and (st.break_window
-                                                              > detector.bank.window):
-        raise ConfigError(f"settings.break_window: {st.break_window} samples is longer than the "
-                          f"bank's window ({detector.bank.window})")
-    n_tests = 2 + int(jam_on) + int(brk_on)
+    # the matched-filter fault tests (settings.break_window, stuck_window), opt-in
+    fault_on = []
+    for kind, name in FAULT_TEST_WINDOWS.items():
+        win = getattr(st, name)
+        if win > 0 and detector.bank is not None and win > detector.bank.window:
+            raise ConfigError(f"settings.{name}: {win} samples is longer than the bank's "
+                              f"window ({detector.bank.window})")
+        if win > 0 and detector.bank is not None and np.any(detector.bank.kind == kind):
+            fault_on.append(kind)
+    n_tests = 2 + int(jam_on) + len(fault_on)
     for (time, w, mon, rec), dcols in zip(runs, cols, strict=True):
         k_arm = detector.arm_index(time)
         if rec.time.size - k_arm < 100:
@@ -756,15 +762,16 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     norm.update(_drive_norm(drives))
     from chainwatch.sequential import cusum_path
 
-    pe, pcm, pj, pb = [], [], [], []
+    pe, pcm, pj = [], [], []
+    pf: dict[str, list[np.ndarray]] = {kind: [] for kind in fault_on}
     for (w, k_arm, init), x in zip(full, drive_x, strict=True):
         ee, ch, scale = detector.statistics(w, norm, init, x, with_scale=True)
         pe.append(cusum_path(ee[k_arm:], st.energy_drift, "up"))
         pcm.append(cusum_path(ch[k_arm:], st.channel_drift, "up"))
         if jam_on:  # the jam test's statistic (evaluated every jam_stride samples)
             pj.append(detector.jam_statistic(w, k_arm, scale)[1])
-        if brk_on:  # the breakage test's (every sample)
-            pb.append(detector.breakage_statistic(w, k_arm, scale)[1])
+        for kind in fault_on:  # the fault tests' (every sample)
+            pf[kind].append(detector.fault_statistic(kind, w, k_arm, scale)[1])
     # Per-channel thresholds (each for (C + 4) x n_tests x the target: the tension and drive
     # channels share the channel test's budget).  Channels differ: the sensors next to a
     # sprocket see the polygon effect the linear model lacks, and their statistic reaches 2-3x
@@ -819,20 +826,20 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                     n_tests * target_mtbfa_s, min_excursions=10,
                                     base_quantile=TAIL_QUANTILE)
         norm["jam_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm)
-    cal_b = None
-    if brk_on:  # the breakage test likewise, on its own paths
-        base = float(np.median(np.concatenate(pb)))
-        norm["breakage_base"] = base
-        cal_b = calibrate_threshold([np.maximum(p - base, 0.0) for p in pb], detector.dt, 0.0,
-                                    "up", n_tests * target_mtbfa_s, min_excursions=10,
-                                    base_quantile=TAIL_QUANTILE)
+    cal_f: dict[str, CusumCalibration] = {}
+    for kind in fault_on:  # the fault tests likewise, each on its own paths
+        base = float(np.median(np.concatenate(pf[kind])))
+        norm[f"{kind}_base"] = base
+        cal_f[kind] = calibrate_threshold([np.maximum(p - base, 0.0) for p in pf[kind]],
+                                          detector.dt, 0.0, "up", n_tests * target_mtbfa_s,
+                                          min_excursions=10, base_quantile=TAIL_QUANTILE)
     cal = Calibration(
         conveyor=detector.conveyor.name, conveyor_hash=conveyor_hash(detector.conveyor),
         sensors=detector.sensors, dt_s=detector.dt,
         stiffness_factor=detector.stiffness_factor, mass_factor=detector.mass_factor,
         settings=st.as_json(), target_mtbfa_s=target_mtbfa_s, nominal_s=total,
         n_recordings=len(whitened), norm=norm, energy=cal_e, channel=cal_c, baselines=bases,
-        arming=arming, jam=cal_j, breakage=cal_b)
+        arming=arming, jam=cal_j, breakage=cal_f.get("breakage"), stuck=cal_f.get("stuck"))
     cal.extra["extrapolated_mtbfa_s"] = cal.extrapolated_mtbfa_s()
     cal.extra["jam_test"] = jam_note
     detector.calibration = cal

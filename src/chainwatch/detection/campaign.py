@@ -474,7 +474,7 @@ def _held_out_tails(noms: list[dict], cals: dict[str, dict], q: int):
         if not mine:
             continue
         tests: dict[str, tuple[float, np.ndarray] | None] = {}
-        for name in ("energy", "channel", "jam", "breakage"):
+        for name in ("energy", "channel", "jam", "breakage", "stuck"):
             if c.get(name) is None:
                 continue
             tests[name] = None if any(name not in t for t in mine) else (
@@ -814,6 +814,11 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
                     c["energy"]["threshold"] <= c["energy"]["max_nominal"] * (1 + 1e-6)
                     or c["channel"]["threshold"] <= c["channel"]["max_nominal"] * (1 + 1e-6)),
             }
+            for name in ("jam", "breakage", "stuck"):  # GLR tests, above their median; or off
+                t = c.get(name)
+                grp["setups"][sid][f"{name}_threshold"] = None if t is None else t["threshold"]
+                grp["setups"][sid][f"{name}_max_nominal"] = (None if t is None
+                                                             else t["max_nominal"])
         nominal_h = sum(r["armed_s"] for r in noms) / 3600
         pre_h = sum(r["armed_before_onset_s"] for r in faults) / 3600
         grp["nominal_runs"] = len(noms)
@@ -934,19 +939,28 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     for q, grp in summary["groups"].items():
         lines += [f"## q = {q} sensors per chain", ""]
         lines += ["| setup | arming (s) | conveyor estimate (s) | calibration (h) | energy h / "
-                  "nominal max | channel h / nominal max | extrapolated MTBFA (h, tail fit "
-                  "at the thresholds) |",
-                  "|---|---|---|---|---|---|---|"]
+                  "nominal max | channel h / nominal max | jam h / nominal max | breakage h / "
+                  "nominal max | stuck h / nominal max | extrapolated MTBFA (h, tail fit at the "
+                  "thresholds) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for sid, st in grp["setups"].items():
             flag = (" (a threshold is the nominal maximum, above its tail-fit value)"
                     if st["threshold_at_nominal_max"] else "")
+            glr = {name: ("off" if st.get(f"{name}_threshold") is None else
+                          f"{st[f'{name}_threshold']:.1f} / {st[f'{name}_max_nominal']:.1f}")
+                   for name in ("jam", "breakage", "stuck")}
             lines.append(f"| {sid} | {_fmt(st['arm_time_s'], 1, '{:.2f}')} | "
                          f"{_fmt(st['settling_conveyor_estimate_s'], 1, '{:.2f}')} | "
                          f"{st['calibration_nominal_h']:.3f} | "
                          f"{st['energy_threshold']:.1f} / {st['energy_max_nominal']:.1f} | "
                          f"{st['channel_threshold']:.1f} / {st['channel_max_nominal']:.1f} | "
+                         f"{glr['jam']} | {glr['breakage']} | {glr['stuck']} | "
                          f"{_fmt(st['extrapolated_mtbfa_h'], 1, '{:.3g}')}{flag} |")
         lines.append("")
+        if any(st.get(f"{name}_threshold") is not None for st in grp["setups"].values()
+               for name in ("jam", "breakage", "stuck")):
+            lines += ["The jam, breakage and stuck tests' thresholds and nominal maxima are of "
+                      "their GLR above its nominal median (`norm.jam_base`, ...).", ""]
         lines.append(f"Fault-free armed time: {grp['nominal_hours']:.3f} h in "
                      f"{grp['nominal_runs']} held-out nominal runs + {grp['pre_onset_hours']:.3f}"
                      " h before the fault onsets.")

@@ -20,8 +20,9 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    milliseconds where no tension sensor is near (q = 3); and (c) the **jam test**, the GLR of
    the bank's best jam hypothesis over its window (:meth:`Detector.jam_statistic`), for the
    slow few-kN changes of a stiffer link that the CUSUMs miss; and (d), opt-in
-   (``settings.break_window``), the **breakage test**, the same over the breakage hypotheses'
-   first milliseconds (:meth:`Detector.breakage_statistic`).  Each stream's nominal sd is
+   (``settings.break_window``, ``settings.stuck_window``), the **breakage and stuck-scraper
+   tests**, the same over the breakage (stuck) hypotheses' first milliseconds
+   (:meth:`Detector.fault_statistic`).  Each stream's nominal sd is
    scaled with its slow level (runs noisier than the calibration average would alarm
    otherwise; the jam test's innovations likewise), and each channel has its own threshold
    (the channel CUSUMs are weighted by median threshold / channel threshold: the sensors next
@@ -82,6 +83,8 @@ JAM_BASELINE_GAP = 10
 #: 25 kN one stayed below the CUSUMs' thresholds and the jam test found it first (paper_lab
 #: q = 15), so a jam-test alarm is a jam, a stuck scraper or a sensor fault.
 SLOW_CHAIN_TYPES = ("jam", "stuck")
+#: The matched-filter fault tests (opt-in) and the setting that gives each its window.
+FAULT_TEST_WINDOWS = {"breakage": "break_window", "stuck": "stuck_window"}
 
 
 @dataclass(frozen=True)
@@ -176,7 +179,7 @@ class DetectorSettings:
         maxima to white noise's, but the CUSUM tests found no more breakages with it
         (field_300m_quick, README); a matched-filter breakage test would use it.
     break_window : samples of the breakage test's matched filter (0 = no breakage test;
-        :meth:`Detector.breakage_statistic`): the GLR of the bank's best breakage hypothesis
+        :meth:`Detector.fault_statistic`): the GLR of the bank's best breakage hypothesis
         over its first samples (up to ``break_window``; onset 1/4, 1/2, 3/4 or all of the
         window before the current sample), evaluated every sample, with its own
         calibrated threshold (the tests share the false-alarm budget).  Where the CUSUMs see a
@@ -184,6 +187,11 @@ class DetectorSettings:
         over many small changes that a matched filter sums.  Meant with ``innov_ar_order``
         where nominal innovations are coloured (a matched filter on coloured innovations
         mistakes their slow part for the fault).
+    stuck_window : the same for a stuck scraper (0 = no stuck-scraper test): the GLR of the
+        bank's best stuck hypothesis over its first samples, up to ``stuck_window``.  A stuck
+        scraper's force rises over ~0.1 s: where that is lost in the nominal innovations'
+        energy (field_300m), a matched filter of its rise finds it tens of ms after the CUSUMs
+        could not.
     jam_stride : samples between evaluations of the jam test (:meth:`Detector.jam_statistic`,
         a matched filter over the bank's jam hypotheses; 0 = no jam test).  A jam's signature
         spreads over tens of ms and a few kN: the CUSUMs, made for sharp changes, miss the
@@ -239,6 +247,7 @@ class DetectorSettings:
     drive_ar_order: int = 0
     innov_ar_order: int = 0
     break_window: int = 0
+    stuck_window: int = 0
     jam_stride: int = 4
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
@@ -255,9 +264,11 @@ class DetectorSettings:
             v = getattr(self, name)
             if not (isinstance(v, int) and 0 <= v <= 200):
                 raise ConfigError(f"settings.{name}: must be an integer 0..200 (got {v!r})")
-        if not (isinstance(self.break_window, int) and 0 <= self.break_window <= 1000):
-            raise ConfigError(f"settings.break_window: must be an integer 0..1000 (samples; got "
-                              f"{self.break_window!r})")
+        for name in FAULT_TEST_WINDOWS.values():
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 0 <= v <= 1000):
+                raise ConfigError(f"settings.{name}: must be an integer 0..1000 (samples; got "
+                                  f"{v!r})")
         if not (isinstance(self.jam_stride, int) and self.jam_stride >= 0):
             raise ConfigError(f"settings.jam_stride: must be an integer >= 0 (got "
                               f"{self.jam_stride!r})")
@@ -628,30 +639,32 @@ class Detector:
         """
         return self._filter_statistic("jam", None, self.settings.jam_stride, w, k0, scale)
 
-    def breakage_spans(self) -> tuple[int, ...]:
-        """The spans (samples) the breakage test fits a break's first samples over: a quarter,
-        half, three quarters and all of ``settings.break_window`` (empty when it is 0)."""
-        w = self.settings.break_window
+    def fault_spans(self, kind: str) -> tuple[int, ...]:
+        """The spans (samples) the ``kind`` test (``breakage`` or ``stuck``) fits a fault's
+        first samples over: a quarter, half, three quarters and all of its window
+        (``settings.break_window``, ``settings.stuck_window``; empty when it is 0)."""
+        w = getattr(self.settings, FAULT_TEST_WINDOWS[kind])
         return tuple(sorted({max(1, round(w * i / 4)) for i in range(1, 5)})) if w > 0 else ()
 
-    def breakage_statistic(self, w: np.ndarray, k0: int = 0,
-                           scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The breakage test's statistic (``settings.break_window`` > 0), every sample t: the
-        GLR of the bank's best breakage hypothesis whose onset is d - 1 samples before t, its
+    def fault_statistic(self, kind: str, w: np.ndarray, k0: int = 0,
+                        scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The breakage (``kind="breakage"``, ``settings.break_window`` > 0) or stuck-scraper
+        (``"stuck"``, ``settings.stuck_window``) test's statistic, every sample t: the GLR of
+        the bank's best hypothesis of that kind whose onset is d - 1 samples before t, its
         signature's first d samples fitted to w[t-d+1 .. t], the best over the spans d of
-        :meth:`breakage_spans` (as :meth:`jam_statistic`, with one low-rank filter a span),
+        :meth:`fault_spans` (as :meth:`jam_statistic`, with one low-rank filter a span),
 
             B(t) = max_d max_h max(0, s_h[:d] . w[t-d+1 .. t])^2 / |s_h[:d]|^2.
 
-        A break is so seen d samples after its onset once its first d samples suffice, not
+        A fault is so seen d samples after its onset once its first d samples suffice, not
         only after the whole window.  Returns ``(t, B)`` for t = k0 + d_min - 1, ...; empty
         when the test is off or the recording too short."""
-        spans = self.breakage_spans()
+        spans = self.fault_spans(kind)
         if not spans:
             return np.zeros(0, dtype=np.int64), np.zeros(0)
-        t, out = self._filter_statistic("breakage", spans[0], 1, w, k0, scale)
+        t, out = self._filter_statistic(kind, spans[0], 1, w, k0, scale)
         for d in spans[1:]:
-            t_d, b_d = self._filter_statistic("breakage", d, 1, w, k0, scale)
+            t_d, b_d = self._filter_statistic(kind, d, 1, w, k0, scale)
             if b_d.size:
                 out[t_d[0] - t[0]:] = np.maximum(out[t_d[0] - t[0]:], b_d)
         return t, out
@@ -797,9 +810,10 @@ class Detector:
         if cal is not None and cal.jam is not None and self.settings.jam_stride > 0:
             out["jam"] = np.maximum(self.jam_statistic(w, k_arm, scale)[1] - norm["jam_base"],
                                     0.0)
-        if cal is not None and cal.breakage is not None:
-            out["breakage"] = np.maximum(self.breakage_statistic(w, k_arm, scale)[1]
-                                         - norm["breakage_base"], 0.0)
+        for kind in FAULT_TEST_WINDOWS:
+            if cal is not None and getattr(cal, kind) is not None:
+                out[kind] = np.maximum(self.fault_statistic(kind, w, k_arm, scale)[1]
+                                       - norm[f"{kind}_base"], 0.0)
         return out
 
     # ------------------------------------------------------------------ running
@@ -855,13 +869,14 @@ class Detector:
                 k_c = int(hit_c[0])
                 name = "drive" if int(np.argmax(gcm[k_c])) >= self.n_channels else "channel"
                 cands.append((k_c + k_from, name, gc, thr_c))
-            if cal.breakage is not None:  # after the CUSUMs: a tie goes to them
-                t_b, bstat = self.breakage_statistic(self._masked(w, masked), k_from, scale)
-                thr_b = cal.breakage.threshold + cal.norm["breakage_base"]
+            for kind in FAULT_TEST_WINDOWS:  # after the CUSUMs: a tie goes to them
+                if getattr(cal, kind) is None:
+                    continue
+                t_b, bstat = self.fault_statistic(kind, self._masked(w, masked), k_from, scale)
+                thr_b = getattr(cal, kind).threshold + cal.norm[f"{kind}_base"]
                 hit_b = np.flatnonzero(bstat >= thr_b)
                 if hit_b.size:
-                    cands.append((int(t_b[hit_b[0]]), "breakage", float(bstat[hit_b[0]]),
-                                  thr_b))
+                    cands.append((int(t_b[hit_b[0]]), kind, float(bstat[hit_b[0]]), thr_b))
             pending = [h for h in health if h["index"] >= k_from
                        and (h["side"], h["point"]) not in masked]
             first_h = min(pending, key=lambda h: h["index"]) if pending else None
@@ -881,11 +896,11 @@ class Detector:
                 k_issue = k_det
                 stat = {"name": "glr-jam", "value": g, "threshold": float(thr)}
                 search = win + n_search
-            elif name == "breakage":  # the filter's window starts at the fitted onset
-                win = self.settings.break_window
+            elif name in FAULT_TEST_WINDOWS:  # its longest span starts at the earliest onset
+                win = max(self.fault_spans(name))
                 onset = max(k_from, k_det - win + 1)
                 k_issue = min(max(k_det, onset + n_class), t_len - 1)
-                stat = {"name": "glr-breakage", "value": g, "threshold": float(thr)}
+                stat = {"name": f"glr-{name}", "value": g, "threshold": float(thr)}
                 search = win + n_search
             else:
                 gl = g[: k_det - k_from + 1]
