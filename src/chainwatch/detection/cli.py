@@ -172,6 +172,11 @@ def register(group: click.Group) -> None:
                    f"{cal.extrapolated_mtbfa_s() / 3600:.3g} h by the tail fits (target "
                    f"{mtbfa_h:g} h at the thresholds' {cal.channel.confidence * 100:.0f} % "
                    "confidence bound)")
+        glr = [f"{name} GLR h = {getattr(cal, name).threshold:.2f} above its nominal median "
+               f"{cal.norm[f'{name}_base']:.2f}" for name in ("jam", "breakage", "stuck")
+               if getattr(cal, name) is not None]
+        click.echo(f"jam test {cal.extra.get('jam_test', 'off')}"
+                   + ("; " + ", ".join(glr) if glr else ""))
         if "speed_range" in cal.norm:
             lo, hi = cal.norm["speed_range"]
             click.echo(f"speed set point {lo:.2f}-{hi:.2f} x the steady speed in the nominal "
