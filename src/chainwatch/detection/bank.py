@@ -47,8 +47,8 @@ from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 
 __all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "detectability",
-           "glr_fit", "glr_fit_long", "jam_detectability", "jam_filter", "load_bank",
-           "location_resolvability", "severity_key", "side_resolvability", "signature_tail"]
+           "glr_fit", "glr_fit_long", "jam_detectability", "load_bank", "location_resolvability",
+           "matched_filter", "severity_key", "side_resolvability", "signature_tail"]
 
 BANK_VERSION = 3
 #: Template severities of the measured chain-fault signatures.
@@ -913,10 +913,10 @@ def side_resolvability(bank: Bank, kind: str, severity: float, *, span_s: float
             "p_wrong_median": float(np.median(pw)), "points": worst}
 
 
-def jam_filter(bank: Bank, energy: float = 0.995, *, kind: str = "jam",
+def matched_filter(bank: Bank, energy: float = 0.995, *, kind: str = "jam",
                window: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Low-rank matched filter of the bank's hypotheses of one ``kind`` (tension channels;
-    the jam hypotheses by default, the breakage test's with ``kind="breakage"``).
+    the jam test's by default, the breakage and stuck-scraper tests' with ``kind``).
 
     The signatures S (H, W, C), their first ``window`` samples if given (default the bank's
     whole window), are factored by an SVD, S ~ A V with the r leading right singular vectors
@@ -928,12 +928,12 @@ def jam_filter(bank: Bank, energy: float = 0.995, *, kind: str = "jam",
     E (H,))`` with E the energy |A_h|^2 of each hypothesis's (projected) signature.
     """
     if not 0 < energy <= 1:
-        raise ConfigError(f"jam_filter: energy must be in (0, 1] (got {energy})")
+        raise ConfigError(f"matched_filter: energy must be in (0, 1] (got {energy})")
     sel = np.flatnonzero(bank.kind == kind)
     if sel.size == 0:
-        raise ConfigError(f"jam_filter: the bank has no {kind} hypotheses")
+        raise ConfigError(f"matched_filter: the bank has no {kind} hypotheses")
     if window is not None and not (isinstance(window, int) and 1 <= window <= bank.window):
-        raise ConfigError(f"jam_filter: window must be an integer 1..{bank.window} (the "
+        raise ConfigError(f"matched_filter: window must be an integer 1..{bank.window} (the "
                           f"bank's window, samples; got {window!r})")
     s = bank.signatures[sel][:, :window]
     h, win, c = s.shape

@@ -632,9 +632,10 @@ class Detector:
 
             J(t) = max_h max(0, s_h . w[t-W+1 .. t])^2 / |s_h|^2,
 
-        with the signatures in the low-rank form of :func:`~chainwatch.detection.bank.jam_filter`,
-        at t = k0 + W - 1, k0 + W - 1 + stride, ... (``settings.jam_stride``), on w divided by
-        the square root of ``scale`` (T, C; :meth:`statistics` with ``with_scale``) if given.
+        with the signatures in the low-rank form of
+        :func:`~chainwatch.detection.bank.matched_filter`, at t = k0 + W - 1,
+        k0 + W - 1 + stride, ... (``settings.jam_stride``), on w divided by the square root of
+        ``scale`` (T, C; :meth:`statistics` with ``with_scale``) if given.
         Returns ``(t, J)``; empty when the test is off or the recording too short.
         """
         return self._filter_statistic("jam", None, self.settings.jam_stride, w, k0, scale)
@@ -675,14 +676,14 @@ class Detector:
         ``stride`` samples (see :meth:`jam_statistic`); empty if stride is 0."""
         from numpy.lib.stride_tricks import sliding_window_view
 
-        from chainwatch.detection.bank import jam_filter
+        from chainwatch.detection.bank import matched_filter
 
         caches = self.__dict__.setdefault("_filter_cache", {})
         if self.bank is None or stride <= 0 or not np.any(self.bank.kind == kind):
             return np.zeros(0, dtype=np.int64), np.zeros(0)
         key = (kind, window)
         if key not in caches or caches[key][0] is not self.bank:
-            caches[key] = (self.bank, jam_filter(self.bank, kind=kind, window=window))
+            caches[key] = (self.bank, matched_filter(self.bank, kind=kind, window=window))
         a, v, energy = caches[key][1]
         # a hypothesis without signature in the span (its response not yet at any sensor)
         # has no GLR there: 0, not 0 / 0
