@@ -316,6 +316,19 @@ def test_summary_counts_false_alarms_location_and_sensor_confusions(tmp_path):
     for d in cp.DETECTORS:
         g["detectors"][d]["by_type"] = {}
     assert "| energy | threshold | 0.02 | 0 |" in cp.summary_markdown(s)
+    # a setup's row names the tests whose tails its calibration's runs do not pin
+    row = {"arm_time_s": 1.7, "settling_conveyor_estimate_s": 1.5,
+           "calibration_nominal_h": 1.0, "extrapolated_mtbfa_h": 30.0,
+           "energy_threshold": 10.0, "energy_max_nominal": 5.0, "channel_threshold": 20.0,
+           "channel_max_nominal": 9.0, "threshold_at_nominal_max": False,
+           **{f"{k}_{v}": None for k in ("jam", "breakage", "stuck")
+              for v in ("threshold", "max_nominal")}}
+    for failed, cell in ((["channel", "stuck"], "| channel, stuck |"), ([], "| none |"),
+                         (None, "| 30 | - |")):
+        g["setups"] = {"q3_me+0.00": {**row, "split_check_failed": failed}}
+        md = cp.summary_markdown(s)
+        assert md.splitlines()[[ln.startswith("| q3_me+0.00") for ln in
+                                md.splitlines()].index(True)].endswith(cell), failed
 
 
 @given(n=st.integers(10, 200).map(lambda k: 2 * k), q=st.integers(1, 40))

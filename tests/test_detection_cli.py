@@ -50,3 +50,24 @@ def test_calibrate_settings_are_parsed_by_their_field_type():
                                  "--setting", "nope=1"])
     assert r.exit_code == 2 and r.output.startswith("error: --setting: unknown setting 'nope'"), \
         r.output
+
+
+def test_split_check_lines_warn_only_for_tails_the_runs_do_not_pin():
+    from types import SimpleNamespace
+
+    from chainwatch.detection.calibration import SPLIT_CHECK_ALPHA
+    from chainwatch.detection.cli import split_check_lines
+
+    ok = {"counts": [10.0, 3.0, 1.0], "expected": [[10.0, 3.0, 1.0]] * 2,
+          "observed": [[9, 4, 1], [11, 2, 0]], "p_value": 1.0}
+    bad = {**ok, "observed": [[40, 30, 22], [8, 2, 1]], "p_value": SPLIT_CHECK_ALPHA / 10}
+    cal = SimpleNamespace(extra={"split_check": {"energy": ok, "stuck": bad, "jam": None}})
+    lines = split_check_lines(cal)
+    assert lines[0].startswith("tail split check")
+    assert "energy 9/4/1 and 11/2/0 seen where 10/3/1 and 10/3/1 expected" in lines[0]
+    assert "jam too few runs or excursions to check" in lines[0]
+    assert len(lines) == 2 and lines[1].startswith("warning: the stuck test's false-alarm tail")
+    assert "40/30/22 and 8/2/1 excursions" in lines[1]
+    assert split_check_lines(cal, warnings_only=True) == lines[1:]
+    # a calibration made before the check prints nothing
+    assert split_check_lines(SimpleNamespace(extra={})) == []

@@ -730,6 +730,19 @@ def test_fault_tests_are_the_best_glr_of_their_kind_and_are_calibrated_with_the_
         assert top == pytest.approx(fit.max_nominal, rel=1e-9), kind
         assert getattr(back, kind) == fit
     assert back.extrapolated_mtbfa_s() == pytest.approx(cal.extrapolated_mtbfa_s())
+    # each test's tail split check is that of its nominal paths, as Detector.nominal_paths
+    # recomputes them (alternate runs fitted, the others counted), and it is stored
+    from chainwatch.sequential import excursion_maxima, split_check
+
+    checks = cal.extra["split_check"]
+    assert set(checks) == set(paths[0]) >= {"energy", "channel", "breakage", "stuck"}
+    assert ("jam" in checks) == (cal.jam is not None)
+    for name, c in checks.items():
+        step = 1e-3 * (d.settings.jam_stride if name == "jam" else 1)
+        assert c is not None, name  # 4 runs of 20 s: two folds of two runs each
+        assert c == split_check([excursion_maxima(p[name]) for p in paths],
+                                [p[name].size * step for p in paths], base_quantile=0.9), name
+    assert back.extra["split_check"] == checks
     assert d.fault_spans("stuck") == (10, 20, 30, 40)
     # B(t) against the direct sum over every breakage hypothesis's first d samples, the best
     # of the spans d = 4, 8, 11, 15 (onset d - 1 samples back)

@@ -16,6 +16,7 @@ from chainwatch.sequential import (
     cusum_path,
     excursion_maxima,
     siegmund_arl,
+    split_check,
 )
 
 
@@ -200,3 +201,64 @@ def test_tail_laws_and_their_inverse():
         calibrate_threshold(paths, 1e-3, 0.5, "up", 20.0, tail="weibull")
     with pytest.raises(ConfigError, match="confidence"):
         calibrate_threshold(paths, 1e-3, 0.5, "up", 20.0, confidence=1.0)
+
+
+def _runs_of_cusum_maxima(rng, n_runs: int, samples: int, drift: float = 0.5):
+    paths = [cusum_path(rng.standard_normal(samples), drift, "up") for _ in range(n_runs)]
+    return [excursion_maxima(p) for p in paths], [p.size * 1e-3 for p in paths]
+
+
+def test_split_check_passes_runs_of_one_law_and_counts_as_its_fit_expects():
+    # every run white noise: half the runs' tail predicts the other half's, so the Poisson
+    # p-value is small no more often than its level says (Bonferroni over 3 counts makes it
+    # conservative), and the counts seen are near the expected ones summed over 20 splits
+    rng = np.random.default_rng(4)
+    small, seen, expected = 0, np.zeros(3), np.zeros(3)
+    for _ in range(20):
+        m, secs = _runs_of_cusum_maxima(rng, 8, 10000)
+        c = split_check(m, secs, base_quantile=0.9)
+        assert c is not None and c["counts"] == [10.0, 3.0, 1.0]
+        # each fold's fit expects each count in the other's seconds
+        assert np.allclose(c["expected"], [[10.0, 3.0, 1.0]] * 2)
+        small += c["p_value"] < 0.01
+        seen += np.sum(c["observed"], axis=0)
+        expected += np.sum(c["expected"], axis=0)
+    assert small <= 1
+    assert np.all(seen < 1.6 * expected) and np.all(seen > 0.5 * expected), (seen, expected)
+
+
+def test_split_check_flags_rare_events_that_some_runs_lack():
+    # the odd runs each hold three rare bursts (coal-load ramps, say) that lift the CUSUM far
+    # above its white-noise excursions: the even runs' fit does not expect them (the odd
+    # runs' fit, which has them, expects more than the even runs show: one-sided, no flag)
+    rng = np.random.default_rng(5)
+    paths = []
+    for r in range(8):
+        x = rng.standard_normal(10000)
+        if r % 2:
+            for k0 in (2000, 5000, 8000):
+                x[k0:k0 + 60] += 3.0
+        paths.append(cusum_path(x, 0.5, "up"))
+    m = [excursion_maxima(p) for p in paths]
+    secs = [p.size * 1e-3 for p in paths]
+    c = split_check(m, secs, base_quantile=0.9)
+    assert c["p_value"] < 1e-3
+    assert c["observed"][0][2] >= 12 > 1 == pytest.approx(c["expected"][0][2])
+    assert c["observed"][1][2] <= c["expected"][1][2]
+    # with the bursts in no run (the same noise), nothing is flagged
+    rng = np.random.default_rng(5)
+    calm = [excursion_maxima(cusum_path(rng.standard_normal(10000), 0.5, "up"))
+            for _ in range(8)]
+    assert split_check(calm, secs, base_quantile=0.9)["p_value"] > 0.01
+
+
+def test_split_check_needs_runs_and_checks_its_input():
+    rng = np.random.default_rng(6)
+    m, secs = _runs_of_cusum_maxima(rng, 3, 5000)
+    assert split_check(m, secs) is None  # fewer than 4 runs: no two folds of 2
+    m, secs = _runs_of_cusum_maxima(rng, 4, 200)
+    assert split_check(m, secs, min_excursions=1000) is None
+    with pytest.raises(ConfigError, match="runs of maxima"):
+        split_check(m, secs[:3])
+    with pytest.raises(ConfigError, match="counts"):
+        split_check(m, secs, counts=(3.0, 0.0))

@@ -33,6 +33,7 @@ __all__ = [
     "excursion_maxima",
     "gpd_fit",
     "siegmund_arl",
+    "split_check",
 ]
 
 _MODES = ("up", "down")
@@ -383,3 +384,72 @@ def calibrate_threshold(
         confidence=float(confidence),
         point_threshold=h_point,
     )
+
+
+def split_check(maxima: list[np.ndarray], seconds: list[float], *,
+                base_quantile: float = 0.5, tail: str = "gpd",
+                counts: tuple[float, ...] = (10.0, 3.0, 1.0), min_excursions: int = 10
+                ) -> dict[str, object] | None:
+    """Two-fold check that a tail fit on some nominal runs predicts the others.
+
+    A threshold is extrapolated from the tail of the nominal runs' excursion maxima; that is
+    only as good as the runs are a fair sample of the running the detector will see.  Rare
+    events (a coal-load ramp, a speed change) make a heavy tail that some runs may lack.  The
+    runs are split in two folds (alternate runs); each fold's tail is fitted as the calibration
+    fits it (point estimate, :func:`calibrate_threshold` without the bound) and the other
+    fold's excursions are counted above the levels that fit expects to be exceeded ``counts``
+    times in the other fold's seconds.  A fit too light for the other fold shows more than
+    expected; the check is one-sided.
+
+    Parameters
+    ----------
+    maxima : list of (M_r,) arrays
+        Excursion maxima of each nominal run (:func:`excursion_maxima`), all of them.
+    seconds : list of float
+        Armed seconds of each run.
+    base_quantile, tail, min_excursions : as for :func:`calibrate_threshold`.
+    counts : tuple of float
+        Expected exceedances in the other fold at which to compare.
+
+    Returns
+    -------
+    dict or None
+        ``{"counts": [...], "expected": [[...], [...]], "observed": [[...], [...]],
+        "p_value": p}``: per direction (the even runs' fit against the odd runs, then the odd
+        runs' against the even) and count, the expected and observed exceedances, and p the
+        smallest Poisson probability of seeing at least the observed count given the expected
+        one, times the number of comparisons (Bonferroni).  None when there are fewer than 4
+        runs or a fold has fewer than ``min_excursions`` excursions.
+
+    Raises
+    ------
+    ConfigError
+        If ``maxima`` and ``seconds`` differ in length or ``counts`` are not > 0.
+    """
+    from scipy.stats import poisson
+
+    if len(maxima) != len(seconds):
+        raise ConfigError(f"split_check: {len(maxima)} runs of maxima, {len(seconds)} of "
+                          "seconds")
+    if not counts or any(not k > 0 for k in counts):
+        raise ConfigError(f"split_check: counts {counts} must be > 0")
+    if len(maxima) < 4:
+        return None
+    runs = [np.asarray(m, dtype=float) for m in maxima]
+    folds = [(np.concatenate(runs[f::2]), float(sum(seconds[f::2]))) for f in (0, 1)]
+    if any(m.size < min_excursions or not s > 0 for m, s in folds):
+        return None
+    expected = np.zeros((2, len(counts)))
+    observed = np.zeros((2, len(counts)), dtype=int)
+    for f in (0, 1):
+        (m_fit, s_fit), (m_test, s_test) = folds[f], folds[1 - f]
+        base, shape, scale, rate = _tail_fit(m_fit, s_fit, base_quantile, tail)
+        for i, k in enumerate(counts):
+            p = min(k / (rate * s_test), 1.0)
+            level = base + _quantile(p, shape, scale)
+            expected[f, i] = rate * s_test * p
+            observed[f, i] = int(np.sum(m_test >= level))
+    p_min = min(float(poisson.sf(o - 1, e)) for o, e in zip(observed.ravel(), expected.ravel(),
+                                                               strict=True))
+    return {"counts": [float(k) for k in counts], "expected": expected.tolist(),
+            "observed": observed.tolist(), "p_value": min(1.0, expected.size * p_min)}

@@ -13,7 +13,10 @@ between false alarms each (the energy, channel and, with a bank, jam and (opt-in
 and stuck-scraper tests share the budget:
 their rates add up to the target), each at the 90 % upper confidence bound of a bootstrap over
 the nominal runs (the per-channel weights of the channel test excepted, see :func:`calibrate`).
-The baselines are calibrated on the same recordings, in the same way.
+The baselines are calibrated on the same recordings, in the same way.  Each test's tail is then
+checked across the runs (:func:`chainwatch.sequential.split_check`: alternate runs fitted, the
+others counted; ``extra.split_check``): a small ``p_value`` says the nominal runs do not pin
+that test's tail (too few of them, or of some operating condition), whatever its fit says.
 
 The JSON file holds: ``format``, ``conveyor`` (name) and ``conveyor_hash``, ``sensors``,
 ``dt_s``, ``observer`` (stiffness/mass factors), ``settings``, ``target_mtbfa_s``,
@@ -42,7 +45,12 @@ from chainwatch.detection.baselines import baseline_paths, calibrate_baselines
 from chainwatch.detection.detector import FAULT_TEST_WINDOWS, Detector, DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.recording import DRIVE_COLUMNS, Recording, json_default
-from chainwatch.sequential import CusumCalibration, calibrate_threshold
+from chainwatch.sequential import (
+    CusumCalibration,
+    calibrate_threshold,
+    excursion_maxima,
+    split_check,
+)
 
 __all__ = ["Calibration", "calibrate", "conveyor_hash", "drive_stream", "load_calibration",
            "measure_arming", "measure_drive_arming", "nominal_recordings",
@@ -164,6 +172,10 @@ class Calibration:
             raise ConfigError(f"calibration.dt_s: made for {self.dt_s:g} s samples, the "
                               f"recording has {dt:g} s")
 
+
+#: A test whose split check (``extra.split_check``) has a p-value below this is reported as
+#: not pinned by the nominal runs (`chainwatch calibrate` warns).
+SPLIT_CHECK_ALPHA = 0.01
 
 #: Spacing of the nominal instants the jam classification's one-side GLR is measured at (s).
 JAM_KAPPA_EVERY_S = 0.5
@@ -833,6 +845,18 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         cal_f[kind] = calibrate_threshold([np.maximum(p - base, 0.0) for p in pf[kind]],
                                           detector.dt, 0.0, "up", n_tests * target_mtbfa_s,
                                           min_excursions=10, base_quantile=TAIL_QUANTILE)
+    # does half the runs' tail predict the other half's?  (sequential.split_check; a test
+    # whose tail the runs do not pin is not false-alarm-calibrated, whatever its fit says)
+    tails = {"energy": (pe, detector.dt), "channel": (pc, detector.dt)}
+    if cal_j is not None:
+        tails["jam"] = ([np.maximum(p - norm["jam_base"], 0.0) for p in pj],
+                        detector.dt * st.jam_stride)
+    for kind in fault_on:
+        tails[kind] = ([np.maximum(p - norm[f"{kind}_base"], 0.0) for p in pf[kind]],
+                       detector.dt)
+    split = {name: split_check([excursion_maxima(p) for p in paths],
+                               [p.size * step for p in paths], base_quantile=TAIL_QUANTILE)
+             for name, (paths, step) in tails.items()}
     cal = Calibration(
         conveyor=detector.conveyor.name, conveyor_hash=conveyor_hash(detector.conveyor),
         sensors=detector.sensors, dt_s=detector.dt,
@@ -842,5 +866,6 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         arming=arming, jam=cal_j, breakage=cal_f.get("breakage"), stuck=cal_f.get("stuck"))
     cal.extra["extrapolated_mtbfa_s"] = cal.extrapolated_mtbfa_s()
     cal.extra["jam_test"] = jam_note
+    cal.extra["split_check"] = split
     detector.calibration = cal
     return cal

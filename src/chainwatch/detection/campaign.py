@@ -814,6 +814,14 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
                     c["energy"]["threshold"] <= c["energy"]["max_nominal"] * (1 + 1e-6)
                     or c["channel"]["threshold"] <= c["channel"]["max_nominal"] * (1 + 1e-6)),
             }
+            # the calibration's split check of each test's tail (sequential.split_check):
+            # the tests whose runs do not pin it (absent in calibrations made before it)
+            from chainwatch.detection.calibration import SPLIT_CHECK_ALPHA
+
+            checks = c["extra"].get("split_check")
+            grp["setups"][sid]["split_check_failed"] = None if checks is None else sorted(
+                name for name, v in checks.items()
+                if v is not None and v["p_value"] < SPLIT_CHECK_ALPHA)
             for name in ("jam", "breakage", "stuck"):  # GLR tests, above their median; or off
                 t = c.get(name)
                 grp["setups"][sid][f"{name}_threshold"] = None if t is None else t["threshold"]
@@ -924,6 +932,14 @@ def _fmt(x: Any, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
     return fmt.format(x * scale)
 
 
+def _split_cell(failed: list[str] | None) -> str:
+    """The setups table's split-check cell: the tests whose tails the calibration's runs do
+    not pin, "none", or "-" for a calibration made before the check."""
+    if failed is None:
+        return "-"
+    return ", ".join(failed) if failed else "none"
+
+
 def summary_markdown(summary: dict[str, Any]) -> str:
     """The summary as markdown tables (one section per q)."""
     width = summary.get("located_width", DEFAULTS["located_width"])
@@ -941,8 +957,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines += ["| setup | arming (s) | conveyor estimate (s) | calibration (h) | energy h / "
                   "nominal max | channel h / nominal max | jam h / nominal max | breakage h / "
                   "nominal max | stuck h / nominal max | extrapolated MTBFA (h, tail fit at the "
-                  "thresholds) |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "thresholds) | tails not pinned by the runs (split check) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for sid, st in grp["setups"].items():
             flag = (" (a threshold is the nominal maximum, above its tail-fit value)"
                     if st["threshold_at_nominal_max"] else "")
@@ -955,7 +971,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                          f"{st['energy_threshold']:.1f} / {st['energy_max_nominal']:.1f} | "
                          f"{st['channel_threshold']:.1f} / {st['channel_max_nominal']:.1f} | "
                          f"{glr['jam']} | {glr['breakage']} | {glr['stuck']} | "
-                         f"{_fmt(st['extrapolated_mtbfa_h'], 1, '{:.3g}')}{flag} |")
+                         f"{_fmt(st['extrapolated_mtbfa_h'], 1, '{:.3g}')}{flag} | "
+                         f"{_split_cell(st.get('split_check_failed'))} |")
         lines.append("")
         if any(st.get(f"{name}_threshold") is not None for st in grp["setups"].values()
                for name in ("jam", "breakage", "stuck")):

@@ -99,12 +99,41 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
                                       rate_hz=1.0 / dt), progress=progress,
               bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
                                         progress=progress))
+    for line in split_check_lines(det.calibration, warnings_only=True):
+        echo(line)
     if save_to is not None:
         det.raw_bank.save(save_to.with_suffix(".bank.npz"))
         det.calibration.bank_file = save_to.with_suffix(".bank.npz").name
         det.calibration.save(save_to)
         det.calibration.bank_file = str(save_to.with_suffix(".bank.npz"))
     return det
+
+
+def split_check_lines(cal, warnings_only: bool = False) -> list[str]:
+    """Lines on the calibration's split check of each test's tail (``extra.split_check``): a
+    warning for each test whose tail the nominal runs do not pin (p below
+    ``SPLIT_CHECK_ALPHA``), and unless ``warnings_only`` the counts of every test."""
+    from chainwatch.detection.calibration import SPLIT_CHECK_ALPHA
+
+    checks = cal.extra.get("split_check") or {}
+    lines, seen = [], []
+    for name, c in checks.items():
+        if c is None:
+            seen.append(f"{name} too few runs or excursions to check")
+            continue
+        counts = " and ".join("/".join(f"{e:.3g}" for e in fold) for fold in c["expected"])
+        got = " and ".join("/".join(str(o) for o in fold) for fold in c["observed"])
+        seen.append(f"{name} {got} seen where {counts} expected (p = {c['p_value']:.2g})")
+        if c["p_value"] < SPLIT_CHECK_ALPHA:
+            lines.append(f"warning: the {name} test's false-alarm tail differs between the "
+                         f"nominal runs (half of them fitted, the other half seen: {got} "
+                         f"excursions where {counts} expected, p = {c['p_value']:.2g}); its "
+                         "threshold is not false-alarm-calibrated: record more nominal running, "
+                         "of every operating condition (coal-load changes, speeds)")
+    if not warnings_only and seen:
+        lines.insert(0, "tail split check (alternate runs fitted, the others counted): "
+                     + "; ".join(seen))
+    return lines
 
 
 def detect_recording(det, rec) -> tuple[Any, dict[str, list]]:
@@ -177,6 +206,8 @@ def register(group: click.Group) -> None:
                if getattr(cal, name) is not None]
         click.echo(f"jam test {cal.extra.get('jam_test', 'off')}"
                    + ("; " + ", ".join(glr) if glr else ""))
+        for line in split_check_lines(cal):
+            click.echo(line)
         if "speed_range" in cal.norm:
             lo, hi = cal.norm["speed_range"]
             click.echo(f"speed set point {lo:.2f}-{hi:.2f} x the steady speed in the nominal "
