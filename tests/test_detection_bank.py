@@ -465,3 +465,49 @@ def test_time_whitened_bank_filters_the_tension_signatures_exactly(tiny_bank):
     assert b.drive_signatures is tiny_bank.drive_signatures
     assert b.meta["innov_ar_order"] == 3
     assert not np.allclose(b.signatures[h], tiny_bank.signatures[h])
+
+
+def test_nuisance_directions_of_a_slow_common_component_are_found_and_removed(tiny_bank):
+    # white innovations plus a slow common component (a coal-load level, say) along one fixed
+    # direction per side: the fitted axis is that direction, its variance in 100-sample means
+    # far above white noise's and the next ones at white noise's; the projected bank keeps
+    # the part of each signature orthogonal to it and the drive signatures as they are
+    from chainwatch.detection.calibration import fit_innov_nuisance, nuisance_projection
+
+    rng = np.random.default_rng(8)
+    q = 5
+    channels = [(s, p) for s in ("left", "right") for p in range(1, q + 1)]
+    u = {s: rng.standard_normal(q) for s in ("left", "right")}
+    u = {s: v / np.linalg.norm(v) for s, v in u.items()}
+    runs = []
+    for _ in range(3):
+        level = np.repeat(rng.uniform(-1, 1, 20), 1000)  # a new level every second
+        x = rng.standard_normal((level.size, 2 * q))
+        x[:, :q] += np.outer(level, u["left"])
+        x[:, q:] += np.outer(level, -2 * u["right"])
+        runs.append(x)
+    bases, var = fit_innov_nuisance(runs, channels, 1, 100)
+    for s in ("left", "right"):
+        b = np.asarray(bases[s])[:, 0]
+        assert abs(b @ u[s]) > 0.999 and b[np.argmax(np.abs(b))] > 0
+        assert var[s][0] > 20 and all(0.6 < v < 1.6 for v in var[s][1:]), var[s]
+    p = nuisance_projection(bases, channels)
+    y = runs[0] @ p
+    assert np.abs(y[:, :q] @ np.asarray(bases["left"])).max() < 1e-9
+    with pytest.raises(ConfigError, match="must be below the 5 channels"):
+        fit_innov_nuisance(runs, channels, 5, 100)
+    with pytest.raises(ConfigError, match="blocks of 100000 samples"):
+        fit_innov_nuisance(runs, channels, 1, 100_000)
+    # the bank's tension signatures through the same projection (its own channels)
+    c = tiny_bank.signatures.shape[2]
+    pb = np.eye(c)
+    v = rng.standard_normal(c // 2)
+    v /= np.linalg.norm(v)
+    pb[: c // 2, : c // 2] -= np.outer(v, v)
+    b = tiny_bank.projected(pb)
+    assert np.allclose(b.signatures, tiny_bank.signatures @ pb)
+    assert np.allclose(b.signatures[..., : c // 2] @ v, 0.0)
+    assert b.drive_signatures is tiny_bank.drive_signatures
+    assert b.meta["innov_nuisance_removed"] == 1
+    with pytest.raises(ConfigError, match="left basis of shape"):
+        nuisance_projection({"left": [[1.0]] * 3}, channels)

@@ -659,6 +659,34 @@ def test_detect_cli_says_when_the_speed_leaves_the_calibrated_range(det, tmp_pat
     assert "no fault detected" in r.output
 
 
+def _small_calibrated(settings):
+    """paper_lab q = 3 with ``settings``, calibrated on 4 x 12 s with a small bank; returns
+    (detector, calibration, a function yielding the calibration's runs again)."""
+    conv = load_conveyor("paper_lab")
+    pts = layout(conv.n, 3)
+    d = Detector(conv, {"left": pts, "right": pts}, 1e-3, settings=settings)
+
+    def runs():
+        return nominal_recordings(conv, d.sensors, 4, 12.0, coal_kg_per_m=(0.0, 150.0))
+
+    cal = calibrate(d, runs(), bank=lambda d: build_bank(d, step=4, window=40,
+                                                         training=TrainingConfig(phases=2)))
+    return d, cal, runs
+
+
+def _transform_is_exact(d, cal, runs):
+    """On the calibration's own runs the paths reach exactly the maxima the thresholds were
+    fitted on, and the detector's innovations are the untransformed ones through
+    :meth:`Detector.time_whiten`; returns the untransformed innovations of the first run."""
+    for name in ("energy", "channel"):
+        top = max(float(d.nominal_paths(r)[name].max()) for r in runs())
+        assert top == pytest.approx(getattr(cal, name).max_nominal, rel=1e-9), name
+    rec = next(runs())
+    raw = Detector(d.conveyor, d.sensors, 1e-3).whitened_stack(rec)
+    assert np.allclose(d.whitened_stack(rec), d.time_whiten(raw))
+    return raw
+
+
 def test_innovation_time_whitening_is_the_same_in_calibration_and_detection():
     # settings.innov_ar_order: the calibration fits the filters on its nominal innovations;
     # the detector then filters its innovations, its bank (not the saved raw bank) and its
@@ -666,28 +694,52 @@ def test_innovation_time_whitening_is_the_same_in_calibration_and_detection():
     # the thresholds were fitted on; a breakage is still typed and sided
     from chainwatch.detection.detector import DetectorSettings
 
-    conv = load_conveyor("paper_lab")
-    pts = layout(conv.n, 3)
-    d = Detector(conv, {"left": pts, "right": pts}, 1e-3,
-                 settings=DetectorSettings(innov_ar_order=4))
-
-    def runs():
-        return nominal_recordings(conv, d.sensors, 4, 12.0, coal_kg_per_m=(0.0, 150.0))
-
-    cal = calibrate(d, runs(), bank=lambda d: build_bank(d, step=4, window=40,
-                                                         training=TrainingConfig(phases=2)))
+    d, cal, runs = _small_calibrated(DetectorSettings(innov_ar_order=4))
+    conv = d.conveyor
     ar = np.asarray(cal.norm["innov_ar"])
     assert ar.shape == (d.n_channels, 4) and len(cal.norm["innov_ar_sd"]) == d.n_channels
     assert d.innov_ar is not None and d.bank is not d.raw_bank
     assert np.allclose(d.bank.signatures, d.raw_bank.time_whitened(*d.innov_ar).signatures)
-    for name in ("energy", "channel"):
-        top = max(float(d.nominal_paths(r)[name].max()) for r in runs())
-        assert top == pytest.approx(getattr(cal, name).max_nominal, rel=1e-9), name
-    rec = next(runs())
-    raw = Detector(conv, d.sensors, 1e-3).whitened_stack(rec)
-    assert np.allclose(d.whitened_stack(rec), d.time_whiten(raw))
+    _transform_is_exact(d, cal, runs)
     d.calibration = None  # clears the filters with the calibration
     assert d.innov_ar is None and d.bank is d.raw_bank
+    d.calibration = cal
+    res = d.run(simulate(conv, 2.6, 1000.0, 71, sensors=d.sensors,
+                         faults=["breakage:right:40@2.2"]))
+    assert res.alarms and (res.alarms[0].type, res.alarms[0].side) == ("breakage", "right")
+
+
+def test_innovation_nuisance_directions_are_fitted_and_projected_out_alike():
+    # settings.innov_nuisance_rank: slow directions of each side's innovations fitted at
+    # calibration and projected out of the innovations, the bank and the statistics alike
+    # (before the time-whitening filters): exact on the calibration's own runs, and a breakage
+    # is still typed and sided
+    from chainwatch.detection.calibration import nuisance_projection
+    from chainwatch.detection.detector import DetectorSettings
+
+    with pytest.raises(ConfigError, match="innov_nuisance_window"):
+        DetectorSettings(innov_nuisance_window=1)
+    d, cal, runs = _small_calibrated(DetectorSettings(
+        innov_nuisance_rank=1, innov_nuisance_window=50, innov_ar_order=4))
+    conv = d.conveyor
+    for side in ("left", "right"):
+        u = np.asarray(cal.norm["innov_nuisance"][side])
+        assert u.shape == (3, 1) and np.allclose(u.T @ u, 1.0)
+        assert len(cal.norm["innov_nuisance_var"][side]) == 3  # all a side has
+    p = nuisance_projection(cal.norm["innov_nuisance"], d.channels)
+    assert np.allclose(d.innov_proj, p) and np.allclose(p @ p, p)
+    assert np.allclose(p[:3, 3:], 0.0) and np.trace(p) == pytest.approx(4.0)
+    assert np.allclose(d.bank.signatures,
+                       d.raw_bank.projected(p).time_whitened(*d.innov_ar).signatures)
+    raw = _transform_is_exact(d, cal, runs)
+    # the projected innovations have nothing left along the fitted directions
+    d_proj = Detector(conv, d.sensors, 1e-3)
+    d_proj.innov_proj = p
+    for side, sl in (("left", slice(0, 3)), ("right", slice(3, 6))):
+        u = np.asarray(cal.norm["innov_nuisance"][side])[:, 0]
+        assert np.abs(d_proj.time_whiten(raw)[:, sl] @ u).max() < 1e-9
+    d.calibration = None  # clears the projection with the calibration
+    assert d.innov_proj is None and d.innov_ar is None and d.bank is d.raw_bank
     d.calibration = cal
     res = d.run(simulate(conv, 2.6, 1000.0, 71, sensors=d.sensors,
                          faults=["breakage:right:40@2.2"]))

@@ -121,6 +121,18 @@ class Bank:
         return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
                     {**self.meta, "drive_sd": sd.tolist()}, self.phase)
 
+    def projected(self, proj: Any) -> Bank:
+        """The bank with every signature's tension channels through the nuisance projection
+        ``proj`` (C, C), symmetric, block-diagonal over the chain sides
+        (:attr:`chainwatch.detection.detector.Detector.innov_proj`); the drive signatures as
+        they are."""
+        p = np.asarray(proj, dtype=float)
+        return Bank(self.kind, self.side, self.point, self.channel, self.signatures @ p,
+                    self.scale, self.dt,
+                    {**self.meta,
+                     "innov_nuisance_removed": round(float(p.shape[0] - np.trace(p)))},
+                    self.phase, self.drive_signatures)
+
     def time_whitened(self, ar: Any, sd: Any) -> Bank:
         """The bank with every signature's tension channels through the innovations'
         time-whitening filters ``ar`` (C, p) over their sd ``sd`` (C,)

@@ -588,6 +588,68 @@ def fit_channel_ar(streams: list[np.ndarray], order: int,
     return np.stack([solve_toeplitz(r[:order, j], r[1:, j]) for j in range(d)])
 
 
+def fit_innov_nuisance(streams: list[np.ndarray], channels: list[tuple[str, int]],
+                       rank: int, window: int) -> tuple[dict[str, list], dict[str, list]]:
+    """Slow nuisance directions of whitened innovations, per chain side.
+
+    ``streams`` are armed nominal innovations (T_i, C), channels ``channels`` ((side, point)
+    per column).  For each side, the means over consecutive ``window``-sample blocks of that
+    side's channels (each run's own, NaN counted 0) give the covariance of the innovations'
+    slow part, ``window`` x it being the identity for white noise; its ``rank`` principal axes
+    are the directions the observer's misfit of slow nominal changes (coal load) shows in.
+    Returns ({side: (q, rank) orthonormal basis as lists}, {side: the largest variances of
+    the means in units of white noise's, ``rank`` + 3 of them, as a diagnostic}).
+
+    Raises
+    ------
+    ConfigError
+        If ``rank`` is not below a side's number of channels, or the runs are shorter than
+        a few windows.
+    """
+    bases: dict[str, list] = {}
+    var: dict[str, list] = {}
+    for side in dict.fromkeys(s for s, _ in channels):
+        cols = [i for i, (s, _) in enumerate(channels) if s == side]
+        if not 0 < rank < len(cols):
+            raise ConfigError(f"settings.innov_nuisance_rank: {rank} must be below the "
+                              f"{len(cols)} channels of the {side} side")
+        blocks = []
+        for x in streams:
+            x = np.nan_to_num(np.asarray(x, dtype=float)[:, cols])
+            nb = x.shape[0] // window
+            if nb:
+                blocks.append(x[:nb * window].reshape(nb, window, len(cols)).mean(axis=1))
+        m = np.concatenate(blocks) if blocks else np.zeros((0, len(cols)))
+        if m.shape[0] < 4 * len(cols):
+            raise ConfigError(f"calibrate (settings.innov_nuisance_rank): {m.shape[0]} blocks "
+                              f"of {window} samples on the {side} side, need at least "
+                              f"{4 * len(cols)}: record longer nominal runs or shorten "
+                              "settings.innov_nuisance_window")
+        ev, vec = np.linalg.eigh(m.T @ m / m.shape[0])
+        order = np.argsort(ev)[::-1]
+        basis = vec[:, order[:rank]]
+        basis *= np.where(basis[np.argmax(np.abs(basis), axis=0), range(rank)] < 0, -1.0, 1.0)
+        bases[side] = basis.tolist()
+        var[side] = (ev[order[:rank + 3]] * window).tolist()
+    return bases, var
+
+
+def nuisance_projection(bases: dict[str, Any], channels: list[tuple[str, int]]) -> np.ndarray:
+    """(C, C) projection I - U U^T, block-diagonal over the chain sides, of the nuisance
+    directions ``bases`` ({side: (q, r)} from :func:`fit_innov_nuisance`) for the detector's
+    ``channels``."""
+    c = len(channels)
+    proj = np.eye(c)
+    for side, basis in bases.items():
+        cols = [i for i, (s, _) in enumerate(channels) if s == side]
+        u = np.asarray(basis, dtype=float)
+        if u.ndim != 2 or u.shape[0] != len(cols):
+            raise ConfigError(f"calibration norm.innov_nuisance: {side} basis of shape "
+                              f"{u.shape}, the detector has {len(cols)} {side} channels")
+        proj[np.ix_(cols, cols)] -= u @ u.T
+    return proj
+
+
 def ar_whiten(x: np.ndarray, ar: Any, axis: int = 0) -> np.ndarray:
     """Streams ``x`` (time along ``axis``, the D channels last: drive residuals, innovations,
     or signatures of either) through the whitening filters e_k = x_k - sum_i a_i x_(k-i)
@@ -669,6 +731,17 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     arming["arm_time_s"] = float(given if given is not None else arming["arm_time_s"])
     detector.settings = dataclasses.replace(detector.settings, arm_time_s=arming["arm_time_s"])
     st: DetectorSettings = detector.settings
+    nuisance = None
+    if st.innov_nuisance_rank > 0:
+        # the innovations' slow nuisance directions (settings.innov_nuisance_rank), fitted on
+        # the armed nominal innovations and projected out before everything else, the
+        # time-whitening filters' fit included (Detector.innov_proj)
+        ks = [detector.arm_index(t) for t, *_ in runs]
+        nuisance = fit_innov_nuisance([w[k:] for (_, w, _, _), k in zip(runs, ks, strict=True)],
+                                      detector.channels, st.innov_nuisance_rank,
+                                      st.innov_nuisance_window)
+        detector.innov_proj = nuisance_projection(nuisance[0], detector.channels)
+        runs = [(t, detector.time_whiten(w), mon, rec) for t, w, mon, rec in runs]
     innov_ar = None
     if st.innov_ar_order > 0:
         # the innovations' time-whitening filters (settings.innov_ar_order), fitted on the armed
@@ -768,6 +841,8 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     norm["drive_stream_sd"] = sd_raw.tolist()
     if innov_ar is not None:
         norm["innov_ar"], norm["innov_ar_sd"] = innov_ar[0].tolist(), innov_ar[1].tolist()
+    if nuisance is not None:
+        norm["innov_nuisance"], norm["innov_nuisance_var"] = nuisance
     if st.drive_ar_order > 0:
         norm["drive_ar"] = drive_ar.tolist()
     norm["side_window_sd"] = _side_window_sd(detector, whitened, norm)

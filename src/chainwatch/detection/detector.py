@@ -178,6 +178,18 @@ class DetectorSettings:
         Off by default: AR(50) on field_300m brings the breakage matched filter's nominal
         maxima to white noise's, but the CUSUM tests found no more breakages with it
         (field_300m_quick, README); a matched-filter breakage test would use it.
+    innov_nuisance_rank : per chain side, the number of slow directions of the whitened
+        innovations (across that side's channels) projected out of every test, the bank's
+        signatures and the sensor responses (0 = none), before the time-whitening filters
+        (``innov_ar_order``).  The directions are the principal axes of the innovations'
+        ``innov_nuisance_window``-sample means on the calibration's nominal runs
+        (:func:`~chainwatch.detection.calibration.fit_innov_nuisance`): where the observer's
+        model misfits a slow change of nominal running, such as the coal load it does not
+        carry, the innovations follow it in a few fixed directions (field_300m, q = 15: two
+        axes of 158 and 27 x white noise's variance in 100 ms means, the same on both chains,
+        the rest below 0.6; README).  A fault whose signature lies in them is lost with them:
+        the bank's limits are computed on the projected signatures.
+    innov_nuisance_window : samples of the means the nuisance directions are fitted on.
     break_window : samples of the breakage test's matched filter (0 = no breakage test;
         :meth:`Detector.fault_statistic`): the GLR of the bank's best breakage hypothesis
         over its first samples (up to ``break_window``; onset 1/4, 1/2, 3/4 or all of the
@@ -246,6 +258,8 @@ class DetectorSettings:
     drive_glr_weight: float = 0.5
     drive_ar_order: int = 0
     innov_ar_order: int = 0
+    innov_nuisance_rank: int = 0
+    innov_nuisance_window: int = 100
     break_window: int = 0
     stuck_window: int = 0
     jam_stride: int = 4
@@ -264,6 +278,14 @@ class DetectorSettings:
             v = getattr(self, name)
             if not (isinstance(v, int) and 0 <= v <= 200):
                 raise ConfigError(f"settings.{name}: must be an integer 0..200 (got {v!r})")
+        v = self.innov_nuisance_rank
+        if not (isinstance(v, int) and 0 <= v <= 50):
+            raise ConfigError(f"settings.innov_nuisance_rank: must be an integer 0..50 "
+                              f"(directions per chain side; got {v!r})")
+        v = self.innov_nuisance_window
+        if not (isinstance(v, int) and 2 <= v <= 100_000):
+            raise ConfigError(f"settings.innov_nuisance_window: must be an integer "
+                              f"2..100000 (samples; got {v!r})")
         for name in FAULT_TEST_WINDOWS.values():
             v = getattr(self, name)
             if not (isinstance(v, int) and 0 <= v <= 1000):
@@ -364,6 +386,7 @@ class Detector:
         }
         self.channels = [(s, p) for s in self.sides for p in self.sensors[s]]
         self.innov_ar: tuple[np.ndarray, np.ndarray] | None = None
+        self.innov_proj: np.ndarray | None = None
         self._bank: Bank | None = None
         self._calibration: Any = None
 
@@ -376,11 +399,18 @@ class Detector:
 
     @calibration.setter
     def calibration(self, cal: Any) -> None:
+        from chainwatch.detection.calibration import nuisance_projection
+
         self._calibration = cal
         norm = getattr(cal, "norm", None) or {}
         self.innov_ar = ((np.asarray(norm["innov_ar"], dtype=float),
                           np.asarray(norm["innov_ar_sd"], dtype=float))
                          if norm.get("innov_ar") else None)
+        self.innov_proj = (nuisance_projection(norm["innov_nuisance"], self.channels)
+                           if norm.get("innov_nuisance") else None)
+
+    def _transformed(self) -> bool:
+        return self.innov_ar is not None or self.innov_proj is not None
 
     @property
     def raw_bank(self) -> Bank | None:
@@ -389,16 +419,23 @@ class Detector:
 
     @property
     def bank(self) -> Bank | None:
-        """The hypothesis bank as the tests see it: with :attr:`innov_ar` set, every
-        signature's tension channels through the innovations' time-whitening filters (exact:
-        a signature is zero before its onset)."""
-        if self._bank is None or self.innov_ar is None:
+        """The hypothesis bank as the tests see it: with :attr:`innov_proj` or
+        :attr:`innov_ar` set, every signature's tension channels through the same transform
+        as the innovations (:meth:`time_whiten`; exact: a signature is zero before its
+        onset)."""
+        if self._bank is None or not self._transformed():
             return self._bank
         cache = getattr(self, "_white_bank", None)
-        if cache is None or cache[0] is not self._bank or cache[1] is not self.innov_ar:
-            cache = (self._bank, self.innov_ar, self._bank.time_whitened(*self.innov_ar))
+        if (cache is None or cache[0] is not self._bank or cache[1] is not self.innov_ar
+                or cache[2] is not self.innov_proj):
+            bank = self._bank
+            if self.innov_proj is not None:
+                bank = bank.projected(self.innov_proj)
+            if self.innov_ar is not None:
+                bank = bank.time_whitened(*self.innov_ar)
+            cache = (self._bank, self.innov_ar, self.innov_proj, bank)
             self._white_bank = cache
-        return cache[2]
+        return cache[3]
 
     @bank.setter
     def bank(self, bank: Bank | None) -> None:
@@ -406,13 +443,23 @@ class Detector:
 
     def time_whiten(self, x: np.ndarray, axis: int = 0, cols: list[int] | None = None
                     ) -> np.ndarray:
-        """``x`` (time along ``axis``, channels last: all C, or the channels ``cols``) through
-        the innovations' time-whitening filters over their sd (:attr:`innov_ar`); ``x``
-        itself without them."""
-        if self.innov_ar is None:
+        """``x`` (time along ``axis``, channels last: all C, or the channels ``cols`` of whole
+        chain sides) with the nuisance directions projected out (:attr:`innov_proj`, per
+        side; a missing (NaN) value counts 0 and stays missing), then through the
+        innovations' time-whitening filters over their sd (:attr:`innov_ar`); ``x`` itself
+        without either."""
+        if not self._transformed():
             return x
         from chainwatch.detection.calibration import ar_whiten
 
+        if self.innov_proj is not None:
+            p = self.innov_proj if cols is None else self.innov_proj[np.ix_(cols, cols)]
+            x = np.asarray(x, dtype=float)
+            gone = np.isnan(x)
+            x = np.nan_to_num(x) @ p
+            x[gone] = np.nan
+        if self.innov_ar is None:
+            return x
         ar, sd = self.innov_ar
         if cols is not None:
             ar, sd = ar[cols], sd[cols]
@@ -466,7 +513,7 @@ class Detector:
             if masked and any(k[0] == s for k in masked):
                 rec = _masked_copy(rec, s, {p: k0 for (sd, p), k0 in masked.items() if sd == s})
             out[s] = side_residuals(obs, self.conveyor, rec, s)
-            if self.innov_ar is not None:
+            if self._transformed():
                 cols = [i for i, (sd, _) in enumerate(self.channels) if sd == s]
                 out[s] = dataclasses.replace(out[s], whitened=self.time_whiten(
                     out[s].whitened, cols=cols))
@@ -495,8 +542,9 @@ class Detector:
     def _impulse_responses(self, window: int) -> np.ndarray:
         """(C, W, C) whitened innovation response to a unit impulse in each channel's reading."""
         cache = getattr(self, "_impulse_cache", None)
-        key = self.innov_ar
-        if cache is None or cache[0] is not key or cache[1].shape[1] < window:
+        key = (self.innov_ar, self.innov_proj)
+        if (cache is None or cache[0][0] is not key[0] or cache[0][1] is not key[1]
+                or cache[1].shape[1] < window):
             steps = [self.sensor_signature(c, window) for c in range(self.n_channels)]
             imp = np.stack([np.diff(st, axis=0, prepend=0.0) for st in steps])
             cache = (key, self.time_whiten(imp, axis=1))

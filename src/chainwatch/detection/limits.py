@@ -91,8 +91,15 @@ def physical_limits(bank: Bank, n: int, *, drive_sd: np.ndarray | None = None,
 def calibrated_limits(bank: Bank, n: int, norm: dict[str, Any], **kw: Any) -> dict[str, Any]:
     """:func:`physical_limits` of a calibrated layout, its bank as the detector tests it: the
     tension signatures through the calibration's innovation whitening filters
-    (``norm["innov_ar"]``, if any), the drive signatures at their nominal sd
-    (``norm["drive_stream_sd"]``) through their filters (``norm["drive_ar"]``, if any)."""
+    (``norm["innov_ar"]``, if any) after the nuisance projection (``norm["innov_nuisance"]``,
+    if any), the drive signatures at their nominal sd (``norm["drive_stream_sd"]``) through
+    their filters (``norm["drive_ar"]``, if any)."""
+    if norm.get("innov_nuisance"):
+        from chainwatch.detection.calibration import nuisance_projection
+
+        sides = bank.meta.get("sensors") or {}
+        channels = [(s, p) for s in ("left", "right") for p in sides.get(s, [])]
+        bank = bank.projected(nuisance_projection(norm["innov_nuisance"], channels))
     if norm.get("innov_ar"):
         bank = bank.time_whitened(norm["innov_ar"], norm["innov_ar_sd"])
     return physical_limits(bank, n, drive_sd=norm.get("drive_stream_sd"),
