@@ -731,6 +731,12 @@ def test_innovation_nuisance_directions_are_fitted_and_projected_out_alike():
     assert np.allclose(p[:3, 3:], 0.0) and np.trace(p) == pytest.approx(4.0)
     assert np.allclose(d.bank.signatures,
                        d.raw_bank.projected(p).time_whitened(*d.innov_ar).signatures)
+    # the limits of the calibrated layout are those of the bank the tests see
+    from chainwatch.detection.limits import calibrated_limits, physical_limits
+
+    kw = {"kinds": ("breakage",)}
+    assert (calibrated_limits(d.raw_bank, conv.n, cal.norm, **kw)
+            == physical_limits(d.bank, conv.n, drive_sd=cal.norm["drive_stream_sd"], **kw))
     raw = _transform_is_exact(d, cal, runs)
     # the projected innovations have nothing left along the fitted directions
     d_proj = Detector(conv, d.sensors, 1e-3)
