@@ -187,8 +187,9 @@ class DetectorSettings:
         model misfits a slow change of nominal running, such as the coal load it does not
         carry, the innovations follow it in a few fixed directions (field_300m, q = 15: two
         axes of 125-137 and 31-32 x white noise's variance in 100 ms means on 10 and 40
-        nominal runs, the same on both chains, the rest below 0.7; README).  A fault whose signature lies in them is lost with them:
-        the bank's limits are computed on the projected signatures.
+        nominal runs, the same on both chains, the rest below 0.7; README).  A fault whose
+        signature lies in them is lost with them: the bank's limits are computed on the
+        projected signatures.
     innov_nuisance_window : samples of the means the nuisance directions are fitted on.
     break_window : samples of the breakage test's matched filter (0 = no breakage test;
         :meth:`Detector.fault_statistic`): the GLR of the bank's best breakage hypothesis
