@@ -20,7 +20,7 @@ from chainwatch.detection.calibration import (
     nominal_recordings,
 )
 from chainwatch.detection.campaign import _ring_dist, layout, poisson_upper
-from chainwatch.detection.detector import Detector, arc_centre
+from chainwatch.detection.detector import Detector, DetectorSettings, arc_centre
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 
@@ -122,6 +122,38 @@ def test_no_alarm_on_nominal_recording(det):
     res = _run(det, [], seed=77, duration=8.0)
     assert res.alarms == []
     assert res.channel_stat.max() < det.calibration.channel.threshold
+    assert res.info["low_tension"] == []  # paper_lab's chain stays taut
+
+
+def test_low_tension_spans_are_the_armed_stretches_below_the_level():
+    # two sides of 4 contact points; the right side dips twice 0.2 s apart (one stretch) and
+    # once more later, the left side only before arming
+    from chainwatch.detection.cli import low_tension_lines
+    from chainwatch.detection.detector import low_tension_spans
+
+    time = np.arange(0.0, 5.0, 0.01)
+    left = np.full((time.size, 4), 50e3)
+    right = left.copy()
+    left[10:20, 2] = 1e3  # before arming (k_arm = 50)
+    right[100:110, 3] = 8e3
+    right[130:140, 1] = 2e3  # 0.2 s after: the same stretch, its lowest at point 2
+    right[300:305, 0] = 9e3
+    spans = low_tension_spans({"left": left, "right": right}, time, 50, 10e3)
+    assert [(e["side"], e["point"], e["min_n"]) for e in spans] == [("right", 2, 2e3),
+                                                                    ("right", 1, 9e3)]
+    assert [(e["start_s"], e["end_s"]) for e in spans] == [pytest.approx((1.0, 1.39)),
+                                                           pytest.approx((3.0, 3.04))]
+    assert low_tension_spans({"left": left, "right": right}, time, 0, 10e3)[0]["side"] == "left"
+    assert low_tension_spans({"left": left, "right": right}, time, 50, 0.0) == []
+    assert low_tension_spans({"left": left, "right": right}, time, 50, 1e3) == []
+    det = Detector(load_conveyor("paper_lab"), {"left": [10], "right": [10]}, 1e-2)
+    lines = low_tension_lines(spans, det, show=1)
+    assert lines[0].startswith("note: the estimated tension falls below 1.5 kN (5 % of")
+    assert "in 2 stretch(es) while armed" in lines[0]
+    assert lines[1] == "note: right chain 1.00-1.39 s, lowest 2.0 kN at point 2"
+    assert lines[2] == "note: ... and 1 more"
+    with pytest.raises(ConfigError, match="low_tension_fraction"):
+        DetectorSettings(low_tension_fraction=1.0)
 
 
 def test_stuck_scraper_is_classified_stuck_with_force(det):

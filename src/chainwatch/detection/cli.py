@@ -136,6 +136,26 @@ def split_check_lines(cal, warnings_only: bool = False) -> list[str]:
     return lines
 
 
+def low_tension_lines(spans: list[dict[str, Any]], det, show: int = 3) -> list[str]:
+    """`chainwatch detect`'s note lines on the stretches of low estimated tension
+    (:func:`chainwatch.detection.detector.low_tension_spans`): the first ``show`` of them and
+    how many more."""
+    if not spans:
+        return []
+    frac = det.settings.low_tension_fraction
+    level = frac * det.conveyor.spec.tension.pretension_n
+    lines = [f"note: the estimated tension falls below {level / 1e3:.1f} kN ({frac * 100:g} % "
+             f"of the pretension) in {len(spans)} stretch(es) while armed: the chain may be "
+             "slack there, outside the linear model, and the false-alarm rate is not "
+             "calibrated for it (alarms then are uncertain)"]
+    for e in spans[:show]:
+        lines.append(f"note: {e['side']} chain {e['start_s']:.2f}-{e['end_s']:.2f} s, lowest "
+                     f"{e['min_n'] / 1e3:.1f} kN at point {e['point']}")
+    if len(spans) > show:
+        lines.append(f"note: ... and {len(spans) - show} more")
+    return lines
+
+
 def detect_recording(det, rec) -> tuple[Any, dict[str, list]]:
     """Run our detector and the baselines on a recording."""
     from chainwatch.detection.baselines import run_baselines
@@ -264,6 +284,8 @@ def register(group: click.Group) -> None:
                        f"nominal running {c_lo:.2f}-{c_hi:.2f} x; the false-alarm rate is not "
                        "calibrated at the other speeds (the drive residuals' tails change "
                        "with the speed): calibrate on nominal running at these speeds")
+        for line in low_tension_lines(res.info.get("low_tension", []), det):
+            click.echo(line)
         alarms = list(res.alarms)
         if baselines:
             for v in base.values():

@@ -191,6 +191,14 @@ class DetectorSettings:
         signature lies in them is lost with them: the bank's limits are computed on the
         projected signatures.
     innov_nuisance_window : samples of the means the nuisance directions are fitted on.
+    low_tension_fraction : the detector notes where the estimated tension at any contact
+        point falls below this share of the pretension while armed (0 = never;
+        :func:`low_tension_spans`, ``DetectionResult.info["low_tension"]``, printed by
+        `chainwatch detect`): the chain may be slack there, outside the linear model (its
+        links carry compression), and the tests' false-alarm rate is not calibrated for it.
+        A note, not an alarm: nothing else changes.  field_300m at heavy coal loads goes
+        slack beside the tail sprocket, where the observer's estimate falls to 2.5-12.7 kN
+        (README).
     break_window : samples of the breakage test's matched filter (0 = no breakage test;
         :meth:`Detector.fault_statistic`): the GLR of the bank's best breakage hypothesis
         over its first samples (up to ``break_window``; onset 1/4, 1/2, 3/4 or all of the
@@ -261,6 +269,7 @@ class DetectorSettings:
     innov_ar_order: int = 0
     innov_nuisance_rank: int = 0
     innov_nuisance_window: int = 100
+    low_tension_fraction: float = 0.05
     break_window: int = 0
     stuck_window: int = 0
     jam_stride: int = 4
@@ -283,6 +292,10 @@ class DetectorSettings:
         if not (isinstance(v, int) and 0 <= v <= 50):
             raise ConfigError(f"settings.innov_nuisance_rank: must be an integer 0..50 "
                               f"(directions per chain side; got {v!r})")
+        v = self.low_tension_fraction
+        if not (isinstance(v, (int, float)) and 0 <= v < 1):
+            raise ConfigError(f"settings.low_tension_fraction: must be a number in [0, 1) "
+                              f"(a share of the pretension; got {v!r})")
         v = self.innov_nuisance_window
         if not (isinstance(v, int) and 2 <= v <= 100_000):
             raise ConfigError(f"settings.innov_nuisance_window: must be an integer "
@@ -889,6 +902,9 @@ class Detector:
         n_search = max(1, round(st.search_s / self.dt))
         thr_e, thr_c = cal.energy.threshold, cal.channel.threshold
         monitored = {s: res[s].tensions[:, self.monitored_point - 1] for s in self.sides}
+        low = low_tension_spans({s: res[s].tensions for s in self.sides}, time, k_arm,
+                                st.low_tension_fraction
+                                * self.conveyor.spec.tension.pretension_n)
         from chainwatch.detection.calibration import drive_columns
 
         drive = drive_columns(rec)
@@ -972,7 +988,8 @@ class Detector:
             break
         return DetectionResult(alarms, time, ge_all, gc_all, monitored, self.monitored_point,
                                k_arm, {"masked": {f"{s}:{p}": int(k) for (s, p), k in
-                                                  masked.items()}})
+                                                  masked.items()},
+                                       "low_tension": low})
 
     def _health_events(self, rec: Recording, k_arm: int) -> list[dict[str, Any]]:
         st = self.settings
@@ -1329,6 +1346,38 @@ def arc_centre(low: int, high: int, n: int) -> int:
     past n; the lower of the two middle points of an even arc)."""
     width = (high - low) % n + 1
     return (low - 1 + (width - 1) // 2) % n + 1
+
+
+def low_tension_spans(tensions: dict[str, np.ndarray], time: np.ndarray, k_arm: int,
+                      level_n: float, *, merge_s: float = 0.5) -> list[dict[str, Any]]:
+    """Armed stretches where an estimated tension falls below ``level_n`` (N), per side.
+
+    ``tensions`` maps a side to its (T, n) estimated tensions (N, contact points 1..n at
+    indices 0..n-1).  Samples at or after ``k_arm`` whose smallest tension over the ring is
+    below the level form the stretches; stretches less than ``merge_s`` apart are one.  Each
+    is ``{"side", "start_s", "end_s", "point", "min_n"}``: its first and last sample's times
+    (s), the contact point (1-based) and value (N) of its smallest tension.  Empty when
+    ``level_n`` <= 0.
+    """
+    from chainwatch.points import to_point
+
+    out: list[dict[str, Any]] = []
+    if not level_n > 0:
+        return out
+    for side, t in tensions.items():
+        lo = t[k_arm:].min(axis=1)
+        hit = np.flatnonzero(lo < level_n) + k_arm
+        if hit.size == 0:
+            continue
+        gap = np.flatnonzero(np.diff(time[hit]) > merge_s)
+        for a, b in zip(np.r_[0, gap + 1], np.r_[gap, hit.size - 1], strict=True):
+            ks = hit[a:b + 1]
+            j = ks[int(np.argmin(t[ks].min(axis=1)))]
+            p = int(np.argmin(t[j]))
+            out.append({"side": side, "start_s": float(time[ks[0]]),
+                        "end_s": float(time[ks[-1]]), "point": to_point(p),
+                        "min_n": float(t[j, p])})
+    return sorted(out, key=lambda e: e["start_s"])
 
 
 def _run_lengths(mask: np.ndarray) -> np.ndarray:
