@@ -902,14 +902,16 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     if cal_c.threshold < h_ref:  # keep the per-channel (Bonferroni) thresholds
         cal_c = dataclasses.replace(cal_c, threshold=h_ref)
     bases = calibrate_baselines(base_paths, detector.dt, target_mtbfa_s)
+    # each test's armed paths as its tail is fitted, and their sample interval (s)
+    tails = {"energy": (pe, detector.dt), "channel": (pc, detector.dt)}
     cal_j = None
     if jam_on:
         # the jam test: J (a GLR, >= 0) minus its nominal median, whose excursions above 0
         # give the tail
         base = float(np.median(np.concatenate(pj)))
         norm["jam_base"] = base
-        cal_j = calibrate_threshold([np.maximum(p - base, 0.0) for p in pj],
-                                    detector.dt * st.jam_stride, 0.0, "up",
+        tails["jam"] = ([np.maximum(p - base, 0.0) for p in pj], detector.dt * st.jam_stride)
+        cal_j = calibrate_threshold(tails["jam"][0], tails["jam"][1], 0.0, "up",
                                     n_tests * target_mtbfa_s, min_excursions=10,
                                     base_quantile=TAIL_QUANTILE)
         norm["jam_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm)
@@ -917,18 +919,12 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     for kind in fault_on:  # the fault tests likewise, each on its own paths
         base = float(np.median(np.concatenate(pf[kind])))
         norm[f"{kind}_base"] = base
-        cal_f[kind] = calibrate_threshold([np.maximum(p - base, 0.0) for p in pf[kind]],
-                                          detector.dt, 0.0, "up", n_tests * target_mtbfa_s,
-                                          min_excursions=10, base_quantile=TAIL_QUANTILE)
+        tails[kind] = ([np.maximum(p - base, 0.0) for p in pf[kind]], detector.dt)
+        cal_f[kind] = calibrate_threshold(tails[kind][0], detector.dt, 0.0, "up",
+                                          n_tests * target_mtbfa_s, min_excursions=10,
+                                          base_quantile=TAIL_QUANTILE)
     # does half the runs' tail predict the other half's?  (sequential.split_check; a test
     # whose tail the runs do not pin is not false-alarm-calibrated, whatever its fit says)
-    tails = {"energy": (pe, detector.dt), "channel": (pc, detector.dt)}
-    if cal_j is not None:
-        tails["jam"] = ([np.maximum(p - norm["jam_base"], 0.0) for p in pj],
-                        detector.dt * st.jam_stride)
-    for kind in fault_on:
-        tails[kind] = ([np.maximum(p - norm[f"{kind}_base"], 0.0) for p in pf[kind]],
-                       detector.dt)
     split = {name: split_check([excursion_maxima(p) for p in paths],
                                [p.size * step for p in paths], base_quantile=TAIL_QUANTILE)
              for name, (paths, step) in tails.items()}
