@@ -508,3 +508,61 @@ def test_detector_settings_of_a_campaign_are_validated(tmp_path):
         cfgp.write_text(f'conveyor = "paper_lab"\n[detector_settings]\n{body}\n')
         with pytest.raises(ConfigError, match=msg):
             cp.load_config(cfgp)
+
+
+def test_slack_record_reads_the_armed_ground_truth():
+    t = np.arange(0.0, 10.0, 0.01)  # 1000 samples at 10 ms
+    low = np.full(t.size, 50e3)
+    low[100:150] = 0.0  # 0.5 s slack during the start-up: not counted
+    low[600:612] = 400.0  # 12 samples below 1 kN after arming at 2 s
+    low[700] = 999.0
+    r = cp._slack_record(t, low, 2.0, 1000.0)
+    assert r["slack"] and r["slack_s"] == pytest.approx(0.13)
+    assert r["lowest_n"] == 400.0
+    taut = cp._slack_record(t, np.maximum(low, 1000.0), 2.0, 1000.0)
+    assert not taut["slack"] and taut["slack_s"] == 0.0 and taut["lowest_n"] == 1000.0
+    rec = SimpleNamespace(true_tension={"left": np.array([[5.0, 3.0], [2.0, 9.0]]),
+                                        "right": np.array([[4.0, 8.0], [7.0, 1.0]])},
+                          true_tensions=lambda s: rec.true_tension[s])
+    assert cp._lowest_true_tension(rec).tolist() == [3.0, 1.0]
+
+
+def test_false_alarms_are_counted_apart_in_taut_and_slack_runs(tmp_path):
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\nq = [3]\nmodel_error = [0.0]\n'
+                    'faults = ["breakage"]\nruns_per_cell = 0\nslack_n = 2000.0\n')
+    cfg = cp.load_config(cfgp)
+    res = tmp_path / "out" / "results"
+    none = {d: [] for d in cp.DETECTORS}
+
+    def nominal(i, truth, alarms):
+        cp._atomic_json(res / f"n{i}.json", {"q": 3, "nominal": True, "armed_s": 900.0,
+                                             "alarms": {**none, **alarms},
+                                             **({} if truth is None else
+                                                {"truth_tension": truth})})
+
+    slack = {"lowest_n": 0.0, "slack_s": 3.0, "slack": True}
+    taut = {"lowest_n": 30e3, "slack_s": 0.0, "slack": False}
+    nominal(0, slack, {"chainwatch": [_alarm(9.0, "jam", 4), _alarm(19.0, "stuck", 5)]})
+    nominal(1, taut, {"trend": [_alarm(9.0, "jam")]})
+    nominal(2, taut, {})
+    nominal(3, None, {"chainwatch": [_alarm(3.0, "breakage", 7)]})  # made before truth
+    sdir = tmp_path / "out" / "setups" / "q3_me+0.00"
+    sdir.mkdir(parents=True)
+    cp._atomic_json(sdir / "truth.json", {"calibration_runs": [slack, taut, taut]})
+    g = cp.summarise(tmp_path / "out", cfg)["groups"]["3"]
+    assert g["chain_state"]["taut"] == {"runs": 2, "hours": 0.5}
+    assert g["chain_state"]["slack"]["runs"] == 1 and g["chain_state"]["unknown"]["runs"] == 1
+    assert g["chain_state_calibration"] == {"runs": 3, "slack_runs": 1, "lowest_n": 0.0}
+    ours = g["detectors"]["chainwatch"]["by_chain_state"]
+    assert ours["slack"] == {"false_alarms": 2, "runs_with_false_alarms": 1}
+    assert ours["taut"] == {"false_alarms": 0, "runs_with_false_alarms": 0}
+    assert ours["unknown"]["false_alarms"] == 1
+    assert g["detectors"]["trend"]["by_chain_state"]["taut"]["false_alarms"] == 1
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert ("1 of 3 go slack (a true tension below 2 kN after arming" in md
+            and "2 stay taut (0.500 h); 1 runs made before" in md)
+    assert "Calibration runs: 1 of 3 go slack (lowest true tension 0.0 kN)" in md
+    ucb = -np.log(0.05) / 0.5
+    assert f"| chainwatch | 0 (0) | {ucb:.2f} | 2 (1) |" in md
+    assert f"| trend | 1 (1) | {cp.poisson_upper(1) / 0.5:.2f} | 0 (0) |" in md

@@ -8,6 +8,7 @@ noise seed.
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -154,6 +155,33 @@ def test_low_tension_spans_are_the_armed_stretches_below_the_level():
     assert lines[2] == "note: ... and 1 more"
     with pytest.raises(ConfigError, match="low_tension_fraction"):
         DetectorSettings(low_tension_fraction=1.0)
+
+
+def test_calibration_counts_its_runs_of_low_estimated_tension(det):
+    from chainwatch.detection.calibration import low_tension_summary
+    from chainwatch.detection.cli import calibration_low_tension_lines
+
+    lt = det.calibration.extra["low_tension"]  # paper_lab's nominal chain stays taut
+    assert lt["runs"] == 0 and lt["of"] == det.calibration.n_recordings
+    assert lt["lowest_n"] > lt["level_n"] == pytest.approx(
+        0.05 * det.conveyor.spec.tension.pretension_n)
+    assert calibration_low_tension_lines(det.calibration) == []
+    # two runs of 4 s at 1 ms armed from det.arm_time_s: one dips below the level for 30
+    # armed samples (and before arming, not counted), the other stays above it
+    time = np.arange(0.0, det.arm_time_s + 4.0, 1e-3)
+    k = det.arm_index(time)
+    level = lt["level_n"]
+    a = np.full(time.size, 3 * level)
+    a[k - 50:k] = 0.0
+    a[k + 100:k + 130] = 0.5 * level
+    b = np.full(time.size, 2 * level)
+    got = low_tension_summary([(time, a), (time, b)], det)
+    assert got == {"level_n": level, "runs": 1, "of": 2, "seconds": pytest.approx(0.03),
+                   "lowest_n": 0.5 * level}
+    cal = SimpleNamespace(extra={"low_tension": got})
+    (line,) = calibration_low_tension_lines(cal)
+    assert line.startswith(f"warning: in 1 of 2 nominal recordings the estimated tension falls "
+                           f"below {level / 1e3:.1f} kN while armed (0.03 s in all, lowest")
 
 
 def test_stuck_scraper_is_classified_stuck_with_force(det):

@@ -300,6 +300,29 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
                            speed_changes) else speed_changes)))
 
 
+def low_tension_summary(runs: list[tuple[np.ndarray, np.ndarray]], detector: Detector
+                        ) -> dict[str, Any]:
+    """How much of the nominal running was armed with an estimated tension below the
+    detector's low-tension level (``settings.low_tension_fraction`` x the pretension, N).
+
+    ``runs``: per run its sample times (s) and (T,) lowest estimated tension over the ring
+    (N).  Returns ``{"level_n", "runs", "of", "seconds", "lowest_n"}``: the level, the runs
+    with such a stretch, of how many, their armed seconds below it and the lowest value (N).
+    Such running may have gone slack, outside the linear model, and the thresholds are
+    fitted on it as on the rest (``chainwatch calibrate`` warns).
+    """
+    level = detector.settings.low_tension_fraction * detector.conveyor.spec.tension.pretension_n
+    hit, seconds, lows = 0, 0.0, []
+    for time, low in runs:
+        armed = low[detector.arm_index(time):]
+        lows.append(float(armed.min()))  # calibrate needs >= 100 armed samples a run
+        below = int(np.count_nonzero(armed < level)) if level > 0 else 0
+        hit += below > 0
+        seconds += below * detector.dt
+    return {"level_n": level, "runs": hit, "of": len(runs), "seconds": seconds,
+            "lowest_n": min(lows) if lows else None}
+
+
 def settling_estimate_s(conveyor: Conveyor, time_constants: float = 3.0) -> float:
     """The conveyor's estimate of when the start-up transient has settled (s from start-up).
 
@@ -700,6 +723,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     ratios: list[np.ndarray | None] = []  # armed set point / steady speed, per run
     total = 0.0
     runs = []
+    lowest: list[np.ndarray] = []  # per run, (T,) the lowest estimated tension over the ring
     for rec in recordings:
         if not isinstance(rec, Recording):
             raise ConfigError("calibrate: nominal recordings must be Recording objects")
@@ -709,6 +733,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # columns the whole recording) alive, ~0.5 GB per 2-minute run - calibration on hours
         # of nominal running must hold only what it uses
         mon = {s: res[s].tensions[:, detector.monitored_point - 1].copy() for s in detector.sides}
+        lowest.append(np.min([res[s].tensions.min(axis=1) for s in detector.sides], axis=0))
         drive = {k: np.array(v, dtype=float) for k, v in rec.drive.items()}
         sp = None if rec.speed_setpoint is None else rec.speed_setpoint.copy()
         runs.append((rec.time.copy(), w, mon, SimpleNamespace(drive=drive, time=rec.time.copy(),
@@ -938,5 +963,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     cal.extra["extrapolated_mtbfa_s"] = cal.extrapolated_mtbfa_s()
     cal.extra["jam_test"] = jam_note
     cal.extra["split_check"] = split
+    cal.extra["low_tension"] = low_tension_summary(
+        list(zip(recs_t, lowest, strict=True)), detector)
     detector.calibration = cal
     return cal

@@ -42,6 +42,10 @@ CONFIG (TOML or JSON) keys, with defaults::
     target_mtbfa_s = 86400.0
     located_width = 14              # an alarm is *located* when its point range (an arc of the
                                     # ring) spans at most this many contact points
+    slack_n = 1000.0                # ground truth: a nominal run *goes slack* when a true
+                                    # tension falls below this (N) in its armed time; the
+                                    # linear model does not hold there, so the summary counts
+                                    # false alarms in taut and in slack runs apart as well
     [detector_settings]             # DetectorSettings fields over their defaults, e.g.
     drive_ar_order = 4              # whiten the drive residuals in time (default 0: not)
 
@@ -91,7 +95,8 @@ DEFAULTS: dict[str, Any] = {
     "calibration_speed_changes": False,
     "model_error": [0.0, 0.1, -0.1], "calibration_runs": 8, "nominal_runs": 8,
     "nominal_run_s": 30.0, "calibration_run_s": None, "bank_step": 3, "target_mtbfa_s": 86400.0,
-    "bank_twin_speed": [1.0], "located_width": 14, "detector_settings": {},
+    "bank_twin_speed": [1.0], "located_width": 14, "slack_n": 1000.0,
+    "detector_settings": {},
 }
 ONSET_AFTER_ARM_DEFAULT = [0.2, 1.2]
 DETECTORS = ("chainwatch", "trend", "zero_speed", "overload")
@@ -158,6 +163,8 @@ def load_config(path: str | Path) -> dict[str, Any]:
             raise ConfigError(f"campaign config {key}: must be a positive number (s)")
     if not isinstance(cfg["located_width"], int) or cfg["located_width"] < 1:
         raise ConfigError("campaign config located_width: must be a positive integer (points)")
+    if not isinstance(cfg["slack_n"], int | float) or not cfg["slack_n"] >= 0:
+        raise ConfigError("campaign config slack_n: must be a number >= 0 (N)")
     for key, top in (("speed_factor", 2.0), ("speed_ramp_s", math.inf)):
         v = cfg[key]
         if v is None and key == "speed_factor":
@@ -312,8 +319,15 @@ def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, A
                                   swing_period_s=cfg["coal_swing_period_s"],
                                   swing_ramp_s=cfg["coal_swing_ramp_s"],
                                   noise_n=tuple(cfg["sensor_noise_n"]), speed_changes=changes)
+        lowest: list[tuple[np.ndarray, np.ndarray]] = []  # ground truth, read after arming
+
+        def watched(recs):
+            for rec in recs:
+                lowest.append((rec.time, _lowest_true_tension(rec)))
+                yield rec
+
         twin = tuple(float(f) for f in cfg["bank_twin_speed"])
-        cal = calibrate(det, recs, target_mtbfa_s=cfg["target_mtbfa_s"],
+        cal = calibrate(det, watched(recs), target_mtbfa_s=cfg["target_mtbfa_s"],
                         bank=lambda d: build_bank(d, step=cfg["bank_step"], onset_s=d.arm_time_s,
                                                   twin_speed=twin))
         check_onsets(cfg, _setup_id(q, me), det.arm_time_s)
@@ -323,6 +337,8 @@ def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, A
         cal.save(Path(sdir) / "calibration.json")
         cal.bank_file = str(Path(sdir) / "bank.npz")
         det.bank = bank
+        _atomic_json(Path(sdir) / "truth.json", {"calibration_runs": [
+            _slack_record(t, low, det.arm_time_s, cfg["slack_n"]) for t, low in lowest]})
     return {"setup": sdir, "threshold_energy": cal.energy.threshold,
             "threshold_channel": cal.channel.threshold,
             "extrapolated_mtbfa_s": cal.extrapolated_mtbfa_s(), "nominal_s": cal.nominal_s,
@@ -440,11 +456,31 @@ def nominal_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str
         alarms = _run_all(det, rec)
         armed_s = float(rec.time[-1] - rec.time[det.arm_index(rec.time)])
         tails = _tail_record(det, rec)
+        truth = _slack_record(rec.time, _lowest_true_tension(rec), det.arm_time_s,
+                              cfg["slack_n"])
     extra = {"speed_changes": [list(c) for c in changes]} if changes else {}
     _atomic_json(Path(out_path), {"task": task_id, "setup": _setup_id(q, me), "q": q,
                                   "model_error": me, "nominal": True, "alarms": alarms,
-                                  "armed_s": armed_s, "tails": tails, **extra})
+                                  "armed_s": armed_s, "tails": tails, "truth_tension": truth,
+                                  **extra})
     return task_id
+
+
+def _lowest_true_tension(rec) -> np.ndarray:
+    """(T,) the lowest ground-truth tension (N) over every contact point of both chains."""
+    return np.min([rec.true_tensions(s).min(axis=1) for s in rec.true_tension], axis=0)
+
+
+def _slack_record(time: np.ndarray, lowest: np.ndarray, arm_time_s: float,
+                  slack_n: float) -> dict[str, Any]:
+    """Ground truth of a nominal run after arming: its lowest true tension (N), the seconds
+    with a true tension below ``slack_n`` (N) and whether it went slack at all."""
+    armed = time >= arm_time_s - 1e-12  # as Detector.arm_index
+    if not armed.any():
+        return {"lowest_n": None, "slack_s": 0.0, "slack": False}
+    dt = float(np.median(np.diff(time))) if time.size > 1 else 0.0
+    below = int(np.count_nonzero(lowest[armed] < slack_n))
+    return {"lowest_n": float(lowest[armed].min()), "slack_s": below * dt, "slack": below > 0}
 
 
 def _tail_record(det, rec) -> dict[str, Any]:
@@ -788,6 +824,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
     for p in sorted((out / "setups").glob("*/calibration.json")):
         cals[p.parent.name] = json.loads(p.read_text())
     summary: dict[str, Any] = {"conveyor": cfg["conveyor"], "located_width": width,
+                               "slack_n": cfg.get("slack_n", DEFAULTS["slack_n"]),
                                "groups": {}}
     if cfg.get("speed_factor") is not None:
         summary["speed_changes"] = {k: cfg.get(k, DEFAULTS[k]) for k in (
@@ -832,6 +869,11 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
         grp["nominal_runs"] = len(noms)
         grp["nominal_hours"] = nominal_h
         grp["pre_onset_hours"] = pre_h
+        by_state = _by_chain_state(noms)
+        grp["chain_state"] = {state: {"runs": len(rs),
+                                      "hours": sum(r["armed_s"] for r in rs) / 3600}
+                              for state, rs in by_state.items()}
+        grp["chain_state_calibration"] = _calibration_chain_state(out, q)
         for det in DETECTORS:
             d: dict[str, Any] = {"by_type": {}}
             false = [a for r in noms for a in r["alarms"][det]]
@@ -858,6 +900,10 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
             d["nominal_false_alarms"] = fa_nom
             d["nominal_false_alarms_per_hour_ucb95"] = (poisson_upper(fa_nom) / nominal_h
                                                         if nominal_h else None)
+            d["by_chain_state"] = {state: {
+                "false_alarms": sum(len(r["alarms"][det]) for r in rs),
+                "runs_with_false_alarms": sum(bool(r["alarms"][det]) for r in rs)}
+                for state, rs in by_state.items()}
             d["sensor_runs_reported_as_chain"] = sum(
                 m["reported_as_chain_fault"] or 0 for k, m in d["by_type"].items()
                 if k in SENSOR)
@@ -873,6 +919,30 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default))
     (out / "summary.md").write_text(summary_markdown(summary))
     return summary
+
+
+def _by_chain_state(noms: list[dict]) -> dict[str, list[dict]]:
+    """Held-out nominal runs by their ground truth: ``taut``, ``slack`` (a true tension below
+    the campaign's ``slack_n`` in the armed time) or ``unknown`` (results made before the
+    campaign recorded it)."""
+    out: dict[str, list[dict]] = {"taut": [], "slack": [], "unknown": []}
+    for r in noms:
+        t = r.get("truth_tension")
+        out["unknown" if t is None else "slack" if t["slack"] else "taut"].append(r)
+    return out
+
+
+def _calibration_chain_state(out: Path, q: int) -> dict[str, Any] | None:
+    """The calibration runs' ground truth over the setups of layout ``q``: how many went
+    slack after arming, and their lowest true tension (N); None if no setup recorded it."""
+    runs = []
+    for p in sorted((out / "setups").glob(f"q{q}_*/truth.json")):
+        runs += json.loads(p.read_text())["calibration_runs"]
+    if not runs:
+        return None
+    lows = [r["lowest_n"] for r in runs if r["lowest_n"] is not None]
+    return {"runs": len(runs), "slack_runs": sum(r["slack"] for r in runs),
+            "lowest_n": min(lows) if lows else None}
 
 
 def _reference_setup(out: Path, q: int) -> Path | None:
@@ -930,6 +1000,35 @@ def _fmt(x: Any, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "-"
     return fmt.format(x * scale)
+
+
+def _chain_state_lines(grp: dict[str, Any], slack_n: float | None) -> list[str]:
+    """Markdown: the held-out nominal runs' false alarms apart by the chain's true state."""
+    cs = grp.get("chain_state")
+    if not cs or cs["taut"]["runs"] + cs["slack"]["runs"] == 0:
+        return []
+    below = f"{slack_n / 1e3:g} kN" if slack_n is not None else "slack_n"
+    lines = [f"Ground truth of the held-out nominal runs: {cs['slack']['runs']} of "
+             f"{cs['taut']['runs'] + cs['slack']['runs']} go slack (a true tension below "
+             f"{below} after arming: the linear model does not hold there), "
+             f"{cs['taut']['runs']} stay taut ({cs['taut']['hours']:.3f} h)"
+             + (f"; {cs['unknown']['runs']} runs made before this was recorded"
+                if cs["unknown"]["runs"] else "") + "."]
+    cc = grp.get("chain_state_calibration")
+    if cc:
+        lines[-1] += (f"  Calibration runs: {cc['slack_runs']} of {cc['runs']} go slack"
+                      + (f" (lowest true tension {cc['lowest_n'] / 1e3:.1f} kN)"
+                         if cc["lowest_n"] is not None else "") + ".")
+    lines += ["", "| detector | FA in taut runs (runs) | 95 % upper bound per taut hour | "
+              "FA in slack runs (runs) |", "|---|---|---|---|"]
+    hours = cs["taut"]["hours"]
+    for det, d in grp["detectors"].items():
+        t, sl = d["by_chain_state"]["taut"], d["by_chain_state"]["slack"]
+        ucb = poisson_upper(t["false_alarms"]) / hours if hours else None
+        lines.append(f"| {det} | {t['false_alarms']} ({t['runs_with_false_alarms']}) | "
+                     f"{_fmt(ucb, 1, '{:.2f}')} | "
+                     f"{sl['false_alarms']} ({sl['runs_with_false_alarms']}) |")
+    return [*lines, ""]
 
 
 def _split_cell(failed: list[str] | None) -> str:
@@ -1000,6 +1099,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                          f"{d['sensor_false_alarms']} | {pts or '-'} | "
                          f"{d['sensor_runs_reported_as_chain']} |")
         lines.append("")
+        lines += _chain_state_lines(grp, summary.get("slack_n"))
         tc = grp.get("tail_check")
         if tc:
             hours = max(r["hours"] for r in tc)

@@ -101,6 +101,8 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
                                         progress=progress))
     for line in split_check_lines(det.calibration, warnings_only=True):
         echo(line)
+    for line in calibration_low_tension_lines(det.calibration):
+        echo(line)
     if save_to is not None:
         det.raw_bank.save(save_to.with_suffix(".bank.npz"))
         det.calibration.bank_file = save_to.with_suffix(".bank.npz").name
@@ -134,6 +136,20 @@ def split_check_lines(cal, warnings_only: bool = False) -> list[str]:
         lines.insert(0, "tail split check (alternate runs fitted, the others counted): "
                      + "; ".join(seen))
     return lines
+
+
+def calibration_low_tension_lines(cal) -> list[str]:
+    """A warning when nominal recordings of the calibration ran armed with an estimated
+    tension below the low-tension level (``extra.low_tension``, see
+    :func:`chainwatch.detection.calibration.low_tension_summary`); none otherwise."""
+    lt = cal.extra.get("low_tension")
+    if not lt or not lt["runs"]:
+        return []
+    return [f"warning: in {lt['runs']} of {lt['of']} nominal recordings the estimated tension "
+            f"falls below {lt['level_n'] / 1e3:.1f} kN while armed ({lt['seconds']:.2f} s in "
+            f"all, lowest {lt['lowest_n'] / 1e3:.1f} kN): the chain may have gone slack there, "
+            "outside the linear model, and the thresholds are fitted on that running too; "
+            "calibrate on running the pretension carries, or raise the pretension"]
 
 
 def low_tension_lines(spans: list[dict[str, Any]], det, show: int = 3) -> list[str]:
@@ -227,6 +243,8 @@ def register(group: click.Group) -> None:
         click.echo(f"jam test {cal.extra.get('jam_test', 'off')}"
                    + ("; " + ", ".join(glr) if glr else ""))
         for line in split_check_lines(cal):
+            click.echo(line)
+        for line in calibration_low_tension_lines(cal):
             click.echo(line)
         if "speed_range" in cal.norm:
             lo, hi = cal.norm["speed_range"]
