@@ -543,10 +543,17 @@ def test_false_alarms_are_counted_apart_in_taut_and_slack_runs(tmp_path):
 
     slack = {"lowest_n": 0.0, "slack_s": 3.0, "slack": True}
     taut = {"lowest_n": 30e3, "slack_s": 0.0, "slack": False}
-    nominal(0, slack, {"chainwatch": [_alarm(9.0, "jam", 4), _alarm(19.0, "stuck", 5)]})
+    flagged = {**_alarm(19.0, "stuck", 5), "extra": {"low_tension": {"min_n": 900.0}}}
+    nominal(0, slack, {"chainwatch": [_alarm(9.0, "jam", 4), flagged]})
     nominal(1, taut, {"trend": [_alarm(9.0, "jam")]})
     nominal(2, taut, {})
     nominal(3, None, {"chainwatch": [_alarm(3.0, "breakage", 7)]})  # made before truth
+    # a breakage whose first alarm after its onset came after low tension (flagged)
+    cp._atomic_json(res / "f0.json", {
+        "q": 3, "truth": {"kind": "breakage", "side": "left", "point": 9, "onset": 2.0},
+        "armed_before_onset_s": 0.0,
+        "alarms": {**none, "chainwatch": [{**_alarm(2.01, "breakage", 9, 8, 10),
+                                           "extra": {"low_tension": {"min_n": 0.0}}}]}})
     sdir = tmp_path / "out" / "setups" / "q3_me+0.00"
     sdir.mkdir(parents=True)
     cp._atomic_json(sdir / "truth.json", {"calibration_runs": [slack, taut, taut]})
@@ -566,3 +573,5 @@ def test_false_alarms_are_counted_apart_in_taut_and_slack_runs(tmp_path):
     ucb = -np.log(0.05) / 0.5
     assert f"| chainwatch | 0 (0) | {ucb:.2f} | 2 (1) |" in md
     assert f"| trend | 1 (1) | {cp.poisson_upper(1) / 0.5:.2f} | 0 (0) |" in md
+    assert ("Our detector flags 1 of its 3 false alarms and 1 of its 1 detected faults' first"
+            in md)

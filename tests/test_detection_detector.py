@@ -157,6 +157,28 @@ def test_low_tension_spans_are_the_armed_stretches_below_the_level():
         DetectorSettings(low_tension_fraction=1.0)
 
 
+def test_an_alarm_after_low_estimated_tension_carries_the_stretch():
+    from chainwatch.detection.alarms import Alarm
+    from chainwatch.detection.detector import LOW_TENSION_HOLD_S, slack_before
+
+    spans = [{"side": "left", "start_s": 10.0, "end_s": 12.0, "point": 1, "min_n": 3e3},
+             {"side": "right", "start_s": 11.0, "end_s": 11.5, "point": 2, "min_n": 1e3},
+             {"side": "left", "start_s": 20.0, "end_s": 21.0, "point": 5, "min_n": 0.0}]
+    assert slack_before(spans, 9.9) is None
+    assert slack_before(spans, 11.2)["min_n"] == 1e3  # in both: the lowest
+    assert slack_before(spans, 12.6)["point"] == 1  # the right stretch ended > 1 s before
+    assert slack_before(spans, 12.0 + LOW_TENSION_HOLD_S)["point"] == 1
+    assert slack_before(spans, 12.01 + LOW_TENSION_HOLD_S) is None
+    assert slack_before(spans, 20.0) is None  # begun at the onset: the fault's own fall
+    a = Alarm(time=11.3, type="jam", side="left", point=4, point_low=2, point_high=6,
+              severity=1.5, severity_unit="factor", confidence=0.9,
+              statistic={"name": "jam-glr", "value": 50.0, "threshold": 40.0}, onset=11.2,
+              extra={"low_tension": slack_before(spans, 11.2)})
+    assert a.line().endswith("; tension low before its onset (1.0 kN at right point 2, "
+                             "11.00-11.50 s): the chain may have been slack, alarm uncertain")
+    assert a.as_json()["extra"]["low_tension"]["min_n"] == 1e3
+
+
 def test_calibration_counts_its_runs_of_low_estimated_tension(det):
     from chainwatch.detection.calibration import low_tension_summary
     from chainwatch.detection.cli import calibration_low_tension_lines

@@ -22,6 +22,11 @@ Fields of an alarm (SI units; points are 1-based contact points):
 ``confidence``     posterior weight of the reported type and side in the hypothesis bank (0-1)
 ``statistic``      the detector statistic that fired and its value / threshold
 ``detector``       ``chainwatch`` or the baseline's name
+``extra``          details of the detector's (omitted when empty); among them
+                   ``low_tension``: the stretch of low estimated tension (``side``,
+                   ``start_s``, ``end_s``, ``point``, ``min_n``) the alarm's onset came in or
+                   at most 1 s after: the chain may have been slack, outside the linear
+                   model, and the alarm is uncertain (the readable line says so)
 =================  =======================================================================
 """
 
@@ -118,10 +123,15 @@ class Alarm:
                 sev = f", stiffness x{self.severity:.2f}"
         sub = f" [{self.subtype}]" if self.subtype and self.subtype != self.type else ""
         stat = self.statistic
+        low = self.extra.get("low_tension")
+        note = "" if not low else (
+            f"; tension low before its onset ({low['min_n'] / 1e3:.1f} kN at {low['side']} "
+            f"point {low['point']}, {low['start_s']:.2f}-{low['end_s']:.2f} s): the chain may "
+            "have been slack, alarm uncertain")
         return (f"ALARM t = {self.time:.3f} s: {self.type.upper()}{sub}{side}{where}{sev}, "
                 f"confidence {self.confidence:.2f} ({self.detector}; {stat.get('name')} "
                 f"{stat.get('value', float('nan')):.1f} >= "
-                f"{stat.get('threshold', float('nan')):.1f})")
+                f"{stat.get('threshold', float('nan')):.1f}){note}")
 
 
 def write_alarms(alarms: list[Alarm], path: str | Path) -> Path:

@@ -900,6 +900,15 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
             d["nominal_false_alarms"] = fa_nom
             d["nominal_false_alarms_per_hour_ucb95"] = (poisson_upper(fa_nom) / nominal_h
                                                         if nominal_h else None)
+            # alarms whose onset came after low estimated tension (extra.low_tension): the
+            # detector's own flag of a possibly slack chain, false alarms and faults' first
+            d["false_alarms_low_tension"] = sum("low_tension" in a.get("extra", {})
+                                                for a in false)
+            firsts = [next((a for a in r["alarms"][det] if a["time"] >= r["truth"]["onset"]),
+                           None) for r in faults]
+            d["faults_detected"] = sum(a is not None for a in firsts)
+            d["faults_first_alarm_low_tension"] = sum(
+                a is not None and "low_tension" in a.get("extra", {}) for a in firsts)
             d["by_chain_state"] = {state: {
                 "false_alarms": sum(len(r["alarms"][det]) for r in rs),
                 "runs_with_false_alarms": sum(bool(r["alarms"][det]) for r in rs)}
@@ -1028,6 +1037,12 @@ def _chain_state_lines(grp: dict[str, Any], slack_n: float | None) -> list[str]:
         lines.append(f"| {det} | {t['false_alarms']} ({t['runs_with_false_alarms']}) | "
                      f"{_fmt(ucb, 1, '{:.2f}')} | "
                      f"{sl['false_alarms']} ({sl['runs_with_false_alarms']}) |")
+    d = grp["detectors"].get("chainwatch")
+    if d and "false_alarms_low_tension" in d:
+        lines += ["", f"Our detector flags {d['false_alarms_low_tension']} of its "
+                  f"{d['false_alarms']} false alarms and {d['faults_first_alarm_low_tension']} "
+                  f"of its {d['faults_detected']} detected faults' first alarms as coming after "
+                  "low estimated tension (`extra.low_tension`: the chain may have been slack)."]
     return [*lines, ""]
 
 

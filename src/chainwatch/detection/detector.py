@@ -986,6 +986,10 @@ class Detector:
                 k_from = int(np.searchsorted(time, alarm.time)) + 1
                 continue
             break
+        for a in alarms:
+            before = slack_before(low, a.time if a.onset is None else a.onset)
+            if before is not None:
+                a.extra["low_tension"] = before
         return DetectionResult(alarms, time, ge_all, gc_all, monitored, self.monitored_point,
                                k_arm, {"masked": {f"{s}:{p}": int(k) for (s, p), k in
                                                   masked.items()},
@@ -1378,6 +1382,25 @@ def low_tension_spans(tensions: dict[str, np.ndarray], time: np.ndarray, k_arm: 
                         "end_s": float(time[ks[-1]]), "point": to_point(p),
                         "min_n": float(t[j, p])})
     return sorted(out, key=lambda e: e["start_s"])
+
+
+#: An alarm whose onset comes within this long (s) after a stretch of low estimated tension
+#: began and at most this long after it ended carries the stretch (``extra["low_tension"]``).
+LOW_TENSION_HOLD_S = 1.0
+
+
+def slack_before(spans: list[dict[str, Any]], onset_s: float,
+                 hold_s: float = LOW_TENSION_HOLD_S) -> dict[str, Any] | None:
+    """The low-tension stretch (:func:`low_tension_spans`) an alarm with onset ``onset_s`` (s)
+    comes in or at most ``hold_s`` after, begun before the onset; None if there is none.
+
+    The estimated tension was low before the alarm's onset: the chain may have been slack,
+    outside the linear model, so the alarm may be the slack's and not a fault's.  A fault's
+    own fall in tension (a breakage) begins at its onset and does not count.  Of several, the
+    one with the lowest tension.
+    """
+    hits = [e for e in spans if e["start_s"] < onset_s and e["end_s"] >= onset_s - hold_s]
+    return min(hits, key=lambda e: e["min_n"]) if hits else None
 
 
 def _run_lengths(mask: np.ndarray) -> np.ndarray:
