@@ -1384,8 +1384,8 @@ def low_tension_spans(tensions: dict[str, np.ndarray], time: np.ndarray, k_arm: 
     return sorted(out, key=lambda e: e["start_s"])
 
 
-#: An alarm whose onset comes within this long (s) after a stretch of low estimated tension
-#: began and at most this long after it ended carries the stretch (``extra["low_tension"]``).
+#: An alarm whose onset comes in a stretch of low estimated tension begun before it, or at
+#: most this long (s) after such a stretch ended, carries the stretch (``extra["low_tension"]``).
 LOW_TENSION_HOLD_S = 1.0
 
 
