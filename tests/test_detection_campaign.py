@@ -263,14 +263,18 @@ def _alarm(time, typ, point=None, lo=None, hi=None, side="left"):
             "point_high": hi}
 
 
+def _hand_made(tmp_path, keys: str):
+    """A paper_lab q = 3 campaign config with ``keys`` (TOML lines) over it, its results
+    folder and every detector's empty alarm list, for summaries of hand-made results."""
+    cfgp = tmp_path / "c.toml"
+    cfgp.write_text('conveyor = "paper_lab"\nq = [3]\nmodel_error = [0.0]\n' + keys)
+    return cp.load_config(cfgp), tmp_path / "out" / "results", {d: [] for d in cp.DETECTORS}
+
+
 def test_summary_counts_false_alarms_location_and_sensor_confusions(tmp_path):
     """Hand-made results: every number of the summary is checked against a count by hand."""
-    cfgp = tmp_path / "c.toml"
-    cfgp.write_text('conveyor = "paper_lab"\nq = [3]\nmodel_error = [0.0]\n'
-                    'faults = ["breakage", "sensor-bias"]\nruns_per_cell = 2\n')
-    cfg = cp.load_config(cfgp)
-    res = tmp_path / "out" / "results"
-    none = {d: [] for d in cp.DETECTORS}
+    cfg, res, none = _hand_made(tmp_path, 'faults = ["breakage", "sensor-bias"]\n'
+                                'runs_per_cell = 2\n')
 
     def fault(i, kind, point, alarms, armed=0.5):
         cp._atomic_json(res / f"f{i}.json", {
@@ -528,12 +532,8 @@ def test_slack_record_reads_the_armed_ground_truth():
 
 
 def test_false_alarms_are_counted_apart_in_taut_and_slack_runs(tmp_path):
-    cfgp = tmp_path / "c.toml"
-    cfgp.write_text('conveyor = "paper_lab"\nq = [3]\nmodel_error = [0.0]\n'
-                    'faults = ["breakage"]\nruns_per_cell = 0\nslack_n = 2000.0\n')
-    cfg = cp.load_config(cfgp)
-    res = tmp_path / "out" / "results"
-    none = {d: [] for d in cp.DETECTORS}
+    cfg, res, none = _hand_made(tmp_path, 'faults = ["breakage"]\nruns_per_cell = 0\n'
+                                'slack_n = 2000.0\n')
 
     def nominal(i, truth, alarms):
         cp._atomic_json(res / f"n{i}.json", {"q": 3, "nominal": True, "armed_s": 900.0,

@@ -311,7 +311,7 @@ def low_tension_summary(runs: list[tuple[np.ndarray, np.ndarray]], detector: Det
     Such running may have gone slack, outside the linear model, and the thresholds are
     fitted on it as on the rest (``chainwatch calibrate`` warns).
     """
-    level = detector.settings.low_tension_fraction * detector.conveyor.spec.tension.pretension_n
+    level = detector.low_tension_level_n
     hit, seconds, lows = 0, 0.0, []
     for time, low in runs:
         armed = low[detector.arm_index(time):]

@@ -159,7 +159,7 @@ def low_tension_lines(spans: list[dict[str, Any]], det, show: int = 3) -> list[s
     if not spans:
         return []
     frac = det.settings.low_tension_fraction
-    level = frac * det.conveyor.spec.tension.pretension_n
+    level = det.low_tension_level_n
     lines = [f"note: the estimated tension falls below {level / 1e3:.1f} kN ({frac * 100:g} % "
              f"of the pretension) in {len(spans)} stretch(es) while armed: the chain may be "
              "slack there, outside the linear model, and the false-alarm rate is not "

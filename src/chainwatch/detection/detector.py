@@ -506,6 +506,12 @@ class Detector:
                               f"calibration was made arming at {t_cal:g} s")
         return self.arm_floor_s if t is None else max(float(t), self.arm_floor_s)
 
+    @property
+    def low_tension_level_n(self) -> float:
+        """Estimated tension (N) below which the detector notes the chain may be slack:
+        ``settings.low_tension_fraction`` x the conveyor's pretension."""
+        return self.settings.low_tension_fraction * self.conveyor.spec.tension.pretension_n
+
     def arm_index(self, time: np.ndarray) -> int:
         """First armed sample of a recording with sample times ``time`` (s from start-up)."""
         return int(np.searchsorted(time, self.arm_time_s - 1e-12))
@@ -903,8 +909,7 @@ class Detector:
         thr_e, thr_c = cal.energy.threshold, cal.channel.threshold
         monitored = {s: res[s].tensions[:, self.monitored_point - 1] for s in self.sides}
         low = low_tension_spans({s: res[s].tensions for s in self.sides}, time, k_arm,
-                                st.low_tension_fraction
-                                * self.conveyor.spec.tension.pretension_n)
+                                self.low_tension_level_n)
         from chainwatch.detection.calibration import drive_columns
 
         drive = drive_columns(rec)
