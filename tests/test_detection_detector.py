@@ -527,6 +527,97 @@ def test_jam_statistic_is_the_best_jam_glr_of_the_window(det):
     assert t[k] - win + 1 == pytest.approx(100, abs=det.settings.jam_stride)
 
 
+def _with_span(d: Detector, span_s: float) -> Detector:
+    """A copy of ``d`` (same observers, calibration and bank) whose jam test spans ``span_s``."""
+    import copy
+    import dataclasses
+
+    out = copy.copy(d)
+    out.__dict__["_filter_cache"] = {}
+    out.settings = dataclasses.replace(d.settings, jam_span_s=span_s)
+    return out
+
+
+def test_long_jam_statistic_is_the_best_glr_of_its_span_with_the_baseline_removed(det):
+    # J(t) over a span L > W against the direct sum over every jam hypothesis: the signature's
+    # W samples then its lasting level, on the innovations minus their mean over the baseline
+    # before the span; a constant offset of the innovations (a slow nuisance) changes nothing
+    from chainwatch.detection.bank import signature_tail
+    from chainwatch.detection.detector import JAM_BASELINE_GAP
+
+    d = _with_span(det, 0.2)
+    span, win = d.jam_span(), d.bank.window
+    assert span == 200 > win
+    rng = np.random.default_rng(21)
+    bank = d.bank
+    jam = np.flatnonzero(bank.kind == "jam")
+    s = bank.signatures[jam]
+    level = signature_tail(bank, jam)[0]
+    w = rng.standard_normal((2400, d.n_channels))
+    h0 = len(jam) // 3
+    tpl = np.concatenate([s[h0], np.repeat(level[h0][None], span - win, axis=0)])
+    tau0 = 1500
+    w[tau0:tau0 + span] += np.sqrt(300.0 / float((tpl * tpl).sum())) * tpl  # a GLR of ~300
+    k_floor, n_base = 100, round(d.settings.jam_baseline_s / d.dt)
+    t, j = d.jam_statistic(w, 900, None, k_floor)
+    assert t[0] == 900 + span - 1 and np.all(np.diff(t) == d.settings.jam_stride)
+    den = np.einsum("hkc,hkc->h", s, s) + (span - win) * np.einsum("hc,hc->h", level, level)
+    exact = []
+    for end in t:
+        tau = end - span + 1
+        hi = tau - JAM_BASELINE_GAP
+        x = w[tau:end + 1] - w[max(k_floor, hi - n_base):hi].mean(axis=0)
+        num = np.einsum("hkc,kc->h", s, x[:win]) + level @ x[win:].sum(axis=0)
+        exact.append(float((np.maximum(num, 0) ** 2 / den).max()))
+    exact = np.array(exact)
+    k = int(np.argmax(j))
+    assert exact.max() > 150 and exact[k] == pytest.approx(exact.max())
+    assert t[k] - span + 1 == pytest.approx(tau0, abs=d.settings.jam_stride)
+    # the low-rank filter keeps 99.5 % of the jam signatures' energy (>= ~80 % of each one's)
+    assert 0.8 * exact[k] <= j[k] <= 1.05 * exact[k]
+    assert np.all(j >= 0) and np.abs(j - exact).max() <= 0.2 * exact.max()
+    # baseline removed: an offset of every sample leaves J as it was
+    t2, j2 = d.jam_statistic(w + rng.normal(0, 5.0, d.n_channels), 900, None, k_floor)
+    assert np.array_equal(t2, t) and np.allclose(j2, j, rtol=1e-7, atol=1e-7)
+    # the first span waits for half a baseline of usable data; a span below W is refused
+    t3, _ = d.jam_statistic(w, 0, None, 0)
+    assert t3[0] == JAM_BASELINE_GAP + n_base // 2 + span - 1
+    with pytest.raises(ConfigError, match=r"settings\.jam_span_s"):
+        _with_span(det, 0.01).jam_span()
+    with pytest.raises(ConfigError, match=r"settings\.jam_span_s"):
+        DetectorSettings(jam_span_s=-0.1)
+
+
+def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(det3):
+    # With three sensors per chain a x2 jam is invisible over the bank's window (the jam test
+    # is off) but not over 0.25 s next to a sensor pair: the test over that span is
+    # calibrated with the others, names the jam and its side, and a bias as large as the
+    # jam's change stays a sensor fault
+    note = det3.calibration.extra["jam_test"]
+    assert det3.calibration.jam is None and note.startswith("off"), note
+    assert "settings.jam_span_s = 0.25 runs the test" in note, note  # the hint
+    conv = det3.conveyor
+    d = Detector(conv, det3.sensors, det3.dt, settings=DetectorSettings(jam_span_s=0.25))
+    bank = det3.raw_bank
+    cal = calibrate(d, nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
+                    bank=lambda _: bank)
+    assert cal.jam is not None and "over the test's 0.25 s" in cal.extra["jam_test"]
+    assert cal.extra["jam_test"].startswith("on")
+    p = d.sensors["left"][1]
+    onset = d.arm_time_s + 1.0
+    rec = simulate(conv, onset + 0.8, 1000.0, 31, sensors=d.sensors,
+                   faults=[f"jam:left:{p + 2}@{onset:.3f}:x2"])
+    assert not det3.run(rec).alarms  # the default test cannot see it
+    res = d.run(rec)
+    assert res.alarms, "the 0.25 s jam test must fire"
+    a = res.alarms[0]
+    assert a.statistic["name"] == "glr-jam" and a.type == "jam" and a.side == "left", a.line()
+    assert _ring_dist(a.point, p + 2, conv.n) <= 8 and a.onset >= onset - 0.05
+    rec = simulate(conv, onset + 0.8, 1000.0, 32, sensors=d.sensors,
+                   faults=[f"sensor-bias:right:{p}@{onset:.3f}:1500N"])
+    assert all(a.type == "sensor" for a in d.run(rec).alarms)
+
+
 def test_limits_cli_prints_the_layouts_physical_limits(det, tmp_path):
     # `chainwatch limits` reads a calibration and its bank: the table of physical_limits, and
     # one-line errors for bad input

@@ -77,6 +77,10 @@ DEFAULT_MTBFA_S = 86400.0
 #: this share of the positions; paper_lab: 98 % with 15 sensors per chain, 2 % with 3.
 JAM_TEST_FACTOR = 2.0
 JAM_TEST_MIN_SHARE = 0.1
+#: The longer span (s) suggested (``settings.jam_span_s``) when the bank's window cannot see
+#: that jam but this span can: on paper_lab q = 3 nominal running the jam statistic over it
+#: stays near white noise's, over 0.5 s it doubles and over 1 s the coal swings dominate it.
+JAM_LONG_SPAN_S = 0.25
 #: The drive signals, in the order of the drive residual channels (after the C tension
 #: channels in the channel stream and in the bank's signatures).
 DRIVE_STREAMS = DRIVE_COLUMNS
@@ -796,12 +800,24 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # false alarm in 1.48 h of held-out nominal running (none without it)
         from chainwatch.detection.bank import jam_detectability
 
+        span = detector.jam_span()  # the test's span (settings.jam_span_s): judged over it
         seen = jam_detectability(detector.bank, (JAM_TEST_FACTOR,),
-                                 target_mtbfa_s=target_mtbfa_s)[f"x{JAM_TEST_FACTOR}"]["share"]
+                                 target_mtbfa_s=target_mtbfa_s,
+                                 span_s=span * detector.dt)[f"x{JAM_TEST_FACTOR}"]["share"]
         jam_on = seen >= JAM_TEST_MIN_SHARE
         jam_note = (f"{'on' if jam_on else 'off'}: a x{JAM_TEST_FACTOR} jam is physically "
-                    f"detectable at {seen * 100:.0f} % of the positions (the test runs from "
+                    f"detectable at {seen * 100:.0f} % of the positions over the test's "
+                    f"{span * detector.dt:g} s (the test runs from "
                     f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
+        long_span = round(JAM_LONG_SPAN_S / detector.dt)
+        if not jam_on and span < long_span:
+            seen_long = jam_detectability(
+                detector.bank, (JAM_TEST_FACTOR,), target_mtbfa_s=target_mtbfa_s,
+                span_s=long_span * detector.dt)[f"x{JAM_TEST_FACTOR}"]["share"]
+            if seen_long >= JAM_TEST_MIN_SHARE:
+                jam_note += (f"; over {JAM_LONG_SPAN_S:g} s at {seen_long * 100:.0f} %: "
+                             f"settings.jam_span_s = {JAM_LONG_SPAN_S:g} runs the test over "
+                             "that span")
     # the matched-filter fault tests (settings.break_window, stuck_window), opt-in
     fault_on = []
     for kind, name in FAULT_TEST_WINDOWS.items():
@@ -881,7 +897,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         pe.append(cusum_path(ee[k_arm:], st.energy_drift, "up"))
         pcm.append(cusum_path(ch[k_arm:], st.channel_drift, "up"))
         if jam_on:  # the jam test's statistic (evaluated every jam_stride samples)
-            pj.append(detector.jam_statistic(w, k_arm, scale)[1])
+            pj.append(detector.jam_statistic(w, k_arm, scale, init[0])[1])
         for kind in fault_on:  # the fault tests' (every sample)
             pf[kind].append(detector.fault_statistic(kind, w, k_arm, scale)[1])
     # Per-channel thresholds (each for (C + 4) x n_tests x the target: the tension and drive

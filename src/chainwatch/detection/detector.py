@@ -18,8 +18,9 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    mean over the 200 samples ending 5 before, over their nominal sd,
    :meth:`Detector.drive_residuals`): a fault near a sprocket moves the drives within a few
    milliseconds where no tension sensor is near (q = 3); and (c) the **jam test**, the GLR of
-   the bank's best jam hypothesis over its window (:meth:`Detector.jam_statistic`), for the
-   slow few-kN changes of a stiffer link that the CUSUMs miss; and (d), opt-in
+   the bank's best jam hypothesis over its window, or over a longer span with the signatures'
+   lasting tails (``settings.jam_span_s``, :meth:`Detector.jam_statistic`), for the slow
+   few-kN changes of a stiffer link that the CUSUMs miss; and (d), opt-in
    (``settings.break_window``, ``settings.stuck_window``), the **breakage and stuck-scraper
    tests**, the same over the breakage (stuck) hypotheses' first milliseconds
    (:meth:`Detector.fault_statistic`).  Each stream's nominal sd is
@@ -217,6 +218,15 @@ class DetectorSettings:
         a matched filter over the bank's jam hypotheses; 0 = no jam test).  A jam's signature
         spreads over tens of ms and a few kN: the CUSUMs, made for sharp changes, miss the
         stiffer jams an ideal detector of their signature would see.
+    jam_span_s : span the jam test integrates a jam's change over (s; 0 = the bank's window,
+        60 ms).  Longer, the signatures go on as their lasting tails
+        (:func:`~chainwatch.detection.bank.signature_tail`) and the innovations' level over the
+        ``jam_baseline_s`` before the span is removed (:meth:`Detector.jam_statistic`): a jam's
+        evidence grows with the span while the nominal statistic stays near that of white
+        noise as long as the span is short against the coal-load swings.  Where a jam is
+        invisible over 60 ms it can be seen over 0.25 s (paper_lab q = 3: a x2.0 jam at 2 %
+        of the positions over 60 ms, 24 % over 0.25 s; 6 nominal minutes' largest statistic
+        23 over 60 ms, 26 over 0.25 s, 65 over 0.5 s, 289 over 1 s).
     jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
         alarm is raised then, or at the end of the recording).  A jam's lasting change is
         weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
@@ -273,6 +283,7 @@ class DetectorSettings:
     break_window: int = 0
     stuck_window: int = 0
     jam_stride: int = 4
+    jam_span_s: float = 0.0
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
     jam_other_alpha: float = 1e-3
@@ -308,6 +319,10 @@ class DetectorSettings:
         if not (isinstance(self.jam_stride, int) and self.jam_stride >= 0):
             raise ConfigError(f"settings.jam_stride: must be an integer >= 0 (got "
                               f"{self.jam_stride!r})")
+        v = self.jam_span_s
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 10):
+            raise ConfigError(f"settings.jam_span_s: must be a number of seconds in [0, 10] "
+                              f"(0 = the bank's window; got {v!r})")
         if not (isinstance(self.jam_classify_s, (int, float)) and self.jam_classify_s >= 0):
             raise ConfigError(f"settings.jam_classify_s: must be a number of seconds >= 0 (got "
                               f"{self.jam_classify_s!r})")
@@ -693,20 +708,96 @@ class Detector:
             self._glr_bank_cache = cache
         return cache[1]
 
-    def jam_statistic(self, w: np.ndarray, k0: int = 0,
-                      scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def jam_span(self) -> int:
+        """Samples the jam test integrates over (``settings.jam_span_s``; the bank's window W
+        when that is 0).  A span shorter than W is refused."""
+        if self.bank is None:
+            raise ConfigError("detector: no hypothesis bank (the jam test needs one)")
+        win = self.bank.window
+        if self.settings.jam_span_s <= 0:
+            return win
+        span = round(self.settings.jam_span_s / self.dt)
+        if span < win:
+            raise ConfigError(f"settings.jam_span_s: {self.settings.jam_span_s} s is shorter "
+                              f"than the bank's window ({win * self.dt:g} s)")
+        return span
+
+    def jam_statistic(self, w: np.ndarray, k0: int = 0, scale: np.ndarray | None = None,
+                      k_floor: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The jam test's statistic on whitened innovations ``w`` (T, C): the GLR of the best
-        jam hypothesis of the bank (magnitude >= 0) over the bank's window W ending at sample t,
+        jam hypothesis of the bank (magnitude >= 0) over the span L (:meth:`jam_span`) ending
+        at sample t.  Over the bank's window W (the default span),
 
             J(t) = max_h max(0, s_h . w[t-W+1 .. t])^2 / |s_h|^2,
 
         with the signatures in the low-rank form of
         :func:`~chainwatch.detection.bank.matched_filter`, at t = k0 + W - 1,
         k0 + W - 1 + stride, ... (``settings.jam_stride``), on w divided by the square root of
-        ``scale`` (T, C; :meth:`statistics` with ``with_scale``) if given.
-        Returns ``(t, J)``; empty when the test is off or the recording too short.
+        ``scale`` (T, C; :meth:`statistics` with ``with_scale``) if given.  Over a longer span
+        (``settings.jam_span_s``) the signature goes on as its lasting level l_h
+        (:func:`~chainwatch.detection.bank.signature_tail`) and the innovations' mean b over
+        the ``jam_baseline_s`` ending ``JAM_BASELINE_GAP`` samples before the span's start
+        tau = t - L + 1 (not before ``k_floor``, the start of the usable data) is removed:
+
+            J(t) = max_h max(0, sum_k s~_h(k) . (w(tau + k) - b))^2 / (|s_h|^2 + (L - W) |l_h|^2)
+
+        with s~_h = s_h on the first W samples and l_h after, evaluated from t = k0 + L - 1
+        (later if the baseline is not yet there).  Returns ``(t, J)``; empty when the test is
+        off or the recording too short.
         """
-        return self._filter_statistic("jam", None, self.settings.jam_stride, w, k0, scale)
+        if self.bank is None or self.settings.jam_stride <= 0 or self.jam_span() == \
+                self.bank.window:
+            return self._filter_statistic("jam", None, self.settings.jam_stride, w, k0, scale)
+        return self._long_jam_statistic(w, k0, scale, k_floor)
+
+    def _long_jam_statistic(self, w: np.ndarray, k0: int, scale: np.ndarray | None,
+                            k_floor: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`jam_statistic` over a span longer than the bank's window."""
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        from chainwatch.detection.bank import matched_filter, signature_tail
+
+        bank, stride, span = self.bank, self.settings.jam_stride, self.jam_span()
+        if not np.any(bank.kind == "jam"):
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        caches = self.__dict__.setdefault("_filter_cache", {})
+        key = ("jam-long", span)
+        if key not in caches or caches[key][0] is not bank:
+            a, v, e_head = matched_filter(bank, kind="jam")
+            level = signature_tail(bank, np.flatnonzero(bank.kind == "jam"))[0]  # (H, C)
+            # the template's sum over its samples (head in the filter's low-rank form, the
+            # lasting level after it): what a constant offset b of the innovations adds
+            g = a @ v.sum(axis=1) + (span - v.shape[1]) * level
+            den = e_head + (span - v.shape[1]) * np.einsum("hc,hc->h", level, level)
+            den = np.where(den > 1e-12 * max(float(den.max()), 1e-300), den, np.inf)
+            caches[key] = (bank, (a, v, level, g, den))
+        a, v, level, g, den = caches[key][1]
+        r, win, c = v.shape
+        x = np.nan_to_num(w)
+        if scale is not None:
+            x = x / np.sqrt(scale)
+        gap, n_base = JAM_BASELINE_GAP, round(self.settings.jam_baseline_s / self.dt)
+        # the first span whose baseline has at least half its length of usable data
+        first = max(k0 + span - 1, k_floor + gap + max(1, n_base // 2) + span - 1)
+        ends = np.arange(first, x.shape[0], stride)
+        out = np.zeros(ends.size)
+        if ends.size == 0:
+            return ends, out
+        cum = np.vstack([np.zeros((1, c)), np.cumsum(x, axis=0)])
+        vf = v.reshape(r, win * c).T
+        view = sliding_window_view(x, (win, c))[:, 0]  # (T - W + 1, W, C)
+        chunk = 2048
+        for i in range(0, ends.size, chunk):
+            e = ends[i:i + chunk]
+            tau = e - span + 1
+            head = (view[tau].reshape(e.size, win * c) @ vf) @ a.T  # (E, H)
+            tail = cum[e + 1] - cum[tau + win]
+            hi = tau - gap
+            lo = np.maximum(k_floor, hi - n_base)
+            base = (cum[hi] - cum[lo]) / (hi - lo)[:, None]
+            num = head + tail @ level.T - base @ g.T
+            out[i:i + chunk] = (np.maximum(num, 0.0) ** 2 / den).max(axis=1)
+        return ends, out
 
     def fault_spans(self, kind: str) -> tuple[int, ...]:
         """The spans (samples) the ``kind`` test (``breakage`` or ``stuck``) fits a fault's
@@ -877,8 +968,9 @@ class Detector:
                "channel": (cusum_path(ch[k_arm:], self.settings.channel_drift, "up")
                            * self.channel_weight(norm)).max(axis=1)}
         if cal is not None and cal.jam is not None and self.settings.jam_stride > 0:
-            out["jam"] = np.maximum(self.jam_statistic(w, k_arm, scale)[1] - norm["jam_base"],
-                                    0.0)
+            out["jam"] = np.maximum(self.jam_statistic(w, k_arm, scale,
+                                                       self.init_window(rec.time)[0])[1]
+                                    - norm["jam_base"], 0.0)
         for kind in FAULT_TEST_WINDOWS:
             if cal is not None and getattr(cal, kind) is not None:
                 out[kind] = np.maximum(self.fault_statistic(kind, w, k_arm, scale)[1]
@@ -928,7 +1020,8 @@ class Detector:
             hit_c = np.flatnonzero(gc >= thr_c)
             cands = []
             if cal.jam is not None and self.settings.jam_stride > 0:
-                t_j, jstat = self.jam_statistic(self._masked(w, masked), k_from, scale)
+                t_j, jstat = self.jam_statistic(self._masked(w, masked), k_from, scale,
+                                                self.init_window(time)[0])
                 hit_j = np.flatnonzero(jstat - cal.norm["jam_base"] >= cal.jam.threshold)
                 if hit_j.size:
                     k_j = int(t_j[hit_j[0]])
@@ -961,8 +1054,8 @@ class Detector:
             if first_c is None:
                 break
             k_det, name, g, thr = first_c
-            if name == "jam":  # the matched filter's window ends at k_det: search all of it
-                win = self.bank.window
+            if name == "jam":  # the matched filter's span ends at k_det: search all of it
+                win = self.jam_span()
                 onset = max(k_from, k_det - win + 1)
                 k_issue = k_det
                 stat = {"name": "glr-jam", "value": g, "threshold": float(thr)}
