@@ -226,7 +226,9 @@ class DetectorSettings:
         noise as long as the span is short against the coal-load swings.  Where a jam is
         invisible over 60 ms it can be seen over 0.25 s (paper_lab q = 3: a x2.0 jam at 2 %
         of the positions over 60 ms, 24 % over 0.25 s; 6 nominal minutes' largest statistic
-        23 over 60 ms, 26 over 0.25 s, 65 over 0.5 s, 289 over 1 s).
+        23 over 60 ms, 26 over 0.25 s, 65 over 0.5 s, 289 over 1 s).  Opt-in: over 0.25 s
+        its far tail is heavier than the calibration's fit on paper_lab q = 3 (the coal-load
+        ramps; ``paper_lab_q3_jam_span`` in the README).
     jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
         alarm is raised then, or at the end of the recording).  A jam's lasting change is
         weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
