@@ -800,10 +800,13 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # false alarm in 1.48 h of held-out nominal running (none without it)
         from chainwatch.detection.bank import jam_detectability
 
+        def seen_over(n: int) -> float:  # share of positions seeing the jam over n samples
+            return jam_detectability(detector.bank, (JAM_TEST_FACTOR,),
+                                     target_mtbfa_s=target_mtbfa_s, span_s=n * detector.dt
+                                     )[f"x{JAM_TEST_FACTOR}"]["share"]
+
         span = detector.jam_span()  # the test's span (settings.jam_span_s): judged over it
-        seen = jam_detectability(detector.bank, (JAM_TEST_FACTOR,),
-                                 target_mtbfa_s=target_mtbfa_s,
-                                 span_s=span * detector.dt)[f"x{JAM_TEST_FACTOR}"]["share"]
+        seen = seen_over(span)
         jam_on = seen >= JAM_TEST_MIN_SHARE
         jam_note = (f"{'on' if jam_on else 'off'}: a x{JAM_TEST_FACTOR} jam is physically "
                     f"detectable at {seen * 100:.0f} % of the positions over the test's "
@@ -811,9 +814,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                     f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
         long_span = round(JAM_LONG_SPAN_S / detector.dt)
         if not jam_on and span < long_span:
-            seen_long = jam_detectability(
-                detector.bank, (JAM_TEST_FACTOR,), target_mtbfa_s=target_mtbfa_s,
-                span_s=long_span * detector.dt)[f"x{JAM_TEST_FACTOR}"]["share"]
+            seen_long = seen_over(long_span)
             if seen_long >= JAM_TEST_MIN_SHARE:
                 jam_note += (f"; over {JAM_LONG_SPAN_S:g} s at {seen_long * 100:.0f} %: "
                              f"settings.jam_span_s = {JAM_LONG_SPAN_S:g} runs the test over "

@@ -794,8 +794,7 @@ class Detector:
             tau = e - span + 1
             head = (view[tau].reshape(e.size, win * c) @ vf) @ a.T  # (E, H)
             tail = cum[e + 1] - cum[tau + win]
-            hi = tau - gap
-            lo = np.maximum(k_floor, hi - n_base)
+            lo, hi = self.jam_baseline_window(tau, k_floor)
             base = (cum[hi] - cum[lo]) / (hi - lo)[:, None]
             num = head + tail @ level.T - base @ g.T
             out[i:i + chunk] = (np.maximum(num, 0.0) ** 2 / den).max(axis=1)
@@ -1306,12 +1305,18 @@ class Detector:
         """Samples a jam-test alarm's baseline takes before its earliest onset."""
         return round(self.settings.jam_baseline_s / self.dt) + JAM_BASELINE_GAP
 
-    def jam_baselined(self, wg: np.ndarray, tau: int, k_floor: int) -> np.ndarray:
-        """``wg`` (T, C') minus each column's mean over the ``settings.jam_baseline_s`` ending
-        ``JAM_BASELINE_GAP`` samples before sample ``tau``, not before ``k_floor`` (the start
-        of the usable pre-arming data, :meth:`init_window`)."""
+    def jam_baseline_window(self, tau: Any, k_floor: int) -> tuple[Any, Any]:
+        """Samples [lo, hi) of the jam baseline before a span starting at ``tau`` (an int or
+        an array of them): the ``settings.jam_baseline_s`` ending ``JAM_BASELINE_GAP`` samples
+        before ``tau``, not before ``k_floor`` (the start of the usable pre-arming data,
+        :meth:`init_window`)."""
         hi = tau - JAM_BASELINE_GAP
-        lo = max(k_floor, hi - round(self.settings.jam_baseline_s / self.dt))
+        return np.maximum(k_floor, hi - round(self.settings.jam_baseline_s / self.dt)), hi
+
+    def jam_baselined(self, wg: np.ndarray, tau: int, k_floor: int) -> np.ndarray:
+        """``wg`` (T, C') minus each column's mean over the jam baseline before sample ``tau``
+        (:meth:`jam_baseline_window`)."""
+        lo, hi = self.jam_baseline_window(tau, k_floor)
         if hi - lo < JAM_BASELINE_GAP:
             raise ConfigError(f"detector: no baseline before the jam onset at sample {tau} "
                               f"(usable data from sample {k_floor})")
