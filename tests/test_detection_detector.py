@@ -596,6 +596,7 @@ def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(d
     note = det3.calibration.extra["jam_test"]
     assert det3.calibration.jam is None and note.startswith("off"), note
     assert "settings.jam_span_s = 0.25 runs the test" in note, note  # the hint
+    assert "settings.jam_nuisance_rank = 1" in note, note
     conv = det3.conveyor
     d = Detector(conv, det3.sensors, det3.dt, settings=DetectorSettings(jam_span_s=0.25))
     bank = det3.raw_bank
@@ -617,6 +618,66 @@ def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(d
                    faults=[f"sensor-bias:right:{p}@{onset:.3f}:1500N"])
     assert all(a.type == "sensor" for a in d.run(rec).alarms)
 
+
+
+def test_the_jam_tests_own_nuisance_projection_blinds_it_to_those_directions_only(det3,
+                                                                                  tmp_path):
+    # settings.jam_nuisance_rank: the slow direction of each side's innovations (coal load)
+    # is fitted at calibration and projected out of the jam test alone.  Any signal along it
+    # leaves the jam statistic as it was, over 60 ms and over a longer span, while the same
+    # signal moves the statistic without the projection; a jam signature off that direction
+    # still counts; every other test and the classification keep the whole bank; the basis
+    # survives a save and load.
+    from chainwatch.detection.calibration import fit_innov_nuisance
+
+    conv = det3.conveyor
+    st = DetectorSettings(jam_span_s=0.25, jam_nuisance_rank=1)
+    d = Detector(conv, det3.sensors, det3.dt, settings=st)
+    bank = det3.raw_bank
+    cal = calibrate(d, nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
+                    bank=lambda _: bank)
+    assert cal.jam is not None and "jam_nuisance_rank" in cal.extra["jam_test"]
+    basis = {sd: np.asarray(v) for sd, v in cal.norm["jam_nuisance"].items()}
+    assert {sd: b.shape for sd, b in basis.items()} == {"left": (3, 1), "right": (3, 1)}
+    # the coal swings' slow part is well above white noise's in that direction
+    assert min(v[0] for v in cal.norm["jam_nuisance_var"].values()) > 3.0
+    assert d.bank is bank and d.jam_bank is not bank  # only the jam test is projected
+    plain = Detector(conv, det3.sensors, det3.dt, settings=st)
+    plain.calibration, plain.bank = cal, bank
+    plain.jam_proj = None
+    u = np.zeros((d.n_channels, 2))
+    for j, sd in enumerate(("left", "right")):
+        cols = [i for i, (s_, _) in enumerate(d.channels) if s_ == sd]
+        u[cols, j] = basis[sd][:, 0]
+    jb = d.jam_bank.signatures[:, :, :d.n_channels]
+    assert np.abs(jb @ u).max() <= 1e-9 * np.abs(jb).max()
+    rng = np.random.default_rng(8)
+    w = rng.standard_normal((3000, d.n_channels))
+    tpl = bank.signatures[np.flatnonzero(bank.kind == "jam")[5], :, :d.n_channels]
+    w[2000:2000 + tpl.shape[0]] += 8.0 * tpl / np.linalg.norm(tpl)
+    # a coal-load-like ramp and swing along the nuisance directions
+    k = np.arange(3000)[:, None]
+    nuis = (np.clip((k - 1500) / 800.0, 0, 1) * [6.0, -4.0]
+            + 2.0 * np.sin(2 * np.pi * k / 700.0)) @ u.T
+    for span in (0.0, 0.25):
+        dd, pp = _with_span(d, span), _with_span(plain, span)
+        t0, j0 = dd.jam_statistic(w, 900, None, 100)
+        t1, j1 = dd.jam_statistic(w + nuis, 900, None, 100)
+        assert np.array_equal(t0, t1) and np.allclose(j1, j0, rtol=1e-8, atol=1e-8)
+        _, p0 = pp.jam_statistic(w, 900, None, 100)
+        _, p1 = pp.jam_statistic(w + nuis, 900, None, 100)
+        assert np.abs(p1 - p0).max() > 10.0  # without the projection the ramp counts
+        assert j0.max() > 20.0  # the jam's part off the nuisance direction still counts
+    # the fault tests and the CUSUMs see the innovations whole
+    assert np.allclose(d.statistics(w, cal.norm)[1], plain.statistics(w, cal.norm)[1])
+    back = load_calibration(cal.save(tmp_path / "cal.json"))
+    d2 = Detector(conv, det3.sensors, det3.dt, settings=DetectorSettings(**back.settings))
+    d2.calibration = back
+    assert np.allclose(d2.jam_proj, d.jam_proj)
+    with pytest.raises(ConfigError, match=r"settings\.jam_nuisance_rank"):
+        DetectorSettings(jam_nuisance_rank=-1)
+    with pytest.raises(ConfigError, match=r"settings\.jam_nuisance_rank: 3 must be below"):
+        fit_innov_nuisance([w], d.channels, 3, 100, "jam_nuisance_rank")
 
 def test_limits_cli_prints_the_layouts_physical_limits(det, tmp_path):
     # `chainwatch limits` reads a calibration and its bank: the table of physical_limits, and

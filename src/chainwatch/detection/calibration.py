@@ -616,7 +616,8 @@ def fit_channel_ar(streams: list[np.ndarray], order: int,
 
 
 def fit_innov_nuisance(streams: list[np.ndarray], channels: list[tuple[str, int]],
-                       rank: int, window: int) -> tuple[dict[str, list], dict[str, list]]:
+                       rank: int, window: int, setting: str = "innov_nuisance_rank"
+                       ) -> tuple[dict[str, list], dict[str, list]]:
     """Slow nuisance directions of whitened innovations, per chain side.
 
     ``streams`` are armed nominal innovations (T_i, C), channels ``channels`` ((side, point)
@@ -626,6 +627,7 @@ def fit_innov_nuisance(streams: list[np.ndarray], channels: list[tuple[str, int]
     are the directions the observer's misfit of slow nominal changes (coal load) shows in.
     Returns ({side: (q, rank) orthonormal basis as lists}, {side: the largest variances of
     the means in units of white noise's, ``rank`` + 3 of them, as a diagnostic}).
+    ``setting`` names the setting ``rank`` comes from in the errors.
 
     Raises
     ------
@@ -638,7 +640,7 @@ def fit_innov_nuisance(streams: list[np.ndarray], channels: list[tuple[str, int]
     for side in dict.fromkeys(s for s, _ in channels):
         cols = [i for i, (s, _) in enumerate(channels) if s == side]
         if not 0 < rank < len(cols):
-            raise ConfigError(f"settings.innov_nuisance_rank: {rank} must be below the "
+            raise ConfigError(f"settings.{setting}: {rank} must be below the "
                               f"{len(cols)} channels of the {side} side")
         blocks = []
         for x in streams:
@@ -648,7 +650,7 @@ def fit_innov_nuisance(streams: list[np.ndarray], channels: list[tuple[str, int]
                 blocks.append(x[:nb * window].reshape(nb, window, len(cols)).mean(axis=1))
         m = np.concatenate(blocks) if blocks else np.zeros((0, len(cols)))
         if m.shape[0] < 4 * len(cols):
-            raise ConfigError(f"calibrate (settings.innov_nuisance_rank): {m.shape[0]} blocks "
+            raise ConfigError(f"calibrate (settings.{setting}): {m.shape[0]} blocks "
                               f"of {window} samples on the {side} side, need at least "
                               f"{4 * len(cols)}: record longer nominal runs or shorten "
                               "settings.innov_nuisance_window")
@@ -790,6 +792,18 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         detector.bank = bank(detector)
     jam_on = (detector.bank is not None and st.jam_stride > 0
               and bool(np.any(detector.bank.kind == "jam")))
+    jam_nuisance = None
+    detector.jam_proj = None
+    if jam_on and st.jam_nuisance_rank > 0:
+        # the jam test's own nuisance directions (settings.jam_nuisance_rank), fitted on the
+        # armed innovations as the tests see them; only the jam test projects them out
+        # (Detector.jam_bank), and its detectability below is judged with them gone
+        ks = [detector.arm_index(t) for t, *_ in runs]
+        jam_nuisance = fit_innov_nuisance([w[k:] for (_, w, _, _), k in zip(runs, ks,
+                                                                            strict=True)],
+                                          detector.channels, st.jam_nuisance_rank,
+                                          st.innov_nuisance_window, "jam_nuisance_rank")
+        detector.jam_proj = nuisance_projection(jam_nuisance[0], detector.channels)
     jam_note = "off: no jam hypotheses in the bank, or jam_stride 0"
     if jam_on:
         # a test that cannot detect anything only adds false alarms: the jam test runs where
@@ -801,7 +815,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         from chainwatch.detection.bank import jam_detectability
 
         def seen_over(n: int) -> float:  # share of positions seeing the jam over n samples
-            return jam_detectability(detector.bank, (JAM_TEST_FACTOR,),
+            return jam_detectability(detector.jam_bank, (JAM_TEST_FACTOR,),
                                      target_mtbfa_s=target_mtbfa_s, span_s=n * detector.dt
                                      )[f"x{JAM_TEST_FACTOR}"]["share"]
 
@@ -819,6 +833,18 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                 jam_note += (f"; over {JAM_LONG_SPAN_S:g} s at {seen_long * 100:.0f} %: "
                              f"settings.jam_span_s = {JAM_LONG_SPAN_S:g} runs the test over "
                              "that span")
+                per_side = min(sum(s_ == sd for s_, _ in detector.channels)
+                               for sd in detector.sides)
+                if st.jam_nuisance_rank == 0 and per_side >= 2:
+                    # over 0.25 s the coal-load ramps make the test's nominal tail; with
+                    # their direction projected out it is pinned (paper_lab q = 3, README)
+                    jam_note += (", with settings.jam_nuisance_rank = 1 to take the "
+                                 "coal-load direction out of it")
+        if jam_nuisance is not None:
+            var = ", ".join(f"{sd} {v[0]:.1f}" for sd, v in jam_nuisance[1].items())
+            jam_note += (f"; {st.jam_nuisance_rank} slow direction(s) a side projected out of "
+                         f"it (settings.jam_nuisance_rank; the first's variance in "
+                         f"{st.innov_nuisance_window}-sample means {var} x white noise's)")
     # the matched-filter fault tests (settings.break_window, stuck_window), opt-in
     fault_on = []
     for kind, name in FAULT_TEST_WINDOWS.items():
@@ -885,6 +911,10 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         norm["innov_ar"], norm["innov_ar_sd"] = innov_ar[0].tolist(), innov_ar[1].tolist()
     if nuisance is not None:
         norm["innov_nuisance"], norm["innov_nuisance_var"] = nuisance
+    if jam_nuisance is not None and jam_on:
+        norm["jam_nuisance"], norm["jam_nuisance_var"] = jam_nuisance
+    else:
+        detector.jam_proj = None
     if st.drive_ar_order > 0:
         norm["drive_ar"] = drive_ar.tolist()
     norm["side_window_sd"] = _side_window_sd(detector, whitened, norm)

@@ -966,17 +966,25 @@ def _reference_setup(out: Path, q: int) -> Path | None:
 
 def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any] | None:
     """:func:`chainwatch.detection.bank.jam_detectability` of the layout's setup without model
-    error (else the first), on the tension channels the jam test uses."""
+    error (else the first), on the tension channels the jam test uses (with the jam test's
+    nuisance directions projected out, ``settings.jam_nuisance_rank``, if it has them)."""
     from chainwatch.detection.bank import jam_detectability, load_bank
+    from chainwatch.detection.calibration import load_calibration, nuisance_projection
     from chainwatch.detection.detector import DetectorSettings
 
     sdir = _reference_setup(out, q)
     if sdir is None:
         return None
     bank = load_bank(sdir / "bank.npz")
+    norm = load_calibration(sdir / "calibration.json").norm
+    if norm.get("jam_nuisance"):
+        sides = bank.meta.get("sensors") or {}
+        channels = [(s, p) for s in ("left", "right") for p in sides.get(s, [])]
+        bank = bank.projected(nuisance_projection(norm["jam_nuisance"], channels))
     factors = tuple(float(f) for f in cfg["jam_factor"])
     res = jam_detectability(bank, factors, target_mtbfa_s=cfg["target_mtbfa_s"])
-    res["setup"] = sdir.name
+    res["setup"] = sdir.name + (" (the jam test's nuisance directions projected out)"
+                                if norm.get("jam_nuisance") else "")
     # over the longer spans a test of the jam's lasting change could integrate: the
     # classification span and 1 s (the jammed link moves on with the chain meanwhile, which
     # the tail ignores: on paper_lab, at 1 m/s, it crosses most of its scraper segment in 1 s)

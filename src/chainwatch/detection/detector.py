@@ -19,7 +19,9 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    :meth:`Detector.drive_residuals`): a fault near a sprocket moves the drives within a few
    milliseconds where no tension sensor is near (q = 3); and (c) the **jam test**, the GLR of
    the bank's best jam hypothesis over its window, or over a longer span with the signatures'
-   lasting tails (``settings.jam_span_s``, :meth:`Detector.jam_statistic`), for the slow
+   lasting tails (``settings.jam_span_s``, :meth:`Detector.jam_statistic`), optionally with
+   slow nuisance directions of the innovations projected out of it alone
+   (``settings.jam_nuisance_rank``, :attr:`Detector.jam_bank`), for the slow
    few-kN changes of a stiffer link that the CUSUMs miss; and (d), opt-in
    (``settings.break_window``, ``settings.stuck_window``), the **breakage and stuck-scraper
    tests**, the same over the breakage (stuck) hypotheses' first milliseconds
@@ -228,7 +230,23 @@ class DetectorSettings:
         of the positions over 60 ms, 24 % over 0.25 s; 6 nominal minutes' largest statistic
         23 over 60 ms, 26 over 0.25 s, 65 over 0.5 s, 289 over 1 s).  Opt-in: over 0.25 s
         its far tail is heavier than the calibration's fit on paper_lab q = 3 (the coal-load
-        ramps; ``paper_lab_q3_jam_span`` in the README).
+        ramps; ``paper_lab_q3_jam_span`` in the README), unless ``jam_nuisance_rank`` takes
+        their direction out of it (``paper_lab_q3_jam_nuisance``).
+    jam_nuisance_rank : per chain side, the number of slow directions of the whitened
+        innovations projected out of the jam test alone (0 = none): its statistic and the
+        jam detectability it is judged by (:attr:`Detector.jam_proj`, fitted at calibration
+        as ``innov_nuisance_rank``'s directions are, on ``innov_nuisance_window``-sample
+        means; ``norm["jam_nuisance"]``).  Every other test, the classification and the
+        location see the innovations whole.  Over 0.25 s (``jam_span_s``) the coal-load
+        ramps the observer does not carry dominate the jam test's nominal tail, and they
+        show in one direction of each side's channels (paper_lab q = 3: 31 x white noise's
+        variance in 0.1 s means, the next 0.3; the sensor beside the head sprocket against
+        the other two); projected out, a jam near the other sensors stands out, one near
+        that sensor is lost with it (x2.0 seen at 20 % of the positions over 0.25 s, 24 %
+        without), and the test's tail is pinned (split check passed, 2.2 h held out as
+        fitted; README, ``paper_lab_q3_jam_nuisance``).  ``innov_nuisance_rank`` instead
+        takes the directions out of every test, and with them breakages' positions and slow
+        sensor drifts.
     jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
         alarm is raised then, or at the end of the recording).  A jam's lasting change is
         weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
@@ -286,6 +304,7 @@ class DetectorSettings:
     stuck_window: int = 0
     jam_stride: int = 4
     jam_span_s: float = 0.0
+    jam_nuisance_rank: int = 0
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
     jam_other_alpha: float = 1e-3
@@ -304,6 +323,10 @@ class DetectorSettings:
         v = self.innov_nuisance_rank
         if not (isinstance(v, int) and 0 <= v <= 50):
             raise ConfigError(f"settings.innov_nuisance_rank: must be an integer 0..50 "
+                              f"(directions per chain side; got {v!r})")
+        v = self.jam_nuisance_rank
+        if not (isinstance(v, int) and 0 <= v <= 50):
+            raise ConfigError(f"settings.jam_nuisance_rank: must be an integer 0..50 "
                               f"(directions per chain side; got {v!r})")
         v = self.low_tension_fraction
         if not (isinstance(v, (int, float)) and 0 <= v < 1):
@@ -418,6 +441,7 @@ class Detector:
         self.channels = [(s, p) for s in self.sides for p in self.sensors[s]]
         self.innov_ar: tuple[np.ndarray, np.ndarray] | None = None
         self.innov_proj: np.ndarray | None = None
+        self.jam_proj: np.ndarray | None = None
         self._bank: Bank | None = None
         self._calibration: Any = None
 
@@ -439,6 +463,8 @@ class Detector:
                          if norm.get("innov_ar") else None)
         self.innov_proj = (nuisance_projection(norm["innov_nuisance"], self.channels)
                            if norm.get("innov_nuisance") else None)
+        self.jam_proj = (nuisance_projection(norm["jam_nuisance"], self.channels)
+                         if norm.get("jam_nuisance") else None)
 
     def _transformed(self) -> bool:
         return self.innov_ar is not None or self.innov_proj is not None
@@ -471,6 +497,21 @@ class Detector:
     @bank.setter
     def bank(self, bank: Bank | None) -> None:
         self._bank = bank
+
+    @property
+    def jam_bank(self) -> Bank | None:
+        """The bank as the jam test sees it: :attr:`bank` with its tension signatures through
+        the jam test's own nuisance projection :attr:`jam_proj` (``settings.jam_nuisance_rank``)
+        when there is one.  The projection P is symmetric and idempotent, so the test's
+        (P s) . w equals (P s) . (P w): the innovations need not be projected."""
+        bank = self.bank
+        if bank is None or self.jam_proj is None:
+            return bank
+        cache = getattr(self, "_jam_bank", None)
+        if cache is None or cache[0] is not bank or cache[1] is not self.jam_proj:
+            cache = (bank, self.jam_proj, bank.projected(self.jam_proj))
+            self._jam_bank = cache
+        return cache[2]
 
     def time_whiten(self, x: np.ndarray, axis: int = 0, cols: list[int] | None = None
                     ) -> np.ndarray:
@@ -749,7 +790,8 @@ class Detector:
         """
         if self.bank is None or self.settings.jam_stride <= 0 or self.jam_span() == \
                 self.bank.window:
-            return self._filter_statistic("jam", None, self.settings.jam_stride, w, k0, scale)
+            return self._filter_statistic("jam", None, self.settings.jam_stride, w, k0, scale,
+                                          bank=self.jam_bank)
         return self._long_jam_statistic(w, k0, scale, k_floor)
 
     def _long_jam_statistic(self, w: np.ndarray, k0: int, scale: np.ndarray | None,
@@ -759,7 +801,7 @@ class Detector:
 
         from chainwatch.detection.bank import matched_filter, signature_tail
 
-        bank, stride, span = self.bank, self.settings.jam_stride, self.jam_span()
+        bank, stride, span = self.jam_bank, self.settings.jam_stride, self.jam_span()
         if not np.any(bank.kind == "jam"):
             return np.zeros(0, dtype=np.int64), np.zeros(0)
         caches = self.__dict__.setdefault("_filter_cache", {})
@@ -831,19 +873,22 @@ class Detector:
         return t, out
 
     def _filter_statistic(self, kind: str, window: int | None, stride: int, w: np.ndarray,
-                          k0: int, scale: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """max over the ``kind`` hypotheses of max(0, s_h . w-window)^2 / |s_h|^2 every
-        ``stride`` samples (see :meth:`jam_statistic`); empty if stride is 0."""
+                          k0: int, scale: np.ndarray | None, bank: Bank | None = None
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """max over the ``kind`` hypotheses of ``bank`` (default :attr:`bank`) of
+        max(0, s_h . w-window)^2 / |s_h|^2 every ``stride`` samples (see
+        :meth:`jam_statistic`); empty if stride is 0."""
         from numpy.lib.stride_tricks import sliding_window_view
 
         from chainwatch.detection.bank import matched_filter
 
         caches = self.__dict__.setdefault("_filter_cache", {})
-        if self.bank is None or stride <= 0 or not np.any(self.bank.kind == kind):
+        bank = self.bank if bank is None else bank
+        if bank is None or stride <= 0 or not np.any(bank.kind == kind):
             return np.zeros(0, dtype=np.int64), np.zeros(0)
         key = (kind, window)
-        if key not in caches or caches[key][0] is not self.bank:
-            caches[key] = (self.bank, matched_filter(self.bank, kind=kind, window=window))
+        if key not in caches or caches[key][0] is not bank:
+            caches[key] = (bank, matched_filter(bank, kind=kind, window=window))
         a, v, energy = caches[key][1]
         # a hypothesis without signature in the span (its response not yet at any sensor)
         # has no GLR there: 0, not 0 / 0

@@ -93,17 +93,26 @@ def calibrated_limits(bank: Bank, n: int, norm: dict[str, Any], **kw: Any) -> di
     tension signatures through the calibration's innovation whitening filters
     (``norm["innov_ar"]``, if any) after the nuisance projection (``norm["innov_nuisance"]``,
     if any), the drive signatures at their nominal sd (``norm["drive_stream_sd"]``) through
-    their filters (``norm["drive_ar"]``, if any)."""
-    if norm.get("innov_nuisance"):
-        from chainwatch.detection.calibration import nuisance_projection
+    their filters (``norm["drive_ar"]``, if any).  The jam rows are of the bank as the jam
+    test sees it: with its own nuisance directions (``norm["jam_nuisance"]``, if any)
+    projected out as well."""
+    from chainwatch.detection.calibration import nuisance_projection
 
-        sides = bank.meta.get("sensors") or {}
-        channels = [(s, p) for s in ("left", "right") for p in sides.get(s, [])]
+    sides = bank.meta.get("sensors") or {}
+    channels = [(s, p) for s in ("left", "right") for p in sides.get(s, [])]
+    if norm.get("innov_nuisance"):
         bank = bank.projected(nuisance_projection(norm["innov_nuisance"], channels))
     if norm.get("innov_ar"):
         bank = bank.time_whitened(norm["innov_ar"], norm["innov_ar_sd"])
-    return physical_limits(bank, n, drive_sd=norm.get("drive_stream_sd"),
-                           drive_ar=norm.get("drive_ar"), **kw)
+    drive = {"drive_sd": norm.get("drive_stream_sd"), "drive_ar": norm.get("drive_ar")}
+    if not norm.get("jam_nuisance"):
+        return physical_limits(bank, n, **drive, **kw)
+    kinds = kw.pop("kinds", CHAIN_TYPES)
+    out = physical_limits(bank, n, **drive, kinds=tuple(k for k in kinds if k != "jam"), **kw)
+    if "jam" in kinds:
+        jam_bank = bank.projected(nuisance_projection(norm["jam_nuisance"], channels))
+        out["rows"] += physical_limits(jam_bank, n, **drive, kinds=("jam",), **kw)["rows"]
+    return out
 
 def limits_markdown(limits: dict[str, Any], label: str) -> list[str]:
     """Lines of a markdown paragraph and table of :func:`physical_limits` (``label`` names the
