@@ -619,7 +619,6 @@ def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(d
     assert all(a.type == "sensor" for a in d.run(rec).alarms)
 
 
-
 def test_the_jam_tests_own_nuisance_projection_blinds_it_to_those_directions_only(det3,
                                                                                   tmp_path):
     # settings.jam_nuisance_rank: the slow direction of each side's innovations (coal load)
@@ -678,6 +677,7 @@ def test_the_jam_tests_own_nuisance_projection_blinds_it_to_those_directions_onl
         DetectorSettings(jam_nuisance_rank=-1)
     with pytest.raises(ConfigError, match=r"settings\.jam_nuisance_rank: 3 must be below"):
         fit_innov_nuisance([w], d.channels, 3, 100, "jam_nuisance_rank")
+
 
 def test_limits_cli_prints_the_layouts_physical_limits(det, tmp_path):
     # `chainwatch limits` reads a calibration and its bank: the table of physical_limits, and
