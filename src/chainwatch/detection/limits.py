@@ -114,6 +114,7 @@ def calibrated_limits(bank: Bank, n: int, norm: dict[str, Any], **kw: Any) -> di
         out["rows"] += physical_limits(jam_bank, n, **drive, kinds=("jam",), **kw)["rows"]
     return out
 
+
 def limits_markdown(limits: dict[str, Any], label: str) -> list[str]:
     """Lines of a markdown paragraph and table of :func:`physical_limits` (``label`` names the
     layout or setup)."""
