@@ -619,8 +619,8 @@ def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(d
     assert all(a.type == "sensor" for a in d.run(rec).alarms)
 
 
-def test_the_jam_tests_own_nuisance_projection_blinds_it_to_those_directions_only(det3,
-                                                                                  tmp_path):
+def test_the_jam_tests_own_nuisance_projection_blinds_it_to_those_directions_only(
+        det3, tmp_path, monkeypatch):
     # settings.jam_nuisance_rank: the slow direction of each side's innovations (coal load)
     # is fitted at calibration and projected out of the jam test alone.  Any signal along it
     # leaves the jam statistic as it was, over 60 ms and over a longer span, while the same
@@ -677,6 +677,23 @@ def test_the_jam_tests_own_nuisance_projection_blinds_it_to_those_directions_onl
         DetectorSettings(jam_nuisance_rank=-1)
     with pytest.raises(ConfigError, match=r"settings\.jam_nuisance_rank: 3 must be below"):
         fit_innov_nuisance([w], d.channels, 3, 100, "jam_nuisance_rank")
+    # the limits' jam rows are of the projected bank: a projection only takes signature
+    # energy away, so no jam is more detectable with it; the other rows are as they were
+    from chainwatch.detection import limits
+
+    monkeypatch.setattr(limits, "LIMIT_SPANS", {"breakage": (0.01,), "stuck": (0.02,),
+                                                "jam": (0.04,)})  # the test bank's 40 ms
+    norm0 = {k: v for k, v in cal.norm.items() if k != "jam_nuisance"}
+    with_p = limits.calibrated_limits(bank, conv.n, cal.norm, target_mtbfa_s=3600.0)["rows"]
+    without = limits.calibrated_limits(bank, conv.n, norm0, target_mtbfa_s=3600.0)["rows"]
+    assert [r["kind"] for r in with_p] == [r["kind"] for r in without]
+    assert sum(r["kind"] == "jam" for r in with_p) == 3
+    for a, b in zip(with_p, without, strict=True):
+        if a["kind"] == "jam":
+            assert a["detectable_share"] <= b["detectable_share"] + 1e-12, (a, b)
+        else:
+            assert a == b
+    assert any(a != b for a, b in zip(with_p, without, strict=True) if a["kind"] == "jam")
 
 
 def test_limits_cli_prints_the_layouts_physical_limits(det, tmp_path):
