@@ -154,6 +154,13 @@ class Bank:
         return self._cum_energy
 
     @property
+    def channels(self) -> list[tuple[str, int]]:
+        """(side, point) of the signatures' tension channels, left then right, as the
+        detector orders them (from ``meta["sensors"]``)."""
+        sides = self.meta.get("sensors") or {}
+        return [(s, int(p)) for s in ("left", "right") for p in sides.get(s, [])]
+
+    @property
     def window(self) -> int:
         return int(self.signatures.shape[1])
 

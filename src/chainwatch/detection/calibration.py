@@ -762,13 +762,16 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     arming["arm_time_s"] = float(given if given is not None else arming["arm_time_s"])
     detector.settings = dataclasses.replace(detector.settings, arm_time_s=arming["arm_time_s"])
     st: DetectorSettings = detector.settings
+
+    def armed_innovations(rs: list[tuple]) -> list[np.ndarray]:  # each run's armed samples
+        return [w[detector.arm_index(t):] for t, w, _, _ in rs]
+
     nuisance = None
     if st.innov_nuisance_rank > 0:
         # the innovations' slow nuisance directions (settings.innov_nuisance_rank), fitted on
         # the armed nominal innovations and projected out before everything else, the
         # time-whitening filters' fit included (Detector.innov_proj)
-        ks = [detector.arm_index(t) for t, *_ in runs]
-        nuisance = fit_innov_nuisance([w[k:] for (_, w, _, _), k in zip(runs, ks, strict=True)],
+        nuisance = fit_innov_nuisance(armed_innovations(runs),
                                       detector.channels, st.innov_nuisance_rank,
                                       st.innov_nuisance_window)
         detector.innov_proj = nuisance_projection(nuisance[0], detector.channels)
@@ -792,17 +795,14 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         detector.bank = bank(detector)
     jam_on = (detector.bank is not None and st.jam_stride > 0
               and bool(np.any(detector.bank.kind == "jam")))
-    jam_nuisance = None
-    detector.jam_proj = None
+    jam_nuisance = None  # (detector.jam_proj is None: the calibration was cleared above)
     if jam_on and st.jam_nuisance_rank > 0:
         # the jam test's own nuisance directions (settings.jam_nuisance_rank), fitted on the
         # armed innovations as the tests see them; only the jam test projects them out
         # (Detector.jam_bank), and its detectability below is judged with them gone
-        ks = [detector.arm_index(t) for t, *_ in runs]
-        jam_nuisance = fit_innov_nuisance([w[k:] for (_, w, _, _), k in zip(runs, ks,
-                                                                            strict=True)],
-                                          detector.channels, st.jam_nuisance_rank,
-                                          st.innov_nuisance_window, "jam_nuisance_rank")
+        jam_nuisance = fit_innov_nuisance(armed_innovations(runs), detector.channels,
+                                          st.jam_nuisance_rank, st.innov_nuisance_window,
+                                          "jam_nuisance_rank")
         detector.jam_proj = nuisance_projection(jam_nuisance[0], detector.channels)
     jam_note = "off: no jam hypotheses in the bank, or jam_stride 0"
     if jam_on:
@@ -833,9 +833,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                 jam_note += (f"; over {JAM_LONG_SPAN_S:g} s at {seen_long * 100:.0f} %: "
                              f"settings.jam_span_s = {JAM_LONG_SPAN_S:g} runs the test over "
                              "that span")
-                per_side = min(sum(s_ == sd for s_, _ in detector.channels)
-                               for sd in detector.sides)
-                if st.jam_nuisance_rank == 0 and per_side >= 2:
+                if st.jam_nuisance_rank == 0 and min(map(len, detector.sensors.values())) >= 2:
                     # over 0.25 s the coal-load ramps make the test's nominal tail; with
                     # their direction projected out it is pinned (paper_lab q = 3, README)
                     jam_note += (", with settings.jam_nuisance_rank = 1 to take the "

@@ -978,9 +978,7 @@ def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any]
     bank = load_bank(sdir / "bank.npz")
     norm = load_calibration(sdir / "calibration.json").norm
     if norm.get("jam_nuisance"):
-        sides = bank.meta.get("sensors") or {}
-        channels = [(s, p) for s in ("left", "right") for p in sides.get(s, [])]
-        bank = bank.projected(nuisance_projection(norm["jam_nuisance"], channels))
+        bank = bank.projected(nuisance_projection(norm["jam_nuisance"], bank.channels))
     factors = tuple(float(f) for f in cfg["jam_factor"])
     res = jam_detectability(bank, factors, target_mtbfa_s=cfg["target_mtbfa_s"])
     res["setup"] = sdir.name + (" (the jam test's nuisance directions projected out)"

@@ -98,8 +98,7 @@ def calibrated_limits(bank: Bank, n: int, norm: dict[str, Any], **kw: Any) -> di
     projected out as well."""
     from chainwatch.detection.calibration import nuisance_projection
 
-    sides = bank.meta.get("sensors") or {}
-    channels = [(s, p) for s in ("left", "right") for p in sides.get(s, [])]
+    channels = bank.channels
     if norm.get("innov_nuisance"):
         bank = bank.projected(nuisance_projection(norm["innov_nuisance"], channels))
     if norm.get("innov_ar"):
