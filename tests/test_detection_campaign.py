@@ -288,7 +288,8 @@ def test_summary_counts_false_alarms_location_and_sensor_confusions(tmp_path):
     # sensor bias: first a sensor alarm, later a chain alarm in the same run -> confusion
     fault(2, "sensor-bias", 5, {"chainwatch": [_alarm(2.07, "sensor", 5, 5, 5),
                                                _alarm(2.2, "stuck", 9, 8, 10)]})
-    fault(3, "sensor-bias", 5, {})
+    fault(3, "sensor-bias", 5, {"chainwatch": [_alarm(2.07, "sensor", 5, 5, 5),
+                                               _alarm(2.6, "sensor", 9, 9, 9)]})  # a healthy one
     cp._atomic_json(res / "n0.json", {"q": 3, "nominal": True, "armed_s": 3598.0,
                                       "alarms": {**none, "trend": [_alarm(9.0, "jam")]}})
     s = cp.summarise(tmp_path / "out", cfg)
@@ -308,8 +309,9 @@ def test_summary_counts_false_alarms_location_and_sensor_confusions(tmp_path):
     assert b["located"] == 1 and b["located_fraction"] == 0.5
     assert b["location_within_3"] == 1.0 and b["location_within_3_all"] == 0.5
     sb = ours["by_type"]["sensor-bias"]
-    assert sb["detection_rate"] == 0.5 and sb["classification_accuracy"] == 1.0
+    assert sb["detection_rate"] == 1.0 and sb["classification_accuracy"] == 1.0
     assert sb["reported_as_chain_fault"] == 1 and ours["sensor_runs_reported_as_chain"] == 1
+    assert sb["other_sensor_alarmed"] == 1 and ours["sensor_runs_other_sensor_alarmed"] == 1
     md = (tmp_path / "out" / "summary.md").read_text()
     assert "| chainwatch | breakage | 2 | 100 % | 21.0 |" in md
     for p in ("delay_ecdf_q3.png", "confusion_location_q3.png", "detectors_q3.png"):

@@ -588,11 +588,14 @@ def test_long_jam_statistic_is_the_best_glr_of_its_span_with_the_baseline_remove
         DetectorSettings(jam_span_s=-0.1)
 
 
-def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(det3):
+def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(
+        det3, monkeypatch):
     # With three sensors per chain a x2 jam is invisible over the bank's window (the jam test
     # is off) but not over 0.25 s next to a sensor pair: the test over that span is
     # calibrated with the others, names the jam and its side, and a bias as large as the
     # jam's change stays a sensor fault
+    from chainwatch.detection.bank import signature_tail
+
     note = det3.calibration.extra["jam_test"]
     assert det3.calibration.jam is None and note.startswith("off"), note
     assert "settings.jam_span_s = 0.25 runs the test" in note, note  # the hint
@@ -617,6 +620,43 @@ def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(d
     rec = simulate(conv, onset + 0.8, 1000.0, 32, sensors=d.sensors,
                    faults=[f"sensor-bias:right:{p}@{onset:.3f}:1500N"])
     assert all(a.type == "sensor" for a in d.run(rec).alarms)
+    # A dropped sensor changes the other channels' innovations from its onset on (the
+    # observers run without it; in the campaigns their slow means shifted, and over 0.5 s the
+    # jam test then alarmed after 20 of 75 sensor faults).  The test restarts after the drop,
+    # its baseline taken after it: a lasting shift of the others at the drop, along a jam's
+    # own lasting level and worth a GLR of ~50 over the span against a pre-drop baseline,
+    # raises no second alarm.
+    rec = simulate(conv, onset + 1.5, 1000.0, 33, sensors=d.sensors,
+                   faults=[f"sensor-dropout:left:{p}@{onset:.3f}"])
+    jam = np.flatnonzero((d.bank.kind == "jam") & (d.bank.side == "left"))
+    left = [i for i, (sd, _) in enumerate(d.channels) if sd == "left"]
+    others = [j for j, i in enumerate(left) if d.channels[i][1] != p]
+    level = signature_tail(d.bank, jam)[0][:, left][:, others]
+    u = level[int(np.argmax(np.linalg.norm(level, axis=1)))]
+    shift = u / np.linalg.norm(u)  # one sd of white noise, split over the two
+    k_drop = int(np.searchsorted(rec.time, onset - 1e-9))
+    plain = d.residuals
+
+    def shifted(rec_, masked=None):
+        out = plain(rec_, masked)
+        if masked:
+            out["left"].whitened[k_drop:, others] += shift
+        return out
+
+    monkeypatch.setattr(d, "residuals", shifted)
+    res = d.run(rec)
+    assert [(a.type, a.subtype, a.point) for a in res.alarms] == [
+        ("sensor", "sensor-dropout", p)], [a.line() for a in res.alarms]
+    # the same shift before the drop's baseline floor would have been a jam-sized change
+    w = np.concatenate([shifted(rec, {("left", p): k_drop})[sd].whitened for sd in d.sides],
+                       axis=1)
+    w[:, d.channels.index(("left", p))] = 0.0
+    floor = d.init_window(rec.time)[0]
+    j_old = d.jam_statistic(w, k_drop, None, floor)[1]
+    assert j_old.max() - d.calibration.norm["jam_base"] >= d.calibration.jam.threshold
+    assert d.baseline_floor(rec.time, {("left", p): k_drop}) == k_drop
+    t_new, _ = d.jam_statistic(w, k_drop, None, k_drop)
+    assert t_new[0] - d.jam_span() + 1 == d.jam_first_start(k_drop) > k_drop
 
 
 def test_the_jam_tests_own_nuisance_projection_blinds_it_to_those_directions_only(

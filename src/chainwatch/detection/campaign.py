@@ -752,7 +752,7 @@ def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int,
                    geometry: tuple[float, float]) -> dict[str, Any]:
     det_n, delays, correct, side_ok, loc_err, loc_err_all = 0, [], 0, 0, [], []
     covered, ranged = 0, 0
-    sensor_to_chain = 0
+    sensor_to_chain, other_sensor = 0, 0
     by_sev: dict[str, list[int]] = {}
     want = "sensor" if kind.startswith("sensor") else kind
     for r in rk:
@@ -762,6 +762,10 @@ def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int,
         by_sev.setdefault(sev_key, [0, 0])[1] += 1
         if kind in SENSOR and any(a["type"] in CHAIN for a in post):
             sensor_to_chain += 1
+        # a sensor alarm naming a healthy sensor drops it: as costly as a false alarm
+        if kind in SENSOR and any(a["type"] == "sensor" and (a["side"], a.get("point"))
+                                  != (t["side"], t["point"]) for a in post):
+            other_sensor += 1
         if not post:
             continue
         a = post[0]
@@ -795,6 +799,7 @@ def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int,
                                   if loc_err_all else None),
         "range_covers_truth": covered / ranged if ranged else None,
         "reported_as_chain_fault": sensor_to_chain if kind in SENSOR else None,
+        "other_sensor_alarmed": other_sensor if kind in SENSOR else None,
         "detection_by_severity": {k: v[0] / v[1] for k, v in by_sev.items()},
         "delays": delays,
         "location_errors": loc_err,
@@ -915,6 +920,9 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
                 for state, rs in by_state.items()}
             d["sensor_runs_reported_as_chain"] = sum(
                 m["reported_as_chain_fault"] or 0 for k, m in d["by_type"].items()
+                if k in SENSOR)
+            d["sensor_runs_other_sensor_alarmed"] = sum(
+                m["other_sensor_alarmed"] or 0 for k, m in d["by_type"].items()
                 if k in SENSOR)
             grp["detectors"][det] = d
         grp["extrapolated_mtbfa_h"] = [v["extrapolated_mtbfa_h"] for v in grp["setups"].values()]
@@ -1104,8 +1112,9 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines.append("")
         lines += ["| detector | false alarms | hours | per hour | 95 % upper bound per hour | "
                   "MTBFA 95 % lower bound (h) | chain-type FA (95 % bound per hour) | "
-                  "sensor-type FA | FA side:point | sensor runs -> chain alarm |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "sensor-type FA | FA side:point | sensor runs -> chain alarm | "
+                  "sensor runs -> another sensor's alarm |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for det in DETECTORS:
             d = grp["detectors"][det]
             ucb = d["false_alarms_per_hour_ucb95"]
@@ -1118,7 +1127,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                          f"{d['chain_false_alarms']} "
                          f"({_fmt(d['chain_false_alarms_per_hour_ucb95'], 1, '{:.2f}')}) | "
                          f"{d['sensor_false_alarms']} | {pts or '-'} | "
-                         f"{d['sensor_runs_reported_as_chain']} |")
+                         f"{d['sensor_runs_reported_as_chain']} | "
+                         f"{d.get('sensor_runs_other_sensor_alarmed', '-')} |")
         lines.append("")
         lines += _chain_state_lines(grp, summary.get("slack_n"))
         tc = grp.get("tail_check")
@@ -1160,8 +1170,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines.append("")
         lines.append("| detector | fault | runs | detected | delay median (ms) | delay p95 (ms)"
                      " | class. acc. | side acc. | located | loc. within +-3 | (all) "
-                     "| range holds truth | sensor->chain |")
-        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+                     "| range holds truth | sensor->chain | sensor->other sensor |")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for det in DETECTORS:
             d = grp["detectors"][det]
             for kind, m in d["by_type"].items():
@@ -1174,7 +1184,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                     f"{_fmt(m['location_within_3'], 100, '{:.0f} %')} | "
                     f"{_fmt(m['location_within_3_all'], 100, '{:.0f} %')} | "
                     f"{_fmt(m.get('range_covers_truth'), 100, '{:.0f} %')} | "
-                    f"{_fmt(m['reported_as_chain_fault'], 1, '{:.0f}')} |")
+                    f"{_fmt(m['reported_as_chain_fault'], 1, '{:.0f}')} | "
+                    f"{_fmt(m.get('other_sensor_alarmed'), 1, '{:.0f}')} |")
         ours = grp["detectors"]["chainwatch"]["by_type"]
         errs = {k: ours[k].get("location_errors") for k in CHAIN if k in ours}
         if sum(len(v or []) for v in errs.values()):

@@ -706,6 +706,16 @@ class Detector:
         t0 = max(self.conveyor.startup_ramp_s + 0.2, self.arm_time_s - INIT_WINDOW_S)
         return int(np.searchsorted(time, t0 - 1e-12)), self.arm_index(time)
 
+    def baseline_floor(self, time: np.ndarray, masked: dict[tuple[str, int], int]) -> int:
+        """First sample a jam-test baseline may average: the start of the usable pre-arming
+        data (:meth:`init_window`), or the onset of the latest dropped sensor (``masked``:
+        (side, point) -> first sample treated missing), whichever is later.  Dropping a
+        sensor changes the other channels' innovations from its onset on (the observers run
+        without it, their slow means shift), so a baseline straddling that sample would hand
+        the shift to the jam test: over a 0.5 s span it then alarmed 0.5 s after 20 of 75
+        sensor faults (``paper_lab`` q = 3), mostly on a second, healthy sensor."""
+        return max([self.init_window(time)[0], *masked.values()])
+
     def drive_residuals(self, drive: np.ndarray, norm: dict[str, Any] | None = None
                         ) -> np.ndarray | None:
         """(T, 4) drive residual channels: :func:`~chainwatch.detection.calibration.drive_stream`
@@ -820,9 +830,7 @@ class Detector:
         x = np.nan_to_num(w)
         if scale is not None:
             x = x / np.sqrt(scale)
-        gap, n_base = JAM_BASELINE_GAP, round(self.settings.jam_baseline_s / self.dt)
-        # the first span whose baseline has at least half its length of usable data
-        first = max(k0 + span - 1, k_floor + gap + max(1, n_base // 2) + span - 1)
+        first = max(k0, self.jam_first_start(k_floor)) + span - 1
         ends = np.arange(first, x.shape[0], stride)
         out = np.zeros(ends.size)
         if ends.size == 0:
@@ -1066,8 +1074,12 @@ class Detector:
             hit_c = np.flatnonzero(gc >= thr_c)
             cands = []
             if cal.jam is not None and self.settings.jam_stride > 0:
-                t_j, jstat = self.jam_statistic(self._masked(w, masked), k_from, scale,
-                                                self.init_window(time)[0])
+                floor = self.baseline_floor(time, masked)
+                t_j, jstat = self.jam_statistic(self._masked(w, masked), k_from, scale, floor)
+                # after a dropped sensor the test restarts: its spans (and the baseline its
+                # alarm is classified on) begin after the drop
+                keep = t_j - self.jam_span() + 1 >= self.jam_first_start(floor)
+                t_j, jstat = t_j[keep], jstat[keep]
                 hit_j = np.flatnonzero(jstat - cal.norm["jam_base"] >= cal.jam.threshold)
                 if hit_j.size:
                     k_j = int(t_j[hit_j[0]])
@@ -1178,7 +1190,7 @@ class Detector:
                   drive_x: np.ndarray | None = None, jam_trigger: bool = False) -> Alarm:
         bank = self.glr_bank()
         st = self.settings
-        k_floor = self.init_window(time)[0]
+        k_floor = self.baseline_floor(time, masked)
         lo = max(k_arm - 5, onset - 5, k_det - n_search)
         starts = np.arange(lo, min(k_det, k_issue) + 1)
         wm = self._masked(w, masked)
@@ -1349,6 +1361,12 @@ class Detector:
     def jam_baseline_need(self) -> int:
         """Samples a jam-test alarm's baseline takes before its earliest onset."""
         return round(self.settings.jam_baseline_s / self.dt) + JAM_BASELINE_GAP
+
+    def jam_first_start(self, k_floor: int) -> int:
+        """Earliest start of a jam-test span when the usable data begin at ``k_floor``: the
+        first whose baseline (:meth:`jam_baseline_window`) has at least half its length."""
+        return k_floor + JAM_BASELINE_GAP + max(1, round(self.settings.jam_baseline_s
+                                                         / self.dt) // 2)
 
     def jam_baseline_window(self, tau: Any, k_floor: int) -> tuple[Any, Any]:
         """Samples [lo, hi) of the jam baseline before a span starting at ``tau`` (an int or
