@@ -588,30 +588,42 @@ def test_long_jam_statistic_is_the_best_glr_of_its_span_with_the_baseline_remove
         DetectorSettings(jam_span_s=-0.1)
 
 
-def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(
-        det3, monkeypatch):
-    # With three sensors per chain a x2 jam is invisible over the bank's window (the jam test
-    # is off) but not over 0.25 s next to a sensor pair: the test over that span is
-    # calibrated with the others, names the jam and its side, and a bias as large as the
-    # jam's change stays a sensor fault
+def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sensor_faults(
+        det, det3, monkeypatch):
+    # With three sensors per chain a x2 jam is invisible over the bank's window but not over
+    # 0.25 s next to a sensor pair with the coal load's direction out of the test: the
+    # default calibration (settings.jam_auto_span) runs the test so and says so, names the
+    # jam and its side, and a bias as large as the jam's change stays a sensor fault.  With
+    # 15 sensors the 60 ms test is on and the rule does not apply.
     from chainwatch.detection.bank import signature_tail
 
-    note = det3.calibration.extra["jam_test"]
-    assert det3.calibration.jam is None and note.startswith("off"), note
+    assert det.calibration.extra["jam_test"].startswith("on: ")
+    assert det.settings.jam_span_s == 0 and det.settings.jam_nuisance_rank == 0
+    cal = det3.calibration
+    note = cal.extra["jam_test"]
+    assert cal.jam is not None and note.startswith("on (settings.jam_auto_span)"), note
+    assert "jam_nuisance_rank = 1" in note, note
+    d = det3
+    assert d.settings.jam_span_s == 0.25 and d.settings.jam_nuisance_rank == 1
+    assert cal.settings["jam_span_s"] == 0.25 and cal.settings["jam_nuisance_rank"] == 1
+    assert d.jam_proj is not None and d.jam_span() == 250
+    conv = d.conveyor
+    # without the rule the test is off and the calibration says how to run it
+    off = Detector(conv, d.sensors, d.dt, settings=DetectorSettings(jam_auto_span=False))
+    bank = d.raw_bank
+    cal_off = calibrate(off, nominal_recordings(conv, d.sensors, 4, 20.0,
+                                                coal_kg_per_m=(0.0, 150.0)),
+                        bank=lambda _: bank)
+    note = cal_off.extra["jam_test"]
+    assert cal_off.jam is None and note.startswith("off"), note
     assert "settings.jam_span_s = 0.25 runs the test" in note, note  # the hint
     assert "settings.jam_nuisance_rank = 1" in note, note
-    conv = det3.conveyor
-    d = Detector(conv, det3.sensors, det3.dt, settings=DetectorSettings(jam_span_s=0.25))
-    bank = det3.raw_bank
-    cal = calibrate(d, nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
-                    bank=lambda _: bank)
-    assert cal.jam is not None and "over the test's 0.25 s" in cal.extra["jam_test"]
-    assert cal.extra["jam_test"].startswith("on")
-    p = d.sensors["left"][1]
+    assert off.jam_proj is None and off.settings.jam_span_s == 0
+    p = d.sensors["left"][0]
     onset = d.arm_time_s + 1.0
     rec = simulate(conv, onset + 0.8, 1000.0, 31, sensors=d.sensors,
                    faults=[f"jam:left:{p + 2}@{onset:.3f}:x2"])
-    assert not det3.run(rec).alarms  # the default test cannot see it
+    assert not off.run(rec).alarms  # the bank's window cannot see it
     res = d.run(rec)
     assert res.alarms, "the 0.25 s jam test must fire"
     a = res.alarms[0]
@@ -626,6 +638,7 @@ def test_a_longer_jam_span_sees_a_jam_at_three_sensors_and_keeps_sensor_faults(
     # its baseline taken after it: a lasting shift of the others at the drop, along a jam's
     # own lasting level and worth a GLR of ~50 over the span against a pre-drop baseline,
     # raises no second alarm.
+    p = d.sensors["left"][1]
     rec = simulate(conv, onset + 1.5, 1000.0, 33, sensors=d.sensors,
                    faults=[f"sensor-dropout:left:{p}@{onset:.3f}"])
     jam = np.flatnonzero((d.bank.kind == "jam") & (d.bank.side == "left"))
@@ -669,12 +682,10 @@ def test_the_jam_tests_own_nuisance_projection_blinds_it_to_those_directions_onl
     # survives a save and load.
     from chainwatch.detection.calibration import fit_innov_nuisance
 
-    conv = det3.conveyor
-    st = DetectorSettings(jam_span_s=0.25, jam_nuisance_rank=1)
-    d = Detector(conv, det3.sensors, det3.dt, settings=st)
-    bank = det3.raw_bank
-    cal = calibrate(d, nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
-                    bank=lambda _: bank)
+    # (the default q = 3 calibration has it: settings.jam_auto_span)
+    conv, d, cal, bank = det3.conveyor, det3, det3.calibration, det3.raw_bank
+    st = d.settings
+    assert st.jam_span_s == 0.25 and st.jam_nuisance_rank == 1
     assert cal.jam is not None and "jam_nuisance_rank" in cal.extra["jam_test"]
     basis = {sd: np.asarray(v) for sd, v in cal.norm["jam_nuisance"].items()}
     assert {sd: b.shape for sd, b in basis.items()} == {"left": (3, 1), "right": (3, 1)}
@@ -1067,7 +1078,10 @@ def test_fault_tests_are_the_best_glr_of_their_kind_and_are_calibrated_with_the_
     ref = det3.calibration
     assert ref.breakage is None and ref.stuck is None
     assert d.arm_time_s == det3.arm_time_s
-    assert cal.energy.target_mtbfa_s == pytest.approx(ref.energy.target_mtbfa_s * 4 / 2)
+    n_ref = 2 + (ref.jam is not None)  # energy, channel and (q = 3: jam_auto_span) the jam test
+    assert (cal.jam is not None) == (ref.jam is not None)
+    assert cal.energy.target_mtbfa_s == pytest.approx(ref.energy.target_mtbfa_s
+                                                      * (n_ref + 2) / n_ref)
     assert cal.energy.threshold > ref.energy.threshold
     paths = [d.nominal_paths(r) for r in runs()]
     cal.save(tmp_path / "cal.json")

@@ -795,15 +795,18 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         detector.bank = bank(detector)
     jam_on = (detector.bank is not None and st.jam_stride > 0
               and bool(np.any(detector.bank.kind == "jam")))
-    jam_nuisance = None  # (detector.jam_proj is None: the calibration was cleared above)
-    if jam_on and st.jam_nuisance_rank > 0:
+    def project_jam_nuisance(rank: int, armed: list[np.ndarray]) -> tuple[dict, dict]:
         # the jam test's own nuisance directions (settings.jam_nuisance_rank), fitted on the
         # armed innovations as the tests see them; only the jam test projects them out
         # (Detector.jam_bank), and its detectability below is judged with them gone
-        jam_nuisance = fit_innov_nuisance(armed_innovations(runs), detector.channels,
-                                          st.jam_nuisance_rank, st.innov_nuisance_window,
-                                          "jam_nuisance_rank")
-        detector.jam_proj = nuisance_projection(jam_nuisance[0], detector.channels)
+        fit = fit_innov_nuisance(armed, detector.channels, rank,
+                                 st.innov_nuisance_window, "jam_nuisance_rank")
+        detector.jam_proj = nuisance_projection(fit[0], detector.channels)
+        return fit
+
+    jam_nuisance = None  # (detector.jam_proj is None: the calibration was cleared above)
+    if jam_on and st.jam_nuisance_rank > 0:
+        jam_nuisance = project_jam_nuisance(st.jam_nuisance_rank, armed_innovations(runs))
     jam_note = "off: no jam hypotheses in the bank, or jam_stride 0"
     if jam_on:
         # a test that cannot detect anything only adds false alarms: the jam test runs where
@@ -827,7 +830,33 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                     f"{span * detector.dt:g} s (the test runs from "
                     f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
         long_span = round(JAM_LONG_SPAN_S / detector.dt)
-        if not jam_on and span < long_span:
+        auto = (st.jam_auto_span and st.jam_span_s == 0 and st.jam_nuisance_rank == 0
+                and min(map(len, detector.sensors.values())) >= 2)
+        if not jam_on and span < long_span and auto:
+            # settings.jam_auto_span: the test over JAM_LONG_SPAN_S with each side's slowest
+            # direction (the coal load's) out of it, where that sees the jam (paper_lab q = 3:
+            # x2.0 at 20 % of the positions, held-out tail as fitted; README)
+            seen_long = seen_over(long_span)
+            jam_nuisance = project_jam_nuisance(1, armed_innovations(runs))
+            seen_auto = seen_over(long_span)
+            if seen_auto >= JAM_TEST_MIN_SHARE:
+                st = dataclasses.replace(st, jam_span_s=JAM_LONG_SPAN_S, jam_nuisance_rank=1)
+                detector.settings = st
+                jam_on = True
+                jam_note = (f"on (settings.jam_auto_span): a x{JAM_TEST_FACTOR} jam is "
+                            f"physically detectable at {seen * 100:.0f} % of the positions "
+                            f"over the bank's {span * detector.dt:g} s, at "
+                            f"{seen_long * 100:.0f} % over {JAM_LONG_SPAN_S:g} s and at "
+                            f"{seen_auto * 100:.0f} % with the slowest direction a side "
+                            f"projected out: the test runs so (settings.jam_span_s = "
+                            f"{JAM_LONG_SPAN_S:g}, jam_nuisance_rank = 1; it runs from "
+                            f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
+            else:
+                detector.jam_proj, jam_nuisance = None, None
+                jam_note += (f"; over {JAM_LONG_SPAN_S:g} s at {seen_long * 100:.0f} %, "
+                             f"{seen_auto * 100:.0f} % with the slowest direction a side "
+                             "projected out (settings.jam_auto_span: the test stays off)")
+        elif not jam_on and span < long_span:
             seen_long = seen_over(long_span)
             if seen_long >= JAM_TEST_MIN_SHARE:
                 jam_note += (f"; over {JAM_LONG_SPAN_S:g} s at {seen_long * 100:.0f} %: "

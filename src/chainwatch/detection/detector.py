@@ -228,10 +228,19 @@ class DetectorSettings:
         noise as long as the span is short against the coal-load swings.  Where a jam is
         invisible over 60 ms it can be seen over 0.25 s (paper_lab q = 3: a x2.0 jam at 2 %
         of the positions over 60 ms, 24 % over 0.25 s; 6 nominal minutes' largest statistic
-        23 over 60 ms, 26 over 0.25 s, 65 over 0.5 s, 289 over 1 s).  Opt-in: over 0.25 s
+        23 over 60 ms, 26 over 0.25 s, 65 over 0.5 s, 289 over 1 s).  Alone, over 0.25 s
         its far tail is heavier than the calibration's fit on paper_lab q = 3 (the coal-load
         ramps; ``paper_lab_q3_jam_span`` in the README), unless ``jam_nuisance_rank`` takes
-        their direction out of it (``paper_lab_q3_jam_nuisance``).
+        their direction out of it (``paper_lab_q3_jam_nuisance``); ``jam_auto_span`` sets
+        both where the 60 ms test would be off.
+    jam_auto_span : where the jam test over the bank's window is off (a x2.0 jam detectable
+        at under 10 % of the positions) and ``jam_span_s`` and ``jam_nuisance_rank`` are
+        both 0, the calibration tries the test over 0.25 s with the slowest direction of
+        each side's innovations projected out (``jam_nuisance_rank = 1``; two sensors a
+        side at least) and runs it so when that sees the jam at 10 % of the positions,
+        storing those two settings with the calibration (``extra["jam_test"]`` says so);
+        else the test stays off.  paper_lab q = 3: on (x2.0 at 20 %; jams x2.0 22 %
+        detected, the held-out tail as fitted); field_300m q = 3: off (2 %).
     jam_nuisance_rank : per chain side, the number of slow directions of the whitened
         innovations projected out of the jam test alone (0 = none): its statistic and the
         jam detectability it is judged by (:attr:`Detector.jam_proj`, fitted at calibration
@@ -305,6 +314,7 @@ class DetectorSettings:
     jam_stride: int = 4
     jam_span_s: float = 0.0
     jam_nuisance_rank: int = 0
+    jam_auto_span: bool = True
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
     jam_other_alpha: float = 1e-3
@@ -328,6 +338,9 @@ class DetectorSettings:
         if not (isinstance(v, int) and 0 <= v <= 50):
             raise ConfigError(f"settings.jam_nuisance_rank: must be an integer 0..50 "
                               f"(directions per chain side; got {v!r})")
+        if not isinstance(self.jam_auto_span, bool):
+            raise ConfigError(f"settings.jam_auto_span: must be true or false (got "
+                              f"{self.jam_auto_span!r})")
         v = self.low_tension_fraction
         if not (isinstance(v, (int, float)) and 0 <= v < 1):
             raise ConfigError(f"settings.low_tension_fraction: must be a number in [0, 1) "
