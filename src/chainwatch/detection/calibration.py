@@ -795,6 +795,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         detector.bank = bank(detector)
     jam_on = (detector.bank is not None and st.jam_stride > 0
               and bool(np.any(detector.bank.kind == "jam")))
+
     def project_jam_nuisance(rank: int, armed: list[np.ndarray]) -> tuple[dict, dict]:
         # the jam test's own nuisance directions (settings.jam_nuisance_rank), fitted on the
         # armed innovations as the tests see them; only the jam test projects them out
