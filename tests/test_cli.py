@@ -69,5 +69,7 @@ def test_unknown_conveyor_one_line():
 def test_demo_writes_plot(tmp_path):
     res = run("demo", "--out", str(tmp_path))
     assert res.exit_code == 0, res.output
+    # the detector it calibrates says which jam test it runs (15 sensors: the 60 ms one)
+    assert "jam test on: a x2.0 jam is physically detectable" in res.output, res.output
     png = tmp_path / "steady_tension.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

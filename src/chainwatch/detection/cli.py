@@ -99,6 +99,7 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
                                       rate_hz=1.0 / dt), progress=progress,
               bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
                                         progress=progress))
+    echo(f"jam test {det.calibration.extra.get('jam_test', 'off')}")
     for line in split_check_lines(det.calibration, warnings_only=True):
         echo(line)
     for line in calibration_low_tension_lines(det.calibration):
