@@ -619,6 +619,23 @@ def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sens
     assert "settings.jam_span_s = 0.25 runs the test" in note, note  # the hint
     assert "settings.jam_nuisance_rank = 1" in note, note
     assert off.jam_proj is None and off.settings.jam_span_s == 0
+    # where the quarter second with the direction out does not see enough either, the rule
+    # leaves the test off and nothing of its try behind (field_300m q = 3: 2 % of the
+    # positions; here the share the test runs from raised above det3's 20 %)
+    from chainwatch.detection import calibration as calmod
+
+    monkeypatch.setattr(calmod, "JAM_TEST_MIN_SHARE", 0.5)
+    tried = Detector(conv, d.sensors, d.dt)
+    cal_t = calibrate(tried, nominal_recordings(conv, d.sensors, 2, 20.0,
+                                                coal_kg_per_m=(0.0, 150.0)),
+                      bank=lambda _: bank)
+    note = cal_t.extra["jam_test"]
+    assert cal_t.jam is None and note.startswith("off"), note
+    assert "with the slowest direction a side projected out (settings.jam_auto_span: the " \
+           "test stays off)" in note, note
+    assert tried.jam_proj is None and "jam_nuisance" not in cal_t.norm
+    assert cal_t.settings["jam_span_s"] == 0 and cal_t.settings["jam_nuisance_rank"] == 0
+    monkeypatch.undo()
     p = d.sensors["left"][0]
     onset = d.arm_time_s + 1.0
     rec = simulate(conv, onset + 0.8, 1000.0, 31, sensors=d.sensors,
