@@ -653,8 +653,8 @@ def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sens
     # observers run without it; in the campaigns their slow means shifted, and over 0.5 s the
     # jam test then alarmed after 20 of 75 sensor faults).  The test restarts after the drop,
     # its baseline taken after it: a lasting shift of the others at the drop, along a jam's
-    # own lasting level and worth a GLR of ~50 over the span against a pre-drop baseline,
-    # raises no second alarm.
+    # own lasting level and above the test's threshold over the span against a pre-drop
+    # baseline, raises no second alarm.
     p = d.sensors["left"][1]
     rec = simulate(conv, onset + 1.5, 1000.0, 33, sensors=d.sensors,
                    faults=[f"sensor-dropout:left:{p}@{onset:.3f}"])
