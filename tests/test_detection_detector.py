@@ -631,11 +631,21 @@ def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sens
                       bank=lambda _: bank)
     note = cal_t.extra["jam_test"]
     assert cal_t.jam is None and note.startswith("off"), note
-    assert "with the slowest direction a side projected out (settings.jam_auto_span: the " \
-           "test stays off)" in note, note
+    assert "with the slowest direction projected out on the left and right side " \
+           "(settings.jam_auto_span: the test stays off)" in note, note
     assert tried.jam_proj is None and "jam_nuisance" not in cal_t.norm
     assert cal_t.settings["jam_span_s"] == 0 and cal_t.settings["jam_nuisance_rank"] == 0
     monkeypatch.undo()
+    # nominal running without the coal swings (paper_lab's own +-50 %, a few kg/m) has no slow
+    # direction worth taking out (variance ~0.2 x white noise's in 0.1 s means): the rule
+    # runs the quarter second without a projection, which would take away only jam signal
+    quiet = Detector(conv, d.sensors, d.dt)
+    cal_q = calibrate(quiet, nominal_recordings(conv, d.sensors, 2, 20.0), bank=lambda _: bank)
+    note = cal_q.extra["jam_test"]
+    assert cal_q.jam is not None and note.startswith("on (settings.jam_auto_span)"), note
+    assert "with no slow direction to project out" in note, note
+    assert quiet.jam_proj is None and "jam_nuisance" not in cal_q.norm
+    assert cal_q.settings["jam_span_s"] == 0.25 and cal_q.settings["jam_nuisance_rank"] == 0
     p = d.sensors["left"][0]
     onset = d.arm_time_s + 1.0
     rec = simulate(conv, onset + 0.8, 1000.0, 31, sensors=d.sensors,

@@ -81,6 +81,12 @@ JAM_TEST_MIN_SHARE = 0.1
 #: that jam but this span can: on paper_lab q = 3 nominal running the jam statistic over it
 #: stays near white noise's, over 0.5 s it doubles and over 1 s the coal swings dominate it.
 JAM_LONG_SPAN_S = 0.25
+#: The auto jam span (``settings.jam_auto_span``) projects a side's slowest direction out of
+#: the jam test only where it is a nuisance: its variance in ``innov_nuisance_window``-sample
+#: means at least this many times white noise's (paper_lab with coal swings of 0-150 kg/m:
+#: 31-32; field_300m: 94; paper_lab's runs with its own +-50 % coal swings: 0.2, where the
+#: projection would only take a random direction of the jams' signal away).
+JAM_NUISANCE_MIN_VAR = 3.0
 #: The drive signals, in the order of the drive residual channels (after the C tension
 #: channels in the channel stream and in the bank's signatures).
 DRIVE_STREAMS = DRIVE_COLUMNS
@@ -838,25 +844,39 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
             # direction (the coal load's) out of it, where that sees the jam (paper_lab q = 3:
             # x2.0 at 20 % of the positions, held-out tail as fitted; README)
             seen_long = seen_over(long_span)
-            jam_nuisance = project_jam_nuisance(1, armed_innovations(runs))
+            bases, nvar = fit_innov_nuisance(armed_innovations(runs), detector.channels, 1,
+                                             st.innov_nuisance_window, "jam_nuisance_rank")
+            # only the sides whose slowest direction is a nuisance (JAM_NUISANCE_MIN_VAR)
+            strong = [sd for sd in bases if nvar[sd][0] >= JAM_NUISANCE_MIN_VAR]
+            if strong:
+                jam_nuisance = ({sd: bases[sd] for sd in strong},
+                                {sd: nvar[sd] for sd in strong})
+                detector.jam_proj = nuisance_projection(jam_nuisance[0], detector.channels)
             seen_auto = seen_over(long_span)
+            if strong:
+                how = (f"at {seen_auto * 100:.0f} % with the slowest direction projected out "
+                       f"on the {' and '.join(strong)} side")
+            else:
+                how = ("with no slow direction to project out (the slowest's variance in "
+                       f"{st.innov_nuisance_window}-sample means "
+                       + ", ".join(f"{sd} {v[0]:.1f}" for sd, v in nvar.items())
+                       + f" x white noise's, under {JAM_NUISANCE_MIN_VAR:g})")
             if seen_auto >= JAM_TEST_MIN_SHARE:
-                st = dataclasses.replace(st, jam_span_s=JAM_LONG_SPAN_S, jam_nuisance_rank=1)
+                st = dataclasses.replace(st, jam_span_s=JAM_LONG_SPAN_S,
+                                         jam_nuisance_rank=1 if strong else 0)
                 detector.settings = st
                 jam_on = True
                 jam_note = (f"on (settings.jam_auto_span): a x{JAM_TEST_FACTOR} jam is "
                             f"physically detectable at {seen * 100:.0f} % of the positions "
                             f"over the bank's {span * detector.dt:g} s, at "
-                            f"{seen_long * 100:.0f} % over {JAM_LONG_SPAN_S:g} s and at "
-                            f"{seen_auto * 100:.0f} % with the slowest direction a side "
-                            f"projected out: the test runs so (settings.jam_span_s = "
-                            f"{JAM_LONG_SPAN_S:g}, jam_nuisance_rank = 1; it runs from "
+                            f"{seen_long * 100:.0f} % over {JAM_LONG_SPAN_S:g} s, {how}: the "
+                            f"test runs so (settings.jam_span_s = {JAM_LONG_SPAN_S:g}, "
+                            f"jam_nuisance_rank = {st.jam_nuisance_rank}; it runs from "
                             f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
             else:
                 detector.jam_proj, jam_nuisance = None, None
                 jam_note += (f"; over {JAM_LONG_SPAN_S:g} s at {seen_long * 100:.0f} %, "
-                             f"{seen_auto * 100:.0f} % with the slowest direction a side "
-                             "projected out (settings.jam_auto_span: the test stays off)")
+                             f"{how} (settings.jam_auto_span: the test stays off)")
         elif not jam_on and span < long_span:
             seen_long = seen_over(long_span)
             if seen_long >= JAM_TEST_MIN_SHARE:

@@ -237,10 +237,13 @@ class DetectorSettings:
         at under 10 % of the positions) and ``jam_span_s`` and ``jam_nuisance_rank`` are
         both 0, the calibration tries the test over 0.25 s with the slowest direction of
         each side's innovations projected out (``jam_nuisance_rank = 1``; two sensors a
-        side at least) and runs it so when that sees the jam at 10 % of the positions,
-        storing those two settings with the calibration (``extra["jam_test"]`` says so);
-        else the test stays off.  paper_lab q = 3: on (x2.0 at 20 %; jams x2.0 22 %
-        detected, the held-out tail as fitted); field_300m q = 3: off (2 %).
+        side at least; only on a side where that direction is a nuisance, its variance in
+        ``innov_nuisance_window``-sample means at least
+        :data:`~chainwatch.detection.calibration.JAM_NUISANCE_MIN_VAR` x white noise's) and
+        runs it so when that sees the jam at 10 % of the positions, storing the two
+        settings with the calibration (``extra["jam_test"]`` says so); else the test stays
+        off.  paper_lab q = 3 with coal swings: on (x2.0 at 20 %; jams x2.0 22 % detected,
+        the held-out tail as fitted); field_300m q = 3: off (2 %).
     jam_nuisance_rank : per chain side, the number of slow directions of the whitened
         innovations projected out of the jam test alone (0 = none): its statistic and the
         jam detectability it is judged by (:attr:`Detector.jam_proj`, fitted at calibration
