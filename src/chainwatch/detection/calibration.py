@@ -83,7 +83,7 @@ JAM_TEST_MIN_SHARE = 0.1
 JAM_LONG_SPAN_S = 0.25
 #: The auto jam span (``settings.jam_auto_span``) projects a side's slowest direction out of
 #: the jam test only where it is a nuisance: its variance in ``innov_nuisance_window``-sample
-#: means at least this many times white noise's (paper_lab with coal swings of 0-150 kg/m:
+#: means at least this many times white noise's (paper_lab with coal swings of 0-200 kg/m:
 #: 31-32; field_300m: 94; paper_lab's runs with its own +-50 % coal swings: 0.2, where the
 #: projection would only take a random direction of the jams' signal away).
 JAM_NUISANCE_MIN_VAR = 3.0
