@@ -685,6 +685,15 @@ def nuisance_projection(bases: dict[str, Any], channels: list[tuple[str, int]]) 
     return proj
 
 
+def jam_test_bank(bank: Any, norm: dict[str, Any]) -> Any:
+    """``bank`` as the jam test of a calibration with ``norm`` sees it: its tension signatures
+    with the test's own nuisance directions (``norm["jam_nuisance"]``) projected out, or
+    ``bank`` itself where there are none (as :attr:`Detector.jam_bank` for a detector)."""
+    if not norm.get("jam_nuisance"):
+        return bank
+    return bank.projected(nuisance_projection(norm["jam_nuisance"], bank.channels))
+
+
 def ar_whiten(x: np.ndarray, ar: Any, axis: int = 0) -> np.ndarray:
     """Streams ``x`` (time along ``axis``, the D channels last: drive residuals, innovations,
     or signatures of either) through the whitening filters e_k = x_k - sum_i a_i x_(k-i)
@@ -802,18 +811,25 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     jam_on = (detector.bank is not None and st.jam_stride > 0
               and bool(np.any(detector.bank.kind == "jam")))
 
-    def project_jam_nuisance(rank: int, armed: list[np.ndarray]) -> tuple[dict, dict]:
+    def project_jam_nuisance(rank: int, armed: list[np.ndarray], min_var: float = 0.0
+                             ) -> tuple[tuple[dict, dict] | None, dict]:
         # the jam test's own nuisance directions (settings.jam_nuisance_rank), fitted on the
         # armed innovations as the tests see them; only the jam test projects them out
-        # (Detector.jam_bank), and its detectability below is judged with them gone
-        fit = fit_innov_nuisance(armed, detector.channels, rank,
-                                 st.innov_nuisance_window, "jam_nuisance_rank")
-        detector.jam_proj = nuisance_projection(fit[0], detector.channels)
-        return fit
+        # (Detector.jam_bank), and its detectability below is judged with them gone.  Only
+        # the sides whose first direction's variance reaches min_var are kept (None if no
+        # side does); returned with every side's variances
+        bases, var = fit_innov_nuisance(armed, detector.channels, rank,
+                                        st.innov_nuisance_window, "jam_nuisance_rank")
+        keep = [sd for sd in bases if var[sd][0] >= min_var]
+        if not keep:
+            return None, var
+        detector.jam_proj = nuisance_projection({sd: bases[sd] for sd in keep},
+                                                detector.channels)
+        return ({sd: bases[sd] for sd in keep}, {sd: var[sd] for sd in keep}), var
 
     jam_nuisance = None  # (detector.jam_proj is None: the calibration was cleared above)
     if jam_on and st.jam_nuisance_rank > 0:
-        jam_nuisance = project_jam_nuisance(st.jam_nuisance_rank, armed_innovations(runs))
+        jam_nuisance = project_jam_nuisance(st.jam_nuisance_rank, armed_innovations(runs))[0]
     jam_note = "off: no jam hypotheses in the bank, or jam_stride 0"
     if jam_on:
         # a test that cannot detect anything only adds false alarms: the jam test runs where
@@ -844,14 +860,10 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
             # direction (the coal load's) out of it, where that sees the jam (paper_lab q = 3:
             # x2.0 at 20 % of the positions, held-out tail as fitted; README)
             seen_long = seen_over(long_span)
-            bases, nvar = fit_innov_nuisance(armed_innovations(runs), detector.channels, 1,
-                                             st.innov_nuisance_window, "jam_nuisance_rank")
             # only the sides whose slowest direction is a nuisance (JAM_NUISANCE_MIN_VAR)
-            strong = [sd for sd in bases if nvar[sd][0] >= JAM_NUISANCE_MIN_VAR]
-            if strong:
-                jam_nuisance = ({sd: bases[sd] for sd in strong},
-                                {sd: nvar[sd] for sd in strong})
-                detector.jam_proj = nuisance_projection(jam_nuisance[0], detector.channels)
+            jam_nuisance, nvar = project_jam_nuisance(1, armed_innovations(runs),
+                                                      JAM_NUISANCE_MIN_VAR)
+            strong = list(jam_nuisance[0]) if jam_nuisance else []
             seen_auto = seen_over(long_span)
             if strong:
                 how = (f"at {seen_auto * 100:.0f} % with the slowest direction projected out "
@@ -874,7 +886,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                             f"jam_nuisance_rank = {st.jam_nuisance_rank}; it runs from "
                             f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
             else:
-                detector.jam_proj, jam_nuisance = None, None
+                jam_nuisance = None  # (and detector.jam_proj with it, below)
                 jam_note += (f"; over {JAM_LONG_SPAN_S:g} s at {seen_long * 100:.0f} %, "
                              f"{how} (settings.jam_auto_span: the test stays off)")
         elif not jam_on and span < long_span:

@@ -977,16 +977,14 @@ def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any]
     error (else the first), on the tension channels the jam test uses (with the jam test's
     nuisance directions projected out, ``settings.jam_nuisance_rank``, if it has them)."""
     from chainwatch.detection.bank import jam_detectability, load_bank
-    from chainwatch.detection.calibration import load_calibration, nuisance_projection
+    from chainwatch.detection.calibration import jam_test_bank, load_calibration
     from chainwatch.detection.detector import DetectorSettings
 
     sdir = _reference_setup(out, q)
     if sdir is None:
         return None
-    bank = load_bank(sdir / "bank.npz")
     norm = load_calibration(sdir / "calibration.json").norm
-    if norm.get("jam_nuisance"):
-        bank = bank.projected(nuisance_projection(norm["jam_nuisance"], bank.channels))
+    bank = jam_test_bank(load_bank(sdir / "bank.npz"), norm)
     factors = tuple(float(f) for f in cfg["jam_factor"])
     res = jam_detectability(bank, factors, target_mtbfa_s=cfg["target_mtbfa_s"])
     res["setup"] = sdir.name + (" (the jam test's nuisance directions projected out)"

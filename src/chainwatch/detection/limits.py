@@ -96,11 +96,10 @@ def calibrated_limits(bank: Bank, n: int, norm: dict[str, Any], **kw: Any) -> di
     their filters (``norm["drive_ar"]``, if any).  The jam rows are of the bank as the jam
     test sees it: with its own nuisance directions (``norm["jam_nuisance"]``, if any)
     projected out as well."""
-    from chainwatch.detection.calibration import nuisance_projection
+    from chainwatch.detection.calibration import jam_test_bank, nuisance_projection
 
-    channels = bank.channels
     if norm.get("innov_nuisance"):
-        bank = bank.projected(nuisance_projection(norm["innov_nuisance"], channels))
+        bank = bank.projected(nuisance_projection(norm["innov_nuisance"], bank.channels))
     if norm.get("innov_ar"):
         bank = bank.time_whitened(norm["innov_ar"], norm["innov_ar_sd"])
     drive = {"drive_sd": norm.get("drive_stream_sd"), "drive_ar": norm.get("drive_ar")}
@@ -109,8 +108,8 @@ def calibrated_limits(bank: Bank, n: int, norm: dict[str, Any], **kw: Any) -> di
     kinds = kw.pop("kinds", CHAIN_TYPES)
     out = physical_limits(bank, n, **drive, kinds=tuple(k for k in kinds if k != "jam"), **kw)
     if "jam" in kinds:
-        jam_bank = bank.projected(nuisance_projection(norm["jam_nuisance"], channels))
-        out["rows"] += physical_limits(jam_bank, n, **drive, kinds=("jam",), **kw)["rows"]
+        out["rows"] += physical_limits(jam_test_bank(bank, norm), n, **drive, kinds=("jam",),
+                                       **kw)["rows"]
     return out
 
 
