@@ -858,7 +858,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         if not jam_on and span < long_span and auto:
             # settings.jam_auto_span: the test over JAM_LONG_SPAN_S with each side's slowest
             # direction (the coal load's) out of it, where that sees the jam (paper_lab q = 3:
-            # x2.0 at 20 % of the positions, held-out tail as fitted; README)
+            # x2.0 at 20 % of the positions, held-out tail as fitted; docs/fault-detection.md)
             seen_long = seen_over(long_span)
             # only the sides whose slowest direction is a nuisance (JAM_NUISANCE_MIN_VAR)
             jam_nuisance, nvar = project_jam_nuisance(1, armed_innovations(runs),
@@ -897,7 +897,8 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                              "that span")
                 if st.jam_nuisance_rank == 0 and min(map(len, detector.sensors.values())) >= 2:
                     # over 0.25 s the coal-load ramps make the test's nominal tail; with
-                    # their direction projected out it is pinned (paper_lab q = 3, README)
+                    # their direction projected out it is pinned (paper_lab q = 3,
+                    # docs/fault-detection.md)
                     jam_note += (", with settings.jam_nuisance_rank = 1 to take the "
                                  "coal-load direction out of it")
         if jam_nuisance is not None:

@@ -180,7 +180,7 @@ class DetectorSettings:
         white noise's), which a matched filter of a fault's signature mistakes for the fault.
         Off by default: AR(50) on field_300m brings the breakage matched filter's nominal
         maxima to white noise's, but the CUSUM tests found no more breakages with it
-        (field_300m_quick, README); a matched-filter breakage test would use it.
+        (field_300m_quick, docs/fault-detection.md); a matched-filter breakage test would use it.
     innov_nuisance_rank : per chain side, the number of slow directions of the whitened
         innovations (across that side's channels) projected out of every test, the bank's
         signatures and the sensor responses (0 = none), before the time-whitening filters
@@ -190,9 +190,9 @@ class DetectorSettings:
         model misfits a slow change of nominal running, such as the coal load it does not
         carry, the innovations follow it in a few fixed directions (field_300m, q = 15: two
         axes of 125-137 and 31-32 x white noise's variance in 100 ms means on 10 and 40
-        nominal runs, the same on both chains, the rest below 0.7; README).  A fault whose
-        signature lies in them is lost with them: the bank's limits are computed on the
-        projected signatures.
+        nominal runs, the same on both chains, the rest below 0.7; docs/fault-detection.md).
+        A fault whose signature lies in them is lost with them: the bank's limits are
+        computed on the projected signatures.
     innov_nuisance_window : samples of the means the nuisance directions are fitted on.
     low_tension_fraction : the detector notes where the estimated tension at any contact
         point falls below this share of the pretension while armed (0 = never;
@@ -201,7 +201,7 @@ class DetectorSettings:
         links carry compression), and the tests' false-alarm rate is not calibrated for it.
         A note, not an alarm: nothing else changes.  field_300m at heavy coal loads goes
         slack beside the tail sprocket, where the observer's estimate falls to 2.5-12.7 kN
-        (README).
+        (docs/fault-detection.md).
     break_window : samples of the breakage test's matched filter (0 = no breakage test;
         :meth:`Detector.fault_statistic`): the GLR of the bank's best breakage hypothesis
         over its first samples (up to ``break_window``; onset 1/4, 1/2, 3/4 or all of the
@@ -230,9 +230,9 @@ class DetectorSettings:
         of the positions over 60 ms, 24 % over 0.25 s; 6 nominal minutes' largest statistic
         23 over 60 ms, 26 over 0.25 s, 65 over 0.5 s, 289 over 1 s).  Alone, over 0.25 s
         its far tail is heavier than the calibration's fit on paper_lab q = 3 (the coal-load
-        ramps; ``paper_lab_q3_jam_span`` in the README), unless ``jam_nuisance_rank`` takes
-        their direction out of it (``paper_lab_q3_jam_nuisance``); ``jam_auto_span`` sets
-        both where the 60 ms test would be off.
+        ramps; ``paper_lab_q3_jam_span`` in docs/fault-detection.md), unless
+        ``jam_nuisance_rank`` takes their direction out of it (``paper_lab_q3_jam_nuisance``);
+        ``jam_auto_span`` sets both where the 60 ms test would be off.
     jam_auto_span : where the jam test over the bank's window is off (a x2.0 jam detectable
         at under 10 % of the positions) and ``jam_span_s`` and ``jam_nuisance_rank`` are
         both 0, the calibration tries the test over 0.25 s with the slowest direction of
@@ -256,9 +256,9 @@ class DetectorSettings:
         the other two); projected out, a jam near the other sensors stands out, one near
         that sensor is lost with it (x2.0 seen at 20 % of the positions over 0.25 s, 24 %
         without), and the test's tail is pinned (split check passed, 2.2 h held out as
-        fitted; README, ``paper_lab_q3_jam_nuisance``).  ``innov_nuisance_rank`` instead
-        takes the directions out of every test, and with them breakages' positions and slow
-        sensor drifts.
+        fitted; docs/fault-detection.md, ``paper_lab_q3_jam_nuisance``).
+        ``innov_nuisance_rank`` instead takes the directions out of every test, and with them
+        breakages' positions and slow sensor drifts.
     jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
         alarm is raised then, or at the end of the recording).  A jam's lasting change is
         weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
