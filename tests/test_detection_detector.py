@@ -68,8 +68,8 @@ def test_nominal_paths_are_the_paths_the_calibration_fitted(det):
     recs = nominal_recordings(det.conveyor, det.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0))
     paths = [det.nominal_paths(r) for r in recs]
     cal = det.calibration
-    assert set(paths[0]) == {"energy", "channel", "jam"}
-    for name in ("energy", "channel", "jam"):
+    assert set(paths[0]) == {"energy", "channel", "jam", "jam_long"}
+    for name in ("energy", "channel", "jam", "jam_long"):
         top = max(float(p[name].max()) for p in paths)
         assert top == pytest.approx(getattr(cal, name).max_nominal, rel=1e-9), name
 
@@ -588,6 +588,66 @@ def test_long_jam_statistic_is_the_best_glr_of_its_span_with_the_baseline_remove
         DetectorSettings(jam_span_s=-0.1)
 
 
+def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(det):
+    # q = 15: the bank sees a x1.1 jam over 1 s at >= 10 % of the positions, so the long jam
+    # test runs beside the 60 ms one, calibrated on its own paths, with its own one-side kappa
+    cal = det.calibration
+    assert cal.jam is not None and cal.jam_long is not None
+    assert "the long jam test on" in cal.extra["jam_test"], cal.extra["jam_test"]
+    assert cal.settings["jam_long_span_s"] == 1.0
+    assert det.jam_long_span() == 1000
+    for key in ("jam_long_base", "jam_long_side_kappa"):
+        assert key in cal.norm, key
+    # its statistic is the jam test's GLR over that span (checked against the direct sum in
+    # the test above), on the same grid of span ends
+    rng = np.random.default_rng(8)
+    w = rng.normal(size=(3000, det.n_channels))
+    k_floor = 200
+    t, j = det.jam_long_statistic(w, 900, None, k_floor)
+    t1, j1 = _with_span(det, 1.0).jam_statistic(w, 900, None, k_floor)
+    assert t.size > 100 and np.array_equal(t, t1) and np.allclose(j, j1)
+    assert t[0] == det.jam_first_start(k_floor) + 1000 - 1 or t[0] == 900 + 1000 - 1
+    # and its threshold is its own, above its nominal maximum's base
+    assert cal.jam_long.threshold > 0 and cal.jam_long.threshold != cal.jam.threshold
+    # a span not longer than the jam test's, or out of range, is refused by name
+    with pytest.raises(ConfigError, match=r"settings\.jam_long_span_s"):
+        DetectorSettings(jam_long_span_s=-1.0)
+    import dataclasses
+
+    short = _with_span(det, 0.25)
+    short.settings = dataclasses.replace(short.settings, jam_long_span_s=0.2)
+    with pytest.raises(ConfigError, match=r"settings\.jam_long_span_s: 0\.2 s is not longer"):
+        short.jam_long_span()
+
+
+def test_a_faint_jam_is_found_by_the_long_jam_test_and_named_a_jam(det):
+    # a faint jam changes the tensions at the nearest sensors by a fraction of their noise:
+    # the 60 ms jam test does not see it, the long one its lasting change over 1 s (x1.25
+    # here: on the fixture's 80 s of calibration the long test's threshold is 83, four times
+    # its nominal maximum, the bound of so short a calibration; on an hour it sees x1.1)
+    on = det.arm_time_s + 0.3
+    rec = simulate(det.conveyor, on + 1.8, 1000.0, 6, sensors=det.sensors,
+                   faults=[f"jam:left:99@{on:.3f}:x1.25"])
+    res = det.run(rec)
+    assert res.alarms, "the long jam test must fire"
+    a = res.alarms[0]
+    assert a.statistic["name"] == "glr-jam-long", a.line()
+    assert a.type == "jam" and a.side == "left", a.line()
+    assert 1.1 < a.severity < 1.5, a.line()  # the stiffness factor
+    assert on < a.onset < a.time < on + 1.8, a.line()
+    # placed near where the jammed link was at the fitted onset (it moves on with the chain)
+    moved = (a.onset - on) * det.conveyor.chain_speed_m_s / det.conveyor.element_length_m
+    assert _ring_dist(a.point, round(99 + moved), det.conveyor.n) <= 6, a.line()
+    # without it the same recording raises nothing
+    import copy
+    import dataclasses
+
+    off = copy.copy(det)
+    off.__dict__["_filter_cache"] = {}
+    off.settings = dataclasses.replace(det.settings, jam_long_span_s=0.0)
+    assert off.run(rec).alarms == []
+
+
 def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sensor_faults(
         det, det3, monkeypatch):
     # With three sensors per chain a x2 jam is invisible over the bank's window but not over
@@ -607,6 +667,9 @@ def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sens
     assert d.settings.jam_span_s == 0.25 and d.settings.jam_nuisance_rank == 1
     assert cal.settings["jam_span_s"] == 0.25 and cal.settings["jam_nuisance_rank"] == 1
     assert d.jam_proj is not None and d.jam_span() == 250
+    # the long jam test stays off: three sensors a chain see no x1.1 jam over 1 s
+    assert cal.jam_long is None and cal.settings["jam_long_span_s"] == 0, note
+    assert "the long jam test off: a x1.1 jam is physically detectable at 0 %" in note, note
     conv = d.conveyor
     # without the rule the test is off and the calibration says how to run it
     off = Detector(conv, d.sensors, d.dt, settings=DetectorSettings(jam_auto_span=False))

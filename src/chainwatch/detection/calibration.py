@@ -77,6 +77,10 @@ DEFAULT_MTBFA_S = 86400.0
 #: this share of the positions; paper_lab: 98 % with 15 sensors per chain, 2 % with 3.
 JAM_TEST_FACTOR = 2.0
 JAM_TEST_MIN_SHARE = 0.1
+#: The jam factor the long jam test is judged by (``settings.jam_long_span_s``): the faintest
+#: of the paper's jams, which it is for; it runs where that is detectable at
+#: JAM_TEST_MIN_SHARE of the positions over its span.
+JAM_LONG_FACTOR = 1.1
 #: The longer span (s) suggested (``settings.jam_span_s``) when the bank's window cannot see
 #: that jam but this span can: on paper_lab q = 3 nominal running the jam statistic over it
 #: stays near white noise's, over 0.5 s it doubles and over 1 s the coal swings dominate it.
@@ -136,6 +140,7 @@ class Calibration:
     jam: CusumCalibration | None = None
     breakage: CusumCalibration | None = None
     stuck: CusumCalibration | None = None
+    jam_long: CusumCalibration | None = None
 
     def as_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "conveyor": self.conveyor, "conveyor_hash": self.conveyor_hash,
@@ -149,7 +154,8 @@ class Calibration:
                 "arming": self.arming, "bank_file": self.bank_file, "extra": self.extra,
                 "jam": None if self.jam is None else self.jam.__dict__,
                 "breakage": None if self.breakage is None else self.breakage.__dict__,
-                "stuck": None if self.stuck is None else self.stuck.__dict__}
+                "stuck": None if self.stuck is None else self.stuck.__dict__,
+                "jam_long": None if self.jam_long is None else self.jam_long.__dict__}
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -162,7 +168,8 @@ class Calibration:
     def extrapolated_mtbfa_s(self) -> float:
         """Mean time between false alarms of the combined tests from their tail fits (s)."""
         rate = 0.0
-        for c in (self.energy, self.channel, self.jam, self.breakage, self.stuck):
+        for c in (self.energy, self.channel, self.jam, self.jam_long, self.breakage,
+                  self.stuck):
             if c is None:
                 continue
             rate += c.expected_excursions(c.threshold, 1.0)
@@ -191,7 +198,8 @@ SPLIT_CHECK_ALPHA = 0.01
 JAM_KAPPA_EVERY_S = 0.5
 
 
-def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, Any]) -> float:
+def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, Any],
+                    span_s: float | None = None) -> float:
     """Variance factor kappa of the one-side jam GLR on nominal data (see
     :meth:`Detector._jam_fit`): lambda of one jam hypothesis, on one chain side's channels
     and the drive residuals, over the jam classification span after an instant tau, with the
@@ -200,13 +208,14 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
     constant template), paper_lab's nominal campaign runs give 1.7-2.0: what is left of the
     slow offsets.  Measured as the mean of
     lambda (fitted with either sign, E chi2(1) = 1) over every jam hypothesis, both sides and
-    instants every ``JAM_KAPPA_EVERY_S`` of the armed calibration runs."""
+    instants every ``JAM_KAPPA_EVERY_S`` of the armed calibration runs.  ``span_s``: the span
+    (default ``jam_classify_s``; the long jam test's alarms are decided on its span)."""
     from chainwatch.detection.bank import glr_fit_long
 
     bank = detector.glr_bank(norm)
     st = detector.settings
     jam = np.flatnonzero(bank.kind == "jam")
-    span = max(1, round(st.jam_classify_s / detector.dt))
+    span = max(1, round((st.jam_classify_s if span_s is None else span_s) / detector.dt))
     every = max(1, round(JAM_KAPPA_EVERY_S / detector.dt))
     vals = []
     for (w, k_arm, init), x in zip(full, drive_x, strict=True):
@@ -222,7 +231,7 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
                 vals.append(float(f.lam[jam].mean()))
     if not vals:
         raise ConfigError("calibration: the nominal runs are too short for the jam "
-                          f"classification span ({st.jam_classify_s} s after a baseline); "
+                          f"classification span ({span * detector.dt:g} s after a baseline); "
                           "record longer runs")
     return float(np.mean(vals))
 
@@ -250,11 +259,15 @@ def load_calibration(path: str | Path) -> Calibration:
             jam=CusumCalibration(**d["jam"]) if d.get("jam") is not None else None,
             breakage=(CusumCalibration(**d["breakage"]) if d.get("breakage") is not None
                       else None),
-            stuck=CusumCalibration(**d["stuck"]) if d.get("stuck") is not None else None)
+            stuck=CusumCalibration(**d["stuck"]) if d.get("stuck") is not None else None,
+            jam_long=(CusumCalibration(**d["jam_long"]) if d.get("jam_long") is not None
+                      else None))
         if cal.settings.get("arm_time_s") is None:
             raise KeyError("settings.arm_time_s")
         if cal.jam is not None and "jam_side_kappa" not in cal.norm:
             raise KeyError("norm.jam_side_kappa (made by an older chainwatch: recalibrate)")
+        if cal.jam_long is not None and "jam_long_side_kappa" not in cal.norm:
+            raise KeyError("norm.jam_long_side_kappa")
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"calibration file '{path}': missing or bad field {exc}") from None
     if cal.bank_file and not Path(cal.bank_file).is_absolute():
@@ -906,6 +919,26 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
             jam_note += (f"; {st.jam_nuisance_rank} slow direction(s) a side projected out of "
                          f"it (settings.jam_nuisance_rank; the first's variance in "
                          f"{st.innov_nuisance_window}-sample means {var} x white noise's)")
+    # the long jam test (settings.jam_long_span_s) beside the jam test, where the layout can
+    # see the paper's faintest jam over its span
+    long_on = False
+    if jam_on and st.jam_long_span_s > 0:
+        from chainwatch.detection.bank import jam_detectability
+
+        n_long = detector.jam_long_span()  # refuses a span not longer than the jam test's
+        seen_faint = jam_detectability(detector.jam_bank, (JAM_LONG_FACTOR,),
+                                       target_mtbfa_s=target_mtbfa_s,
+                                       span_s=n_long * detector.dt
+                                       )[f"x{JAM_LONG_FACTOR}"]["share"]
+        long_on = seen_faint >= JAM_TEST_MIN_SHARE
+        jam_note += (f"; the long jam test {'on' if long_on else 'off'}: a x{JAM_LONG_FACTOR} "
+                     f"jam is physically detectable at {seen_faint * 100:.0f} % of the "
+                     f"positions over its {n_long * detector.dt:g} s "
+                     f"(settings.jam_long_span_s; it runs from "
+                     f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
+    if not long_on and st.jam_long_span_s > 0:  # stored as it runs: off
+        st = dataclasses.replace(st, jam_long_span_s=0.0)
+        detector.settings = st
     # the matched-filter fault tests (settings.break_window, stuck_window), opt-in
     fault_on = []
     for kind, name in FAULT_TEST_WINDOWS.items():
@@ -915,7 +948,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                               f"window ({detector.bank.window})")
         if win > 0 and detector.bank is not None and np.any(detector.bank.kind == kind):
             fault_on.append(kind)
-    n_tests = 2 + int(jam_on) + len(fault_on)
+    n_tests = 2 + int(jam_on) + int(long_on) + len(fault_on)
     for (time, w, mon, rec), dcols in zip(runs, cols, strict=True):
         k_arm = detector.arm_index(time)
         if rec.time.size - k_arm < 100:
@@ -982,7 +1015,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     norm.update(_drive_norm(drives))
     from chainwatch.sequential import cusum_path
 
-    pe, pcm, pj = [], [], []
+    pe, pcm, pj, pjl = [], [], [], []
     pf: dict[str, list[np.ndarray]] = {kind: [] for kind in fault_on}
     for (w, k_arm, init), x in zip(full, drive_x, strict=True):
         ee, ch, scale = detector.statistics(w, norm, init, x, with_scale=True)
@@ -990,6 +1023,8 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         pcm.append(cusum_path(ch[k_arm:], st.channel_drift, "up"))
         if jam_on:  # the jam test's statistic (evaluated every jam_stride samples)
             pj.append(detector.jam_statistic(w, k_arm, scale, init[0])[1])
+        if long_on:
+            pjl.append(detector.jam_long_statistic(w, k_arm, scale, init[0])[1])
         for kind in fault_on:  # the fault tests' (every sample)
             pf[kind].append(detector.fault_statistic(kind, w, k_arm, scale)[1])
     # Per-channel thresholds (each for (C + 4) x n_tests x the target: the tension and drive
@@ -1048,6 +1083,21 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                     n_tests * target_mtbfa_s, min_excursions=10,
                                     base_quantile=TAIL_QUANTILE)
         norm["jam_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm)
+    cal_jl = None
+    if long_on:  # the long jam test likewise, with the one-side kappa over its span
+        if not any(p.size for p in pjl):
+            raise ConfigError(f"calibration: the nominal runs are too short for the long jam "
+                              f"test's span ({st.jam_long_span_s:g} s after a baseline); "
+                              "record longer runs or set settings.jam_long_span_s = 0")
+        base = float(np.median(np.concatenate(pjl)))
+        norm["jam_long_base"] = base
+        tails["jam_long"] = ([np.maximum(p - base, 0.0) for p in pjl],
+                             detector.dt * st.jam_stride)
+        cal_jl = calibrate_threshold(tails["jam_long"][0], tails["jam_long"][1], 0.0, "up",
+                                     n_tests * target_mtbfa_s, min_excursions=10,
+                                     base_quantile=TAIL_QUANTILE)
+        norm["jam_long_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm,
+                                                      span_s=st.jam_long_span_s)
     cal_f: dict[str, CusumCalibration] = {}
     for kind in fault_on:  # the fault tests likewise, each on its own paths
         base = float(np.median(np.concatenate(pf[kind])))
@@ -1067,7 +1117,8 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         stiffness_factor=detector.stiffness_factor, mass_factor=detector.mass_factor,
         settings=st.as_json(), target_mtbfa_s=target_mtbfa_s, nominal_s=total,
         n_recordings=len(whitened), norm=norm, energy=cal_e, channel=cal_c, baselines=bases,
-        arming=arming, jam=cal_j, breakage=cal_f.get("breakage"), stuck=cal_f.get("stuck"))
+        arming=arming, jam=cal_j, breakage=cal_f.get("breakage"), stuck=cal_f.get("stuck"),
+        jam_long=cal_jl)
     cal.extra["extrapolated_mtbfa_s"] = cal.extrapolated_mtbfa_s()
     cal.extra["jam_test"] = jam_note
     cal.extra["split_check"] = split

@@ -510,7 +510,7 @@ def _held_out_tails(noms: list[dict], cals: dict[str, dict], q: int):
         if not mine:
             continue
         tests: dict[str, tuple[float, np.ndarray] | None] = {}
-        for name in ("energy", "channel", "jam", "breakage", "stuck"):
+        for name in ("energy", "channel", "jam", "jam_long", "breakage", "stuck"):
             if c.get(name) is None:
                 continue
             tests[name] = None if any(name not in t for t in mine) else (
@@ -864,7 +864,7 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
             grp["setups"][sid]["split_check_failed"] = None if checks is None else sorted(
                 name for name, v in checks.items()
                 if v is not None and v["p_value"] < SPLIT_CHECK_ALPHA)
-            for name in ("jam", "breakage", "stuck"):  # GLR tests, above their median; or off
+            for name in ("jam", "jam_long", "breakage", "stuck"):  # GLRs above their median
                 t = c.get(name)
                 grp["setups"][sid][f"{name}_threshold"] = None if t is None else t["threshold"]
                 grp["setups"][sid][f"{name}_max_nominal"] = (None if t is None
@@ -1090,7 +1090,9 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                     if st["threshold_at_nominal_max"] else "")
             glr = {name: ("off" if st.get(f"{name}_threshold") is None else
                           f"{st[f'{name}_threshold']:.1f} / {st[f'{name}_max_nominal']:.1f}")
-                   for name in ("jam", "breakage", "stuck")}
+                   for name in ("jam", "jam_long", "breakage", "stuck")}
+            if st.get("jam_long_threshold") is not None:
+                glr["jam"] += f"; long {glr['jam_long']}"
             lines.append(f"| {sid} | {_fmt(st['arm_time_s'], 1, '{:.2f}')} | "
                          f"{_fmt(st['settling_conveyor_estimate_s'], 1, '{:.2f}')} | "
                          f"{st['calibration_nominal_h']:.3f} | "
@@ -1102,8 +1104,9 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines.append("")
         if any(st.get(f"{name}_threshold") is not None for st in grp["setups"].values()
                for name in ("jam", "breakage", "stuck")):
-            lines += ["The jam, breakage and stuck tests' thresholds and nominal maxima are of "
-                      "their GLR above its nominal median (`norm.jam_base`, ...).", ""]
+            lines += ["The jam (and long jam, 'long'), breakage and stuck tests' thresholds and "
+                      "nominal maxima are of their GLR above its nominal median "
+                      "(`norm.jam_base`, ...).", ""]
         lines.append(f"Fault-free armed time: {grp['nominal_hours']:.3f} h in "
                      f"{grp['nominal_runs']} held-out nominal runs + {grp['pre_onset_hours']:.3f}"
                      " h before the fault onsets.")

@@ -239,7 +239,8 @@ def register(group: click.Group) -> None:
                    f"{mtbfa_h:g} h at the thresholds' {cal.channel.confidence * 100:.0f} % "
                    "confidence bound)")
         glr = [f"{name} GLR h = {getattr(cal, name).threshold:.2f} above its nominal median "
-               f"{cal.norm[f'{name}_base']:.2f}" for name in ("jam", "breakage", "stuck")
+               f"{cal.norm[f'{name}_base']:.2f}"
+               for name in ("jam", "jam_long", "breakage", "stuck")
                if getattr(cal, name) is not None]
         click.echo(f"jam test {cal.extra.get('jam_test', 'off')}"
                    + ("; " + ", ".join(glr) if glr else ""))

@@ -88,6 +88,8 @@ JAM_BASELINE_GAP = 10
 SLOW_CHAIN_TYPES = ("jam", "stuck")
 #: The matched-filter fault tests (opt-in) and the setting that gives each its window.
 FAULT_TEST_WINDOWS = {"breakage": "break_window", "stuck": "stuck_window"}
+#: the jam tests' names in the run loop: over the jam span, and the long one
+JAM_TESTS = ("jam", "jam-long")
 
 
 @dataclass(frozen=True)
@@ -259,6 +261,18 @@ class DetectorSettings:
         fitted; docs/fault-detection.md, ``paper_lab_q3_jam_nuisance``).
         ``innov_nuisance_rank`` instead takes the directions out of every test, and with them
         breakages' positions and slow sensor drifts.
+    jam_long_span_s : span of a second, long jam test (s; 0 = none): the same GLR as the jam
+        test's over a longer span (:meth:`Detector.jam_long_statistic`), with its own
+        calibrated threshold and share of the false-alarm budget, for the faint jams whose
+        lasting change the jam test's span is too short to see.  On paper_lab q = 15 a x1.1
+        jam changes the tension at the nearest sensors by a sixth of their noise: over 60 ms
+        and 0.25 s it is out of reach, over 1 s its statistic was 42-133 (median 80) on 12
+        jams against nominal maxima of 33-42 in 6 runs of 60 s (0.25 s: 12-45 against
+        19-24).  The calibration runs it only where the jam test runs and the bank's bound
+        sees a x1.1 jam at 10 % of the positions over that span (paper_lab q = 15: 12 %);
+        elsewhere it stores 0 (q = 3: a jam is visible only in the scraper segments beside
+        a sensor pair, which the jammed link leaves within the span).  It must be longer
+        than the jam test's span.
     jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
         alarm is raised then, or at the end of the recording).  A jam's lasting change is
         weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
@@ -318,6 +332,7 @@ class DetectorSettings:
     jam_span_s: float = 0.0
     jam_nuisance_rank: int = 0
     jam_auto_span: bool = True
+    jam_long_span_s: float = 1.0
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
     jam_other_alpha: float = 1e-3
@@ -364,6 +379,10 @@ class DetectorSettings:
         if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 10):
             raise ConfigError(f"settings.jam_span_s: must be a number of seconds in [0, 10] "
                               f"(0 = the bank's window; got {v!r})")
+        v = self.jam_long_span_s
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 10):
+            raise ConfigError(f"settings.jam_long_span_s: must be a number of seconds in "
+                              f"[0, 10] (0 = no long jam test; got {v!r})")
         if not (isinstance(self.jam_classify_s, (int, float)) and self.jam_classify_s >= 0):
             raise ConfigError(f"settings.jam_classify_s: must be a number of seconds >= 0 (got "
                               f"{self.jam_classify_s!r})")
@@ -791,6 +810,31 @@ class Detector:
                               f"than the bank's window ({win * self.dt:g} s)")
         return span
 
+    def jam_long_span(self) -> int:
+        """Samples the long jam test integrates over (``settings.jam_long_span_s``; 0 when it
+        is off, or without a bank).  A span not longer than the jam test's is refused."""
+        if self.bank is None or self.settings.jam_long_span_s <= 0 \
+                or self.settings.jam_stride <= 0:
+            return 0
+        span = round(self.settings.jam_long_span_s / self.dt)
+        if span <= self.jam_span():
+            raise ConfigError(f"settings.jam_long_span_s: {self.settings.jam_long_span_s} s is "
+                              f"not longer than the jam test's span "
+                              f"({self.jam_span() * self.dt:g} s)")
+        return span
+
+    def jam_long_statistic(self, w: np.ndarray, k0: int = 0, scale: np.ndarray | None = None,
+                           k_floor: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The long jam test's statistic: :meth:`jam_statistic`'s GLR over the span of
+        :meth:`jam_long_span` (the signatures continued by their lasting levels, the
+        innovations' mean over the ``jam_baseline_s`` before the span removed), every
+        ``jam_stride`` samples.  Returns ``(t, J)``; empty when the test is off or the
+        recording too short."""
+        span = self.jam_long_span()
+        if span <= 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        return self._long_jam_statistic(w, k0, scale, k_floor, span)
+
     def jam_statistic(self, w: np.ndarray, k0: int = 0, scale: np.ndarray | None = None,
                       k_floor: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The jam test's statistic on whitened innovations ``w`` (T, C): the GLR of the best
@@ -818,16 +862,16 @@ class Detector:
                 self.bank.window:
             return self._filter_statistic("jam", None, self.settings.jam_stride, w, k0, scale,
                                           bank=self.jam_bank)
-        return self._long_jam_statistic(w, k0, scale, k_floor)
+        return self._long_jam_statistic(w, k0, scale, k_floor, self.jam_span())
 
     def _long_jam_statistic(self, w: np.ndarray, k0: int, scale: np.ndarray | None,
-                            k_floor: int) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`jam_statistic` over a span longer than the bank's window."""
+                            k_floor: int, span: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`jam_statistic` over ``span`` samples, longer than the bank's window."""
         from numpy.lib.stride_tricks import sliding_window_view
 
         from chainwatch.detection.bank import matched_filter, signature_tail
 
-        bank, stride, span = self.jam_bank, self.settings.jam_stride, self.jam_span()
+        bank, stride = self.jam_bank, self.settings.jam_stride
         if not np.any(bank.kind == "jam"):
             return np.zeros(0, dtype=np.int64), np.zeros(0)
         caches = self.__dict__.setdefault("_filter_cache", {})
@@ -1020,7 +1064,8 @@ class Detector:
         """Armed paths of the tests' statistics on a recording, as the calibration fits their
         false-alarm tails: ``energy`` and ``channel`` (the CUSUMs, the latter the weighted
         max over channels) and, when the calibration has the jam test, ``jam`` (its GLR minus
-        the nominal median, clipped at 0, every ``settings.jam_stride`` samples).  ``norm``
+        the nominal median, clipped at 0, every ``settings.jam_stride`` samples), likewise
+        ``jam_long`` for the long jam test and the fault tests by their names.  ``norm``
         defaults to the calibration's.  On held-out nominal running they check the tail fits
         (:meth:`chainwatch.sequential.CusumCalibration.expected_excursions`)."""
         from chainwatch.detection.calibration import drive_columns
@@ -1041,6 +1086,9 @@ class Detector:
             out["jam"] = np.maximum(self.jam_statistic(w, k_arm, scale,
                                                        self.init_window(rec.time)[0])[1]
                                     - norm["jam_base"], 0.0)
+        if cal is not None and cal.jam_long is not None and self.jam_long_span() > 0:
+            out["jam_long"] = np.maximum(self.jam_long_statistic(
+                w, k_arm, scale, self.init_window(rec.time)[0])[1] - norm["jam_long_base"], 0.0)
         for kind in FAULT_TEST_WINDOWS:
             if cal is not None and getattr(cal, kind) is not None:
                 out[kind] = np.maximum(self.fault_statistic(kind, w, k_arm, scale)[1]
@@ -1101,6 +1149,14 @@ class Detector:
                     k_j = int(t_j[hit_j[0]])
                     cands.append((k_j, "jam", float(jstat[hit_j[0]]),
                                   cal.jam.threshold + cal.norm["jam_base"]))
+                if cal.jam_long is not None and self.jam_long_span() > 0:
+                    t_l, lstat = self.jam_long_statistic(self._masked(w, masked), k_from,
+                                                         scale, floor)
+                    thr_l = cal.jam_long.threshold + cal.norm["jam_long_base"]
+                    hit_l = np.flatnonzero(lstat >= thr_l)
+                    if hit_l.size:
+                        cands.append((int(t_l[hit_l[0]]), "jam-long", float(lstat[hit_l[0]]),
+                                      thr_l))
             if hit_e.size:
                 cands.append((int(hit_e[0]) + k_from, "energy", ge, thr_e))
             if hit_c.size:
@@ -1128,11 +1184,11 @@ class Detector:
             if first_c is None:
                 break
             k_det, name, g, thr = first_c
-            if name == "jam":  # the matched filter's span ends at k_det: search all of it
-                win = self.jam_span()
+            if name in JAM_TESTS:  # the matched filter's span ends at k_det: search all of it
+                win = self.jam_span() if name == "jam" else self.jam_long_span()
                 onset = max(k_from, k_det - win + 1)
                 k_issue = k_det
-                stat = {"name": "glr-jam", "value": g, "threshold": float(thr)}
+                stat = {"name": f"glr-{name}", "value": g, "threshold": float(thr)}
                 search = win + n_search
             elif name in FAULT_TEST_WINDOWS:  # its longest span starts at the earliest onset
                 win = max(self.fault_spans(name))
@@ -1149,7 +1205,8 @@ class Detector:
                         "threshold": float(thr)}
                 search = n_search
             alarm = self._classify(w, time, k_det, k_issue, onset, search, k_arm, stat, masked,
-                                   drive, drive_x, jam_trigger=name == "jam")
+                                   drive, drive_x, jam_trigger=name in JAM_TESTS,
+                                   jam_span=win if name == "jam-long" else 0)
             alarms.append(alarm)
             if alarm.type == "sensor":
                 c = alarm.extra["channel"]
@@ -1203,7 +1260,8 @@ class Detector:
                   n_search: int, k_arm: int, stat: dict[str, Any],
                   masked: dict[tuple[str, int], int],
                   drive: np.ndarray | None = None,
-                  drive_x: np.ndarray | None = None, jam_trigger: bool = False) -> Alarm:
+                  drive_x: np.ndarray | None = None, jam_trigger: bool = False,
+                  jam_span: int = 0) -> Alarm:
         bank = self.glr_bank()
         st = self.settings
         k_floor = self.baseline_floor(time, masked)
@@ -1262,7 +1320,8 @@ class Detector:
                 # the jam test's own evidence: its matched filter found a jam signature; a
                 # jam or a sensor fault, decided on the longer span (see _jam_fit)
                 fit, lam, k_issue, jam_info = self._jam_fit(bank, wg, fit, lam, k_issue,
-                                                            n_search, masked_idx, k_floor)
+                                                            n_search, masked_idx, k_floor,
+                                                            span=jam_span, k_det=k_det)
                 glr_chain = both = jam_info.pop("chain")
             h_best = int(np.argmax(lam))
             k_on = int(fit.start[h_best])
@@ -1408,8 +1467,8 @@ class Detector:
         return np.array(own + list(range(self.n_channels, n_cols)), dtype=np.int64)
 
     def _jam_fit(self, bank: Bank, wg: np.ndarray, fit: Any, lam: np.ndarray, k_issue: int,
-                 n_search: int, masked_idx: set[int], k_floor: int
-                 ) -> tuple[Any, np.ndarray, int, dict[str, Any]]:
+                 n_search: int, masked_idx: set[int], k_floor: int, span: int = 0,
+                 k_det: int = 0) -> tuple[Any, np.ndarray, int, dict[str, Any]]:
         """Jam (or slowly held scraper) or sensor fault, for an alarm of the jam test: the
         slow chain hypotheses (``SLOW_CHAIN_TYPES``: jam and stuck scraper) and the
         sensor-template hypotheses fitted over ``settings.jam_classify_s`` after the onset
@@ -1443,10 +1502,21 @@ class Detector:
         is_tpl = (np.char.startswith(bank.kind.astype(str), "sensor")
                   & ~np.isin(bank.channel, sorted(masked_idx)))
         hyps = np.flatnonzero(is_slow | is_tpl)
-        tau0 = int(fit.start[int(np.argmax(np.where(is_slow, lam, -np.inf)))])
-        k_end = min(max(tau0 + round(st.jam_classify_s / self.dt), k_issue), t_len - 1)
-        lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search)
-        starts = np.arange(min(lo_start, tau0), min(tau0 + n_search, k_end) + 1)
+        if span > 0:
+            # the long jam test's alarm (span samples ending at k_det): the jam began within
+            # the span (its statistic crosses before the span starts at the onset), which the
+            # bank-window fit cannot date for a faint jam, so its every jam_stride-th start
+            # is tried
+            tau0 = k_det - span + 1
+            k_end = min(max(k_det, k_issue), t_len - 1)
+            lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search + span)
+            starts = np.arange(lo_start, max(lo_start, k_det - bank.window) + 1,
+                               max(1, st.jam_stride))
+        else:
+            tau0 = int(fit.start[int(np.argmax(np.where(is_slow, lam, -np.inf)))])
+            k_end = min(max(tau0 + round(st.jam_classify_s / self.dt), k_issue), t_len - 1)
+            lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search)
+            starts = np.arange(min(lo_start, tau0), min(tau0 + n_search, k_end) + 1)
         wb = self.jam_baselined(wg, int(starts[0]), k_floor)
         lf = glr_fit_long(bank, wb, hyps, starts, k_end + 1)
         hj = int(np.argmax(np.where(is_slow, lf.lam, -np.inf)))
@@ -1454,7 +1524,8 @@ class Detector:
         other = [sd for sd in self.sides if sd != bank.side[hs]]
         cols = (self.jam_side_columns(other[0], wg.shape[1]) if other
                 else np.arange(self.n_channels, wg.shape[1]))
-        kappa = float(self.calibration.norm["jam_side_kappa"])
+        kappa = float(self.calibration.norm["jam_long_side_kappa" if span > 0
+                                            else "jam_side_kappa"])
         lam_o, thr_o = 0.0, kappa * float(chi2.isf(2.0 * st.jam_other_alpha, 1))
         if cols.size:
             lo = glr_fit_long(bank, wb, np.array([hj]), np.array([lf.start[hj]]), k_end + 1,
@@ -1481,7 +1552,7 @@ def first_trigger(cands: list[tuple], jam_stride: int) -> tuple | None:
     if not cands:
         return None
     stride = max(1, int(jam_stride))
-    return min(cands, key=lambda c: c[0] + (stride if c[1] == "jam" else 0))
+    return min(cands, key=lambda c: c[0] + (stride if c[1] in JAM_TESTS else 0))
 
 
 def _side_share(bank: Bank, lam: np.ndarray, is_chain: np.ndarray) -> float:
