@@ -68,8 +68,8 @@ def test_nominal_paths_are_the_paths_the_calibration_fitted(det):
     recs = nominal_recordings(det.conveyor, det.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0))
     paths = [det.nominal_paths(r) for r in recs]
     cal = det.calibration
-    assert set(paths[0]) == {"energy", "channel", "jam", "jam_long"}
-    for name in ("energy", "channel", "jam", "jam_long"):
+    assert set(paths[0]) == {"energy", "channel", "jam"}
+    for name in ("energy", "channel", "jam"):
         top = max(float(p[name].max()) for p in paths)
         assert top == pytest.approx(getattr(cal, name).max_nominal, rel=1e-9), name
 
@@ -588,9 +588,25 @@ def test_long_jam_statistic_is_the_best_glr_of_its_span_with_the_baseline_remove
         DetectorSettings(jam_span_s=-0.1)
 
 
-def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(det):
+@pytest.fixture(scope="module")
+def det_long(det):
+    """``det`` calibrated again (its bank, 4 x 20 s nominal runs) with the long jam test
+    over 1 s (``settings.jam_long_span_s``, opt-in)."""
+    d = Detector(det.conveyor, det.sensors, det.dt,
+                 settings=DetectorSettings(jam_long_span_s=1.0))
+    bank = det.raw_bank
+    calibrate(d, nominal_recordings(d.conveyor, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
+              bank=lambda _: bank)
+    return d
+
+
+def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(det, det_long):
     # q = 15: the bank sees a x1.1 jam over 1 s at >= 10 % of the positions, so the long jam
     # test runs beside the 60 ms one, calibrated on its own paths, with its own one-side kappa
+    # (the default detector has none)
+    assert det.calibration.jam_long is None and det.jam_long_span() == 0
+    assert "long jam test" not in det.calibration.extra["jam_test"]
+    det = det_long
     cal = det.calibration
     assert cal.jam is not None and cal.jam_long is not None
     assert "the long jam test on" in cal.extra["jam_test"], cal.extra["jam_test"]
@@ -609,6 +625,22 @@ def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(d
     assert t[0] == det.jam_first_start(k_floor) + 1000 - 1 or t[0] == 900 + 1000 - 1
     # and its threshold is its own, above its nominal maximum's base
     assert cal.jam_long.threshold > 0 and cal.jam_long.threshold != cal.jam.threshold
+    # its nominal paths are those it was calibrated on, and a held-out run's tail record
+    # counts every test over the run's armed time (the jam tests' paths are every jam_stride
+    # samples, the long one's begin a span after arming)
+    from chainwatch.detection.campaign import _tail_record
+
+    recs = list(nominal_recordings(det.conveyor, det.sensors, 4, 20.0,
+                                   coal_kg_per_m=(0.0, 150.0)))
+    top = max(float(det.nominal_paths(r)["jam_long"].max()) for r in recs)
+    assert top == pytest.approx(cal.jam_long.max_nominal, rel=1e-9)
+    rec = recs[0]
+    armed = rec.time[-1] - rec.time[det.arm_index(rec.time)]
+    tails = _tail_record(det, rec)
+    for name in ("energy", "channel"):
+        assert tails[name]["seconds"] == pytest.approx(armed, abs=0.01), name
+    assert armed - 0.1 < tails["jam"]["seconds"] <= armed, tails["jam"]
+    assert armed - 1.6 < tails["jam_long"]["seconds"] <= armed - 0.9, tails["jam_long"]
     # a span not longer than the jam test's, or out of range, is refused by name
     with pytest.raises(ConfigError, match=r"settings\.jam_long_span_s"):
         DetectorSettings(jam_long_span_s=-1.0)
@@ -620,11 +652,13 @@ def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(d
         short.jam_long_span()
 
 
-def test_a_faint_jam_is_found_by_the_long_jam_test_and_named_a_jam(det):
+def test_a_faint_jam_is_found_by_the_long_jam_test_and_named_a_jam(det_long):
+    det = det_long
     # a faint jam changes the tensions at the nearest sensors by a fraction of their noise:
     # the 60 ms jam test does not see it, the long one its lasting change over 1 s (x1.25
     # here: on the fixture's 80 s of calibration the long test's threshold is 83, four times
-    # its nominal maximum, the bound of so short a calibration; on an hour it sees x1.1)
+    # its nominal maximum, the bound of so short a calibration; on an hour it finds some
+    # x1.1 jams, but types them sensor faults: docs/fault-detection.md)
     on = det.arm_time_s + 0.3
     rec = simulate(det.conveyor, on + 1.8, 1000.0, 6, sensors=det.sensors,
                    faults=[f"jam:left:99@{on:.3f}:x1.25"])
@@ -667,9 +701,7 @@ def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sens
     assert d.settings.jam_span_s == 0.25 and d.settings.jam_nuisance_rank == 1
     assert cal.settings["jam_span_s"] == 0.25 and cal.settings["jam_nuisance_rank"] == 1
     assert d.jam_proj is not None and d.jam_span() == 250
-    # the long jam test stays off: three sensors a chain see no x1.1 jam over 1 s
     assert cal.jam_long is None and cal.settings["jam_long_span_s"] == 0, note
-    assert "the long jam test off: a x1.1 jam is physically detectable at 0 %" in note, note
     conv = d.conveyor
     # without the rule the test is off and the calibration says how to run it
     off = Detector(conv, d.sensors, d.dt, settings=DetectorSettings(jam_auto_span=False))

@@ -1078,7 +1078,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # give the tail
         base = float(np.median(np.concatenate(pj)))
         norm["jam_base"] = base
-        tails["jam"] = ([np.maximum(p - base, 0.0) for p in pj], detector.dt * st.jam_stride)
+        tails["jam"] = ([np.maximum(p - base, 0.0) for p in pj], detector.path_step_s("jam"))
         cal_j = calibrate_threshold(tails["jam"][0], tails["jam"][1], 0.0, "up",
                                     n_tests * target_mtbfa_s, min_excursions=10,
                                     base_quantile=TAIL_QUANTILE)
@@ -1092,7 +1092,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         base = float(np.median(np.concatenate(pjl)))
         norm["jam_long_base"] = base
         tails["jam_long"] = ([np.maximum(p - base, 0.0) for p in pjl],
-                             detector.dt * st.jam_stride)
+                             detector.path_step_s("jam_long"))
         cal_jl = calibrate_threshold(tails["jam_long"][0], tails["jam_long"][1], 0.0, "up",
                                      n_tests * target_mtbfa_s, min_excursions=10,
                                      base_quantile=TAIL_QUANTILE)

@@ -492,9 +492,8 @@ def _tail_record(det, rec) -> dict[str, Any]:
     out = {}
     for name, path in det.nominal_paths(rec).items():
         fit = getattr(cal, name)
-        step = det.dt * (det.settings.jam_stride if name == "jam" else 1)
         m = excursion_maxima(path)
-        out[name] = {"seconds": float(path.size * step),
+        out[name] = {"seconds": float(path.size * det.path_step_s(name)),
                      "maxima": [float(v) for v in m[m >= fit.base_level]]}
     return out
 

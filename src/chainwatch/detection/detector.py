@@ -261,18 +261,18 @@ class DetectorSettings:
         fitted; docs/fault-detection.md, ``paper_lab_q3_jam_nuisance``).
         ``innov_nuisance_rank`` instead takes the directions out of every test, and with them
         breakages' positions and slow sensor drifts.
-    jam_long_span_s : span of a second, long jam test (s; 0 = none): the same GLR as the jam
-        test's over a longer span (:meth:`Detector.jam_long_statistic`), with its own
-        calibrated threshold and share of the false-alarm budget, for the faint jams whose
-        lasting change the jam test's span is too short to see.  On paper_lab q = 15 a x1.1
-        jam changes the tension at the nearest sensors by a sixth of their noise: over 60 ms
-        and 0.25 s it is out of reach, over 1 s its statistic was 42-133 (median 80) on 12
-        jams against nominal maxima of 33-42 in 6 runs of 60 s (0.25 s: 12-45 against
-        19-24).  The calibration runs it only where the jam test runs and the bank's bound
-        sees a x1.1 jam at 10 % of the positions over that span (paper_lab q = 15: 12 %);
-        elsewhere it stores 0 (q = 3: a jam is visible only in the scraper segments beside
-        a sensor pair, which the jammed link leaves within the span).  It must be longer
-        than the jam test's span.
+    jam_long_span_s : span of a second, long jam test (s; 0 = none, the default): the same
+        GLR as the jam test's over a longer span (:meth:`Detector.jam_long_statistic`), with
+        its own calibrated threshold, share of the false-alarm budget and one-side kappa
+        (``norm["jam_long_side_kappa"]``), for the faint jams whose lasting change the jam
+        test's span is too short to see.  The calibration runs it only where the jam test
+        runs and the bank's bound sees a x1.1 jam at 10 % of the positions over that span
+        (paper_lab q = 15 over 1 s: 10-12 %; q = 3: 0 %, stored 0); it must be longer than
+        the jam test's span.  Opt-in because it finds faint jams it cannot yet name: on
+        paper_lab q = 15 (1 s; ``docs/fault-detection.md``, the long jam test) it found 2 of
+        5 x1.1 jams, 2-2.1 s after their onset, and typed both sensor faults (the chain
+        hypothesis fitted better, but the other chain's evidence stayed under its threshold),
+        while its held-out tail was as fitted and no false alarm came in 0.76 h.
     jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
         alarm is raised then, or at the end of the recording).  A jam's lasting change is
         weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
@@ -332,7 +332,7 @@ class DetectorSettings:
     jam_span_s: float = 0.0
     jam_nuisance_rank: int = 0
     jam_auto_span: bool = True
-    jam_long_span_s: float = 1.0
+    jam_long_span_s: float = 0.0
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
     jam_other_alpha: float = 1e-3
@@ -1058,6 +1058,11 @@ class Detector:
         else:
             lvl_e, lvl_c = mu_e, mu_c
         return e, ch, lvl_e, lvl_c
+
+    def path_step_s(self, name: str) -> float:
+        """Sample interval (s) of test ``name``'s path (:meth:`nominal_paths`): the jam
+        tests are evaluated every ``settings.jam_stride`` samples, the others every sample."""
+        return self.dt * (self.settings.jam_stride if name in ("jam", "jam_long") else 1)
 
     def nominal_paths(self, rec: Recording, norm: dict[str, Any] | None = None
                       ) -> dict[str, np.ndarray]:
