@@ -1494,6 +1494,10 @@ class Detector:
         enough, and for one failed sensor, whatever its signal, only by chance.  With one
         chain side observed only the drive residuals can show (b).
 
+        For an alarm of the long jam test (``span`` > 0 samples ending at ``k_det``) the fit
+        runs over the whole span and kappa is the one measured over it
+        (``norm["jam_long_side_kappa"]``).
+
         Returns (fit, lambda with -inf outside the slow chain and sensor-template hypotheses, the
         sample the decision is made at, the alarm's extra fields).
         """
@@ -1508,10 +1512,10 @@ class Detector:
                   & ~np.isin(bank.channel, sorted(masked_idx)))
         hyps = np.flatnonzero(is_slow | is_tpl)
         if span > 0:
-            # the long jam test's alarm (span samples ending at k_det): the jam began within
-            # the span (its statistic crosses before the span starts at the onset), which the
-            # bank-window fit cannot date for a faint jam, so its every jam_stride-th start
-            # is tried
+            # the long jam test's alarm (its span of ``span`` samples ends at k_det): the jam
+            # began within the span (the statistic crosses the threshold before the span's
+            # start has reached the onset), which the bank-window fit cannot date for a faint
+            # jam, so every jam_stride-th start in the span is tried
             tau0 = k_det - span + 1
             k_end = min(max(k_det, k_issue), t_len - 1)
             lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search + span)
