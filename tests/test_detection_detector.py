@@ -527,15 +527,21 @@ def test_jam_statistic_is_the_best_jam_glr_of_the_window(det):
     assert t[k] - win + 1 == pytest.approx(100, abs=det.settings.jam_stride)
 
 
-def _with_span(d: Detector, span_s: float) -> Detector:
-    """A copy of ``d`` (same observers, calibration and bank) whose jam test spans ``span_s``."""
+def _with_settings(d: Detector, **changes) -> Detector:
+    """A copy of ``d`` (same observers, calibration and bank) with ``changes`` to its
+    settings (and its own matched-filter cache)."""
     import copy
     import dataclasses
 
     out = copy.copy(d)
     out.__dict__["_filter_cache"] = {}
-    out.settings = dataclasses.replace(d.settings, jam_span_s=span_s)
+    out.settings = dataclasses.replace(d.settings, **changes)
     return out
+
+
+def _with_span(d: Detector, span_s: float) -> Detector:
+    """A copy of ``d`` whose jam test spans ``span_s``."""
+    return _with_settings(d, jam_span_s=span_s)
 
 
 def test_long_jam_statistic_is_the_best_glr_of_its_span_with_the_baseline_removed(det):
@@ -644,10 +650,7 @@ def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(d
     # a span not longer than the jam test's, or out of range, is refused by name
     with pytest.raises(ConfigError, match=r"settings\.jam_long_span_s"):
         DetectorSettings(jam_long_span_s=-1.0)
-    import dataclasses
-
-    short = _with_span(det, 0.25)
-    short.settings = dataclasses.replace(short.settings, jam_long_span_s=0.2)
+    short = _with_settings(det, jam_span_s=0.25, jam_long_span_s=0.2)
     with pytest.raises(ConfigError, match=r"settings\.jam_long_span_s: 0\.2 s is not longer"):
         short.jam_long_span()
 
@@ -673,13 +676,7 @@ def test_a_faint_jam_is_found_by_the_long_jam_test_and_named_a_jam(det_long):
     moved = (a.onset - on) * det.conveyor.chain_speed_m_s / det.conveyor.element_length_m
     assert _ring_dist(a.point, round(99 + moved), det.conveyor.n) <= 6, a.line()
     # without it the same recording raises nothing
-    import copy
-    import dataclasses
-
-    off = copy.copy(det)
-    off.__dict__["_filter_cache"] = {}
-    off.settings = dataclasses.replace(det.settings, jam_long_span_s=0.0)
-    assert off.run(rec).alarms == []
+    assert _with_settings(det, jam_long_span_s=0.0).run(rec).alarms == []
 
 
 def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sensor_faults(

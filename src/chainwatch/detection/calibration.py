@@ -844,6 +844,14 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     if jam_on and st.jam_nuisance_rank > 0:
         jam_nuisance = project_jam_nuisance(st.jam_nuisance_rank, armed_innovations(runs))[0]
     jam_note = "off: no jam hypotheses in the bank, or jam_stride 0"
+    from chainwatch.detection.bank import jam_detectability
+
+    def seen_over(n: int, factor: float = JAM_TEST_FACTOR) -> float:
+        # share of the positions a x factor jam is detectable at over n samples, on the bank
+        # as the jam tests see it (detector.jam_bank, with their nuisance projection if any)
+        return jam_detectability(detector.jam_bank, (factor,), target_mtbfa_s=target_mtbfa_s,
+                                 span_s=n * detector.dt)[f"x{factor}"]["share"]
+
     if jam_on:
         # a test that cannot detect anything only adds false alarms: the jam test runs where
         # the layout can see the paper's stiffest jam at all (bank.jam_detectability) over its
@@ -851,13 +859,6 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # decided on turns the test on at paper_lab q = 3 (x2.0 visible at 24 % of the
         # positions); it then found 2 of 30 jams (x1.5 / x2.0, 0.9-1.0 s late) and raised a
         # false alarm in 1.48 h of held-out nominal running (none without it)
-        from chainwatch.detection.bank import jam_detectability
-
-        def seen_over(n: int) -> float:  # share of positions seeing the jam over n samples
-            return jam_detectability(detector.jam_bank, (JAM_TEST_FACTOR,),
-                                     target_mtbfa_s=target_mtbfa_s, span_s=n * detector.dt
-                                     )[f"x{JAM_TEST_FACTOR}"]["share"]
-
         span = detector.jam_span()  # the test's span (settings.jam_span_s): judged over it
         seen = seen_over(span)
         jam_on = seen >= JAM_TEST_MIN_SHARE
@@ -923,13 +924,8 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     # see the paper's faintest jam over its span
     long_on = False
     if jam_on and st.jam_long_span_s > 0:
-        from chainwatch.detection.bank import jam_detectability
-
         n_long = detector.jam_long_span()  # refuses a span not longer than the jam test's
-        seen_faint = jam_detectability(detector.jam_bank, (JAM_LONG_FACTOR,),
-                                       target_mtbfa_s=target_mtbfa_s,
-                                       span_s=n_long * detector.dt
-                                       )[f"x{JAM_LONG_FACTOR}"]["share"]
+        seen_faint = seen_over(n_long, JAM_LONG_FACTOR)
         long_on = seen_faint >= JAM_TEST_MIN_SHARE
         jam_note += (f"; the long jam test {'on' if long_on else 'off'}: a x{JAM_LONG_FACTOR} "
                      f"jam is physically detectable at {seen_faint * 100:.0f} % of the "
@@ -1072,16 +1068,19 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     bases = calibrate_baselines(base_paths, detector.dt, target_mtbfa_s)
     # each test's armed paths as its tail is fitted, and their sample interval (s)
     tails = {"energy": (pe, detector.dt), "channel": (pc, detector.dt)}
+    def glr_test(name: str, paths: list[np.ndarray]) -> CusumCalibration:
+        # a GLR test (jam, long jam, breakage, stuck): its statistic (>= 0) minus its nominal
+        # median, whose excursions above 0 give the tail, at the test's path interval
+        base = float(np.median(np.concatenate(paths)))
+        norm[f"{name}_base"] = base
+        tails[name] = ([np.maximum(p - base, 0.0) for p in paths], detector.path_step_s(name))
+        return calibrate_threshold(tails[name][0], tails[name][1], 0.0, "up",
+                                   n_tests * target_mtbfa_s, min_excursions=10,
+                                   base_quantile=TAIL_QUANTILE)
+
     cal_j = None
     if jam_on:
-        # the jam test: J (a GLR, >= 0) minus its nominal median, whose excursions above 0
-        # give the tail
-        base = float(np.median(np.concatenate(pj)))
-        norm["jam_base"] = base
-        tails["jam"] = ([np.maximum(p - base, 0.0) for p in pj], detector.path_step_s("jam"))
-        cal_j = calibrate_threshold(tails["jam"][0], tails["jam"][1], 0.0, "up",
-                                    n_tests * target_mtbfa_s, min_excursions=10,
-                                    base_quantile=TAIL_QUANTILE)
+        cal_j = glr_test("jam", pj)
         norm["jam_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm)
     cal_jl = None
     if long_on:  # the long jam test likewise, with the one-side kappa over its span
@@ -1089,23 +1088,11 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
             raise ConfigError(f"calibration: the nominal runs are too short for the long jam "
                               f"test's span ({st.jam_long_span_s:g} s after a baseline); "
                               "record longer runs or set settings.jam_long_span_s = 0")
-        base = float(np.median(np.concatenate(pjl)))
-        norm["jam_long_base"] = base
-        tails["jam_long"] = ([np.maximum(p - base, 0.0) for p in pjl],
-                             detector.path_step_s("jam_long"))
-        cal_jl = calibrate_threshold(tails["jam_long"][0], tails["jam_long"][1], 0.0, "up",
-                                     n_tests * target_mtbfa_s, min_excursions=10,
-                                     base_quantile=TAIL_QUANTILE)
+        cal_jl = glr_test("jam_long", pjl)
         norm["jam_long_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm,
                                                       span_s=st.jam_long_span_s)
-    cal_f: dict[str, CusumCalibration] = {}
-    for kind in fault_on:  # the fault tests likewise, each on its own paths
-        base = float(np.median(np.concatenate(pf[kind])))
-        norm[f"{kind}_base"] = base
-        tails[kind] = ([np.maximum(p - base, 0.0) for p in pf[kind]], detector.dt)
-        cal_f[kind] = calibrate_threshold(tails[kind][0], detector.dt, 0.0, "up",
-                                          n_tests * target_mtbfa_s, min_excursions=10,
-                                          base_quantile=TAIL_QUANTILE)
+    # the fault tests likewise, each on its own paths
+    cal_f: dict[str, CusumCalibration] = {kind: glr_test(kind, pf[kind]) for kind in fault_on}
     # does half the runs' tail predict the other half's?  (sequential.split_check; a test
     # whose tail the runs do not pin is not false-alarm-calibrated, whatever its fit says)
     split = {name: split_check([excursion_maxima(p) for p in paths],
