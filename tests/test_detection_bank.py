@@ -18,6 +18,8 @@ from chainwatch.detection.bank import (
     build_bank,
     glr_fit,
     glr_fit_long,
+    glr_fit_travelling_jam,
+    jam_path_nodes,
     load_bank,
     signature_tail,
 )
@@ -294,6 +296,79 @@ def _synthetic_bank(sigs, points, kind="stuck", sides=None):
     return Bank(np.array([kind] * h), np.array(sides), np.array(points, dtype=np.int64),
                 np.full(h, -1, dtype=np.int64), np.asarray(sigs, dtype=float),
                 np.ones(h), 1e-3, {}, np.zeros(h, dtype=np.int64))
+
+
+def _travel_bank():
+    """Jam hypotheses at points 1, 4, ..., 22 of a 24-point ring, two scraper phases (the
+    scrapers 6 points apart: a phase shifts them 3 points), random signatures."""
+    rng = np.random.default_rng(11)
+    pts = [p for p in range(1, 25, 3) for _ in (0, 1)]
+    phase = [j for _ in range(1, 25, 3) for j in (0, 1)]
+    b = _synthetic_bank(rng.standard_normal((len(pts), 12, 5)), pts, kind="jam")
+    b.phase = np.array(phase, dtype=np.int64)
+    b.meta = {"onsets_s": [0.0, 0.5], "step": 3}
+    return b
+
+
+def test_a_travelling_jam_moves_to_the_hypothesis_at_the_links_new_place():
+    b = _travel_bank()
+    travel, n = (0.01, 6.0), 24  # 0.01 points a sample, scrapers 6 points apart
+    jam, idx = jam_path_nodes(b, np.array([0.0, 100.0, 300.0, 2400.0, -300.0]), travel, n)
+    assert np.array_equal(jam, np.arange(b.kind.size))
+    assert np.array_equal(idx[:, 0], np.arange(jam.size))  # not moved: itself
+    assert np.array_equal(idx[:, 1], np.arange(jam.size))  # 1 point on: still nearest itself
+    for i in range(jam.size):
+        p, j = int(b.point[i]), int(b.phase[i])
+        # 3 points on, the scrapers 3 points on too: the next position at the next phase
+        k = idx[i, 2]
+        assert (b.point[k], b.phase[k]) == ((p + 2) % n + 1, (j + 1) % 2)
+        assert (b.point[idx[i, 3]], b.phase[idx[i, 3]]) == (p, j)  # once round the ring
+        k = idx[i, 4]  # and back
+        assert (b.point[k], b.phase[k]) == ((p - 4) % n + 1, (j + 1) % 2)
+
+
+def test_travelling_jam_glr_is_the_direct_fit_of_the_moving_template():
+    b = _travel_bank()
+    travel, n = (0.01, 6.0), 24
+    level = signature_tail(b, np.arange(b.kind.size))[0]
+
+    def template(h, anchor, t):
+        # per sample: the level of the hypothesis nearest the link's place (3-point steps)
+        p0, j0 = int(b.point[h]), int(b.phase[h])
+        k = np.floor(travel[0] * (t - anchor) / 3.0 + 0.5).astype(int)
+        out = np.zeros((t.size, level.shape[1]))
+        for i, kk in enumerate(k):
+            p, j = (p0 - 1 + 3 * kk) % n + 1, (j0 + kk) % 2
+            out[i] = level[int(np.flatnonzero((b.point == p) & (b.phase == j))[0])]
+        return out
+
+    lo, hi, f0, end = 0, 500, 510, 1500
+    t = np.arange(end)
+    h0, a0 = 5, 700
+    u0 = template(h0, a0, t)
+    rng = np.random.default_rng(3)
+    w = rng.standard_normal((end, level.shape[1])) + 0.4 * u0
+    w = w - w[lo:hi].mean(axis=0)  # the jam baseline, as Detector.jam_baselined
+    anchors = np.array([600, 650, 700, 750])
+    fit = glr_fit_travelling_jam(b, w, (lo, hi), f0, end, anchors, travel, n)
+    assert int(np.argmax(fit.lam)) == h0 and fit.start[h0] == a0
+    assert fit.magnitude[h0] == pytest.approx(0.4, rel=0.1)
+    for h in (h0, 2, 9):
+        best = 0.0
+        for a in anchors:
+            u = template(h, a, t)
+            u = u - u[lo:hi].mean(axis=0)
+            num = float(np.sum(u[f0:] * w[f0:]))
+            best = max(best, num * num / float(np.sum(u[f0:] ** 2)) if num > 0 else 0.0)
+        # the block form (a level over TRAVEL_BLOCK samples; the link changes place at block
+        # edges here, anchors and steps being multiples of 50 samples) = the per-sample one
+        assert fit.lam[h] == pytest.approx(best, rel=1e-9), h
+    # magnitude >= 0: the negated pattern is no jam of this hypothesis
+    neg = glr_fit_travelling_jam(b, -w, (lo, hi), f0, end, np.array([a0]), travel, n,
+                                 hyps=np.array([h0]))
+    assert neg.lam[h0] == 0.0 and np.isneginf(neg.lam[np.arange(b.kind.size) != h0]).all()
+    with pytest.raises(ConfigError, match="travelling"):
+        glr_fit_travelling_jam(b, w, (lo, hi), f0, end + 1, anchors, travel, n)
 
 
 def test_location_resolvability_matches_monte_carlo():

@@ -679,6 +679,37 @@ def test_a_faint_jam_is_found_by_the_long_jam_test_and_named_a_jam(det_long):
     assert _with_settings(det, jam_long_span_s=0.0).run(rec).alarms == []
 
 
+def test_a_jam_the_other_chain_shows_too_late_is_decided_again_on_more_data(det, tmp_path):
+    # a jam-test alarm is a jam only once the chain side without the best-fitting sensor shows
+    # the jam by itself; a faint jam may not within jam_classify_s.  Where the jam fits better
+    # than every sensor template the decision is made once more on jam_defer_s more data,
+    # against kappa measured over that longer span (x1.25 at left:101: the other chain's GLR
+    # 5.0 against 10.6 at first, 32 against 22 on 0.5 s more); without it the same recording
+    # gives a sensor alarm that would drop a healthy sensor
+    norm = det.calibration.norm
+    assert det.settings.jam_defer_s == 0.5
+    assert norm["jam_side_kappa_deferred"] > norm["jam_side_kappa"]  # slow offsets: longer span
+    on = det.arm_time_s + 0.3
+    rec = simulate(det.conveyor, on + 1.2, 1000.0, 101, sensors=det.sensors,
+                   faults=[f"jam:left:101@{on:.3f}:x1.25"])
+    a = det.run(rec).alarms[0]
+    assert a.statistic["name"] == "glr-jam", a.line()
+    assert a.type == "jam" and a.side == "left", a.line()
+    first = a.extra["jam_first_decision"]
+    assert first["lambda_jam_other_side"] < first["jam_other_side_threshold"], first
+    assert a.extra["lambda_jam_other_side"] >= a.extra["jam_other_side_threshold"], a.extra
+    assert a.extra["jam_other_side_threshold"] > first["jam_other_side_threshold"]
+    b = _with_settings(det, jam_defer_s=0.0).run(rec).alarms[0]
+    assert b.type == "sensor" and "jam_first_decision" not in b.extra, b.line()
+    assert b.time < a.time
+    # a calibration made before the setting has no deferred kappa: it decides at once
+    path = det.calibration.save(tmp_path / "cal.json")
+    raw = json.loads(path.read_text())
+    del raw["settings"]["jam_defer_s"], raw["norm"]["jam_side_kappa_deferred"]
+    path.write_text(json.dumps(raw))
+    assert load_calibration(path).settings["jam_defer_s"] == 0.0
+
+
 def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sensor_faults(
         det, det3, monkeypatch):
     # With three sensors per chain a x2 jam is invisible over the bank's window but not over

@@ -686,6 +686,106 @@ def glr_fit_long(bank: Bank, w: np.ndarray, hyps: np.ndarray, starts: np.ndarray
     return GlrFit(out_lam, out_mag, out_st, out_en, np.isfinite(out_lam), longest)
 
 
+#: Samples per block of a travelling jam's template (its level is taken constant over a block).
+TRAVEL_BLOCK = 10
+
+
+def jam_path_nodes(bank: Bank, rel: np.ndarray, travel: tuple[float, float], n: int
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Where a jam goes as the chain moves: per jam hypothesis h of ``bank`` and per lag
+    ``rel`` (samples; negative: before), the jam hypothesis of the same side whose place and
+    scraper phase are nearest those of h's link ``rel`` samples later.
+
+    The jammed link moves on with the chain, and the scrapers with it, so its place advances
+    ``travel[0]`` contact points a sample and the scraper phase by as much in units of the
+    scraper spacing (``travel[1]`` points; the bank's ``phases`` onsets span one spacing), on
+    a ring of ``n`` contact points.  A
+    jam's lasting pattern in the innovations is that of the hypothesis at its current place
+    (measured on the training prototype: a x1.5 jam's response over 2 s matches, block by
+    block, the lasting level of the hypothesis at the link's moved place with cosine 0.99-1.00
+    away from the instants it passes a sensor, and flips sign against its first pattern after
+    it has passed one).  Returns ``(jam, idx)``: the bank indices of the jam hypotheses and
+    ``idx`` (len(jam), len(rel)), positions in ``jam``.
+    """
+    jam = np.flatnonzero(bank.kind == "jam")
+    rel = np.asarray(rel, dtype=float)
+    step_pts, spacing_pts = float(travel[0]), float(travel[1])
+    if not (step_pts > 0 and spacing_pts > 0):
+        raise ConfigError(f"bank: travel must be positive (got {travel!r})")
+    nph = max(1, len(bank.meta.get("onsets_s", [0])))
+    pj, jj = bank.point[jam].astype(float), bank.phase[jam].astype(float)
+    sd = bank.side[jam]
+    idx = np.zeros((jam.size, rel.size), dtype=np.int64)
+    d = step_pts * rel
+    for side in np.unique(sd):
+        own = np.flatnonzero(sd == side)
+        for i in own:
+            dp = (pj[own][None, :] - pj[i] - d[:, None] + n / 2) % n - n / 2
+            do = ((pj[own] - pj[i]) - (jj[own] - jj[i]) * spacing_pts / nph
+                  + spacing_pts / 2) % spacing_pts - spacing_pts / 2
+            idx[i] = own[np.argmin(dp * dp + do[None, :] ** 2, axis=1)]
+    return jam, idx
+
+
+def glr_fit_travelling_jam(bank: Bank, w: np.ndarray, base: tuple[int, int], fit_from: int,
+                           end: int, anchors: np.ndarray, travel: tuple[float, float], n: int,
+                           *, channels: np.ndarray | None = None,
+                           hyps: np.ndarray | None = None) -> GlrFit:
+    """GLR of a jam that was there before the baseline and travels with the chain.
+
+    For a faint jam found long after its onset (the long jam test's alarms), the innovations'
+    baseline (``base``: samples [lo, hi), whose mean ``w`` has had removed) already holds the
+    jam's lasting pattern, and what the test saw is that pattern changing as the link passed a
+    sensor.  Hypothesis h anchored at sample tau: the link at h's place at tau, its pattern
+    at every sample the lasting level (:func:`signature_tail`) of the hypothesis where the
+    link then is (:func:`jam_path_nodes`: ``travel`` and ``n`` as there; blocks of
+    ``TRAVEL_BLOCK`` samples), minus that
+    template's own mean over the baseline; fitted (magnitude >= 0) over [fit_from, end).
+    ``channels`` restricts the fit to those columns (one side's evidence); ``hyps`` to those
+    jam hypotheses.  Returns a :class:`GlrFit` over all H hypotheses (-inf for the others),
+    ``start`` the best anchor.
+    """
+    lo, hi = int(base[0]), int(base[1])
+    if not (0 <= lo < hi <= fit_from < end <= w.shape[0]):
+        raise ConfigError(f"glr: travelling-jam spans {lo}..{hi}, {fit_from}..{end} do not fit "
+                          f"the innovations (0..{w.shape[0]})")
+    anchors = np.asarray(anchors, dtype=np.int64)
+    cols = np.arange(w.shape[1]) if channels is None else np.asarray(channels, dtype=np.int64)
+    x = np.nan_to_num(w[:, cols])
+    edges = np.unique(np.concatenate([np.arange(lo, hi, TRAVEL_BLOCK), [hi],
+                                      np.arange(fit_from, end, TRAVEL_BLOCK), [end]]))
+    edges = edges[(edges >= lo) & (edges <= end)]
+    keep = ~((edges[:-1] >= hi) & (edges[:-1] < fit_from))  # blocks between are not used
+    a0, a1 = edges[:-1][keep], edges[1:][keep]
+    mids, cnt = 0.5 * (a0 + a1), (a1 - a0).astype(float)
+    c0 = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    blk = c0[a1] - c0[a0]  # (B, C) sums of w over each block
+    in_base, in_fit = a1 <= hi, a0 >= fit_from
+    # lags of every block from every anchor, on one grid of TRAVEL_BLOCK / 2 samples
+    lag = mids[None, :] - anchors[:, None]
+    grid = np.round(lag / (TRAVEL_BLOCK / 2)).astype(np.int64)
+    g0 = int(grid.min())
+    jam, idx = jam_path_nodes(bank, np.arange(g0, int(grid.max()) + 1) * (TRAVEL_BLOCK / 2),
+                              travel, n)
+    level = signature_tail(bank, jam)[0][:, cols]  # (J, C)
+    sel = np.arange(jam.size) if hyps is None else np.flatnonzero(np.isin(jam, hyps))
+    h_all = bank.kind.size
+    lam = np.full(h_all, -np.inf)
+    mag, st, en = np.zeros(h_all), np.zeros(h_all, dtype=np.int64), np.zeros(h_all)
+    nb, fb = cnt[in_base].sum(), in_fit
+    for i in sel:
+        lv = level[idx[i][grid - g0]]  # (A, B, C)
+        u = lv - (lv[:, in_base] * cnt[in_base, None]).sum(axis=1, keepdims=True) / nb
+        num = np.einsum("abc,bc->a", u[:, fb], blk[fb])
+        den = np.einsum("abc,abc,b->a", u[:, fb], u[:, fb], cnt[fb])
+        m = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+        lm = np.where(m > 0, num * m, 0.0)
+        k = int(np.argmax(lm))
+        h = jam[i]
+        lam[h], mag[h], st[h], en[h] = lm[k], m[k], anchors[k], den[k]
+    return GlrFit(lam, mag, st, en, np.isfinite(lam), int(end - fit_from))
+
+
 def _magnitude(kind: str, severity: float) -> float:
     """Signature magnitude of a chain fault of ``kind`` and ``severity`` relative to the bank's
     template (the signatures are linear in it): a breakage is one (severity ignored), a stuck

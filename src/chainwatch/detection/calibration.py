@@ -209,7 +209,8 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
     slow offsets.  Measured as the mean of
     lambda (fitted with either sign, E chi2(1) = 1) over every jam hypothesis, both sides and
     instants every ``JAM_KAPPA_EVERY_S`` of the armed calibration runs.  ``span_s``: the span
-    (default ``jam_classify_s``; the long jam test's alarms are decided on its span)."""
+    (default ``jam_classify_s``; the long jam test's alarms are decided on its span, a
+    deferred decision on ``jam_defer_s`` more)."""
     from chainwatch.detection.bank import glr_fit_long
 
     bank = detector.glr_bank(norm)
@@ -264,6 +265,8 @@ def load_calibration(path: str | Path) -> Calibration:
                       else None))
         if cal.settings.get("arm_time_s") is None:
             raise KeyError("settings.arm_time_s")
+        # made before settings.jam_defer_s: it has no deferred kappa and decides at once
+        cal.settings.setdefault("jam_defer_s", 0.0)
         if cal.jam is not None and "jam_side_kappa" not in cal.norm:
             raise KeyError("norm.jam_side_kappa (made by an older chainwatch: recalibrate)")
         if cal.jam_long is not None and "jam_long_side_kappa" not in cal.norm:
@@ -1082,6 +1085,9 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     if jam_on:
         cal_j = glr_test("jam", pj)
         norm["jam_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm)
+        if st.jam_defer_s > 0:  # a deferred decision's span (Detector._jam_fit)
+            norm["jam_side_kappa_deferred"] = _jam_side_kappa(
+                detector, full, drive_x, norm, span_s=st.jam_classify_s + st.jam_defer_s)
     cal_jl = None
     if long_on:  # the long jam test likewise, with the one-side kappa over its span
         if not any(p.size for p in pjl):
@@ -1091,6 +1097,9 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         cal_jl = glr_test("jam_long", pjl)
         norm["jam_long_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm,
                                                       span_s=st.jam_long_span_s)
+        if st.jam_defer_s > 0:
+            norm["jam_long_side_kappa_deferred"] = _jam_side_kappa(
+                detector, full, drive_x, norm, span_s=st.jam_long_span_s + st.jam_defer_s)
     # the fault tests likewise, each on its own paths
     cal_f: dict[str, CusumCalibration] = {kind: glr_test(kind, pf[kind]) for kind in fault_on}
     # does half the runs' tail predict the other half's?  (sequential.split_check; a test

@@ -63,7 +63,7 @@ import numpy as np
 
 from chainwatch.conveyor import Conveyor
 from chainwatch.detection.alarms import Alarm
-from chainwatch.detection.bank import CHAIN_TYPES, Bank, GlrCorrelation, glr_fit
+from chainwatch.detection.bank import CHAIN_TYPES, Bank, GlrCorrelation, GlrFit, glr_fit
 from chainwatch.detection.residuals import (
     SideObserver,
     _whiten,
@@ -81,6 +81,9 @@ __all__ = ["DetectionResult", "Detector", "DetectorSettings"]
 INIT_WINDOW_S = 1.5
 #: Samples between the end of a jam-test alarm's baseline and its earliest onset searched.
 JAM_BASELINE_GAP = 10
+#: Anchor spacing (samples) of a travelling jam's fit (a long-test alarm, Detector._jam_fit):
+#: the link moves 0.13 contact points meanwhile on paper_lab
+TRAVEL_ANCHOR_STEP = 20
 #: Chain faults a jam-test alarm may be (besides a sensor fault): the slow ones.  A stuck
 #: scraper's force rises over ~0.1 s; in the middle of a sensor gap with +10 % model error a
 #: 25 kN one stayed below the CUSUMs' thresholds and the jam test found it first (paper_lab
@@ -272,7 +275,9 @@ class DetectorSettings:
         paper_lab q = 15 (1 s; ``docs/fault-detection.md``, the long jam test) it found 2 of
         5 x1.1 jams, 2-2.1 s after their onset, and typed both sensor faults (the chain
         hypothesis fitted better, but the other chain's evidence stayed under its threshold),
-        while its held-out tail was as fitted and no false alarm came in 0.76 h.
+        while its held-out tail was as fitted and no false alarm came in 0.76 h.  With its
+        jams fitted as travelling ones (:meth:`_jam_fit`) a probe on 16 x 60 s calibrations
+        typed 9 of its 20 x1.1 alarms jams, all on the right side, and 11 sensor faults.
     jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
         alarm is raised then, or at the end of the recording).  A jam's lasting change is
         weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
@@ -292,6 +297,15 @@ class DetectorSettings:
         exceed the level one hypothesis passes with probability ``jam_other_alpha`` on
         nominal data: kappa chi2_(2 alpha)(1), kappa measured at calibration
         (``norm.jam_side_kappa``; the fit is one-sided).
+    jam_defer_s : a jam-test alarm whose best jam hypothesis fits better than every sensor
+        template but whose other chain's evidence is still under that level is decided once
+        more on this much more data (s; 0 = never), against kappa measured over the longer
+        span (``norm.jam_side_kappa_deferred``, ``norm.jam_long_side_kappa_deferred``): a
+        jam's evidence on the other chain grows with the span, a failed sensor's does not.
+        Without it a weak jam whose other chain shows too little within
+        ``jam_classify_s`` became a sensor alarm on a healthy sensor (paper_lab q = 15, 16
+        x 60 s calibrations: 3 of 24 x1.5 / x2.0 jams, the other chain's GLR 6.5-17.2
+        against 19.9; ``docs/fault-detection.md``).  Up to the recording's end.
     """
 
     arm_delay_s: float = 0.7
@@ -336,6 +350,7 @@ class DetectorSettings:
     jam_classify_s: float = 0.25
     jam_baseline_s: float = 0.5
     jam_other_alpha: float = 1e-3
+    jam_defer_s: float = 0.5
 
     def __post_init__(self) -> None:
         a = self.drive_glr_weight
@@ -398,6 +413,10 @@ class DetectorSettings:
         if not (isinstance(self.jam_other_alpha, (int, float)) and 0 < self.jam_other_alpha < 1):
             raise ConfigError(f"settings.jam_other_alpha: must be a probability in (0, 1) (got "
                               f"{self.jam_other_alpha!r})")
+        v = self.jam_defer_s
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 10):
+            raise ConfigError(f"settings.jam_defer_s: must be a number of seconds in [0, 10] "
+                              f"(0 = decide at once; got {v!r})")
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -1323,10 +1342,21 @@ class Detector:
         while True:
             if jam_trigger:
                 # the jam test's own evidence: its matched filter found a jam signature; a
-                # jam or a sensor fault, decided on the longer span (see _jam_fit)
-                fit, lam, k_issue, jam_info = self._jam_fit(bank, wg, fit, lam, k_issue,
-                                                            n_search, masked_idx, k_floor,
-                                                            span=jam_span, k_det=k_det)
+                # jam or a sensor fault, decided on the longer span (see _jam_fit), once more
+                # on jam_defer_s more data if the jam fits better but the other chain does
+                # not show it yet
+                args = (bank, wg, fit, lam, k_issue, n_search, masked_idx, k_floor)
+                fit, lam, k_issue, jam_info = self._jam_fit(*args, span=jam_span, k_det=k_det)
+                n_jd = round(st.jam_defer_s / self.dt)
+                if (not jam_info["chain"] and jam_info.pop("jam_fits_better") and n_jd > 0
+                        and k_issue < t_len - 1):
+                    first = jam_info
+                    fit, lam, k_issue, jam_info = self._jam_fit(*args, span=jam_span,
+                                                                k_det=k_det, defer=n_jd)
+                    jam_info["jam_first_decision"] = {
+                        k: first[k] for k in ("lambda_jam_other_side",
+                                              "jam_other_side_threshold", "jam_span_s")}
+                jam_info.pop("jam_fits_better", None)
                 glr_chain = both = jam_info.pop("chain")
             h_best = int(np.argmax(lam))
             k_on = int(fit.start[h_best])
@@ -1473,7 +1503,7 @@ class Detector:
 
     def _jam_fit(self, bank: Bank, wg: np.ndarray, fit: Any, lam: np.ndarray, k_issue: int,
                  n_search: int, masked_idx: set[int], k_floor: int, span: int = 0,
-                 k_det: int = 0) -> tuple[Any, np.ndarray, int, dict[str, Any]]:
+                 k_det: int = 0, defer: int = 0) -> tuple[Any, np.ndarray, int, dict[str, Any]]:
         """Jam (or slowly held scraper) or sensor fault, for an alarm of the jam test: the
         slow chain hypotheses (``SLOW_CHAIN_TYPES``: jam and stuck scraper) and the
         sensor-template hypotheses fitted over ``settings.jam_classify_s`` after the onset
@@ -1496,7 +1526,15 @@ class Detector:
 
         For an alarm of the long jam test (``span`` > 0 samples ending at ``k_det``) the fit
         runs over the whole span and kappa is the one measured over it
-        (``norm["jam_long_side_kappa"]``).
+        (``norm["jam_long_side_kappa"]``).  Such an alarm comes seconds after a faint jam's
+        onset, when the link passes a sensor and its pattern changes, with the pattern
+        already in the baseline: the jam hypotheses are also fitted as jams that were there
+        and travel with the chain (:meth:`_travelling_jam_fit`), and each keeps the better
+        fit (``jam_travelled`` in the alarm; its kappa is still the static template's).
+        ``defer`` > 0: the decision once more, ``defer``
+        samples later (``settings.jam_defer_s``; not past the recording's end), with kappa
+        measured over the span that long (``norm["jam_side_kappa_deferred"]``,
+        ``norm["jam_long_side_kappa_deferred"]``).
 
         Returns (fit, lambda with -inf outside the slow chain and sensor-template hypotheses, the
         sample the decision is made at, the alarm's extra fields).
@@ -1517,34 +1555,84 @@ class Detector:
             # start has reached the onset), which the bank-window fit cannot date for a faint
             # jam, so every jam_stride-th start in the span is tried
             tau0 = k_det - span + 1
-            k_end = min(max(k_det, k_issue), t_len - 1)
+            k_end = min(max(k_det, k_issue) + defer, t_len - 1)
             lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search + span)
             starts = np.arange(lo_start, max(lo_start, k_det - bank.window) + 1,
                                max(1, st.jam_stride))
         else:
             tau0 = int(fit.start[int(np.argmax(np.where(is_slow, lam, -np.inf)))])
-            k_end = min(max(tau0 + round(st.jam_classify_s / self.dt), k_issue), t_len - 1)
+            k_end = min(max(tau0 + round(st.jam_classify_s / self.dt), k_issue) + defer,
+                        t_len - 1)
             lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search)
             starts = np.arange(min(lo_start, tau0), min(tau0 + n_search, k_end) + 1)
         wb = self.jam_baselined(wg, int(starts[0]), k_floor)
         lf = glr_fit_long(bank, wb, hyps, starts, k_end + 1)
+        travelled = np.zeros(bank.kind.size, dtype=bool)
+        if span > 0:
+            # a faint jam found seconds after its onset: its pattern is in the baseline
+            # already, and the test saw it change as the link passed a sensor; the jam
+            # hypotheses as jams that were there and travel with the chain as well, where
+            # they fit better (the onset then: when the link was at the hypothesis' place)
+            mv = self._travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end)
+            travelled = mv.lam > lf.lam
+            lf = GlrFit(np.where(travelled, mv.lam, lf.lam),
+                        np.where(travelled, mv.magnitude, lf.magnitude),
+                        np.where(travelled, mv.start, lf.start),
+                        np.where(travelled, mv.energy, lf.energy),
+                        lf.detectable | travelled, lf.length)
         hj = int(np.argmax(np.where(is_slow, lf.lam, -np.inf)))
         hs = int(np.argmax(np.where(is_tpl, lf.lam, -np.inf)))
         other = [sd for sd in self.sides if sd != bank.side[hs]]
         cols = (self.jam_side_columns(other[0], wg.shape[1]) if other
                 else np.arange(self.n_channels, wg.shape[1]))
-        kappa = float(self.calibration.norm["jam_long_side_kappa" if span > 0
-                                            else "jam_side_kappa"])
+        key = ("jam_long_side_kappa" if span > 0 else "jam_side_kappa") \
+            + ("_deferred" if defer > 0 else "")
+        if key not in self.calibration.norm:
+            raise ConfigError(f"calibration: no norm.{key} (calibrated with settings.jam_defer_s "
+                              "= 0 or by an older chainwatch): recalibrate")
+        kappa = float(self.calibration.norm[key])
         lam_o, thr_o = 0.0, kappa * float(chi2.isf(2.0 * st.jam_other_alpha, 1))
-        if cols.size:
+        if cols.size and travelled[hj]:
+            lo = self._travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end,
+                                          anchors=np.array([lf.start[hj]]), channels=cols,
+                                          hyps=np.array([hj]))
+            lam_o = float(lo.lam[hj])
+        elif cols.size:
             lo = glr_fit_long(bank, wb, np.array([hj]), np.array([lf.start[hj]]), k_end + 1,
                               channels=cols)
             lam_o = float(lo.lam[hj])
-        chain = bool(lf.lam[hj] >= lf.lam[hs] and lam_o >= thr_o)
+        better = bool(lf.lam[hj] >= lf.lam[hs])
         info = {"jam_span_s": float((k_end + 1 - int(lf.start[hj])) * self.dt),
                 "lambda_jam_other_side": lam_o, "jam_other_side_threshold": thr_o,
-                "chain": chain}
+                "chain": better and lam_o >= thr_o, "jam_fits_better": better,
+                "jam_travelled": bool(travelled[hj])}
         return lf, lf.lam, k_end, info
+
+    def jam_travel(self) -> tuple[float, float]:
+        """(contact points the chain moves a sample at its steady speed, contact points per
+        scraper spacing): how a jammed link and the scrapers travel
+        (:func:`~chainwatch.detection.bank.jam_path_nodes`)."""
+        conv = self.conveyor
+        n_scr = max(1, round(conv.loop_length_m / conv.spec.load.scraper_spacing_m))
+        return conv.chain_speed_m_s / conv.element_length_m * self.dt, conv.n / n_scr
+
+    def _travelling_jam_fit(self, bank: Bank, wb: np.ndarray, s0: int, k_floor: int,
+                            k_end: int, *, anchors: np.ndarray | None = None,
+                            channels: np.ndarray | None = None,
+                            hyps: np.ndarray | None = None) -> Any:
+        """:func:`~chainwatch.detection.bank.glr_fit_travelling_jam` on ``wb`` (baselined
+        before ``s0``, :meth:`jam_baselined`), fitted over [s0, k_end]; by default anchored
+        every ``TRAVEL_ANCHOR_STEP`` samples over the time the link takes to cross from one
+        bank position to the next, from ``s0`` on."""
+        from chainwatch.detection.bank import glr_fit_travelling_jam
+
+        travel = self.jam_travel()
+        if anchors is None:
+            cross = round(int(bank.meta.get("step", 1)) / travel[0])
+            anchors = np.arange(s0, min(s0 + cross, k_end) + 1, TRAVEL_ANCHOR_STEP)
+        lo, hi = self.jam_baseline_window(s0, k_floor)
+        return glr_fit_travelling_jam(bank, wb, (int(lo), int(hi)), s0, k_end + 1, anchors,
+                                      travel, self.conveyor.n, channels=channels, hyps=hyps)
 
 
 def first_trigger(cands: list[tuple], jam_stride: int) -> tuple | None:
