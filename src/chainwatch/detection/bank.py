@@ -754,7 +754,6 @@ def glr_fit_travelling_jam(bank: Bank, w: np.ndarray, base: tuple[int, int], fit
     x = np.nan_to_num(w[:, cols])
     edges = np.unique(np.concatenate([np.arange(lo, hi, TRAVEL_BLOCK), [hi],
                                       np.arange(fit_from, end, TRAVEL_BLOCK), [end]]))
-    edges = edges[(edges >= lo) & (edges <= end)]
     keep = ~((edges[:-1] >= hi) & (edges[:-1] < fit_from))  # blocks between are not used
     a0, a1 = edges[:-1][keep], edges[1:][keep]
     mids, cnt = 0.5 * (a0 + a1), (a1 - a0).astype(float)

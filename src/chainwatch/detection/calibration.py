@@ -1081,13 +1081,18 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                    n_tests * target_mtbfa_s, min_excursions=10,
                                    base_quantile=TAIL_QUANTILE)
 
+    def side_kappas(key: str, span_s: float) -> None:
+        # a jam test's one-side kappa over the span its alarms are decided on, and over
+        # jam_defer_s more for a deferred decision (Detector._jam_fit)
+        norm[key] = _jam_side_kappa(detector, full, drive_x, norm, span_s=span_s)
+        if st.jam_defer_s > 0:
+            norm[f"{key}_deferred"] = _jam_side_kappa(detector, full, drive_x, norm,
+                                                      span_s=span_s + st.jam_defer_s)
+
     cal_j = None
     if jam_on:
         cal_j = glr_test("jam", pj)
-        norm["jam_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm)
-        if st.jam_defer_s > 0:  # a deferred decision's span (Detector._jam_fit)
-            norm["jam_side_kappa_deferred"] = _jam_side_kappa(
-                detector, full, drive_x, norm, span_s=st.jam_classify_s + st.jam_defer_s)
+        side_kappas("jam_side_kappa", st.jam_classify_s)
     cal_jl = None
     if long_on:  # the long jam test likewise, with the one-side kappa over its span
         if not any(p.size for p in pjl):
@@ -1095,11 +1100,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                               f"test's span ({st.jam_long_span_s:g} s after a baseline); "
                               "record longer runs or set settings.jam_long_span_s = 0")
         cal_jl = glr_test("jam_long", pjl)
-        norm["jam_long_side_kappa"] = _jam_side_kappa(detector, full, drive_x, norm,
-                                                      span_s=st.jam_long_span_s)
-        if st.jam_defer_s > 0:
-            norm["jam_long_side_kappa_deferred"] = _jam_side_kappa(
-                detector, full, drive_x, norm, span_s=st.jam_long_span_s + st.jam_defer_s)
+        side_kappas("jam_long_side_kappa", st.jam_long_span_s)
     # the fault tests likewise, each on its own paths
     cal_f: dict[str, CusumCalibration] = {kind: glr_test(kind, pf[kind]) for kind in fault_on}
     # does half the runs' tail predict the other half's?  (sequential.split_check; a test

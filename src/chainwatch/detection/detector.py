@@ -1348,7 +1348,7 @@ class Detector:
                 args = (bank, wg, fit, lam, k_issue, n_search, masked_idx, k_floor)
                 fit, lam, k_issue, jam_info = self._jam_fit(*args, span=jam_span, k_det=k_det)
                 n_jd = round(st.jam_defer_s / self.dt)
-                if (not jam_info["chain"] and jam_info.pop("jam_fits_better") and n_jd > 0
+                if (not jam_info["chain"] and jam_info["jam_fits_better"] and n_jd > 0
                         and k_issue < t_len - 1):
                     first = jam_info
                     fit, lam, k_issue, jam_info = self._jam_fit(*args, span=jam_span,
@@ -1356,7 +1356,7 @@ class Detector:
                     jam_info["jam_first_decision"] = {
                         k: first[k] for k in ("lambda_jam_other_side",
                                               "jam_other_side_threshold", "jam_span_s")}
-                jam_info.pop("jam_fits_better", None)
+                del jam_info["jam_fits_better"]
                 glr_chain = both = jam_info.pop("chain")
             h_best = int(np.argmax(lam))
             k_on = int(fit.start[h_best])
@@ -1611,10 +1611,12 @@ class Detector:
     def jam_travel(self) -> tuple[float, float]:
         """(contact points the chain moves a sample at its steady speed, contact points per
         scraper spacing): how a jammed link and the scrapers travel
-        (:func:`~chainwatch.detection.bank.jam_path_nodes`)."""
+        (:func:`~chainwatch.detection.bank.jam_path_nodes`); the spacing is the distance the
+        chain moves over the bank's scraper period (``meta["scraper_period_s"]``, the span its
+        phases cover)."""
         conv = self.conveyor
-        n_scr = max(1, round(conv.loop_length_m / conv.spec.load.scraper_spacing_m))
-        return conv.chain_speed_m_s / conv.element_length_m * self.dt, conv.n / n_scr
+        step = conv.chain_speed_m_s / conv.element_length_m * self.dt
+        return step, float(self.bank.meta["scraper_period_s"]) / self.dt * step
 
     def _travelling_jam_fit(self, bank: Bank, wb: np.ndarray, s0: int, k_floor: int,
                             k_end: int, *, anchors: np.ndarray | None = None,
