@@ -367,6 +367,22 @@ def test_travelling_jam_glr_is_the_direct_fit_of_the_moving_template():
     neg = glr_fit_travelling_jam(b, -w, (lo, hi), f0, end, np.array([a0]), travel, n,
                                  hyps=np.array([h0]))
     assert neg.lam[h0] == 0.0 and np.isneginf(neg.lam[np.arange(b.kind.size) != h0]).all()
+    # fitted with either sign (the calibration's nominal spread): the negated pattern fits
+    # as well, with the magnitude negated
+    both = glr_fit_travelling_jam(b, -w, (lo, hi), f0, end, anchors, travel, n, signed=True)
+    assert both.lam[h0] == pytest.approx(fit.lam[h0], rel=1e-12)
+    assert both.magnitude[h0] == pytest.approx(-fit.magnitude[h0], rel=1e-12)
+    # the templates kept for the same relative spans: the fit of other data at other
+    # samples is the one made afresh
+    cache: dict = {}
+    glr_fit_travelling_jam(b, w, (lo, hi), f0, end, anchors, travel, n, cache=cache)
+    w2 = np.vstack([rng.standard_normal((37, w.shape[1])), w[::-1]])
+    again = glr_fit_travelling_jam(b, w2, (lo + 37, hi + 37), f0 + 37, end + 37, anchors + 37,
+                                   travel, n, cache=cache)
+    fresh = glr_fit_travelling_jam(b, w2, (lo + 37, hi + 37), f0 + 37, end + 37, anchors + 37,
+                                   travel, n)
+    assert len(cache) == 1
+    assert np.array_equal(again.lam, fresh.lam) and np.array_equal(again.start, fresh.start)
     with pytest.raises(ConfigError, match="travelling"):
         glr_fit_travelling_jam(b, w, (lo, hi), f0, end + 1, anchors, travel, n)
 

@@ -469,8 +469,9 @@ def test_weak_jam_at_a_sensor_pair_is_a_jam_and_a_bias_as_small_is_a_sensor(det)
 def test_jam_side_kappa_on_white_innovations_is_the_baselines_share(det):
     # on white innovations the one-side GLR of a jam hypothesis with the baseline removed is
     # (1 + sum_c (sum_k s_kc)^2 / (R |s|^2)) chi2(1): the baseline's own noise, R samples
-    from chainwatch.detection.bank import signature_tail
+    from chainwatch.detection.bank import jam_path_nodes, signature_tail
     from chainwatch.detection.calibration import _jam_side_kappa
+    from chainwatch.detection.detector import JAM_BASELINE_GAP
 
     rng = np.random.default_rng(8)
     norm = det.calibration.norm
@@ -482,8 +483,9 @@ def test_jam_side_kappa_on_white_innovations_is_the_baselines_share(det):
         full.append((w, 1000, (200, 1000)))
         drive_x.append(rng.standard_normal((12000, c_all - det.n_channels))
                        / det.settings.drive_glr_weight)
-    kappa = _jam_side_kappa(det, full, drive_x, norm)
-    span = round(det.settings.jam_classify_s / det.dt)
+    # over 1 s (the long jam test's span), in which the link moves on 6.6 points
+    kappa, moved = _jam_side_kappa(det, full, drive_x, norm, span_s=1.0, travelling=True)
+    span = round(1.0 / det.dt)
     r = round(det.settings.jam_baseline_s / det.dt)
     jam = np.flatnonzero(bank.kind == "jam")
     level, slope, _ = signature_tail(bank, jam)
@@ -499,6 +501,22 @@ def test_jam_side_kappa_on_white_innovations_is_the_baselines_share(det):
     assert 1.0 < expect <= 1.0 + span / r + 1e-9
     assert not np.any(slope)  # jam tails are levels
     assert kappa == pytest.approx(expect, rel=0.15)
+    # the travelling template (the link at the hypothesis' place at tau, before it in the
+    # baseline): the same law with the template's per-sample level where the link is, minus
+    # its own baseline mean (the per-sample path, not the fit's 10-sample blocks)
+    lag = np.arange(-JAM_BASELINE_GAP - r, span, dtype=float)
+    _, idx = jam_path_nodes(bank, lag, det.jam_travel(), det.conveyor.n)
+    u = level[idx]  # (J, lags, C)
+    u = u - u[:, :r].mean(axis=1, keepdims=True)
+    u = u[:, -span:]
+    expect_t = []
+    for side in det.sides:
+        cols = det.jam_side_columns(side, c_all)
+        uc = u[:, :, cols]
+        expect_t.append(1.0 + (uc.sum(axis=1) ** 2).sum(axis=1)
+                        / (r * np.einsum("hkc,hkc->h", uc, uc)))
+    # (paper_lab: 2.3 against the static template's 3.0 here)
+    assert moved == pytest.approx(float(np.mean(expect_t)), rel=0.1)
 
 
 def test_jam_statistic_is_the_best_jam_glr_of_the_window(det):
@@ -606,7 +624,8 @@ def det_long(det):
     return d
 
 
-def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(det, det_long):
+def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(det, det_long,
+                                                                                  tmp_path):
     # q = 15: the bank sees a x1.1 jam over 1 s at >= 10 % of the positions, so the long jam
     # test runs beside the 60 ms one, calibrated on its own paths, with its own one-side kappa
     # (the default detector has none)
@@ -620,6 +639,11 @@ def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(d
     assert det.jam_long_span() == 1000
     for key in ("jam_long_base", "jam_long_side_kappa"):
         assert key in cal.norm, key
+    # the travelling template's kappa, on which a travelled fit's alarm is decided: less of
+    # the slow offsets projects on a template that changes as the link passes the sensors
+    for suffix in ("", "_deferred"):
+        k_moved = cal.norm[f"jam_long_side_kappa_travelled{suffix}"]
+        assert 1.0 < k_moved < cal.norm[f"jam_long_side_kappa{suffix}"], suffix
     # its statistic is the jam test's GLR over that span (checked against the direct sum in
     # the test above), on the same grid of span ends
     rng = np.random.default_rng(8)
@@ -653,6 +677,18 @@ def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(d
     short = _with_settings(det, jam_span_s=0.25, jam_long_span_s=0.2)
     with pytest.raises(ConfigError, match=r"settings\.jam_long_span_s: 0\.2 s is not longer"):
         short.jam_long_span()
+    # a calibration made before the travelling template's kappa decides as then, on the
+    # static template's, and says so
+    path = cal.save(tmp_path / "cal.json")
+    raw = json.loads(path.read_text())
+    for suffix in ("", "_deferred"):
+        del raw["norm"][f"jam_long_side_kappa_travelled{suffix}"]
+    path.write_text(json.dumps(raw))
+    old = load_calibration(path)
+    for suffix in ("", "_deferred"):
+        assert (old.norm[f"jam_long_side_kappa_travelled{suffix}"]
+                == cal.norm[f"jam_long_side_kappa{suffix}"])
+    assert "older calibration" in old.extra["jam_long_side_kappa_travelled"]
 
 
 def test_a_faint_jam_is_found_by_the_long_jam_test_and_named_a_jam(det_long):

@@ -688,6 +688,9 @@ def glr_fit_long(bank: Bank, w: np.ndarray, hyps: np.ndarray, starts: np.ndarray
 
 #: Samples per block of a travelling jam's template (its level is taken constant over a block).
 TRAVEL_BLOCK = 10
+#: Template elements (hypotheses x anchors x blocks x channels) a travelling-jam fit holds at
+#: once: the hypotheses are taken in chunks of at most this size.
+TRAVEL_CHUNK = 2_000_000
 
 
 def jam_path_nodes(bank: Bank, rel: np.ndarray, travel: tuple[float, float], n: int
@@ -730,7 +733,8 @@ def jam_path_nodes(bank: Bank, rel: np.ndarray, travel: tuple[float, float], n: 
 def glr_fit_travelling_jam(bank: Bank, w: np.ndarray, base: tuple[int, int], fit_from: int,
                            end: int, anchors: np.ndarray, travel: tuple[float, float], n: int,
                            *, channels: np.ndarray | None = None,
-                           hyps: np.ndarray | None = None) -> GlrFit:
+                           hyps: np.ndarray | None = None, signed: bool = False,
+                           cache: dict | None = None) -> GlrFit:
     """GLR of a jam that was there before the baseline and travels with the chain.
 
     For a faint jam found long after its onset (the long jam test's alarms), the innovations'
@@ -740,10 +744,14 @@ def glr_fit_travelling_jam(bank: Bank, w: np.ndarray, base: tuple[int, int], fit
     at every sample the lasting level (:func:`signature_tail`) of the hypothesis where the
     link then is (:func:`jam_path_nodes`: ``travel`` and ``n`` as there; blocks of
     ``TRAVEL_BLOCK`` samples), minus that
-    template's own mean over the baseline; fitted (magnitude >= 0) over [fit_from, end).
+    template's own mean over the baseline; fitted (magnitude >= 0; with ``signed``, either
+    sign, as the calibration measures the fit's nominal spread) over [fit_from, end).
     ``channels`` restricts the fit to those columns (one side's evidence); ``hyps`` to those
-    jam hypotheses.  Returns a :class:`GlrFit` over all H hypotheses (-inf for the others),
-    ``start`` the best anchor.
+    jam hypotheses.  The templates depend on the spans and anchors only relative to each
+    other: ``cache`` (a dict kept by the caller) keeps them for the next call with the same
+    relative spans, anchors, channels and hypotheses (the calibration's nominal instants).
+    Returns a :class:`GlrFit` over all H hypotheses (-inf for the others), ``start`` the
+    best anchor.
     """
     lo, hi = int(base[0]), int(base[1])
     if not (0 <= lo < hi <= fit_from < end <= w.shape[0]):
@@ -751,37 +759,51 @@ def glr_fit_travelling_jam(bank: Bank, w: np.ndarray, base: tuple[int, int], fit
                           f"the innovations (0..{w.shape[0]})")
     anchors = np.asarray(anchors, dtype=np.int64)
     cols = np.arange(w.shape[1]) if channels is None else np.asarray(channels, dtype=np.int64)
-    x = np.nan_to_num(w[:, cols])
+    x = np.nan_to_num(w[lo:end, cols])  # the samples used, from lo on
     edges = np.unique(np.concatenate([np.arange(lo, hi, TRAVEL_BLOCK), [hi],
                                       np.arange(fit_from, end, TRAVEL_BLOCK), [end]]))
     keep = ~((edges[:-1] >= hi) & (edges[:-1] < fit_from))  # blocks between are not used
     a0, a1 = edges[:-1][keep], edges[1:][keep]
-    mids, cnt = 0.5 * (a0 + a1), (a1 - a0).astype(float)
+    cnt = (a1 - a0).astype(float)
     c0 = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
-    blk = c0[a1] - c0[a0]  # (B, C) sums of w over each block
-    in_base, in_fit = a1 <= hi, a0 >= fit_from
-    # lags of every block from every anchor, on one grid of TRAVEL_BLOCK / 2 samples
-    lag = mids[None, :] - anchors[:, None]
-    grid = np.round(lag / (TRAVEL_BLOCK / 2)).astype(np.int64)
-    g0 = int(grid.min())
-    jam, idx = jam_path_nodes(bank, np.arange(g0, int(grid.max()) + 1) * (TRAVEL_BLOCK / 2),
-                              travel, n)
-    level = signature_tail(bank, jam)[0][:, cols]  # (J, C)
+    in_base, fb = a1 <= hi, a0 >= fit_from
+    blk = (c0[a1 - lo] - c0[a0 - lo])[fb]  # (B', C) sums of w over each fitted block
+    jam = np.flatnonzero(bank.kind == "jam")
     sel = np.arange(jam.size) if hyps is None else np.flatnonzero(np.isin(jam, hyps))
+    key = (lo - int(anchors[0]), hi - lo, fit_from - lo, end - lo, tuple(anchors - anchors[0]),
+           tuple(cols), tuple(sel), travel, n)
+    chunks = cache.get(key) if cache is not None else None
+    if chunks is None:
+        # lags of every block from every anchor, on one grid of TRAVEL_BLOCK / 2 samples
+        lag = 0.5 * (a0 + a1)[None, :] - anchors[:, None]
+        grid = np.round(lag / (TRAVEL_BLOCK / 2)).astype(np.int64)
+        g0 = int(grid.min())
+        _, idx = jam_path_nodes(bank, np.arange(g0, int(grid.max()) + 1) * (TRAVEL_BLOCK / 2),
+                                travel, n)
+        level = signature_tail(bank, jam)[0][:, cols]  # (J, C)
+        per = max(1, TRAVEL_CHUNK // max(1, anchors.size * a0.size * cols.size))
+        chunks = []
+        for c in range(0, sel.size, per):
+            lv = level[idx[sel[c:c + per]][:, grid - g0]]  # (S, A, B, C)
+            u = lv - (lv[:, :, in_base] * cnt[in_base, None]).sum(axis=2, keepdims=True) \
+                / cnt[in_base].sum()
+            u = u[:, :, fb]
+            chunks.append((u, np.einsum("sabc,sabc,b->sa", u, u, cnt[fb])))
+        if cache is not None:
+            cache[key] = chunks
     h_all = bank.kind.size
     lam = np.full(h_all, -np.inf)
     mag, st, en = np.zeros(h_all), np.zeros(h_all, dtype=np.int64), np.zeros(h_all)
-    nb, fb = cnt[in_base].sum(), in_fit
-    for i in sel:
-        lv = level[idx[i][grid - g0]]  # (A, B, C)
-        u = lv - (lv[:, in_base] * cnt[in_base, None]).sum(axis=1, keepdims=True) / nb
-        num = np.einsum("abc,bc->a", u[:, fb], blk[fb])
-        den = np.einsum("abc,abc,b->a", u[:, fb], u[:, fb], cnt[fb])
+    done = 0
+    for u, den in chunks:
+        num = np.einsum("sabc,bc->sa", u, blk)
         m = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
-        lm = np.where(m > 0, num * m, 0.0)
-        k = int(np.argmax(lm))
-        h = jam[i]
-        lam[h], mag[h], st[h], en[h] = lm[k], m[k], anchors[k], den[k]
+        lm = num * m if signed else np.where(m > 0, num * m, 0.0)
+        k = np.argmax(lm, axis=1)
+        r = np.arange(u.shape[0])
+        h = jam[sel[done:done + u.shape[0]]]
+        lam[h], mag[h], st[h], en[h] = lm[r, k], m[r, k], anchors[k], den[r, k]
+        done += u.shape[0]
     return GlrFit(lam, mag, st, en, np.isfinite(lam), int(end - fit_from))
 
 

@@ -199,7 +199,8 @@ JAM_KAPPA_EVERY_S = 0.5
 
 
 def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, Any],
-                    span_s: float | None = None) -> float:
+                    span_s: float | None = None, travelling: bool = False
+                    ) -> tuple[float, float | None]:
     """Variance factor kappa of the one-side jam GLR on nominal data (see
     :meth:`Detector._jam_fit`): lambda of one jam hypothesis, on one chain side's channels
     and the drive residuals, over the jam classification span after an instant tau, with the
@@ -210,7 +211,14 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
     lambda (fitted with either sign, E chi2(1) = 1) over every jam hypothesis, both sides and
     instants every ``JAM_KAPPA_EVERY_S`` of the armed calibration runs.  ``span_s``: the span
     (default ``jam_classify_s``; the long jam test's alarms are decided on its span, a
-    deferred decision on ``jam_defer_s`` more)."""
+    deferred decision on ``jam_defer_s`` more).
+
+    Returns (kappa, kappa of the travelling template or None).  ``travelling``: kappa of the
+    same fit with the template of a jam that was there before the baseline and travels with
+    the chain (:func:`~chainwatch.detection.bank.glr_fit_travelling_jam`, anchored at tau),
+    which the long jam test's alarms may be decided on; its level changes as the link passes
+    the sensors, so less of the slow offsets projects on it (paper_lab, 1.5 s: 4.0 against
+    the static template's 6.3)."""
     from chainwatch.detection.bank import glr_fit_long
 
     bank = detector.glr_bank(norm)
@@ -218,7 +226,8 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
     jam = np.flatnonzero(bank.kind == "jam")
     span = max(1, round((st.jam_classify_s if span_s is None else span_s) / detector.dt))
     every = max(1, round(JAM_KAPPA_EVERY_S / detector.dt))
-    vals = []
+    vals, moved = [], []
+    cache: dict = {}  # the travelling templates, the same at every instant
     for (w, k_arm, init), x in zip(full, drive_x, strict=True):
         wg = np.concatenate([np.nan_to_num(w), st.drive_glr_weight * x], axis=1)
         k_floor = init[0]
@@ -230,11 +239,16 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
                 f = glr_fit_long(bank, wb, jam, np.array([tau]), tau + span, channels=cols,
                                  signed=True)
                 vals.append(float(f.lam[jam].mean()))
+                if travelling:
+                    f = detector.travelling_jam_fit(bank, wb, tau, k_floor, tau + span - 1,
+                                                    anchors=np.array([tau]), channels=cols,
+                                                    signed=True, cache=cache)
+                    moved.append(float(f.lam[jam].mean()))
     if not vals:
         raise ConfigError("calibration: the nominal runs are too short for the jam "
                           f"classification span ({span * detector.dt:g} s after a baseline); "
                           "record longer runs")
-    return float(np.mean(vals))
+    return float(np.mean(vals)), (float(np.mean(moved)) if travelling else None)
 
 
 def load_calibration(path: str | Path) -> Calibration:
@@ -271,6 +285,15 @@ def load_calibration(path: str | Path) -> Calibration:
             raise KeyError("norm.jam_side_kappa (made by an older chainwatch: recalibrate)")
         if cal.jam_long is not None and "jam_long_side_kappa" not in cal.norm:
             raise KeyError("norm.jam_long_side_kappa")
+        if cal.jam_long is not None and "jam_long_side_kappa_travelled" not in cal.norm:
+            # made before the travelling template's own kappa: its alarms are decided, as
+            # then, against the static template's (larger, so a jam is named less often)
+            for suffix in ("", "_deferred"):
+                if f"jam_long_side_kappa{suffix}" in cal.norm:
+                    cal.norm[f"jam_long_side_kappa_travelled{suffix}"] = \
+                        cal.norm[f"jam_long_side_kappa{suffix}"]
+            cal.extra["jam_long_side_kappa_travelled"] = ("the static template's (an older "
+                                                          "calibration)")
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"calibration file '{path}': missing or bad field {exc}") from None
     if cal.bank_file and not Path(cal.bank_file).is_absolute():
@@ -1081,13 +1104,18 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                    n_tests * target_mtbfa_s, min_excursions=10,
                                    base_quantile=TAIL_QUANTILE)
 
-    def side_kappas(key: str, span_s: float) -> None:
+    def side_kappas(key: str, span_s: float, travelling: bool = False) -> None:
         # a jam test's one-side kappa over the span its alarms are decided on, and over
-        # jam_defer_s more for a deferred decision (Detector._jam_fit)
-        norm[key] = _jam_side_kappa(detector, full, drive_x, norm, span_s=span_s)
-        if st.jam_defer_s > 0:
-            norm[f"{key}_deferred"] = _jam_side_kappa(detector, full, drive_x, norm,
-                                                      span_s=span_s + st.jam_defer_s)
+        # jam_defer_s more for a deferred decision (Detector._jam_fit); the long test's of
+        # the travelling template too
+        spans = {"": span_s} | ({"_deferred": span_s + st.jam_defer_s}
+                                if st.jam_defer_s > 0 else {})
+        for suffix, span in spans.items():
+            k, k_moved = _jam_side_kappa(detector, full, drive_x, norm, span_s=span,
+                                         travelling=travelling)
+            norm[f"{key}{suffix}"] = k
+            if travelling:
+                norm[f"{key}_travelled{suffix}"] = k_moved
 
     cal_j = None
     if jam_on:
@@ -1100,7 +1128,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                               f"test's span ({st.jam_long_span_s:g} s after a baseline); "
                               "record longer runs or set settings.jam_long_span_s = 0")
         cal_jl = glr_test("jam_long", pjl)
-        side_kappas("jam_long_side_kappa", st.jam_long_span_s)
+        side_kappas("jam_long_side_kappa", st.jam_long_span_s, travelling=True)
     # the fault tests likewise, each on its own paths
     cal_f: dict[str, CusumCalibration] = {kind: glr_test(kind, pf[kind]) for kind in fault_on}
     # does half the runs' tail predict the other half's?  (sequential.split_check; a test

@@ -1529,8 +1529,10 @@ class Detector:
         (``norm["jam_long_side_kappa"]``).  Such an alarm comes seconds after a faint jam's
         onset, when the link passes a sensor and its pattern changes, with the pattern
         already in the baseline: the jam hypotheses are also fitted as jams that were there
-        and travel with the chain (:meth:`_travelling_jam_fit`), and each keeps the better
-        fit (``jam_travelled`` in the alarm; its kappa is still the static template's).
+        and travel with the chain (:meth:`travelling_jam_fit`), and each keeps the better
+        fit (``jam_travelled`` in the alarm); when the best jam's is the travelling fit, so is
+        the other side's evidence, against the kappa of the travelling template
+        (``norm["jam_long_side_kappa_travelled"]``, and ``..._travelled_deferred``).
         ``defer`` > 0: the decision once more, ``defer``
         samples later (``settings.jam_defer_s``; not past the recording's end), with kappa
         measured over the span that long (``norm["jam_side_kappa_deferred"]``,
@@ -1573,7 +1575,7 @@ class Detector:
             # already, and the test saw it change as the link passed a sensor; the jam
             # hypotheses as jams that were there and travel with the chain as well, where
             # they fit better (the onset then: when the link was at the hypothesis' place)
-            mv = self._travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end)
+            mv = self.travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end)
             travelled = mv.lam > lf.lam
             lf = GlrFit(np.where(travelled, mv.lam, lf.lam),
                         np.where(travelled, mv.magnitude, lf.magnitude),
@@ -1586,14 +1588,14 @@ class Detector:
         cols = (self.jam_side_columns(other[0], wg.shape[1]) if other
                 else np.arange(self.n_channels, wg.shape[1]))
         key = ("jam_long_side_kappa" if span > 0 else "jam_side_kappa") \
-            + ("_deferred" if defer > 0 else "")
+            + ("_travelled" if travelled[hj] else "") + ("_deferred" if defer > 0 else "")
         if key not in self.calibration.norm:
             raise ConfigError(f"calibration: no norm.{key} (calibrated with settings.jam_defer_s "
                               "= 0 or by an older chainwatch): recalibrate")
         kappa = float(self.calibration.norm[key])
         lam_o, thr_o = 0.0, kappa * float(chi2.isf(2.0 * st.jam_other_alpha, 1))
         if cols.size and travelled[hj]:
-            lo = self._travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end,
+            lo = self.travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end,
                                           anchors=np.array([lf.start[hj]]), channels=cols,
                                           hyps=np.array([hj]))
             lam_o = float(lo.lam[hj])
@@ -1618,14 +1620,15 @@ class Detector:
         step = conv.chain_speed_m_s / conv.element_length_m * self.dt
         return step, float(self.bank.meta["scraper_period_s"]) / self.dt * step
 
-    def _travelling_jam_fit(self, bank: Bank, wb: np.ndarray, s0: int, k_floor: int,
-                            k_end: int, *, anchors: np.ndarray | None = None,
-                            channels: np.ndarray | None = None,
-                            hyps: np.ndarray | None = None) -> Any:
+    def travelling_jam_fit(self, bank: Bank, wb: np.ndarray, s0: int, k_floor: int,
+                           k_end: int, *, anchors: np.ndarray | None = None,
+                           channels: np.ndarray | None = None,
+                           hyps: np.ndarray | None = None, signed: bool = False,
+                           cache: dict | None = None) -> Any:
         """:func:`~chainwatch.detection.bank.glr_fit_travelling_jam` on ``wb`` (baselined
         before ``s0``, :meth:`jam_baselined`), fitted over [s0, k_end]; by default anchored
         every ``TRAVEL_ANCHOR_STEP`` samples over the time the link takes to cross from one
-        bank position to the next, from ``s0`` on."""
+        bank position to the next, from ``s0`` on.  ``signed`` and ``cache`` as there."""
         from chainwatch.detection.bank import glr_fit_travelling_jam
 
         travel = self.jam_travel()
@@ -1634,7 +1637,8 @@ class Detector:
             anchors = np.arange(s0, min(s0 + cross, k_end) + 1, TRAVEL_ANCHOR_STEP)
         lo, hi = self.jam_baseline_window(s0, k_floor)
         return glr_fit_travelling_jam(bank, wb, (int(lo), int(hi)), s0, k_end + 1, anchors,
-                                      travel, self.conveyor.n, channels=channels, hyps=hyps)
+                                      travel, self.conveyor.n, channels=channels, hyps=hyps,
+                                      signed=signed, cache=cache)
 
 
 def first_trigger(cands: list[tuple], jam_stride: int) -> tuple | None:
