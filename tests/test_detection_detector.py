@@ -681,14 +681,16 @@ def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(d
     # static template's, and says so
     path = cal.save(tmp_path / "cal.json")
     raw = json.loads(path.read_text())
-    for suffix in ("", "_deferred"):
-        del raw["norm"][f"jam_long_side_kappa_travelled{suffix}"]
+    keys = [f"{key}{suffix}" for key in ("jam_side_kappa", "jam_long_side_kappa")
+            for suffix in ("", "_deferred")]
+    for key in keys:
+        del raw["norm"][key.replace("kappa", "kappa_travelled")]
     path.write_text(json.dumps(raw))
     old = load_calibration(path)
-    for suffix in ("", "_deferred"):
-        assert (old.norm[f"jam_long_side_kappa_travelled{suffix}"]
-                == cal.norm[f"jam_long_side_kappa{suffix}"])
+    for key in keys:
+        assert old.norm[key.replace("kappa", "kappa_travelled")] == cal.norm[key], key
     assert "older calibration" in old.extra["jam_long_side_kappa_travelled"]
+    assert "older calibration" in old.extra["jam_side_kappa_travelled"]
 
 
 def test_a_faint_jam_is_found_by_the_long_jam_test_and_named_a_jam(det_long):
@@ -744,6 +746,29 @@ def test_a_jam_the_other_chain_shows_too_late_is_decided_again_on_more_data(det,
     del raw["settings"]["jam_defer_s"], raw["norm"]["jam_side_kappa_deferred"]
     path.write_text(json.dumps(raw))
     assert load_calibration(path).settings["jam_defer_s"] == 0.0
+
+
+def test_a_jam_the_jam_test_finds_late_is_named_by_the_travelling_fit(det, monkeypatch):
+    # the jam test finds some jams long after their onset, as the link passes a sensor, with
+    # the jam's pattern already in the baseline (x1.25 at right:37, found 1.8 s late): the
+    # static templates read the change as a failed sensor on the other chain (left:75), the
+    # travelling fits as the jam, on its chain, near where the link was at the fitted onset
+    assert "jam_side_kappa_travelled_deferred" in det.calibration.norm
+    on = det.arm_time_s + 0.3
+    rec = simulate(det.conveyor, on + 2.0, 1000.0, 924373, sensors=det.sensors,
+                   faults=[f"jam:right:37@{on:.3f}:x1.25"])
+    a = det.run(rec).alarms[0]
+    assert a.statistic["name"] == "glr-jam" and a.time - on > 1.0, a.line()
+    assert a.type == "jam" and a.side == "right" and a.extra["jam_travelled"], a.line()
+    assert a.extra["lambda_jam_other_side"] >= a.extra["jam_other_side_threshold"], a.extra
+    moved = (a.onset - on) * det.conveyor.chain_speed_m_s / det.conveyor.element_length_m
+    assert _ring_dist(a.point, round(37 + moved), det.conveyor.n) <= 6, a.line()
+    # with the static fits alone: a sensor fault of a healthy sensor
+    orig = Detector._jam_fit
+    monkeypatch.setattr(Detector, "_jam_fit",
+                        lambda self, *args, **kw: orig(self, *args, **({"travel": False} | kw)))
+    b = det.run(rec).alarms[0]
+    assert b.type == "sensor" and (b.side, b.point) == ("left", 75), b.line()
 
 
 def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sensor_faults(

@@ -216,9 +216,9 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
     Returns (kappa, kappa of the travelling template or None).  ``travelling``: kappa of the
     same fit with the template of a jam that was there before the baseline and travels with
     the chain (:func:`~chainwatch.detection.bank.glr_fit_travelling_jam`, anchored at tau),
-    which the long jam test's alarms may be decided on; its level changes as the link passes
-    the sensors, so less of the slow offsets projects on it (paper_lab, 1.5 s: 4.0 against
-    the static template's 6.3)."""
+    which the jam tests' alarms may be decided on; its level changes as the link passes
+    the sensors, so less of the slow offsets projects on it over long spans (paper_lab,
+    1.5 s: 4.1 against the static template's 6.3; 0.25 s: 2.2 against 2.1)."""
     from chainwatch.detection.bank import glr_fit_long
 
     bank = detector.glr_bank(norm)
@@ -285,15 +285,14 @@ def load_calibration(path: str | Path) -> Calibration:
             raise KeyError("norm.jam_side_kappa (made by an older chainwatch: recalibrate)")
         if cal.jam_long is not None and "jam_long_side_kappa" not in cal.norm:
             raise KeyError("norm.jam_long_side_kappa")
-        if cal.jam_long is not None and "jam_long_side_kappa_travelled" not in cal.norm:
-            # made before the travelling template's own kappa: its alarms are decided, as
-            # then, against the static template's (larger, so a jam is named less often)
-            for suffix in ("", "_deferred"):
-                if f"jam_long_side_kappa{suffix}" in cal.norm:
-                    cal.norm[f"jam_long_side_kappa_travelled{suffix}"] = \
-                        cal.norm[f"jam_long_side_kappa{suffix}"]
-            cal.extra["jam_long_side_kappa_travelled"] = ("the static template's (an older "
-                                                          "calibration)")
+        for test, key in ((cal.jam, "jam_side_kappa"), (cal.jam_long, "jam_long_side_kappa")):
+            if test is not None and f"{key}_travelled" not in cal.norm:
+                # made before the travelling template's own kappa: its fits are judged, as
+                # the long test's were then, on the static template's (a jam named less often)
+                for suffix in ("", "_deferred"):
+                    if f"{key}{suffix}" in cal.norm:
+                        cal.norm[f"{key}_travelled{suffix}"] = cal.norm[f"{key}{suffix}"]
+                cal.extra[f"{key}_travelled"] = "the static template's (an older calibration)"
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"calibration file '{path}': missing or bad field {exc}") from None
     if cal.bank_file and not Path(cal.bank_file).is_absolute():
@@ -1104,18 +1103,15 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                    n_tests * target_mtbfa_s, min_excursions=10,
                                    base_quantile=TAIL_QUANTILE)
 
-    def side_kappas(key: str, span_s: float, travelling: bool = False) -> None:
+    def side_kappas(key: str, span_s: float) -> None:
         # a jam test's one-side kappa over the span its alarms are decided on, and over
-        # jam_defer_s more for a deferred decision (Detector._jam_fit); the long test's of
-        # the travelling template too
+        # jam_defer_s more for a deferred decision (Detector._jam_fit), of the static
+        # template and of the travelling one
         spans = {"": span_s} | ({"_deferred": span_s + st.jam_defer_s}
                                 if st.jam_defer_s > 0 else {})
         for suffix, span in spans.items():
-            k, k_moved = _jam_side_kappa(detector, full, drive_x, norm, span_s=span,
-                                         travelling=travelling)
-            norm[f"{key}{suffix}"] = k
-            if travelling:
-                norm[f"{key}_travelled{suffix}"] = k_moved
+            norm[f"{key}{suffix}"], norm[f"{key}_travelled{suffix}"] = _jam_side_kappa(
+                detector, full, drive_x, norm, span_s=span, travelling=True)
 
     cal_j = None
     if jam_on:
@@ -1128,7 +1124,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                               f"test's span ({st.jam_long_span_s:g} s after a baseline); "
                               "record longer runs or set settings.jam_long_span_s = 0")
         cal_jl = glr_test("jam_long", pjl)
-        side_kappas("jam_long_side_kappa", st.jam_long_span_s, travelling=True)
+        side_kappas("jam_long_side_kappa", st.jam_long_span_s)
     # the fault tests likewise, each on its own paths
     cal_f: dict[str, CusumCalibration] = {kind: glr_test(kind, pf[kind]) for kind in fault_on}
     # does half the runs' tail predict the other half's?  (sequential.split_check; a test

@@ -1503,7 +1503,8 @@ class Detector:
 
     def _jam_fit(self, bank: Bank, wg: np.ndarray, fit: Any, lam: np.ndarray, k_issue: int,
                  n_search: int, masked_idx: set[int], k_floor: int, span: int = 0,
-                 k_det: int = 0, defer: int = 0) -> tuple[Any, np.ndarray, int, dict[str, Any]]:
+                 k_det: int = 0, defer: int = 0, travel: bool | None = None
+                 ) -> tuple[Any, np.ndarray, int, dict[str, Any]]:
         """Jam (or slowly held scraper) or sensor fault, for an alarm of the jam test: the
         slow chain hypotheses (``SLOW_CHAIN_TYPES``: jam and stuck scraper) and the
         sensor-template hypotheses fitted over ``settings.jam_classify_s`` after the onset
@@ -1532,7 +1533,13 @@ class Detector:
         and travel with the chain (:meth:`travelling_jam_fit`), and each keeps the better
         fit (``jam_travelled`` in the alarm); when the best jam's is the travelling fit, so is
         the other side's evidence, against the kappa of the travelling template
-        (``norm["jam_long_side_kappa_travelled"]``, and ``..._travelled_deferred``).
+        (``norm["jam_long_side_kappa_travelled"]``, and ``..._travelled_deferred``).  The jam
+        test finds some jams late too: an alarm of it that the static fits do not name a
+        chain fault is decided once more with the travelling fits (kappa
+        ``norm["jam_side_kappa_travelled"]``), and is a chain fault if they name one (so a
+        failed sensor passes the other chain's check with probability up to twice
+        ``jam_other_alpha``).  ``travel``: None (default) as above; True or False: with or
+        without the travelling fits only.
         ``defer`` > 0: the decision once more, ``defer``
         samples later (``settings.jam_defer_s``; not past the recording's end), with kappa
         measured over the span that long (``norm["jam_side_kappa_deferred"]``,
@@ -1570,11 +1577,11 @@ class Detector:
         wb = self.jam_baselined(wg, int(starts[0]), k_floor)
         lf = glr_fit_long(bank, wb, hyps, starts, k_end + 1)
         travelled = np.zeros(bank.kind.size, dtype=bool)
-        if span > 0:
-            # a faint jam found seconds after its onset: its pattern is in the baseline
-            # already, and the test saw it change as the link passed a sensor; the jam
-            # hypotheses as jams that were there and travel with the chain as well, where
-            # they fit better (the onset then: when the link was at the hypothesis' place)
+        if travel or (travel is None and span > 0):
+            # a jam found long after its onset: its pattern is in the baseline already, and
+            # the test saw it change as the link passed a sensor; the jam hypotheses as jams
+            # that were there and travel with the chain as well, where they fit better (the
+            # onset then: when the link was at the hypothesis' place)
             mv = self.travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end)
             travelled = mv.lam > lf.lam
             lf = GlrFit(np.where(travelled, mv.lam, lf.lam),
@@ -1608,6 +1615,13 @@ class Detector:
                 "lambda_jam_other_side": lam_o, "jam_other_side_threshold": thr_o,
                 "chain": better and lam_o >= thr_o, "jam_fits_better": better,
                 "jam_travelled": bool(travelled[hj])}
+        if travel is None and span == 0 and not info["chain"]:
+            # the jam test finds some jams late too (x1.5, 1-1.5 s after the onset): decided
+            # once more with the travelling fits, and a chain fault if they name one
+            alt = self._jam_fit(bank, wg, fit, lam, k_issue, n_search, masked_idx, k_floor,
+                                defer=defer, travel=True)
+            if alt[3]["chain"]:
+                return alt
         return lf, lf.lam, k_end, info
 
     def jam_travel(self) -> tuple[float, float]:
