@@ -737,19 +737,19 @@ def glr_fit_travelling_jam(bank: Bank, w: np.ndarray, base: tuple[int, int], fit
                            cache: dict | None = None) -> GlrFit:
     """GLR of a jam that was there before the baseline and travels with the chain.
 
-    For a faint jam found long after its onset (the long jam test's alarms), the innovations'
-    baseline (``base``: samples [lo, hi), whose mean ``w`` has had removed) already holds the
-    jam's lasting pattern, and what the test saw is that pattern changing as the link passed a
-    sensor.  Hypothesis h anchored at sample tau: the link at h's place at tau, its pattern
-    at every sample the lasting level (:func:`signature_tail`) of the hypothesis where the
-    link then is (:func:`jam_path_nodes`: ``travel`` and ``n`` as there; blocks of
-    ``TRAVEL_BLOCK`` samples), minus that
-    template's own mean over the baseline; fitted (magnitude >= 0; with ``signed``, either
-    sign, as the calibration measures the fit's nominal spread) over [fit_from, end).
-    ``channels`` restricts the fit to those columns (one side's evidence); ``hyps`` to those
-    jam hypotheses.  The templates depend on the spans and anchors only relative to each
-    other: ``cache`` (a dict kept by the caller) keeps them for the next call with the same
-    relative spans, anchors, channels and hypotheses (the calibration's nominal instants).
+    For a jam found long after its onset (the long jam test's alarms, some of the jam test's),
+    the innovations' baseline (``base``: samples [lo, hi), whose mean ``w`` has had removed)
+    already holds the jam's lasting pattern, and what the test saw is that pattern changing as
+    the link passed a sensor.  Hypothesis h anchored at sample tau: the link at h's place at
+    tau, its pattern at every sample the lasting level (:func:`signature_tail`) of the
+    hypothesis where the link then is (:func:`jam_path_nodes`: ``travel`` and ``n`` as there;
+    blocks of ``TRAVEL_BLOCK`` samples), minus that template's own mean over the baseline;
+    fitted (magnitude >= 0; with ``signed``, either sign, as the calibration measures the fit's
+    nominal spread) over [fit_from, end).  ``channels`` restricts the fit to those columns (one
+    side's evidence); ``hyps`` to those jam hypotheses.  The templates depend on the spans and
+    anchors only relative to each other: ``cache`` (a dict kept by the caller) keeps them for
+    the next call with the same relative spans, anchors, channels and hypotheses (the
+    calibration's nominal instants).
     Returns a :class:`GlrFit` over all H hypotheses (-inf for the others), ``start`` the
     best anchor.
     """

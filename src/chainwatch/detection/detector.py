@@ -1603,8 +1603,8 @@ class Detector:
         lam_o, thr_o = 0.0, kappa * float(chi2.isf(2.0 * st.jam_other_alpha, 1))
         if cols.size and travelled[hj]:
             lo = self.travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end,
-                                          anchors=np.array([lf.start[hj]]), channels=cols,
-                                          hyps=np.array([hj]))
+                                         anchors=np.array([lf.start[hj]]), channels=cols,
+                                         hyps=np.array([hj]))
             lam_o = float(lo.lam[hj])
         elif cols.size:
             lo = glr_fit_long(bank, wb, np.array([hj]), np.array([lf.start[hj]]), k_end + 1,
