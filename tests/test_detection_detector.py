@@ -484,7 +484,7 @@ def test_jam_side_kappa_on_white_innovations_is_the_baselines_share(det):
         drive_x.append(rng.standard_normal((12000, c_all - det.n_channels))
                        / det.settings.drive_glr_weight)
     # over 1 s (the long jam test's span), in which the link moves on 6.6 points
-    kappa, moved = _jam_side_kappa(det, full, drive_x, norm, span_s=1.0, travelling=True)
+    kappa, moved = _jam_side_kappa(det, full, drive_x, norm, span_s=1.0)
     span = round(1.0 / det.dt)
     r = round(det.settings.jam_baseline_s / det.dt)
     jam = np.flatnonzero(bank.kind == "jam")

@@ -199,8 +199,7 @@ JAM_KAPPA_EVERY_S = 0.5
 
 
 def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, Any],
-                    span_s: float | None = None, travelling: bool = False
-                    ) -> tuple[float, float | None]:
+                    span_s: float | None = None) -> tuple[float, float]:
     """Variance factor kappa of the one-side jam GLR on nominal data (see
     :meth:`Detector._jam_fit`): lambda of one jam hypothesis, on one chain side's channels
     and the drive residuals, over the jam classification span after an instant tau, with the
@@ -213,8 +212,8 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
     (default ``jam_classify_s``; the long jam test's alarms are decided on its span, a
     deferred decision on ``jam_defer_s`` more).
 
-    Returns (kappa, kappa of the travelling template or None).  ``travelling``: kappa of the
-    same fit with the template of a jam that was there before the baseline and travels with
+    Returns (kappa, kappa of the travelling template): the second is that of the same fit
+    with the template of a jam that was there before the baseline and travels with
     the chain (:func:`~chainwatch.detection.bank.glr_fit_travelling_jam`, anchored at tau),
     which the jam tests' alarms may be decided on; its level changes as the link passes
     the sensors, so less of the slow offsets projects on it over long spans (paper_lab,
@@ -239,16 +238,15 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
                 f = glr_fit_long(bank, wb, jam, np.array([tau]), tau + span, channels=cols,
                                  signed=True)
                 vals.append(float(f.lam[jam].mean()))
-                if travelling:
-                    f = detector.travelling_jam_fit(bank, wb, tau, k_floor, tau + span - 1,
-                                                    anchors=np.array([tau]), channels=cols,
-                                                    signed=True, cache=cache)
-                    moved.append(float(f.lam[jam].mean()))
+                f = detector.travelling_jam_fit(bank, wb, tau, k_floor, tau + span - 1,
+                                                anchors=np.array([tau]), channels=cols,
+                                                signed=True, cache=cache)
+                moved.append(float(f.lam[jam].mean()))
     if not vals:
         raise ConfigError("calibration: the nominal runs are too short for the jam "
                           f"classification span ({span * detector.dt:g} s after a baseline); "
                           "record longer runs")
-    return float(np.mean(vals)), (float(np.mean(moved)) if travelling else None)
+    return float(np.mean(vals)), float(np.mean(moved))
 
 
 def load_calibration(path: str | Path) -> Calibration:
@@ -1111,7 +1109,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                 if st.jam_defer_s > 0 else {})
         for suffix, span in spans.items():
             norm[f"{key}{suffix}"], norm[f"{key}_travelled{suffix}"] = _jam_side_kappa(
-                detector, full, drive_x, norm, span_s=span, travelling=True)
+                detector, full, drive_x, norm, span_s=span)
 
     cal_j = None
     if jam_on:

@@ -81,7 +81,7 @@ __all__ = ["DetectionResult", "Detector", "DetectorSettings"]
 INIT_WINDOW_S = 1.5
 #: Samples between the end of a jam-test alarm's baseline and its earliest onset searched.
 JAM_BASELINE_GAP = 10
-#: Anchor spacing (samples) of a travelling jam's fit (a long-test alarm, Detector._jam_fit):
+#: Anchor spacing (samples) of a travelling jam's fit (a jam test's alarm, Detector._jam_fit):
 #: the link moves 0.13 contact points meanwhile on paper_lab
 TRAVEL_ANCHOR_STEP = 20
 #: Chain faults a jam-test alarm may be (besides a sensor fault): the slow ones.  A stuck
@@ -276,8 +276,9 @@ class DetectorSettings:
         5 x1.1 jams, 2-2.1 s after their onset, and typed both sensor faults (the chain
         hypothesis fitted better, but the other chain's evidence stayed under its threshold),
         while its held-out tail was as fitted and no false alarm came in 0.76 h.  With its
-        jams fitted as travelling ones (:meth:`_jam_fit`) a probe on 16 x 60 s calibrations
-        typed 9 of its 20 x1.1 alarms jams, all on the right side, and 11 sensor faults.
+        jams fitted as travelling ones and judged against that template's kappa
+        (:meth:`_jam_fit`) a probe on 16 x 60 s calibrations typed 16 of its 20 x1.1 alarms
+        jams, all on the right side, and 4 sensor faults.
     jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
         alarm is raised then, or at the end of the recording).  A jam's lasting change is
         weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
@@ -1574,54 +1575,64 @@ class Detector:
                         t_len - 1)
             lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search)
             starts = np.arange(min(lo_start, tau0), min(tau0 + n_search, k_end) + 1)
-        wb = self.jam_baselined(wg, int(starts[0]), k_floor)
-        lf = glr_fit_long(bank, wb, hyps, starts, k_end + 1)
-        travelled = np.zeros(bank.kind.size, dtype=bool)
-        if travel or (travel is None and span > 0):
+        s0 = int(starts[0])
+        wb = self.jam_baselined(wg, s0, k_floor)
+        static = glr_fit_long(bank, wb, hyps, starts, k_end + 1)
+
+        def travelling(lf: GlrFit) -> tuple[GlrFit, np.ndarray]:
             # a jam found long after its onset: its pattern is in the baseline already, and
             # the test saw it change as the link passed a sensor; the jam hypotheses as jams
             # that were there and travel with the chain as well, where they fit better (the
             # onset then: when the link was at the hypothesis' place)
-            mv = self.travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end)
-            travelled = mv.lam > lf.lam
-            lf = GlrFit(np.where(travelled, mv.lam, lf.lam),
-                        np.where(travelled, mv.magnitude, lf.magnitude),
-                        np.where(travelled, mv.start, lf.start),
-                        np.where(travelled, mv.energy, lf.energy),
-                        lf.detectable | travelled, lf.length)
-        hj = int(np.argmax(np.where(is_slow, lf.lam, -np.inf)))
-        hs = int(np.argmax(np.where(is_tpl, lf.lam, -np.inf)))
-        other = [sd for sd in self.sides if sd != bank.side[hs]]
-        cols = (self.jam_side_columns(other[0], wg.shape[1]) if other
-                else np.arange(self.n_channels, wg.shape[1]))
-        key = ("jam_long_side_kappa" if span > 0 else "jam_side_kappa") \
-            + ("_travelled" if travelled[hj] else "") + ("_deferred" if defer > 0 else "")
-        if key not in self.calibration.norm:
-            raise ConfigError(f"calibration: no norm.{key} (calibrated with settings.jam_defer_s "
-                              "= 0 or by an older chainwatch): recalibrate")
-        kappa = float(self.calibration.norm[key])
-        lam_o, thr_o = 0.0, kappa * float(chi2.isf(2.0 * st.jam_other_alpha, 1))
-        if cols.size and travelled[hj]:
-            lo = self.travelling_jam_fit(bank, wb, int(starts[0]), k_floor, k_end,
-                                         anchors=np.array([lf.start[hj]]), channels=cols,
-                                         hyps=np.array([hj]))
-            lam_o = float(lo.lam[hj])
-        elif cols.size:
-            lo = glr_fit_long(bank, wb, np.array([hj]), np.array([lf.start[hj]]), k_end + 1,
-                              channels=cols)
-            lam_o = float(lo.lam[hj])
-        better = bool(lf.lam[hj] >= lf.lam[hs])
-        info = {"jam_span_s": float((k_end + 1 - int(lf.start[hj])) * self.dt),
-                "lambda_jam_other_side": lam_o, "jam_other_side_threshold": thr_o,
-                "chain": better and lam_o >= thr_o, "jam_fits_better": better,
-                "jam_travelled": bool(travelled[hj])}
+            mv = self.travelling_jam_fit(bank, wb, s0, k_floor, k_end)
+            moved = mv.lam > lf.lam
+            return GlrFit(np.where(moved, mv.lam, lf.lam),
+                          np.where(moved, mv.magnitude, lf.magnitude),
+                          np.where(moved, mv.start, lf.start),
+                          np.where(moved, mv.energy, lf.energy),
+                          lf.detectable | moved, lf.length), moved
+
+        def decide(lf: GlrFit, travelled: np.ndarray) -> dict[str, Any]:
+            hj = int(np.argmax(np.where(is_slow, lf.lam, -np.inf)))
+            hs = int(np.argmax(np.where(is_tpl, lf.lam, -np.inf)))
+            other = [sd for sd in self.sides if sd != bank.side[hs]]
+            cols = (self.jam_side_columns(other[0], wg.shape[1]) if other
+                    else np.arange(self.n_channels, wg.shape[1]))
+            key = ("jam_long_side_kappa" if span > 0 else "jam_side_kappa") \
+                + ("_travelled" if travelled[hj] else "") + ("_deferred" if defer > 0 else "")
+            if key not in self.calibration.norm:
+                raise ConfigError(f"calibration: no norm.{key} (calibrated with "
+                                  "settings.jam_defer_s = 0 or by an older chainwatch): "
+                                  "recalibrate")
+            kappa = float(self.calibration.norm[key])
+            lam_o, thr_o = 0.0, kappa * float(chi2.isf(2.0 * st.jam_other_alpha, 1))
+            if cols.size and travelled[hj]:
+                lo = self.travelling_jam_fit(bank, wb, s0, k_floor, k_end,
+                                             anchors=np.array([lf.start[hj]]), channels=cols,
+                                             hyps=np.array([hj]))
+                lam_o = float(lo.lam[hj])
+            elif cols.size:
+                lo = glr_fit_long(bank, wb, np.array([hj]), np.array([lf.start[hj]]),
+                                  k_end + 1, channels=cols)
+                lam_o = float(lo.lam[hj])
+            better = bool(lf.lam[hj] >= lf.lam[hs])
+            return {"jam_span_s": float((k_end + 1 - int(lf.start[hj])) * self.dt),
+                    "lambda_jam_other_side": lam_o, "jam_other_side_threshold": thr_o,
+                    "chain": better and lam_o >= thr_o, "jam_fits_better": better,
+                    "jam_travelled": bool(travelled[hj])}
+
+        if travel or (travel is None and span > 0):
+            lf, travelled = travelling(static)
+        else:
+            lf, travelled = static, np.zeros(bank.kind.size, dtype=bool)
+        info = decide(lf, travelled)
         if travel is None and span == 0 and not info["chain"]:
             # the jam test finds some jams late too (x1.5, 1-1.5 s after the onset): decided
             # once more with the travelling fits, and a chain fault if they name one
-            alt = self._jam_fit(bank, wg, fit, lam, k_issue, n_search, masked_idx, k_floor,
-                                defer=defer, travel=True)
-            if alt[3]["chain"]:
-                return alt
+            lf_t, travelled_t = travelling(static)
+            info_t = decide(lf_t, travelled_t)
+            if info_t["chain"]:
+                lf, info = lf_t, info_t
         return lf, lf.lam, k_end, info
 
     def jam_travel(self) -> tuple[float, float]:
@@ -1638,7 +1649,7 @@ class Detector:
                            k_end: int, *, anchors: np.ndarray | None = None,
                            channels: np.ndarray | None = None,
                            hyps: np.ndarray | None = None, signed: bool = False,
-                           cache: dict | None = None) -> Any:
+                           cache: dict | None = None) -> GlrFit:
         """:func:`~chainwatch.detection.bank.glr_fit_travelling_jam` on ``wb`` (baselined
         before ``s0``, :meth:`jam_baselined`), fitted over [s0, k_end]; by default anchored
         every ``TRAVEL_ANCHOR_STEP`` samples over the time the link takes to cross from one
