@@ -215,6 +215,38 @@ def test_stuck_scraper_is_classified_stuck_with_force(det):
     assert a.severity_unit == "N" and a.severity > 0
 
 
+def test_a_slowly_rising_stuck_scraper_is_dated_and_placed_from_its_onset(det):
+    # a stuck scraper's force rises over 0.1 s, so the CUSUM leaves zero 10-15 ms after the
+    # onset; searched only from there the fit dated it late and placed it 4 points off (the
+    # 45 and 47 below at 49); settings.cusum_search_s searches 40 ms back from the detection
+    from dataclasses import replace
+
+    default = det.settings
+    cases = [("left", 45, 2.0, "30kN", 53), ("left", 47, 2.0, "25kN", 55),
+             ("left", 66, 2.1, "30kN", 51), ("right", 69, 2.1, "28kN", 52)]
+    late = []
+    try:
+        for side, p, t0, force, seed in cases:
+            spec = f"stuck:{side}:{p}@{t0}:{force}"
+            det.settings = default
+            a = _run(det, [spec], seed=seed, duration=2.3).alarms[0]
+            assert (a.type, a.side) == ("stuck", side), (spec, a.line())
+            assert abs(a.onset - t0) <= 0.005, (spec, a.line())
+            assert _ring_dist(a.point, p, det.conveyor.n) <= 3, (spec, a.line())
+            det.settings = replace(default, cusum_search_s=0.0)
+            b = _run(det, [spec], seed=seed, duration=2.3).alarms[0]
+            assert b.time == a.time  # the search changes what is fitted, not when it alarms
+            late.append(b.onset - t0)
+    finally:
+        det.settings = default
+    assert max(late) > 0.010, late  # from the last zero alone the onsets come late
+
+
+def test_cusum_search_s_must_be_a_duration():
+    with pytest.raises(ConfigError, match=r"settings\.cusum_search_s"):
+        DetectorSettings(cusum_search_s=-0.01)
+
+
 def test_stuck_sensor_is_a_sensor_fault(det):
     p = det.sensors["left"][4]
     res = _run(det, [f"sensor-stuck:left:{p}@1.9"], seed=23)

@@ -120,6 +120,14 @@ class DetectorSettings:
     classify_s : data after the estimated onset used to classify (s); the alarm is raised at
         max(detection, onset + classify_s).
     search_s : how far before the detection the onset is searched (s).
+    cusum_search_s : a CUSUM alarm's onset is searched from the earlier of 5 samples before
+        the CUSUM's last zero and this long before the detection (s).  The last zero dates
+        a sharp change (a breakage) to the sample, a slowly rising one late: a stuck
+        scraper's force grows over ~0.1 s and the CUSUM leaves zero only once the change
+        outgrows its drift, 10-15 ms after the onset, so a search that began 5 samples
+        before it missed the onset and fitted a shifted template, mislocating the scraper
+        (paper_lab q = 15, 60 stuck scrapers: 54 within +-3 points with the search from
+        the last zero, 56 with 40 ms; breakages 57 of 60 either way).
     flat_samples : identical consecutive readings that make a sensor ``stuck``.
     dropout_samples : consecutive missing readings that make a sensor ``dropout``.
     min_energy : signature energy below which a hypothesis is undetectable in the window.
@@ -317,6 +325,7 @@ class DetectorSettings:
     channel_drift: float = 1.0
     classify_s: float = 0.010
     search_s: float = 0.020
+    cusum_search_s: float = 0.040
     flat_samples: int = 20
     dropout_samples: int = 3
     min_energy: float = 9.0
@@ -399,6 +408,10 @@ class DetectorSettings:
         if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 10):
             raise ConfigError(f"settings.jam_long_span_s: must be a number of seconds in "
                               f"[0, 10] (0 = no long jam test; got {v!r})")
+        v = self.cusum_search_s
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+            raise ConfigError(f"settings.cusum_search_s: must be a number of seconds >= 0 (got "
+                              f"{v!r})")
         if not (isinstance(self.jam_classify_s, (int, float)) and self.jam_classify_s >= 0):
             raise ConfigError(f"settings.jam_classify_s: must be a number of seconds >= 0 (got "
                               f"{self.jam_classify_s!r})")
@@ -1228,10 +1241,11 @@ class Detector:
                 k_issue = min(max(k_det, onset + n_class), t_len - 1)
                 stat = {"name": f"cusum-{name}", "value": float(g[k_det - k_from]),
                         "threshold": float(thr)}
-                search = n_search
+                search = max(1, round(st.cusum_search_s / self.dt))
             alarm = self._classify(w, time, k_det, k_issue, onset, search, k_arm, stat, masked,
                                    drive, drive_x, jam_trigger=name in JAM_TESTS,
-                                   jam_span=win if name == "jam-long" else 0)
+                                   jam_span=win if name == "jam-long" else 0,
+                                   cusum=name not in JAM_TESTS and name not in FAULT_TEST_WINDOWS)
             alarms.append(alarm)
             if alarm.type == "sensor":
                 c = alarm.extra["channel"]
@@ -1286,11 +1300,15 @@ class Detector:
                   masked: dict[tuple[str, int], int],
                   drive: np.ndarray | None = None,
                   drive_x: np.ndarray | None = None, jam_trigger: bool = False,
-                  jam_span: int = 0) -> Alarm:
+                  jam_span: int = 0, cusum: bool = False) -> Alarm:
         bank = self.glr_bank()
         st = self.settings
         k_floor = self.baseline_floor(time, masked)
-        lo = max(k_arm - 5, onset - 5, k_det - n_search)
+        # a CUSUM alarm: from the earlier of its last zero and n_search before the detection
+        # (settings.cusum_search_s: a slowly rising change leaves zero late); the tests'
+        # alarms: from their span's start, at most n_search before the detection
+        lo = max(k_arm - 5, min(onset - 5, k_det - n_search) if cusum
+                 else max(onset - 5, k_det - n_search))
         starts = np.arange(lo, min(k_det, k_issue) + 1)
         wm = self._masked(w, masked)
         n_class = max(1, round(st.classify_s / self.dt))
