@@ -7,8 +7,10 @@ time on.  The contact point is a *spatial* place (see :func:`physics.contact_poi
   it carries no force from then on) and moves on with the chain.
 * ``jam`` - the paper's chain jam: the stiffness of the link passing that place at the fault time
   is multiplied by ``factor`` (1.1, 1.5, 2.0 in the paper); its unstretched length is kept.
-* ``stuck`` - a physical jam: the body (scraper) nearest that place at the fault time is held by a
-  resisting force -F(t) tanh(v / v_eps) that grows linearly from 0 to ``level_n`` in ``rise_s``.
+* ``stuck`` - a physical jam: the body nearest that place at the fault time, on that chain (one
+  of the prototype's lumped pieces of chain; the scrapers are fixed to some of them and couple
+  the chains), is held by a resisting force -F(t) tanh(v / v_eps) that grows linearly from 0
+  to ``level_n`` in ``rise_s``.
 * sensor faults on the tension sensor at that point (it must be a sensor point): ``sensor-stuck``
   (holds the value read at the fault time), ``sensor-bias`` (adds ``value``, N),
   ``sensor-drift`` (adds ``value`` x (t - t_f), value in N/s), ``sensor-dropout`` (NaN),
