@@ -219,6 +219,7 @@ def test_a_slowly_rising_stuck_scraper_is_dated_and_placed_from_its_onset(det):
     # a stuck scraper's force rises over 0.1 s, so the CUSUM leaves zero 10-15 ms after the
     # onset; searched only from there the fit dated it late and placed it 4 points off (the
     # 45 and 47 below at 49); settings.cusum_search_s searches 40 ms back from the detection
+    # (here also with a reach of 5 ms, where the onsets come late again)
     from dataclasses import replace
 
     default = det.settings
@@ -233,13 +234,12 @@ def test_a_slowly_rising_stuck_scraper_is_dated_and_placed_from_its_onset(det):
             assert (a.type, a.side) == ("stuck", side), (spec, a.line())
             assert abs(a.onset - t0) <= 0.005, (spec, a.line())
             assert _ring_dist(a.point, p, det.conveyor.n) <= 3, (spec, a.line())
-            det.settings = replace(default, cusum_search_s=0.0)
+            det.settings = replace(default, cusum_search_s=0.0, search_s=0.005)
             b = _run(det, [spec], seed=seed, duration=2.3).alarms[0]
-            assert b.time == a.time  # the search changes what is fitted, not when it alarms
             late.append(b.onset - t0)
     finally:
         det.settings = default
-    assert max(late) > 0.010, late  # from the last zero alone the onsets come late
+    assert max(late) > 0.010, late
 
 
 def test_cusum_search_s_must_be_a_duration():

@@ -121,10 +121,11 @@ class DetectorSettings:
         max(detection, onset + classify_s).
     search_s : how far before the detection the onset is searched (s).
     cusum_search_s : a CUSUM alarm's onset is searched from the earlier of 5 samples before
-        the CUSUM's last zero and this long before the detection (s).  The last zero dates
+        the CUSUM's last zero and this long (at least ``search_s``) before the detection
+        (s), at most twice that long before it.  The last zero dates
         a sharp change (a breakage) to the sample, a slowly rising one late: a stuck
         scraper's force grows over ~0.1 s and the CUSUM leaves zero only once the change
-        outgrows its drift, 10-15 ms after the onset, so a search that began 5 samples
+        outgrows its drift, 10-18 ms after the onset, so a search that began 5 samples
         before it missed the onset and fitted a shifted template, mislocating the scraper
         (paper_lab q = 15, 60 stuck scrapers: 54 within +-3 points with the search from
         the last zero, 56 with 40 ms; breakages 57 of 60 either way).
@@ -1241,7 +1242,7 @@ class Detector:
                 k_issue = min(max(k_det, onset + n_class), t_len - 1)
                 stat = {"name": f"cusum-{name}", "value": float(g[k_det - k_from]),
                         "threshold": float(thr)}
-                search = max(1, round(st.cusum_search_s / self.dt))
+                search = max(n_search, round(st.cusum_search_s / self.dt))
             alarm = self._classify(w, time, k_det, k_issue, onset, search, k_arm, stat, masked,
                                    drive, drive_x, jam_trigger=name in JAM_TESTS,
                                    jam_span=win if name == "jam-long" else 0,
@@ -1305,10 +1306,11 @@ class Detector:
         st = self.settings
         k_floor = self.baseline_floor(time, masked)
         # a CUSUM alarm: from the earlier of its last zero and n_search before the detection
-        # (settings.cusum_search_s: a slowly rising change leaves zero late); the tests'
-        # alarms: from their span's start, at most n_search before the detection
-        lo = max(k_arm - 5, min(onset - 5, k_det - n_search) if cusum
-                 else max(onset - 5, k_det - n_search))
+        # (settings.cusum_search_s: a slowly rising change leaves zero late), at most twice
+        # that far back (a long excursion would make the correlations of every start); the
+        # tests' alarms: from their span's start, at most n_search before the detection
+        lo = max(k_arm - 5, max(min(onset - 5, k_det - n_search), k_det - 2 * n_search)
+                 if cusum else max(onset - 5, k_det - n_search))
         starts = np.arange(lo, min(k_det, k_issue) + 1)
         wm = self._masked(w, masked)
         n_class = max(1, round(st.classify_s / self.dt))
