@@ -220,25 +220,17 @@ def test_a_slowly_rising_stuck_scraper_is_dated_and_placed_from_its_onset(det):
     # onset; searched only from there the fit dated it late and placed it 4 points off (the
     # 45 and 47 below at 49); settings.cusum_search_s searches 40 ms back from the detection
     # (here also with a reach of 5 ms, where the onsets come late again)
-    from dataclasses import replace
-
-    default = det.settings
+    near = _with_settings(det, cusum_search_s=0.0, search_s=0.005)
     cases = [("left", 45, 2.0, "30kN", 53), ("left", 47, 2.0, "25kN", 55),
              ("left", 66, 2.1, "30kN", 51), ("right", 69, 2.1, "28kN", 52)]
     late = []
-    try:
-        for side, p, t0, force, seed in cases:
-            spec = f"stuck:{side}:{p}@{t0}:{force}"
-            det.settings = default
-            a = _run(det, [spec], seed=seed, duration=2.3).alarms[0]
-            assert (a.type, a.side) == ("stuck", side), (spec, a.line())
-            assert abs(a.onset - t0) <= 0.005, (spec, a.line())
-            assert _ring_dist(a.point, p, det.conveyor.n) <= 3, (spec, a.line())
-            det.settings = replace(default, cusum_search_s=0.0, search_s=0.005)
-            b = _run(det, [spec], seed=seed, duration=2.3).alarms[0]
-            late.append(b.onset - t0)
-    finally:
-        det.settings = default
+    for side, p, t0, force, seed in cases:
+        spec = f"stuck:{side}:{p}@{t0}:{force}"
+        a = _run(det, [spec], seed=seed, duration=2.3).alarms[0]
+        assert (a.type, a.side) == ("stuck", side), (spec, a.line())
+        assert abs(a.onset - t0) <= 0.005, (spec, a.line())
+        assert _ring_dist(a.point, p, det.conveyor.n) <= 3, (spec, a.line())
+        late.append(_run(near, [spec], seed=seed, duration=2.3).alarms[0].onset - t0)
     assert max(late) > 0.010, late
 
 
