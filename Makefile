@@ -25,7 +25,8 @@ demo: $(STAMP)
 
 test: $(TSTAMP)
 	$(PY) -m ruff check src tests benchmarks
-	$(PY) -m pytest -q
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
+		$(PY) -m pytest -q -n auto --dist loadgroup
 
 bench: $(TSTAMP)
 	$(PY) benchmarks/run.py

@@ -795,17 +795,21 @@ def test_a_jam_the_jam_test_finds_late_is_named_by_the_travelling_fit(det, monke
     assert b.type == "sensor" and (b.side, b.point) == ("left", 75), b.line()
 
 
+def test_at_fifteen_sensors_the_jam_test_runs_over_the_banks_window(det):
+    # With 15 sensors the 60 ms test is on and the quarter-second rule of three sensors
+    # (the next test) does not apply.
+    assert det.calibration.extra["jam_test"].startswith("on: ")
+    assert det.settings.jam_span_s == 0 and det.settings.jam_nuisance_rank == 0
+
+
 def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sensor_faults(
-        det, det3, monkeypatch):
+        det3, monkeypatch):
     # With three sensors per chain a x2 jam is invisible over the bank's window but not over
     # 0.25 s next to a sensor pair with the coal load's direction out of the test: the
     # default calibration (settings.jam_auto_span) runs the test so and says so, names the
-    # jam and its side, and a bias as large as the jam's change stays a sensor fault.  With
-    # 15 sensors the 60 ms test is on and the rule does not apply.
+    # jam and its side, and a bias as large as the jam's change stays a sensor fault.
     from chainwatch.detection.bank import signature_tail
 
-    assert det.calibration.extra["jam_test"].startswith("on: ")
-    assert det.settings.jam_span_s == 0 and det.settings.jam_nuisance_rank == 0
     cal = det3.calibration
     note = cal.extra["jam_test"]
     assert cal.jam is not None and note.startswith("on (settings.jam_auto_span)"), note
