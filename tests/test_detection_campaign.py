@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from _shared import install_campaign_tasks
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection import campaign as cp
 from chainwatch.detection.calibration import measure_arming, settling_estimate_s
@@ -98,12 +99,17 @@ def test_arming_on_field_300m_is_after_the_startup_transient():
 def test_config_with_onsets_before_arming_is_refused(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text('conveyor = "field_300m"\nonset_s = [1.2, 1.5]\n')
-    with pytest.raises(ConfigError, match=r"onset_s: onsets from 1.2 s are before"):
+    with pytest.raises(ConfigError, match=r"'onset_s': onsets from 1.2 s are before"):
         cp.load_config(cfg)
+    # field_300m's arming is never before its settling estimate (7.09 s)
     cfg.write_text('conveyor = "field_300m"\nonset_s = [3.0, 4.0]\n')
+    with pytest.raises(ConfigError, match=r"onsets from 3 s are before the detector can arm "
+                                          r"\(7.09 s on 'field_300m'"):
+        cp.load_config(cfg)
+    cfg.write_text('conveyor = "field_300m"\nonset_s = [8.0, 9.0]\n')
     c = cp.load_config(cfg)
-    with pytest.raises(ConfigError, match=r"before setup q15_me\+0.00's measured arming at 5.20"):
-        cp.check_onsets(c, "q15_me+0.00", 5.2)
+    with pytest.raises(ConfigError, match=r"before setup q15_me\+0.00's measured arming at 8.50"):
+        cp.check_onsets(c, "q15_me+0.00", 8.5)
     cfg.write_text('conveyor = "field_300m"\nonset_s = [3.0, 4.0]\nonset_after_arm_s = [0, 1]\n')
     with pytest.raises(ConfigError, match="not both"):
         cp.load_config(cfg)
@@ -173,13 +179,7 @@ def _fake_tasks(monkeypatch, log: Path, fail_after: int | None = None):
         cp._atomic_json(Path(out_path), {"task": tid})
         return tid
 
-    def nominal_task(cfg, q, me, sdir, tid, index, out_path):
-        return fault_task(cfg, q, me, sdir, tid, "nominal", index, out_path)
-
-    monkeypatch.setattr(cp, "setup_task", setup_task)
-    monkeypatch.setattr(cp, "fault_task", fault_task)
-    monkeypatch.setattr(cp, "nominal_task", nominal_task)
-    monkeypatch.setattr(cp, "summarise", lambda out, cfg: {"groups": {}})
+    install_campaign_tasks(monkeypatch, cp, setup_task, fault_task)
 
 
 def test_interrupted_campaign_resumes_without_recomputing(tmp_path, monkeypatch):
@@ -249,9 +249,9 @@ def test_speed_changes_are_drawn_within_the_config(tmp_path):
     md = cp.summary_markdown({"conveyor": "paper_lab", "groups": {}, "speed_changes": {
         k: c[k] for k in ("speed_factor", "speed_ramp_s", "speed_change_every_s")}})
     assert "Drive speed changes: to 0.5-1.2 x the steady speed over 1-2 s, every 15 s" in md
-    for text, needle in (("speed_factor = [0.5, 3.0]", "speed_factor: must be"),
-                         ("speed_factor = [0.9, 0.5]", "speed_factor: must be"),
-                         ("speed_ramp_s = [0.0, 1.0]", "speed_ramp_s: must be"),
+    for text, needle in (("speed_factor = [0.5, 3.0]", "'speed_factor': must be"),
+                         ("speed_factor = [0.9, 0.5]", "'speed_factor': must be"),
+                         ("speed_ramp_s = [0.0, 1.0]", "'speed_ramp_s': must be"),
                          ("speed_change_every_s = 2.0", "longer than the longest")):
         cfgp.write_text(f'conveyor = "paper_lab"\n{text}\n')
         with pytest.raises(ConfigError, match=needle):
@@ -498,7 +498,8 @@ def test_calibration_runs_change_speed_when_asked(tmp_path):
     assert recs[1].true_drive["speed_head"][-100:].mean() / w0 == pytest.approx(0.7, abs=0.02)
     cfgp = tmp_path / "c.toml"
     cfgp.write_text('conveyor = "paper_lab"\ncalibration_speed_changes = 1\n')
-    with pytest.raises(ConfigError, match="calibration_speed_changes: must be true or false"):
+    with pytest.raises(ConfigError, match="'calibration_speed_changes': Input should be a valid "
+                                          "boolean"):
         cp.load_config(cfgp)
 
 

@@ -6,6 +6,7 @@ import click
 import pytest
 from click.testing import CliRunner
 
+from _shared import TINY_TOML
 from chainwatch.errors import ChainwatchError
 from chainwatch.prototype.cli import register
 from chainwatch.recording import read_recording
@@ -32,36 +33,7 @@ def _run(*args):
 @pytest.fixture(scope="module")
 def tiny_toml(tmp_path_factory):
     path = tmp_path_factory.mktemp("cv") / "tiny.toml"
-    path.write_text("""
-name = "tiny"
-n_elements = 12
-[chain]
-wire_diameter_m = 0.048
-pitch_m = 0.152
-mass_per_m_kg = 48.5
-axial_stiffness_n = 1.9e8
-[geometry]
-loop_length_m = 30.0
-[damping]
-ratio = 0.05
-[sprocket]
-teeth = 8
-[drives.head]
-speed_rad_s = 2.56
-ramp_s = 0.1
-torque_share = 2.0
-[drives.tail]
-speed_rad_s = 2.56
-ramp_s = 0.1
-[load]
-coal_kg_per_m = 200.0
-scraper_mass_kg = 73.0
-scraper_spacing_m = 1.216
-[tension]
-pretension_n = 20000.0
-[sensors]
-left = [2, 6]
-""")
+    path.write_text(TINY_TOML)
     return str(path)
 
 

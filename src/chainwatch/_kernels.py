@@ -127,8 +127,8 @@ from chainwatch._simd import (
 
 __all__ = [
     "LANES", "aligned_zeros", "band_layouts", "build_band", "diagonal_bases", "ell", "pad_index",
-    "pad_states", "padded_size", "run_batch", "run_multi", "share_blocks", "step_checked",
-    "work_size", "xw_index",
+    "pad_states", "padded_size", "run_batch", "run_gated", "run_multi", "share_blocks",
+    "step_checked", "work_size", "xw_index",
 ]
 
 
@@ -585,22 +585,57 @@ def _band_product(band, sched, npad, nx, bdt, u, z, xw):  # pragma: no cover - c
             _store(z, npad, i, ae, av)
 
 
+@njit(cache=True, inline="always")
+def _innovation(h_ptr, h_idx, h_val, z, y, j):  # pragma: no cover - compiled
+    """r_j = y_j - (H z)_j, summed as :func:`_step` sums it."""
+    s = y[j]
+    for p in range(h_ptr[j], h_ptr[j + 1]):
+        s -= h_val[p] * z[h_idx[p]]
+    return s
+
+
+@njit(cache=True, inline="always")
+def _refused(r, gate):  # pragma: no cover - compiled
+    """Whether an innovation ``r`` (N) is not used: not finite, or of magnitude above ``gate``."""
+    return not np.isfinite(r) or abs(r) > gate
+
+
 @njit(cache=True)
 def step_checked(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base,
-                 z, y, u, out_row, r, xw):  # pragma: no cover - compiled
-    """One step; returns 1 if ``y`` holds a NaN, 2 if ``u`` is not finite (state untouched)."""
+                 z, y, u, out_row, r, xw, gate):  # pragma: no cover - compiled
+    """One step, after checking the sample.
+
+    Returns 2 if ``u`` is not finite, 1 if a reading of ``y`` is refused: its innovation
+    r_j = y_j - (H z)_j of the prior is not finite (y_j NaN or inf) or exceeds ``gate`` in
+    magnitude (N; ``inf`` = no gate); the state is then untouched and ``r`` holds the
+    innovations of every sensor (the caller steps again with the refused readings' gain
+    columns zero).  Else 0, after the step.
+    """
     for c in range(u.shape[0]):
         if not np.isfinite(u[c]):
             return 2
+    refused = False
     for j in range(y.shape[0]):
-        if np.isnan(y[j]):
-            return 1
+        s = _innovation(h_ptr, h_idx, h_val, z, y, j)
+        r[j] = s
+        if _refused(s, gate):
+            refused = True
+    if refused:
+        return 1
     _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, lt, e_idx, e_val, e_base, z, y, u,
           out_row, r, xw)
     return 0
 
 
 _AHEAD = 16  # samples ahead of the step whose output rows run_batch prefetches
+
+
+@njit(cache=True, inline="always")
+def _keep_state(states, t, xw, n, half, nx):  # pragma: no cover - compiled
+    """Copy the state after sample ``t`` out of the work vector into ``states[t]``."""
+    for i in range(n):
+        states[t, i] = xw[half + i]
+        states[t, n + i] = xw[nx + half + i]
 
 
 @njit(cache=True)
@@ -631,9 +666,41 @@ def run_batch(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, 
         _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val,
               e_base, z, y[t], u[t], out[t], innov[t], xw)
         if store:
-            for i in range(n):
-                states[t, i] = xw[half + i]
-                states[t, n + i] = xw[nx + half + i]
+            _keep_state(states, t, xw, n, half, nx)
+
+
+@njit(cache=True)
+def run_gated(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains, gidx, e_idx, e_val,
+              e_base, z, y, present, u, out, innov, states, xw, t0, gate
+              ):  # pragma: no cover - compiled
+    """:func:`run_batch` from sample ``t0`` on, with the outlier gate checked first.
+
+    ``present`` (T, q) flags the readings used so far (the others have y 0 and gain columns
+    0).  Stops before the first sample at which a present reading is refused (its innovation
+    not finite or above ``gate`` in magnitude, N, as in :func:`step_checked`): returns that
+    sample, with ``z`` its prior (untouched) and ``innov`` of that sample holding every
+    sensor's innovation; the caller marks the refused readings missing and calls again from
+    there.  Returns T when the series is done.
+    """
+    nx = xw.shape[0] // 2
+    half = -o0
+    store = states.shape[0] > 0
+    t_len = y.shape[0]
+    q = innov.shape[1]
+    for t in range(t0, t_len):
+        refused = False
+        for j in range(q):
+            s = _innovation(h_ptr, h_idx, h_val, z, y[t], j)
+            innov[t, j] = s
+            if present[t, j] and _refused(s, gate):
+                refused = True
+        if refused:
+            return t
+        _step(band, sched, o0, n, bdt, h_ptr, h_idx, h_val, gains[gidx[t]], e_idx, e_val,
+              e_base, z, y[t], u[t], out[t], innov[t], xw)
+        if store:
+            _keep_state(states, t, xw, n, half, nx)
+    return t_len
 
 
 _T_BLOCK = 32  # samples of y, u and gidx staged at a time per chunk of series

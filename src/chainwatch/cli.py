@@ -6,7 +6,7 @@ as one line ``error: <message>`` on stderr with exit status 2; no traceback.
 
 from __future__ import annotations
 
-import json
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -18,15 +18,43 @@ from chainwatch.errors import ChainwatchError, ConfigError
 DEFAULT_CONVEYOR = "paper_lab"
 
 
+#: Exit status of a command refused for bad input (a :class:`ChainwatchError`), as click's own
+#: usage errors.
+EXIT_BAD_INPUT = 2
+#: Exit status of an internal error (a bug in chainwatch, reported with a hint).
+EXIT_INTERNAL = 1
+REPORT_HINT = ("this is a bug in chainwatch, not in your input: please report it with the "
+               "command you ran and this line")
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 class _Group(click.Group):
-    """Click group that turns chainwatch errors into one-line messages."""
+    """Click group that turns every error into one line on stderr: a chainwatch error (bad
+    input) exits with status 2, anything else with status 1 and a hint to report it; an
+    interrupt exits with 130.  No traceback reaches the user."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except ChainwatchError as exc:
-            click.echo(f"error: {exc}", err=True)
-            ctx.exit(2)
+            click.echo(f"error: {_one_line(exc)}", err=True)
+            ctx.exit(EXIT_BAD_INPUT)
+        except (click.exceptions.Exit, click.ClickException, click.Abort):
+            raise
+        except KeyboardInterrupt:
+            click.echo("error: interrupted; no output file was left half-written", err=True)
+            ctx.exit(130)
+        except MemoryError:
+            click.echo("error: out of memory: use a shorter recording, a lower rate or a "
+                       "smaller conveyor", err=True)
+            ctx.exit(EXIT_INTERNAL)
+        except Exception as exc:
+            click.echo(f"internal error: {type(exc).__name__}: {_one_line(exc)} ({REPORT_HINT})",
+                       err=True)
+            ctx.exit(EXIT_INTERNAL)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -67,9 +95,17 @@ def _info_text(rep: dict[str, Any]) -> str:
         f"{rep['max_tension_point']}); torques head {rep['steady_torque_head_n_m'] / 1e3:.2f} "
         f"kN m, tail {rep['steady_torque_tail_n_m'] / 1e3:.2f} kN m",
         f"strength      max tension {rep['max_tension_n'] / 1e3:.1f} kN vs breaking force "
-        f"{rep['breaking_force_n'] / 1e3:.0f} kN: safety factor {rep['safety_factor']:.2f}",
+        f"{rep['breaking_force_n'] / 1e3:.0f} kN: "
+        + (f"safety factor {rep['safety_factor']:.2f}" if rep.get("safety_factor") is not None
+           else "no safety factor (the steady tension is not positive everywhere)"),
     ]
     return "\n".join(lines)
+
+
+def echo_warnings(lines: list[str]) -> None:
+    """Print each warning as one line ``warning: ...`` on stderr."""
+    for line in lines:
+        click.echo(f"warning: {line}", err=True)
 
 
 @cli.command()
@@ -81,10 +117,18 @@ def info(conveyor: str, as_json: bool) -> None:
     from chainwatch.describe import describe
 
     rep = describe(load_conveyor(conveyor))
+    echo_warnings(rep.get("warnings", []))
     if as_json:
-        click.echo(json.dumps(rep))
+        from chainwatch.fileio import strict_json
+
+        click.echo(strict_json(rep))
     else:
         click.echo(_info_text(rep))
+
+
+#: The files `chainwatch demo` writes to its folder (besides the calibration it caches).
+DEMO_FILES = ("steady_tension.png", "info.json", "demo_recording.parquet",
+              "estimated_distribution.png", "monitored_tension.png", "alarms.jsonl")
 
 
 @cli.command()
@@ -93,17 +137,21 @@ def info(conveyor: str, as_json: bool) -> None:
               help="Folder for plots and files.")
 def demo(conveyor: str, out_dir: str) -> None:
     """Run the main pipeline on the shipped default conveyor and write its plots to OUT."""
+    from chainwatch.checks import check_running_tension
     from chainwatch.conveyor import load_conveyor
     from chainwatch.describe import describe
+    from chainwatch.fileio import check_command, existing_file, strict_json, write_text
     from chainwatch.plots import plot_steady_tension
 
     out = Path(out_dir)
+    check_command([existing_file(conveyor)], [("--out", out / name) for name in DEMO_FILES])
     conv = load_conveyor(conveyor)
+    check_running_tension(conv)
     click.echo("== 1. conveyor description, modes and steady tension distribution")
     rep = describe(conv)
     click.echo(_info_text(rep))
     path = plot_steady_tension(rep, out / "steady_tension.png")
-    (out / "info.json").write_text(json.dumps(rep, indent=1))
+    write_text(out / "info.json", strict_json(rep, indent=1))
     click.echo(f"wrote {path} and {out / 'info.json'}")
 
     from chainwatch.plots import plot_distribution, plot_monitored
@@ -178,17 +226,32 @@ def demo(conveyor: str, out_dir: str) -> None:
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Also plot the estimated distribution at the last sample (and the truth "
                    "when the recording has it) to this PNG.")
+@click.option("--allow-other-conveyor", is_flag=True,
+              help="Use CONVEYOR even if the recording was made on another description "
+                   "(e.g. one fitted to this face); a warning says so.")
 def estimate(conveyor: str, recording: str, sensors: tuple[str, ...], out: str, i0: int,
-             plot_path: str | None) -> None:
+             plot_path: str | None, allow_other_conveyor: bool) -> None:
     """Estimate the tension at every contact point of CONVEYOR from RECORDING."""
+    from chainwatch.checks import screen_recording
     from chainwatch.conveyor import load_conveyor
+    from chainwatch.detection.cli import recording_inputs
+    from chainwatch.fileio import check_command, check_suffix, existing_file
     from chainwatch.points import parse_layout
-    from chainwatch.recording import read_recording
+    from chainwatch.recording import read_recording, sidecar_path
     from chainwatch.tdea import estimate_recording, write_estimates
 
+    check_suffix(out, (".parquet", ".pq", ".csv"), what="file of estimates")
+    check_suffix(plot_path, (".png",), label="--plot", what="plot (PNG)")
+    out_side = sidecar_path(out) if Path(out).suffix.lower() == ".csv" else None
+    check_command([existing_file(conveyor), *recording_inputs(recording)],
+                  [("--out", out), ("--out (its sidecar)", out_side), ("--plot", plot_path)])
     conv = load_conveyor(conveyor)
     rec = read_recording(recording)
+    rec, warned = screen_recording(rec, conv, allow_other=allow_other_conveyor,
+                                   name=f"recording '{recording}'")
+    echo_warnings(warned)
     est = estimate_recording(conv, rec, parse_layout(sensors, conv.n), i0=i0)
+    echo_warnings(est.metadata.get("warnings", []))
     path = write_estimates(est, out)
     for side, meta in est.metadata["sides"].items():
         click.echo(
@@ -226,19 +289,22 @@ def reproduce_table1(conveyor: str, as_json: bool, seed: int, model_error: float
     import warnings
 
     from chainwatch.conveyor import load_conveyor
+    from chainwatch.fileio import check_command, existing_file, strict_json
     from chainwatch.reproduce import plot_fig9, table1
 
     if not 0 <= model_error < 1:
         raise ConfigError(f"--model-error: must be in [0, 1) (got {model_error})")
+    fig9 = Path(out_dir) / "fig9_tension_distribution.png"
+    check_command([existing_file(conveyor)], [("--out", fig9)])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = table1(load_conveyor(conveyor), seed=seed, model_error=model_error)
-    path = plot_fig9(res, Path(out_dir) / "fig9_tension_distribution.png")
+    path = plot_fig9(res, fig9)
     if as_json:
         payload = res.as_json()
         payload["warnings"] = sorted({str(w.message) for w in caught})
         payload["fig9"] = str(path)
-        click.echo(json.dumps(payload))
+        click.echo(strict_json(payload))
         return
     click.echo(res.text())
     for msg in sorted({str(w.message) for w in caught}):
@@ -260,8 +326,14 @@ def _register_commands() -> None:
 _register_commands()
 
 
+def _terminate(signum: int, frame: Any) -> None:
+    """SIGTERM as ``SystemExit``: output files being written are removed, old ones kept."""
+    raise SystemExit(128 + signum)
+
+
 def main() -> None:
     """Entry point of the ``chainwatch`` console script."""
+    signal.signal(signal.SIGTERM, _terminate)
     cli(prog_name="chainwatch")
 
 

@@ -80,6 +80,7 @@ from chainwatch.points import check_points
 
 __all__ = [
     "GRAVITY",
+    "MAX_ELEMENTS",
     "Conveyor",
     "ElementArrays",
     "list_presets",
@@ -89,6 +90,11 @@ __all__ = [
 
 #: Standard gravity, m/s^2.
 GRAVITY = 9.80665
+
+#: Largest ``n_elements``: the modal analysis (``chainwatch info``) and the observer design work
+#: on dense 2n x 2n matrices, whose eigen-decomposition and Riccati solution take time growing
+#: as n^3 (minutes at n = 1000) and memory as n^2.
+MAX_ELEMENTS = 1000
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -314,6 +320,13 @@ class ConveyorSpec(_Strict):
     def _even_n(cls, n: int) -> int:
         if n < 4 or n % 2:
             raise ValueError("must be even and >= 4")
+        if n > MAX_ELEMENTS:
+            raise ValueError(
+                f"at most {MAX_ELEMENTS}: the modal analysis and the observer design use dense "
+                f"2n x 2n matrices whose decomposition takes time growing as n^3 (minutes at "
+                f"n = {MAX_ELEMENTS}, hours and gigabytes beyond); describe a long loop with "
+                "fewer, longer elements (geometry.element_length_m)"
+            )
         return n
 
     @model_validator(mode="after")
@@ -582,14 +595,31 @@ def list_presets() -> dict[str, str]:
     return out
 
 
+def _read_text(path: Path) -> str:
+    """The UTF-8 text of a description file; :class:`ConfigError` if unreadable or binary."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"conveyor '{path}': cannot be read: {exc.strerror or exc}") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"conveyor '{path}': not a UTF-8 text file (byte 0x{raw[exc.start]:02x} at offset "
+            f"{exc.start}); a description is a TOML text file (see `chainwatch presets` for "
+            "examples)"
+        ) from None
+
+
 def load_conveyor(name_or_path: str | Path) -> Conveyor:
     """Load a conveyor from a preset name (see :func:`list_presets`) or a TOML file path.
 
     Raises
     ------
     ConfigError
-        If the name is neither a preset nor a readable file, the TOML is malformed, or a value
-        breaks a rule; the message names the field.
+        If the name is neither a preset nor a readable UTF-8 text file, the TOML is malformed,
+        or a value breaks a rule (``n_elements`` above :data:`MAX_ELEMENTS`, ...); the message
+        names the field.
     """
     text_name = str(name_or_path)
     presets = resources.files("chainwatch.presets")
@@ -603,7 +633,7 @@ def load_conveyor(name_or_path: str | Path) -> Conveyor:
             raise ConfigError(
                 f"conveyor '{text_name}': neither a preset ({known}) nor a TOML file"
             )
-        text, source = path.read_text(encoding="utf-8"), f"'{path}'"
+        text, source = _read_text(path), f"'{path}'"
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

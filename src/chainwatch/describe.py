@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from chainwatch.checks import running_tension_problem
 from chainwatch.conveyor import Conveyor
 from chainwatch.model import ChainModel
 from chainwatch.modes import damped_modes, undamped_modes
@@ -23,7 +24,10 @@ def describe(conveyor: Conveyor) -> dict[str, Any]:
     Keys include ``n``, ``element_mass_kg`` (n), ``element_stiffness_n_per_m`` (n),
     ``natural_frequencies_hz`` (n, undamped, ascending, the rigid-body 0 first),
     ``steady_tension_n`` (n, contact points 1..n), ``steady_torque_head_n_m``,
-    ``steady_torque_tail_n_m``, ``max_tension_n``, ``breaking_force_n`` and ``safety_factor``.
+    ``steady_torque_tail_n_m``, ``max_tension_n``, ``breaking_force_n``, ``safety_factor``
+    (``None`` when the steady tension is not positive everywhere: it means nothing then) and
+    ``warnings`` (one-line messages, e.g. a pretension too low to keep every link in tension,
+    :func:`chainwatch.checks.running_tension_problem`).
     """
     model = ChainModel.from_conveyor(conveyor)
     arrays = conveyor.element_arrays()
@@ -36,6 +40,7 @@ def describe(conveyor: Conveyor) -> dict[str, Any]:
     oscillatory = elastic & (np.abs(dam.eigenvalues.imag) > 0)
     mbf = conveyor.spec.chain.mbf_n
     t_max = float(tension.max())
+    slack = running_tension_problem(conveyor, tension)
     out = conveyor.summary()
     out.update(
         {
@@ -57,7 +62,8 @@ def describe(conveyor: Conveyor) -> dict[str, Any]:
             "max_tension_n": t_max,
             "max_tension_point": int(np.argmax(tension)) + 1,
             "min_tension_point": int(np.argmin(tension)) + 1,
-            "safety_factor": mbf / t_max if t_max > 0 else None,
+            "safety_factor": mbf / t_max if t_max > 0 and slack is None else None,
+            "warnings": [slack] if slack else [],
         }
     )
     return out

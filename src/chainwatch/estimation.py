@@ -19,15 +19,22 @@ in lockstep and a remainder of fewer than :data:`LOCKSTEP_MIN_SERIES` series one
 group is padded to eight lanes).  Both evaluate every sum in the same order, so the results
 are bit-identical to running each series alone.
 
-Missing samples
----------------
-A NaN in y[k] means that sensor has no sample at step k: its innovation is skipped and the
-measurement update uses the subset gain of the other sensors, :meth:`Observer.subset_gain`
-(for a Kalman design the optimal update of the steady prior P for that subset,
-L_s = P H_s^T (H_s P H_s^T + R_ss)^{-1}; computed once per pattern of missing sensors and
-cached).  The prior covariance is not propagated (the filter stays steady-state), so a long gap
-is suboptimal but never poisons the state.  A step with every sensor missing is a pure
-prediction.  ``inf`` is an error.
+Missing and refused samples
+---------------------------
+A non-finite y[k] (NaN or inf) means that sensor has no sample at step k: its innovation is
+skipped and the measurement update uses the subset gain of the other sensors,
+:meth:`Observer.subset_gain` (for a Kalman design the optimal update of the steady prior P for
+that subset, L_s = P H_s^T (H_s P H_s^T + R_ss)^{-1}; computed once per pattern of missing
+sensors and cached).  The prior covariance is not propagated (the filter stays steady-state),
+so a long gap is suboptimal but never poisons the state.  A step with every sensor missing is
+a pure prediction.
+
+With an outlier gate ``gate_n`` (N) a finite reading whose innovation |r_j[k]| exceeds it is
+refused: implausible (a unit error, a corrupted sample), it is treated as missing at that step,
+so that one absurd sample cannot swamp the state for the observer's settling time.  The gate
+is meant to be physical, e.g. twice the chain's breaking force (the innovation of a real fault
+is at most the chain's tension), and is off by default.  Skipped and refused readings are
+counted per sensor (``skipped``, ``gated``).  A non-finite input u is an error naming it.
 
 Array convention: time along axis -2, channels along axis -1 (``(T, q)``, ``(T, m)``); a leading
 batch axis ``(B, T, q)`` runs B independent series (Monte Carlo) through the same observer.
@@ -49,6 +56,7 @@ from chainwatch._kernels import (
     pad_states,
     padded_size,
     run_batch,
+    run_gated,
     run_multi,
     share_blocks,
     step_checked,
@@ -224,6 +232,12 @@ class EstimationResult:
         z[T|T-1], to continue with another call.
     states : (..., T, N) ndarray or None
         z[k|k] if asked for.
+    skipped : (..., q) int ndarray
+        Per sensor, the samples the measurement update did not use: non-finite readings and
+        the readings refused by the outlier gate.
+    gated : (..., q) int ndarray
+        Of those, the finite readings refused: by the gate (``gate_n``), or because their
+        innovation is not finite (a reading near the float range).
     """
 
     tensions: np.ndarray
@@ -231,19 +245,35 @@ class EstimationResult:
     innovations: np.ndarray
     final_state: np.ndarray
     states: np.ndarray | None
+    skipped: np.ndarray | None = None
+    gated: np.ndarray | None = None
 
 
-def _check_series(name: str, arr: np.ndarray, width: int, allow_nan: bool) -> np.ndarray:
+def _check_series(name: str, arr: np.ndarray, width: int, allow_nan: bool,
+                  allow_inf: bool = False) -> np.ndarray:
     a = np.asarray(arr, dtype=float)
     if a.ndim < 2 or a.shape[-1] != width:
         raise DataError(
             f"{name}: expected shape (T, {width}) or (batch, T, {width}), got {np.shape(arr)}"
         )
+    if allow_inf:
+        return a
     bad = ~np.isfinite(a) if not allow_nan else np.isinf(a)
     if np.any(bad):
         what = "inf" if allow_nan else "NaN or inf"
         raise DataError(f"{name}: contains {what} values (time index {np.argwhere(bad)[0][-2]})")
     return a
+
+
+def _gate(gate_n: float | None) -> float:
+    """The kernels' gate (N): ``gate_n``, or inf without one."""
+    if gate_n is None:
+        return float("inf")
+    g = float(gate_n)
+    if not (np.isfinite(g) and g > 0):
+        raise DataError(f"gate_n: the outlier gate must be a finite force > 0 (N) or None "
+                        f"(got {gate_n!r})")
+    return g
 
 
 def _as_obs(observer: Observer | CompiledObserver) -> CompiledObserver:
@@ -278,6 +308,7 @@ def estimate(
     z0: np.ndarray | None = None,
     return_states: bool = False,
     lockstep: bool | None = None,
+    gate_n: float | None = None,
 ) -> EstimationResult:
     """Run ``observer`` over a whole series (batch; compiled loop).
 
@@ -287,7 +318,8 @@ def estimate(
         From :func:`chainwatch.observer.design_observer` (compile once with
         :func:`compiled_observer` to reuse).
     y : (T, q) or (B, T, q) array
-        Measurements in ``observer.sensor_names`` order (N, rad/s); NaN = missing sample.
+        Measurements in ``observer.sensor_names`` order (N, rad/s); NaN or inf = missing
+        sample.
     u : (T, m) or (B, T, m) array
         Inputs [T_h, T_t] (N m), held over each sample; broadcast against y's batch axes.
     z0 : (N,) or (B, N) array, optional
@@ -300,6 +332,12 @@ def estimate(
         single-series loop.  The numbers are bit-identical either way; the default (None)
         runs the series in groups of eight in lockstep and a remainder of fewer than
         ``LOCKSTEP_MIN_SERIES`` (4) one by one, which measured fastest (B <= 3: one by one).
+    gate_n : float, optional
+        Outlier gate (N): a reading whose innovation exceeds it in magnitude is treated as
+        missing at that step (see the module docstring); default none.  A series in which a
+        reading is refused is run once more through the single-series kernel with the gate
+        checked before every update (:func:`chainwatch._kernels.run_gated`), so the numbers
+        are those of :class:`Estimator` with the same gate, bit for bit.
 
     Returns
     -------
@@ -308,7 +346,8 @@ def estimate(
     c = _as_obs(observer)
     obs = c.observer
     q, m = obs.n_sensors, obs.n_inputs
-    ya = _check_series("y", y, q, allow_nan=True)
+    gate = _gate(gate_n)
+    ya = _check_series("y", y, q, allow_nan=True, allow_inf=True)
     ua = _check_series("u", u, m, allow_nan=False)
     t_len = ya.shape[-2]
     if ua.shape[-2] != t_len:
@@ -320,18 +359,20 @@ def estimate(
     nb = ya.shape[0]
     tens = np.empty((nb, t_len, obs.n_outputs))
     innov = np.empty((nb, t_len, q))
-    missing = np.isnan(ya)
+    missing = ~np.isfinite(ya)
     if missing.any():
         masks, gidx = np.unique(~missing.reshape(-1, q), axis=0, return_inverse=True)
         gains = np.stack([obs.subset_gain(mk) for mk in masks])
         gidx = np.ascontiguousarray(gidx.reshape(nb, t_len), dtype=np.int64)
         ya = np.where(missing, 0.0, ya)
     else:
+        masks = None
         gidx = np.zeros((nb, t_len), dtype=np.int64)
         gains = c.gain[None]
     ya = np.ascontiguousarray(ya)
     ua = np.ascontiguousarray(ua)
     zp = pad_states(z, c.n)
+    z_start = zp.copy()
     # series [0, n_lock) in lockstep, the rest one by one
     if lockstep is None:
         rest = nb % VLANES
@@ -354,6 +395,20 @@ def estimate(
             run_batch(c.band, c.band_sched, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val,
                       gains_t, gidx[b], c.e_idx, c.e_val, c.e_base, zp[b], ya[b], ua[b],
                       tens[b], innov[b], states[b], aligned_zeros((2 * c.nx,)))
+    # the gate (and a finite reading whose innovation overflows), checked on the innovations
+    # of the run: a series with no reading refused is what the gated run gives; the others
+    # are run again
+    gated = np.zeros((nb, q), dtype=np.int64)
+    if missing.any():
+        over = (~missing & (~np.isfinite(innov) | (np.abs(innov) > gate))).any(axis=(1, 2))
+    else:  # two reductions, no temporaries (a NaN or inf extreme is not finite)
+        hi, lo = innov.max(axis=(1, 2)), innov.min(axis=(1, 2))
+        over = ~(np.isfinite(hi) & np.isfinite(lo) & (hi <= gate) & (-lo <= gate))
+    for b in np.flatnonzero(over):
+        zp[b] = z_start[b]
+        gated[b] = _run_gated_series(c, masks, gidx[b], zp[b], ya[b].copy(), ~missing[b],
+                                     ua[b], tens[b], innov[b], states[b], gate)
+        missing[b] |= np.isnan(innov[b])
     z = _unpad(zp, c.n)
     innov[missing] = np.nan
     shape = tuple(batch)
@@ -363,7 +418,51 @@ def estimate(
         innovations=innov.reshape(*shape, t_len, q),
         final_state=z.reshape(*shape, obs.n_states),
         states=states.reshape(*shape, t_len, obs.n_states) if return_states else None,
+        skipped=missing.sum(axis=1).reshape(*shape, q),
+        gated=gated.reshape(*shape, q),
     )
+
+
+def _run_gated_series(c: CompiledObserver, masks: np.ndarray | None, gidx: np.ndarray,
+                      zp: np.ndarray, y: np.ndarray, present: np.ndarray, u: np.ndarray,
+                      tens: np.ndarray, innov: np.ndarray, states: np.ndarray,
+                      gate: float) -> np.ndarray:
+    """Run one series with the outlier gate (:func:`chainwatch._kernels.run_gated`), from the
+    padded prior ``zp`` (updated in place); ``masks`` are the patterns of present sensors
+    ``gidx`` indexes (None: every sensor present throughout).  A refused reading is made
+    missing where it was (y 0, the subset gain of the rest, its innovation NaN), as
+    :meth:`Estimator.step` does.  ``y`` (NaN readings set to 0), ``present`` and ``gidx``
+    are changed in place.
+    Returns the refused readings per sensor, (q,)."""
+    obs = c.observer
+    q = obs.n_sensors
+    pats = [np.ones(q, dtype=bool)] if masks is None else [np.asarray(mk) for mk in masks]
+    index = {mk.tobytes(): i for i, mk in enumerate(pats)}
+    gains_t = np.ascontiguousarray(pad_states(
+        np.stack([obs.subset_gain(mk) for mk in pats]).transpose(0, 2, 1), c.n))
+    present = np.ascontiguousarray(present)
+    xw = aligned_zeros((2 * c.nx,))
+    refused = np.zeros(q, dtype=np.int64)
+    t, t_len = 0, y.shape[0]
+    while True:
+        t = run_gated(c.band, c.band_sched, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val,
+                      gains_t, gidx, c.e_idx, c.e_val, c.e_base, zp, y, present, u, tens,
+                      innov, states, xw, t, gate)
+        if t >= t_len:
+            break
+        bad = present[t] & (~np.isfinite(innov[t]) | (np.abs(innov[t]) > gate))
+        refused += bad
+        present[t] &= ~bad
+        y[t, bad] = 0.0
+        key = present[t].tobytes()
+        if key not in index:
+            index[key] = len(pats)
+            pats.append(present[t].copy())
+            extra = pad_states(obs.subset_gain(present[t]).T, c.n)[None]
+            gains_t = np.ascontiguousarray(np.concatenate([gains_t, extra]))
+        gidx[t] = index[key]
+    innov[~present] = np.nan
+    return refused
 
 
 class Estimator:
@@ -376,6 +475,16 @@ class Estimator:
     observer : Observer or CompiledObserver
     z0 : (N,) array, optional
         Prior state z[0|-1] (default zeros).
+    gate_n : float, optional
+        Outlier gate (N): a reading whose innovation exceeds it in magnitude is treated as
+        missing at that step (see the module docstring); default none.
+
+    Attributes
+    ----------
+    skipped : (q,) int array
+        Per sensor, the samples :meth:`step` did not use (non-finite or refused by the gate).
+    gated : (q,) int array
+        Of those, the finite readings refused (by the gate, or their innovation not finite).
 
     Examples
     --------
@@ -385,10 +494,13 @@ class Estimator:
     """
 
     def __init__(self, observer: Observer | CompiledObserver,
-                 z0: np.ndarray | None = None) -> None:
+                 z0: np.ndarray | None = None, gate_n: float | None = None) -> None:
         self._c = _as_obs(observer)
         obs = self._c.observer
         self._q, self._m = obs.n_sensors, obs.n_inputs
+        self._gate = _gate(gate_n)
+        self.skipped = np.zeros(self._q, dtype=np.int64)
+        self.gated = np.zeros(self._q, dtype=np.int64)
         c = self._c
         self._z = pad_states(_initial(c, z0, ()), c.n)
         self._r = np.empty(self._q)
@@ -411,13 +523,20 @@ class Estimator:
         return _unpad(self._z, self._c.n)
 
     @property
+    def gate_n(self) -> float | None:
+        """The outlier gate (N), or None."""
+        return self._gate if np.isfinite(self._gate) else None
+
+    @property
     def innovation(self) -> np.ndarray:
-        """Copy of the last innovation r[k] (NaN for missing sensors)."""
+        """Copy of the last innovation r[k] (NaN for missing and refused readings)."""
         return self._r.copy()
 
     def reset(self, z0: np.ndarray | None = None) -> None:
-        """Restart from ``z0`` (default zeros)."""
+        """Restart from ``z0`` (default zeros); the counts of skipped readings restart too."""
         self._z[:] = pad_states(_initial(self._c, z0, ()), self._c.n)
+        self.skipped[:] = 0
+        self.gated[:] = 0
 
     def step(self, y: np.ndarray, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Process one sample; return the estimated tensions (N) at the output points.
@@ -425,7 +544,8 @@ class Estimator:
         Parameters
         ----------
         y : (q,) float64 array
-            Measurements (NaN = missing).
+            Measurements (NaN or inf = missing; a reading refused by the gate is missing
+            too).
         u : (m,) float64 array
             Inputs [T_h, T_t] (N m) held until the next sample.
         out : (n_out,) float64 array, optional
@@ -449,11 +569,14 @@ class Estimator:
             out[...] = res
             return out
         pre, post = self._pre, self._post
-        rc = step_checked(*pre, c.lt, *self._mid, y, u, out, *post)
+        rc = step_checked(*pre, c.lt, *self._mid, y, u, out, *post, self._gate)
         if rc == 2:
             raise DataError(f"u: inputs must be finite (got {u})")
         if rc:
-            missing = np.isnan(y)
+            r = self._r
+            missing = ~np.isfinite(r) | (np.abs(r) > self._gate)
+            self.skipped += missing
+            self.gated += missing & np.isfinite(y)
             key = missing.tobytes()
             gain_t = self._gains_t.get(key)
             if gain_t is None:
@@ -461,6 +584,6 @@ class Estimator:
                 self._gains_t[key] = gain_t
             np.copyto(self._yc, y)
             self._yc[missing] = 0.0
-            step_checked(*pre, gain_t, *self._mid, self._yc, u, out, *post)
+            step_checked(*pre, gain_t, *self._mid, self._yc, u, out, *post, np.inf)
             self._r[missing] = np.nan
         return out

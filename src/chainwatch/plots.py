@@ -19,14 +19,30 @@ def _pyplot() -> Any:
     return plt
 
 
-def save_figure(fig: Any, path: str | Path) -> Path:
-    """Save ``fig`` as a PNG at ``path`` (folders created), close it, return the path."""
+def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
+    """Save ``fig`` as a PNG at ``path`` (folders created), close it, return the path.
+
+    The PNG is written beside the target and renamed into place when complete
+    (:mod:`chainwatch.fileio`): an interrupted or failed write leaves the old file as it was.
+
+    Raises
+    ------
+    ConfigError
+        If ``path`` does not end in ``.png``.
+    chainwatch.fileio.OutputError
+        If the file cannot be written.
+    """
     import matplotlib.pyplot as plt
 
+    from chainwatch.fileio import atomic_path, check_suffix
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        check_suffix(path, (".png",), label="plot", what="plot (PNG)")
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png")
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -49,7 +65,8 @@ def plot_steady_tension(report: dict[str, Any], path: str | Path) -> Path:
     ax.set_title(
         f"{report['name']}: steady tension at {report['chain_speed_m_s']:.2f} m/s "
         f"(max {report['max_tension_n'] / 1e3:.1f} kN at point {report['max_tension_point']}, "
-        f"SF {report['safety_factor']:.1f})"
+        + (f"SF {report['safety_factor']:.1f})" if report.get("safety_factor") is not None
+           else "the chain goes slack)")
     )
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)

@@ -40,6 +40,16 @@ Keys written by the prototype: ``format`` (``"chainwatch-recording"``), ``format
 description), ``conveyor_name``, ``scenario`` (duration, drive mode, discretisation, step, faults,
 sensor model, ...).  ``n_points`` and ``num_chains`` are the only keys the reader needs; without
 them it infers n from the ``true_tension_left_<i>`` columns.
+
+Time axis: ``time`` is the recording's own time, seconds from the start of the run as the
+prototype writes it, or any strictly increasing seconds (real timestamps, Unix epoch seconds).
+The detector and its calibration measure arming, onsets and windows from the first sample
+(:meth:`Recording.rebased`) and report alarms in the recording's own time.  Optional metadata
+key ``start_time``: the absolute time of ``time = 0`` as an ISO-8601 string with a zone
+(``"2024-05-01T06:00:00+02:00"``, ``"2024-05-01T04:00:00Z"``); alarms then also carry their
+times in ISO-8601 (UTC).  Without it, a time column of Unix epoch seconds (first sample at or
+after :data:`EPOCH_MIN_S`, 2001-09-09) is taken as absolute time itself
+(:attr:`Recording.start_epoch_s`).
 """
 
 from __future__ import annotations
@@ -54,12 +64,14 @@ from typing import Any
 import numpy as np
 
 from chainwatch.errors import ConfigError
+from chainwatch.fileio import atomic_path, atomic_paths, json_default, sha256_file, strict_json
 
 __all__ = [
     "DRIVE_COLUMNS",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "Recording",
+    "check_metadata",
     "json_default",
     "read_recording",
     "sidecar_path",
@@ -73,6 +85,9 @@ DRIVE_COLUMNS = ("torque_head", "torque_tail", "speed_head", "speed_tail")
 _TRUE_DRIVE = tuple(f"true_{c}" for c in DRIVE_COLUMNS)
 #: The optional column of the drives' speed set point (rad/s).
 SETPOINT_COLUMN = "speed_setpoint"
+#: A time column whose first sample is at least this (s) holds Unix epoch seconds
+#: (1e9 s is 2001-09-09T01:46:40Z; a run's own clock never gets there, 31.7 years).
+EPOCH_MIN_S = 1e9
 _SIDES = ("left", "right")
 _META_KEY = b"chainwatch"
 _COLUMN_RE = re.compile(r"^(true_)?tension_(left|right)_([1-9][0-9]*)$")
@@ -174,8 +189,58 @@ class Recording:
     def rate_hz(self) -> float:
         """Sample rate (Hz), from the mean sample spacing."""
         if self.time.size < 2:
-            return float(self.metadata.get("rate_hz", float("nan")))
+            rate = self.metadata.get("rate_hz")
+            return float(rate) if isinstance(rate, int | float) else float("nan")
         return float((self.time.size - 1) / (self.time[-1] - self.time[0]))
+
+    def rebased(self) -> Recording:
+        """A copy whose time starts at 0: ``time - time[0]`` (s), the shift kept in
+        :attr:`time_offset_s` (so that ``time + time_offset_s`` is the recording's own time).
+        The signals are shared with this recording, not copied."""
+        t0 = float(self.time[0])
+        out = Recording(
+            self.time - t0, dict(self.drive), {s: list(p) for s, p in self.sensor_points.items()},
+            dict(self.measured_tension), dict(self.true_tension), dict(self.metadata),
+            None if self.true_drive is None else dict(self.true_drive), self.speed_setpoint)
+        out._time_offset_s = self.time_offset_s + t0
+        out._start_epoch = self.start_epoch_s
+        return out
+
+    @property
+    def time_offset_s(self) -> float:
+        """What :meth:`rebased` took off the time axis (s): the recording's own time of a
+        sample is ``time + time_offset_s`` (0 for a recording as read or built)."""
+        return float(self.__dict__.get("_time_offset_s", 0.0))
+
+    @property
+    def start_epoch_s(self) -> float | None:
+        """Absolute time (Unix seconds, UTC) of the recording's own time 0, or None without
+        one: metadata ``start_time`` (ISO-8601 with a zone), else 0.0 when the time column
+        holds Unix epoch seconds (first sample >= :data:`EPOCH_MIN_S`).  The absolute time of
+        a sample is ``start_epoch_s + time_offset_s + time``.
+
+        Raises
+        ------
+        ConfigError
+            If ``start_time`` is not an ISO-8601 time with a zone.
+        """
+        if "_start_epoch" in self.__dict__:
+            return self.__dict__["_start_epoch"]
+        text = self.metadata.get("start_time")
+        if text is None:
+            return 0.0 if self.time[0] + self.time_offset_s >= EPOCH_MIN_S else None
+        from datetime import datetime
+
+        try:
+            start = datetime.fromisoformat(text) if isinstance(text, str) else None
+        except ValueError:
+            start = None
+        if start is None or start.tzinfo is None:
+            shown = repr(text) if len(repr(text)) <= 60 else repr(text)[:57] + "..."
+            raise ConfigError(f"recording: metadata 'start_time' must be an ISO-8601 time with "
+                              f"a zone, the absolute time of time = 0, e.g. "
+                              f"'2024-05-01T06:00:00+02:00' (got {shown})")
+        return start.timestamp()
 
     def measured(self, side: str = "left") -> tuple[list[int], np.ndarray]:
         """``(points, tensions)``: 1-based sensor points and their (T, q) measured tensions (N)."""
@@ -250,13 +315,18 @@ class Recording:
                 )
             target = true if m.group(1) else measured
             target[m.group(2)][int(m.group(3))] = np.asarray(values, dtype=float)
+        if not isinstance(metadata, Mapping):
+            raise ConfigError(f"{where}: metadata must be a JSON object (got "
+                              f"{type(metadata).__name__})")
+        check_metadata(metadata, where)
         n = metadata.get("n_points")
         if n is None:
             if not true["left"]:
                 raise ConfigError(f"{where}: required column 'true_tension_left_1' is missing")
             n = max(true["left"])
         n = int(n)
-        nc = int(metadata.get("num_chains", 2 if true["right"] else 1))
+        nc = metadata.get("num_chains")
+        nc = int(nc) if nc is not None else (2 if true["right"] else 1)
         sides = list(_SIDES[:nc])
         for side in sides:
             for i in range(1, n + 1):
@@ -304,6 +374,53 @@ class Recording:
             raise ConfigError(f"{where}: {exc}") from None
 
 
+def _is_integer(value: Any) -> bool:
+    """An integer, or a float with an integral value (as JSON may hold it); never a bool."""
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, int | np.integer):
+        return True
+    return isinstance(value, float | np.floating) and bool(np.isfinite(value)) and (
+        float(value).is_integer())
+
+
+def check_metadata(metadata: Mapping[str, Any], where: str = "recording") -> None:
+    """Check the types of the metadata keys a reader relies on; absent (or null) keys pass.
+
+    ``n_points``: an even integer >= 4; ``num_chains``: 1 or 2; ``rate_hz``: a positive
+    finite number (Hz); ``conveyor``: a JSON object (the description); ``conveyor_name``: a
+    string.
+
+    Raises
+    ------
+    ConfigError
+        Naming the key, its value and the rule.
+    """
+    def bad(key: str, rule: str) -> ConfigError:
+        shown = repr(metadata[key])
+        if len(shown) > 60:
+            shown = shown[:57] + "..."
+        return ConfigError(f"{where}: metadata '{key}' must be {rule} (got {shown})")
+
+    n = metadata.get("n_points")
+    if n is not None and not (_is_integer(n) and int(n) >= 4 and int(n) % 2 == 0):
+        raise bad("n_points", "an even integer >= 4, the contact points per chain")
+    nc = metadata.get("num_chains")
+    if nc is not None and not (_is_integer(nc) and int(nc) in (1, 2)):
+        raise bad("num_chains", "1 or 2")
+    rate = metadata.get("rate_hz")
+    if rate is not None and not (
+            isinstance(rate, int | float | np.integer | np.floating)
+            and not isinstance(rate, bool) and np.isfinite(rate) and rate > 0):
+        raise bad("rate_hz", "a positive number, the sample rate in Hz")
+    conv = metadata.get("conveyor")
+    if conv is not None and not isinstance(conv, Mapping):
+        raise bad("conveyor", "a JSON object, the conveyor description")
+    name = metadata.get("conveyor_name")
+    if name is not None and not isinstance(name, str):
+        raise bad("conveyor_name", "a string")
+
+
 def _vector(values: Any, t: int, what: str) -> np.ndarray:
     a = np.asarray(values, dtype=float)
     if a.shape != (t,):
@@ -333,32 +450,82 @@ def _format_of(path: Path) -> str:
     )
 
 
+#: Key of the sidecar of a CSV file (recording or estimates) holding the SHA-256 of the CSV's
+#: bytes: a sidecar is read only with the CSV it was written with.
+CSV_FINGERPRINT_KEY = "csv_sha256"
+
+
 def write_recording(rec: Recording, path: str | Path) -> Path:
     """Write ``rec`` to ``path``: Parquet for ``.parquet``/``.pq``, CSV (+ sidecar) for ``.csv``.
 
-    Returns the path written.  Files are deterministic: the same recording gives the same bytes.
+    The file (for CSV: the CSV and its sidecar, as one unit; the sidecar holds the CSV's
+    SHA-256 under ``csv_sha256``) is written beside the target and renamed into place when
+    complete (:mod:`chainwatch.fileio`): an interrupted or failed write leaves the old file
+    as it was.  The metadata is strict JSON (NaN written as null).  Returns the path written.
+    Files are deterministic: the same recording gives the same bytes.
+
+    Raises
+    ------
+    ConfigError
+        If the suffix is not .parquet, .pq or .csv.
+    chainwatch.fileio.OutputError
+        If the file cannot be written (the message names it; the old file is kept).
     """
     import pyarrow as pa
 
     path = Path(path)
     kind = _format_of(path)
     meta = rec.full_metadata()
-    meta_text = json.dumps(meta, sort_keys=True, default=json_default)
+    meta.pop(CSV_FINGERPRINT_KEY, None)
     cols = rec.columns()
     table = pa.table({k: pa.array(np.ascontiguousarray(v), type=pa.float64())
                       for k, v in cols.items()})
-    path.parent.mkdir(parents=True, exist_ok=True)
     if kind == "parquet":
         import pyarrow.parquet as pq
 
+        meta_text = strict_json(meta, sort_keys=True)
         table = table.replace_schema_metadata({_META_KEY: meta_text.encode("utf-8")})
-        pq.write_table(table, path, compression="zstd")
+        with atomic_path(path) as tmp:
+            pq.write_table(table, tmp, compression="zstd")
     else:
-        import pyarrow.csv as pcsv
-
-        pcsv.write_csv(table, path)
-        sidecar_path(path).write_text(meta_text + "\n", encoding="utf-8")
+        write_csv_pair(table, meta, path)
     return path
+
+
+def write_csv_pair(table: Any, meta: dict[str, Any], path: Path) -> None:
+    """Write a pyarrow table as CSV at ``path`` and ``meta`` (plus the CSV's SHA-256 under
+    ``csv_sha256``) as its JSON sidecar ``<path>.json``, both as one unit."""
+    import pyarrow.csv as pcsv
+
+    with atomic_paths([path, sidecar_path(path)]) as (tmp_csv, tmp_meta):
+        pcsv.write_csv(table, tmp_csv)
+        side = {**meta, CSV_FINGERPRINT_KEY: sha256_file(tmp_csv)}
+        tmp_meta.write_text(strict_json(side, sort_keys=True) + "\n", encoding="utf-8")
+
+
+def check_sidecar(path: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """``meta`` of the sidecar of CSV file ``path`` without its fingerprint, once the
+    fingerprint (``csv_sha256``, if the sidecar has one: a hand-made sidecar need not) is
+    that of the CSV's bytes.
+
+    Raises
+    ------
+    ConfigError
+        If the sidecar was written with another version of the CSV.
+    """
+    meta = dict(meta)
+    want = meta.pop(CSV_FINGERPRINT_KEY, None)
+    if want is None:
+        return meta
+    got = sha256_file(path)
+    if want != got:
+        side = sidecar_path(path)
+        raise ConfigError(
+            f"sidecar '{side}' belongs to another version of '{path}' (its {CSV_FINGERPRINT_KEY} "
+            f"{str(want)[:12]}... is not the CSV's {got[:12]}...; the CSV was changed or "
+            "replaced after the pair was written): re-export the pair, or delete the "
+            "sidecar's csv_sha256 if its metadata is right for this CSV")
+    return meta
 
 
 def read_recording(path: str | Path) -> Recording:
@@ -393,6 +560,8 @@ def read_recording(path: str | Path) -> Recording:
         raise ConfigError(f"recording file '{path}': cannot be read: {exc}") from None
     if not isinstance(meta, dict):
         raise ConfigError(f"recording file '{path}': metadata must be a JSON object")
+    if kind == "csv":
+        meta = check_sidecar(path, meta)
     names = table.column_names
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
@@ -408,15 +577,3 @@ def read_recording(path: str | Path) -> Recording:
         cols[name] = col.to_numpy(zero_copy_only=False).astype(float)
     return Recording.from_columns(cols, meta, source=f"'{path}'")
 
-
-def json_default(obj: Any) -> Any:
-    """``json.dumps`` default for numpy scalars and arrays and paths (chainwatch files)."""
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -23,7 +23,6 @@ metadata (key ``chainwatch``; sidecar ``<file>.json`` for CSV).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +46,7 @@ __all__ = [
     "drive_inputs",
     "estimate_recording",
     "observer_model",
+    "outlier_gate_n",
     "write_estimates",
 ]
 
@@ -202,6 +202,30 @@ class Estimates:
         return cols
 
 
+#: The outlier gate of the observers run on recordings, in multiples of the chain's minimum
+#: breaking force (:func:`outlier_gate_n`).
+GATE_MBF_FACTOR = 2.0
+
+
+def outlier_gate_n(conveyor: Conveyor) -> float:
+    """The outlier gate (N) of the observers run on recordings: ``GATE_MBF_FACTOR`` x the
+    chain's minimum breaking force.
+
+    A reading whose innovation exceeds it is refused as implausible and treated as missing
+    (:mod:`chainwatch.estimation`).  No real reading comes near it: a breakage or a stuck
+    scraper moves a tension by at most the chain's tension, which stays below its breaking
+    force, so the gate refuses only a corrupted sample or a wrong scale.
+    """
+    return GATE_MBF_FACTOR * float(conveyor.spec.chain.mbf_n)
+
+
+def _listing(names: list[str]) -> str:
+    """Column names for a message: all of up to three, else the first and last and how many."""
+    if len(names) <= 3:
+        return ", ".join(names)
+    return f"{names[0]} ... {names[-1]}, {len(names)} sensors"
+
+
 def estimate_recording(
     conveyor: Conveyor,
     recording: Recording,
@@ -214,12 +238,33 @@ def estimate_recording(
 ) -> Estimates:
     """Estimate every contact tension of each observed chain in ``recording``.
 
+    A reading that is not finite (NaN, inf) is a missing sample; a reading whose innovation
+    exceeds :func:`outlier_gate_n` is refused as implausible and treated as missing too.  A
+    sensor that delivered no sample at all is left out of its side's observer with a warning;
+    a side none of whose sensors delivered one is an error.
+
     Parameters
     ----------
     sensors : dict side -> 1-based points, optional
         Which recorded sensors to use; default every recorded sensor.  A point the recording
         has no ``tension_<side>_<i>`` column for is an error naming the column.
     i0, stiffness_factor, mass_factor, noise : see :func:`build_observer`.
+
+    Returns
+    -------
+    Estimates
+        Its metadata holds ``gate_n`` (N), ``warnings`` (one line each: a sensor left out, or
+        readings refused or not finite, and what to do) and per side ``sensors`` (the points
+        used), ``sensors_without_data`` (points left out: no sample), ``samples`` (T) and,
+        per sensor used (``tension_<side>_<i>``), ``missing_samples`` (NaN),
+        ``non_finite_samples`` (inf) and ``gated_samples`` (refused by the gate), with the
+        observer's design summary.
+
+    Raises
+    ------
+    ConfigError
+        For a recording of another conveyor, a sensor without its column, or a side whose
+        sensors all delivered no sample (nothing to estimate from).
     """
     if recording.n != conveyor.n:
         raise ConfigError(
@@ -230,14 +275,11 @@ def estimate_recording(
         sensors = {s: list(p) for s, p in recording.sensor_points.items() if p}
     if not any(sensors.values()):
         raise ConfigError("sensors: the recording has no tension sensor to estimate from")
-    dt = 1.0 / recording.rate_hz
-    u = drive_inputs(recording, conveyor.spec.num_chains)
-    out: dict[str, np.ndarray] = {}
-    setups: dict[str, ObserverSetup] = {}
-    meta: dict[str, Any] = {"format": "chainwatch-estimates", "conveyor_name": conveyor.name,
-                            "i0": i0, "stiffness_factor": stiffness_factor,
-                            "mass_factor": mass_factor, "sides": {}}
-    for side, points in sensors.items():
+    t_len = recording.time.size
+    gate = outlier_gate_n(conveyor)
+    warnings: list[str] = []
+    chosen: dict[str, tuple[list[int], list[int], np.ndarray]] = {}
+    for side, points in sensors.items():  # every side checked before any observer is designed
         if not points:
             continue
         have, measured = recording.measured(side)
@@ -248,14 +290,54 @@ def estimate_recording(
                 f"{side} chain: {have or 'none'})"
             )
         y = measured[:, [have.index(p) for p in points]]
+        alive = np.isfinite(y).any(axis=0)
+        if not alive.any():
+            names = [f"tension_{side}_{p}" for p in points]
+            raise ConfigError(f"{side} chain: no tension sensor delivered a sample "
+                              f"({_listing(names)}: all {t_len} samples missing): nothing to "
+                              "estimate from")
+        dead = [p for p, ok in zip(points, alive, strict=True) if not ok]
+        for p in dead:
+            warnings.append(f"{side} chain: tension_{side}_{p} delivered no sample (all "
+                            f"{t_len} missing): left out of the estimate; check that sensor")
+        chosen[side] = ([p for p, ok in zip(points, alive, strict=True) if ok], dead,
+                        y[:, alive])
+    dt = 1.0 / recording.rate_hz
+    u = drive_inputs(recording, conveyor.spec.num_chains)
+    out: dict[str, np.ndarray] = {}
+    setups: dict[str, ObserverSetup] = {}
+    meta: dict[str, Any] = {"format": "chainwatch-estimates", "conveyor_name": conveyor.name,
+                            "i0": i0, "stiffness_factor": stiffness_factor,
+                            "mass_factor": mass_factor, "gate_n": gate, "sides": {},
+                            "warnings": warnings}
+    for side, (points, dead, y) in chosen.items():
         setup = build_observer(conveyor, points, dt, i0=i0, stiffness_factor=stiffness_factor,
                                mass_factor=mass_factor, noise=noise)
         z0 = _start_state(setup, conveyor, recording, u)
-        res = estimate(setup.observer, y, u, z0=z0)
+        res = estimate(setup.observer, y, u, z0=z0, gate_n=gate)
         out[side] = res.tensions
         setups[side] = setup
+        names = [f"tension_{side}_{p}" for p in points]
+        nan = np.isnan(y).sum(axis=0)
+        inf = np.isinf(y).sum(axis=0)
+        for name, n_inf, n_gated, n_finite in zip(names, inf, res.gated,
+                                                  np.isfinite(y).sum(axis=0), strict=True):
+            if n_inf:
+                warnings.append(f"{side} chain: {name} has {n_inf} infinite reading(s), "
+                                "treated as missing: check that sensor")
+            if n_gated:
+                every = "every reading" if n_gated == n_finite else f"{n_gated} reading(s)"
+                warnings.append(f"{side} chain: {every} of {name} refused as implausible (its "
+                                f"innovation above {gate / 1e3:.0f} kN, {GATE_MBF_FACTOR:g} x "
+                                "the chain's breaking force) and treated as missing: check its "
+                                "scale and units (N)")
         meta["sides"][side] = {
             "sensors": list(points),
+            "sensors_without_data": dead,
+            "samples": int(t_len),
+            "missing_samples": {k: int(v) for k, v in zip(names, nan, strict=True)},
+            "non_finite_samples": {k: int(v) for k, v in zip(names, inf, strict=True)},
+            "gated_samples": {k: int(v) for k, v in zip(names, res.gated, strict=True)},
             "order": setup.order,
             "spectral_radius": setup.info.spectral_radius,
             "slowest_time_constant_s": setup.info.slowest_time_constant_s,
@@ -266,8 +348,23 @@ def estimate_recording(
 
 
 def write_estimates(est: Estimates, path: str | Path) -> Path:
-    """Write :class:`Estimates` to Parquet (``.parquet``/``.pq``) or CSV (+ ``.json`` sidecar)."""
+    """Write :class:`Estimates` to Parquet (``.parquet``/``.pq``) or CSV (+ ``.json`` sidecar).
+
+    Written beside the target and renamed into place when complete (the CSV and its sidecar
+    as one unit, the sidecar holding the CSV's SHA-256 under ``csv_sha256``): an interrupted
+    or failed write leaves the old file as it was.  The metadata is strict JSON.
+
+    Raises
+    ------
+    ConfigError
+        If the suffix is not .parquet, .pq or .csv.
+    chainwatch.fileio.OutputError
+        If the file cannot be written (the old file is kept).
+    """
     import pyarrow as pa
+
+    from chainwatch.fileio import atomic_path, strict_json
+    from chainwatch.recording import write_csv_pair
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -275,16 +372,13 @@ def write_estimates(est: Estimates, path: str | Path) -> Path:
         raise ConfigError(f"--out '{path}': use a .parquet, .pq or .csv file name")
     table = pa.table({k: pa.array(np.ascontiguousarray(v, dtype=float))
                       for k, v in est.columns().items()})
-    text = json.dumps(est.metadata, sort_keys=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".csv":
-        import pyarrow.csv as pcsv
-
-        pcsv.write_csv(table, path)
-        Path(f"{path}.json").write_text(text + "\n", encoding="utf-8")
+        write_csv_pair(table, dict(est.metadata), path)
     else:
         import pyarrow.parquet as pq
 
-        pq.write_table(table.replace_schema_metadata({b"chainwatch": text.encode()}), path,
-                       compression="zstd")
+        text = strict_json(est.metadata, sort_keys=True)
+        with atomic_path(path) as tmp:
+            pq.write_table(table.replace_schema_metadata({b"chainwatch": text.encode()}), tmp,
+                           compression="zstd")
     return path

@@ -3,8 +3,14 @@
 Fields of an alarm (SI units; points are 1-based contact points):
 
 =================  =======================================================================
-``time``           when the alarm is raised (s from the recording start)
-``onset``          estimated fault onset (s)
+``time``           when the alarm is raised (s, in the recording's own time axis: its
+                   ``time`` column, whatever its first sample)
+``onset``          estimated fault onset (s, the same axis)
+``time_iso``       ``time`` as ISO-8601 UTC with milliseconds, e.g.
+                   ``2024-05-01T04:00:03.010+00:00``, where the recording has an absolute
+                   start (metadata ``start_time``, or a time column of Unix epoch seconds,
+                   see :mod:`chainwatch.recording`); omitted otherwise
+``onset_iso``      ``onset`` likewise
 ``type``           ``breakage``, ``jam``, ``stuck`` or ``sensor``
 ``subtype``        finer class (``sensor-bias``, ``sensor-drift``, ``sensor-stuck``,
                    ``sensor-dropout``, ``sensor-noise``; equals ``type`` for chain faults)
@@ -36,6 +42,8 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+from chainwatch.fileio import sanitize_json, strict_json, write_text
 
 __all__ = ["LOCATED_MAX_WIDTH", "Alarm", "is_located", "range_covers", "range_width",
            "read_alarms", "write_alarms"]
@@ -99,11 +107,19 @@ class Alarm:
     subtype: str | None = None
     detector: str = "chainwatch"
     extra: dict[str, Any] = field(default_factory=dict)
+    time_iso: str | None = None
+    onset_iso: str | None = None
 
     def as_json(self) -> dict[str, Any]:
-        d = asdict(self)
+        """The alarm as a JSON-safe dict: Python values only, a non-finite number (a
+        statistic's NaN) as None, ``extra`` omitted when empty, ``time_iso`` and
+        ``onset_iso`` when None."""
+        d = sanitize_json(asdict(self))
         if not d["extra"]:
             d.pop("extra")
+        for key in ("time_iso", "onset_iso"):
+            if d[key] is None:
+                d.pop(key)
         return d
 
     def line(self) -> str:
@@ -128,19 +144,18 @@ class Alarm:
             f"; tension low before its onset ({low['min_n'] / 1e3:.1f} kN at {low['side']} "
             f"point {low['point']}, {low['start_s']:.2f}-{low['end_s']:.2f} s): the chain may "
             "have been slack, alarm uncertain")
-        return (f"ALARM t = {self.time:.3f} s: {self.type.upper()}{sub}{side}{where}{sev}, "
+        when = f" ({self.time_iso})" if self.time_iso else ""
+        return (f"ALARM t = {self.time:.3f} s{when}: {self.type.upper()}{sub}{side}{where}{sev}, "
                 f"confidence {self.confidence:.2f} ({self.detector}; {stat.get('name')} "
                 f"{stat.get('value', float('nan')):.1f} >= "
                 f"{stat.get('threshold', float('nan')):.1f}){note}")
 
 
 def write_alarms(alarms: list[Alarm], path: str | Path) -> Path:
-    """Write alarms as JSON lines (an empty file when there is none)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = "".join(json.dumps(a.as_json()) + "\n" for a in alarms)
-    path.write_text(text, encoding="utf-8")
-    return path
+    """Write alarms as JSON lines of strict JSON (an empty file when there is none), beside
+    the target and renamed into place when complete (:mod:`chainwatch.fileio`)."""
+    text = "".join(strict_json(a.as_json()) + "\n" for a in alarms)
+    return write_text(path, text)
 
 
 def read_alarms(path: str | Path) -> list[dict[str, Any]]:

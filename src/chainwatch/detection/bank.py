@@ -165,17 +165,35 @@ class Bank:
         return int(self.signatures.shape[1])
 
     def save(self, path: str | Path) -> Path:
+        """Write the bank to ``path`` (a compressed ``.npz``; its meta as strict JSON), beside
+        the target and renamed into place when complete (:mod:`chainwatch.fileio`): an
+        interrupted or failed write leaves the old file as it was.  Returns the path."""
+        from chainwatch.fileio import atomic_path
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, kind=self.kind, side=self.side, point=self.point,
-                            channel=self.channel, signatures=self.signatures, scale=self.scale,
-                            dt=self.dt, meta=json.dumps(self.meta), phase=self.phase,
-                            drive_signatures=(self.drive_signatures
-                                              if self.drive_signatures is not None
-                                              else np.zeros((0, 0, 0))))
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            self.write_npz(tmp)
         return path
+
+    def write_npz(self, path: str | Path) -> None:
+        """Write the bank's arrays to ``path`` as it is (not atomic: :meth:`save` and
+        :meth:`chainwatch.detection.calibration.Calibration.save_with_bank` write to a
+        temporary file with it)."""
+        from chainwatch.fileio import strict_json
+
+        with open(path, "wb") as f:  # a file object: numpy would add .npz to a name
+            np.savez_compressed(f, kind=self.kind, side=self.side, point=self.point,
+                                channel=self.channel, signatures=self.signatures,
+                                scale=self.scale, dt=self.dt, meta=strict_json(self.meta),
+                                phase=self.phase,
+                                drive_signatures=(self.drive_signatures
+                                                  if self.drive_signatures is not None
+                                                  else np.zeros((0, 0, 0))))
+
+
+#: The arrays of a bank file.
+_BANK_ARRAYS = ("kind", "side", "point", "channel", "signatures", "scale", "dt", "meta", "phase",
+                "drive_signatures")
 
 
 def load_bank(path: str | Path) -> Bank:
@@ -184,17 +202,54 @@ def load_bank(path: str | Path) -> Bank:
     Raises
     ------
     ConfigError
-        If the bank was written by another bank version (rebuild it with ``calibrate``).
+        If the file is missing, is not a bank (garbage, truncated, an array missing or of the
+        wrong shape), or was written by another bank version (rebuild it with ``calibrate``);
+        the message names the file.
     """
-    with np.load(Path(path), allow_pickle=False) as f:
-        meta = json.loads(str(f["meta"]))
-        if meta.get("version") != BANK_VERSION:
-            raise ConfigError(f"bank '{path}': version {meta.get('version')}, this chainwatch "
-                              f"reads version {BANK_VERSION} (recalibrate to rebuild the bank)")
-        ds = f["drive_signatures"]
-        return Bank(f["kind"].astype(str), f["side"].astype(str), f["point"], f["channel"],
-                    f["signatures"], f["scale"], float(f["dt"]), meta, f["phase"],
-                    ds if ds.size else None)
+    import zipfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"bank '{path}': no such file (recalibrate to rebuild the bank)")
+    bad = f"bank '{path}': not a readable chainwatch bank file"
+    try:
+        f = np.load(path, allow_pickle=False)
+        if not isinstance(f, np.lib.npyio.NpzFile):
+            raise ValueError("a single array, not a bank archive")
+        with f:
+            missing = [k for k in _BANK_ARRAYS if k not in f.files]
+            if missing:
+                raise ValueError(f"array '{missing[0]}' is missing")
+            arrays = {k: f[k] for k in _BANK_ARRAYS}
+        meta = json.loads(str(arrays["meta"]))
+        if not isinstance(meta, dict):
+            raise ValueError("its meta is not a JSON object")
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as exc:
+        raise ConfigError(f"{bad} ({type(exc).__name__}: {exc}); recalibrate to rebuild the "
+                          "bank, or restore it") from None
+    if meta.get("version") != BANK_VERSION:
+        raise ConfigError(f"bank '{path}': version {meta.get('version')}, this chainwatch "
+                          f"reads version {BANK_VERSION} (recalibrate to rebuild the bank)")
+    ds = arrays["drive_signatures"]
+    try:
+        sig = np.asarray(arrays["signatures"], dtype=float)
+        h = sig.shape[0] if sig.ndim == 3 else -1
+        for k in ("kind", "side", "point", "channel", "scale", "phase"):
+            if arrays[k].shape != (h,):
+                raise ValueError(f"array '{k}' has shape {arrays[k].shape}, the signatures "
+                                 f"{sig.shape}")
+        if ds.size and ds.shape[:2] != sig.shape[:2]:
+            raise ValueError(f"array 'drive_signatures' has shape {ds.shape}, the signatures "
+                             f"{sig.shape}")
+        dt = float(arrays["dt"])
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt {dt} is not a sample period > 0 (s)")
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{bad} ({exc}); recalibrate to rebuild the bank, or restore it") \
+            from None
+    return Bank(arrays["kind"].astype(str), arrays["side"].astype(str), arrays["point"],
+                arrays["channel"], sig, arrays["scale"], dt, meta, arrays["phase"],
+                ds if ds.size else None)
 
 
 def bank_key(conveyor: Conveyor, sensors: dict[str, list[int]], dt: float, window: int,

@@ -48,6 +48,9 @@ def _trend_streams(monitored: dict[str, np.ndarray], k_arm: int, dt: float,
     out = {}
     for side, f in monitored.items():
         sm = _smooth(f[k_arm:], n)
+        if sm.size <= nref:  # no data after the reference
+            out[side] = np.zeros(0)
+            continue
         ref = sm[:nref]
         mu, sd = float(ref.mean()), float(ref.std()) + 1.0
         out[side] = (sm[nref:] - mu) / sd
@@ -56,11 +59,14 @@ def _trend_streams(monitored: dict[str, np.ndarray], k_arm: int, dt: float,
 
 def baseline_paths(rec: Recording, monitored: dict[str, np.ndarray], k_arm: int, dt: float,
                    omega0: float, drift: float = 0.5, ref_s: float = 0.2) -> dict[str, Any]:
-    """Baseline statistics of a recording from the arming index on (see module docstring)."""
+    """Baseline statistics of a recording from the arming index on (see module docstring).
+
+    The trend paths start after the ``ref_s`` reference: empty when the recording ends
+    within it (the trend baseline then cannot alarm)."""
     n = max(1, round(_H / dt))
     x = _trend_streams(monitored, k_arm, dt, ref_s)
-    down = [cusum_path(v, drift, "down") for v in x.values()]
-    up = [cusum_path(v, drift, "up") for v in x.values()]
+    down = [cusum_path(v, drift, "down") if v.size else v for v in x.values()]
+    up = [cusum_path(v, drift, "up") if v.size else v for v in x.values()]
     slip = _smooth((rec.drive["speed_head"] - rec.drive["speed_tail"]) / omega0, n)[k_arm:]
     running = _smooth(rec.drive["speed_head"], n)[k_arm:] > 0.5 * omega0
     slip = np.where(running, slip, 0.0)
@@ -91,7 +97,10 @@ def calibrate_baselines(paths: list[dict[str, Any]], dt: float, target_mtbfa_s: 
 
 def run_baselines(rec: Recording, monitored: dict[str, np.ndarray], k_arm: int, dt: float,
                   omega0: float, cal: dict[str, Any], monitored_point: int) -> dict[str, list]:
-    """First alarm of each baseline (a list with 0 or 1 :class:`Alarm`) per baseline name."""
+    """First alarm of each baseline (a list with 0 or 1 :class:`Alarm`) per baseline name.
+
+    ``k_arm`` is the detector's first armed sample; the alarms are in ``rec``'s own time axis,
+    with ``time_iso`` where it has an absolute start (:attr:`Recording.start_epoch_s`)."""
     p = baseline_paths(rec, monitored, k_arm, dt, omega0, cal["drift"])
     t = rec.time[k_arm:]
     out: dict[str, list] = {b: [] for b in BASELINES}
@@ -128,4 +137,11 @@ def run_baselines(rec: Recording, monitored: dict[str, np.ndarray], k_arm: int, 
                                      {"name": key, "value": float(p[key][k]),
                                       "threshold": cal[f"{key}_threshold"]},
                                      detector="overload"))
+    start = rec.start_epoch_s
+    if start is not None:
+        from chainwatch.detection.detector import iso_time
+
+        for alarms in out.values():
+            for a in alarms:
+                a.time_iso = iso_time(start + rec.time_offset_s + a.time)
     return out

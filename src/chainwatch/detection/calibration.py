@@ -24,8 +24,13 @@ The JSON file holds: ``format``, ``conveyor`` (name) and ``conveyor_hash``, ``se
 instant itself is ``settings.arm_time_s``), ``energy`` / ``channel`` / ``jam`` (threshold,
 drift and the tail fit; ``jam`` is null without a bank at calibration, and its threshold is on
 the jam statistic minus ``norm.jam_base``; ``breakage`` and ``stuck`` likewise, null unless
-``settings.break_window`` / ``stuck_window`` > 0), ``baselines`` and ``bank_file`` (the hypothesis
-bank, ``.npz`` next to it).
+``settings.break_window`` / ``stuck_window`` > 0), ``baselines``, ``bank_file`` (the hypothesis
+bank, ``.npz`` next to it) and ``bank_sha256`` (the SHA-256 of that bank file as it was
+written with the calibration: a bank from another calibration is refused), and ``extra``
+(notes of the calibration; ``extra.supported_mtbfa_s``: the mean time between false alarms
+its nominal running supports, :meth:`Calibration.false_alarm_support`).  The file is strict
+JSON, written atomically (:mod:`chainwatch.fileio`), and every value is checked when it is
+read (:func:`load_calibration`).
 """
 
 from __future__ import annotations
@@ -33,6 +38,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -44,7 +52,7 @@ from chainwatch.conveyor import Conveyor
 from chainwatch.detection.baselines import baseline_paths, calibrate_baselines
 from chainwatch.detection.detector import FAULT_TEST_WINDOWS, Detector, DetectorSettings
 from chainwatch.errors import ConfigError
-from chainwatch.recording import DRIVE_COLUMNS, Recording, json_default
+from chainwatch.recording import DRIVE_COLUMNS, Recording
 from chainwatch.sequential import (
     CusumCalibration,
     calibrate_threshold,
@@ -52,9 +60,9 @@ from chainwatch.sequential import (
     split_check,
 )
 
-__all__ = ["Calibration", "calibrate", "conveyor_hash", "drive_stream", "load_calibration",
-           "measure_arming", "measure_drive_arming", "nominal_recordings",
-           "settling_estimate_s"]
+__all__ = ["Calibration", "bank_path_for", "calibrate", "calibration_files", "conveyor_hash",
+           "drive_stream", "load_calibrated_bank", "load_calibration", "measure_arming",
+           "measure_drive_arming", "nominal_recordings", "settling_estimate_s"]
 
 FORMAT = "chainwatch-calibration"
 #: Quantile of the nominal excursion maxima above which the tail is fitted.  The
@@ -108,6 +116,23 @@ ARM_MARGIN = 2.0
 #: need not contain the heaviest start-up load; a start-up transient is several times the
 #: nominal level (field_300m: 17 x).
 ARM_RATIO = 1.5
+#: Largest threshold a calibration file may hold.  Every test statistic is standardised (a
+#: CUSUM of unit-variance terms, a GLR in chi-square units): with an exponential tail of unit
+#: scale at a thousand excursions a second, the level a false alarm takes a million years to
+#: reach is about 40, and the heaviest tails fitted put thresholds in the hundreds.  A value
+#: beyond 1e6 is not a fitted threshold but a corrupted or hand-edited one that would switch
+#: its test off without a word.
+MAX_THRESHOLD = 1e6
+#: How far beyond the armed nominal running the calibration saw its false-alarm rate is taken
+#: as supported: the tail fits may extrapolate the mean time between false alarms (MTBFA) to
+#: this many times that running.  The running alone shows less: no false alarm in T s bounds
+#: the rate below -ln(0.05) / T = 3 / T at 95 % (Poisson), an MTBFA above T / 3; the factor
+#: 10 lets the fitted tail carry 30 x that, about where a generalised Pareto fit's return
+#: levels stop being pinned by the excursions it saw.  Beyond it the claimed rate rests on the
+#: tail's assumed shape alone (`chainwatch calibrate` warns).
+SUPPORTED_EXTRAPOLATION = 10.0
+#: -ln(0.05): the Poisson bound on the false alarms of running that showed none, at 95 %.
+POISSON_NONE_95 = -math.log(0.05)
 
 
 def conveyor_hash(conveyor: Conveyor) -> str:
@@ -141,8 +166,12 @@ class Calibration:
     breakage: CusumCalibration | None = None
     stuck: CusumCalibration | None = None
     jam_long: CusumCalibration | None = None
+    bank_sha256: str | None = None
 
     def as_json(self) -> dict[str, Any]:
+        """The calibration file's JSON object (numbers as they are; :meth:`save` writes it as
+        strict JSON).  ``extra.supported_mtbfa_s`` is :meth:`supported_mtbfa_s`."""
+        extra = {**self.extra, "supported_mtbfa_s": self.supported_mtbfa_s()}
         return {"format": FORMAT, "conveyor": self.conveyor, "conveyor_hash": self.conveyor_hash,
                 "sensors": self.sensors, "dt_s": self.dt_s,
                 "observer": {"stiffness_factor": self.stiffness_factor,
@@ -151,19 +180,87 @@ class Calibration:
                 "nominal_s": self.nominal_s, "n_recordings": self.n_recordings,
                 "norm": self.norm, "energy": self.energy.__dict__,
                 "channel": self.channel.__dict__, "baselines": self.baselines,
-                "arming": self.arming, "bank_file": self.bank_file, "extra": self.extra,
+                "arming": self.arming, "bank_file": self.bank_file,
+                "bank_sha256": self.bank_sha256, "extra": extra,
                 "jam": None if self.jam is None else self.jam.__dict__,
                 "breakage": None if self.breakage is None else self.breakage.__dict__,
                 "stuck": None if self.stuck is None else self.stuck.__dict__,
                 "jam_long": None if self.jam_long is None else self.jam_long.__dict__}
 
+    def _text(self, bank_file: str | None, bank_sha256: str | None) -> str:
+        d = self.as_json()
+        d["bank_file"], d["bank_sha256"] = bank_file, bank_sha256
+        from chainwatch.fileio import strict_json
+
+        return strict_json(d, indent=1) + "\n"
+
     def save(self, path: str | Path) -> Path:
+        """Write the calibration JSON to ``path`` (strict JSON, atomically: an interrupted or
+        failed write leaves the old file as it was).
+
+        ``bank_file`` is written as it is; when that file exists (a relative name is read
+        from the calibration's folder) its SHA-256 is recorded as ``bank_sha256``, tying the
+        bank to the calibration.  Write the bank first, or use :meth:`save_with_bank`, which
+        writes both as one unit.  Returns the path.
+        """
+        from chainwatch.fileio import sha256_file, write_text
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.as_json(), indent=1, default=json_default) + "\n")
-        tmp.replace(path)
-        return path
+        digest = self.bank_sha256
+        if self.bank_file:
+            bank = Path(self.bank_file)
+            bank = bank if bank.is_absolute() else path.parent / bank
+            if bank.is_file():
+                digest = sha256_file(bank)
+        return write_text(path, self._text(self.bank_file, digest))
+
+    def save_with_bank(self, path: str | Path, bank: Any) -> tuple[Path, Path]:
+        """Write the calibration JSON to ``path`` and the hypothesis bank ``bank``
+        (:class:`~chainwatch.detection.bank.Bank`) beside it (:func:`bank_path_for`) as one
+        unit: both complete before either replaces an old file, the bank's SHA-256 recorded
+        in the calibration.  Afterwards ``bank_file`` is the bank's path and ``bank_sha256``
+        its hash.  Returns (calibration path, bank path)."""
+        from chainwatch.fileio import atomic_paths, sha256_file
+
+        path = Path(path)
+        bank_path = bank_path_for(path)
+        with atomic_paths([bank_path, path]) as (tmp_bank, tmp_cal):
+            bank.write_npz(tmp_bank)
+            digest = sha256_file(tmp_bank)
+            tmp_cal.write_text(self._text(bank_path.name, digest), encoding="utf-8")
+        self.bank_file, self.bank_sha256 = str(bank_path), digest
+        return path, bank_path
+
+    def supported_mtbfa_s(self) -> float:
+        """The mean time between false alarms (s) the calibration's nominal running supports:
+        ``SUPPORTED_EXTRAPOLATION`` x its armed seconds (see :meth:`false_alarm_support`)."""
+        return float(SUPPORTED_EXTRAPOLATION * self.nominal_s)
+
+    def false_alarm_support(self) -> dict[str, float]:
+        """What the nominal running the thresholds were fitted on supports of their
+        false-alarm rate.
+
+        Returns
+        -------
+        dict
+            ``nominal_s``: armed nominal running seen (s); ``shown_mtbfa_s``: the mean time
+            between false alarms (MTBFA) that running shows by itself, with no false alarm
+            in it, at 95 % (Poisson: nominal_s / 3); ``supported_mtbfa_s``: the MTBFA the
+            tail fits are taken to support (``SUPPORTED_EXTRAPOLATION`` x nominal_s);
+            ``extrapolated_mtbfa_s``: the MTBFA the tail fits extrapolate to
+            (:meth:`extrapolated_mtbfa_s`); ``extrapolation``: that over nominal_s;
+            ``target_mtbfa_s``; ``needed_nominal_s``: the armed nominal running that would
+            support the target.  All times in s.
+        """
+        extrapolated = self.extrapolated_mtbfa_s()
+        nominal = float(self.nominal_s)
+        return {"nominal_s": nominal,
+                "shown_mtbfa_s": nominal / POISSON_NONE_95,
+                "supported_mtbfa_s": self.supported_mtbfa_s(),
+                "extrapolated_mtbfa_s": extrapolated,
+                "extrapolation": extrapolated / nominal if nominal > 0 else math.inf,
+                "target_mtbfa_s": float(self.target_mtbfa_s),
+                "needed_nominal_s": float(self.target_mtbfa_s) / SUPPORTED_EXTRAPOLATION}
 
     def extrapolated_mtbfa_s(self) -> float:
         """Mean time between false alarms of the combined tests from their tail fits (s)."""
@@ -249,36 +346,277 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
     return float(np.mean(vals)), float(np.mean(moved))
 
 
-def load_calibration(path: str | Path) -> Calibration:
-    """Read a calibration JSON written by :meth:`Calibration.save`."""
+def bank_path_for(path: str | Path) -> Path:
+    """The hypothesis bank file written with a calibration file: ``cal.json`` ->
+    ``cal.bank.npz``."""
+    return Path(path).with_suffix(".bank.npz")
+
+
+def calibration_files(path: str | Path) -> list[Path]:
+    """The files a calibration file brings into a command: itself, the bank it names (read
+    leniently: nothing is validated here) and the bank :func:`bank_path_for` names; for the
+    check that no output of a command is one of its inputs."""
     path = Path(path)
+    files = [path, bank_path_for(path)]
     try:
-        d = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        named = json.loads(path.read_text(encoding="utf-8")).get("bank_file")
+    except (OSError, ValueError, AttributeError):
+        named = None
+    if isinstance(named, str) and named:
+        bank = Path(named)
+        files.append(bank if bank.is_absolute() else path.parent / bank)
+    return files
+
+
+def _show(value: Any) -> str:
+    try:
+        text = json.dumps(value)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+class _Check:
+    """The checks of a calibration file's values, each a one-line :class:`ConfigError`
+    naming the file and the field."""
+
+    def __init__(self, source: Path) -> None:
+        self.where = f"calibration '{source}'"
+
+    def fail(self, name: str, text: str) -> None:
+        raise ConfigError(f"{self.where}: {name}: {text}")
+
+    def get(self, d: dict[str, Any], key: str, name: str) -> Any:
+        if key not in d:
+            self.fail(name, "missing (the file is not a complete calibration: recalibrate)")
+        return d[key]
+
+    def obj(self, v: Any, name: str) -> dict[str, Any]:
+        if not isinstance(v, dict):
+            self.fail(name, f"{_show(v)} must be a JSON object")
+        return v
+
+    def number(self, v: Any, name: str, *, low: float | None = None, strict: bool = False,
+               high: float | None = None, what: str = "") -> float:
+        ok = _is_number(v) and math.isfinite(v)
+        if ok and low is not None:
+            ok = v > low if strict else v >= low
+        if ok and high is not None:
+            ok = v <= high
+        if not ok:
+            rule = "a finite number"
+            if low is not None:
+                rule += f" {'>' if strict else '>='} {low:g}"
+            if high is not None:
+                rule += f" {'and ' if low is not None else ''}<= {high:g}"
+            self.fail(name, f"{_show(v)} must be {rule}{what}")
+        return float(v)
+
+    def integer(self, v: Any, name: str, low: int) -> int:
+        if not (isinstance(v, int) and not isinstance(v, bool) and v >= low):
+            self.fail(name, f"{_show(v)} must be an integer >= {low}")
+        return int(v)
+
+    def numbers(self, v: Any, name: str, *, positive: bool = False) -> None:
+        """Every leaf of ``v`` (a number, or lists and objects of them) a finite number."""
+        if isinstance(v, dict):
+            for k, x in v.items():
+                self.numbers(x, f"{name}.{k}", positive=positive)
+        elif isinstance(v, list):
+            for i, x in enumerate(v):
+                self.numbers(x, f"{name}[{i}]", positive=positive)
+        elif positive:
+            self.number(v, name, low=0.0, strict=True)
+        else:
+            self.number(v, name)
+
+    def cusum(self, v: Any, name: str) -> CusumCalibration:
+        d = self.obj(v, name)
+        known = {f.name for f in dataclasses.fields(CusumCalibration)}
+        for key in d:
+            if key not in known:
+                self.fail(f"{name}.{key}", "not a field of a threshold fit")
+        for key in ("threshold", "drift", "mode", "target_mtbfa_s", "nominal_s", "tail_scale",
+                    "excursions_per_s", "base_level", "max_nominal"):
+            self.get(d, key, f"{name}.{key}")
+        self.number(d["threshold"], f"{name}.threshold", low=0.0, strict=True,
+                    high=MAX_THRESHOLD, what=" (a calibrated threshold; recalibrate)")
+        self.number(d["drift"], f"{name}.drift", low=0.0)
+        if d["mode"] not in ("up", "down"):
+            self.fail(f"{name}.mode", f"{_show(d['mode'])} must be \"up\" or \"down\"")
+        self.number(d["target_mtbfa_s"], f"{name}.target_mtbfa_s", low=0.0, strict=True)
+        self.number(d["nominal_s"], f"{name}.nominal_s", low=0.0)
+        self.number(d["tail_scale"], f"{name}.tail_scale", low=0.0, strict=True)
+        self.number(d["excursions_per_s"], f"{name}.excursions_per_s", low=0.0)
+        self.number(d["base_level"], f"{name}.base_level")
+        self.number(d["max_nominal"], f"{name}.max_nominal")
+        self.number(d.get("tail_shape", 0.0), f"{name}.tail_shape")
+        conf = d.get("confidence", 0.0)
+        if not (_is_number(conf) and 0 <= conf < 1):
+            self.fail(f"{name}.confidence", f"{_show(conf)} must be a number in [0, 1)")
+        if d.get("point_threshold") is not None:
+            self.number(d["point_threshold"], f"{name}.point_threshold")
+        return CusumCalibration(**d)
+
+    def sensors(self, v: Any) -> dict[str, list[int]]:
+        d = self.obj(v, "sensors")
+        out: dict[str, list[int]] = {}
+        for side, pts in d.items():
+            if side not in ("left", "right"):
+                self.fail(f"sensors.{side}", "a side must be \"left\" or \"right\"")
+            if not isinstance(pts, list):
+                self.fail(f"sensors.{side}", f"{_show(pts)} must be a list of contact points")
+            for i, pt in enumerate(pts):
+                if not (isinstance(pt, int) and not isinstance(pt, bool) and pt >= 1):
+                    self.fail(f"sensors.{side}[{i}]",
+                              f"{_show(pt)} must be a contact point, an integer >= 1")
+            if len(set(pts)) != len(pts):
+                self.fail(f"sensors.{side}", "a point is listed twice")
+            out[side] = [int(pt) for pt in pts]
+        return out
+
+    def settings(self, v: Any) -> dict[str, Any]:
+        d = dict(self.obj(v, "settings"))
+        # made before settings.jam_defer_s: it has no deferred kappa and decides at once
+        d.setdefault("jam_defer_s", 0.0)
+        kinds = {f.name: str(f.type) for f in dataclasses.fields(DetectorSettings)}
+        for key, val in d.items():
+            name = f"settings.{key}"
+            kind = kinds.get(key)
+            if kind is None:
+                self.fail(name, "not a setting of this chainwatch's detector (made by another "
+                                "version: recalibrate)")
+            if key == "arm_time_s":
+                self.number(val, name, low=0.0, what=" (s from the recording's start)")
+            elif kind == "bool":
+                if not isinstance(val, bool):
+                    self.fail(name, f"{_show(val)} must be true or false")
+            elif kind == "int":
+                if not (isinstance(val, int) and not isinstance(val, bool)):
+                    self.fail(name, f"{_show(val)} must be an integer")
+            elif kind.startswith("float") and not (val is None and "None" in kind):
+                self.number(val, name)
+        self.get(d, "arm_time_s", "settings.arm_time_s")
+        try:
+            DetectorSettings(**d)
+        except ConfigError as exc:
+            raise ConfigError(f"{self.where}: {exc}") from None
+        return d
+
+    def norm(self, v: Any, sensors: dict[str, list[int]]) -> dict[str, Any]:
+        d = self.obj(v, "norm")
+        self.numbers(d, "norm")
+        for key in ("energy_mean", "energy_sd", "channel_mean", "channel_sd"):
+            self.get(d, key, f"norm.{key}")
+        self.number(d["energy_sd"], "norm.energy_sd", low=0.0, strict=True)
+        for key in ("channel_sd", "drive_stream_sd", "drive_sd"):
+            if key in d:
+                self.numbers(d[key], f"norm.{key}", positive=True)
+        cd = sum(len(p) for p in sensors.values()) + len(DRIVE_STREAMS)
+        for key, size in (("channel_mean", cd), ("channel_sd", cd), ("channel_weight", cd),
+                          ("drive_stream_sd", len(DRIVE_STREAMS)),
+                          ("drive_sd", len(DRIVE_STREAMS))):
+            if key in d and (not isinstance(d[key], list) or len(d[key]) != size):
+                got = len(d[key]) if isinstance(d[key], list) else "not a list of"
+                self.fail(f"norm.{key}", f"{got} values, the sensors and drive channels need "
+                                         f"{size} (a calibration of another layout?)")
+        return d
+
+    def baselines(self, v: Any, name: str = "baselines") -> dict[str, Any]:
+        d = self.obj(v, name)
+        for key, x in d.items():
+            if isinstance(x, dict):
+                self.baselines(x, f"{name}.{key}")
+            elif key == "mode":
+                if x not in ("up", "down"):
+                    self.fail(f"{name}.{key}", f"{_show(x)} must be \"up\" or \"down\"")
+            elif not (key == "point_threshold" and x is None):
+                self.numbers(x, f"{name}.{key}")
+        return d
+
+    def arming(self, v: Any, name: str = "arming") -> dict[str, Any]:
+        d = self.obj(v, name)
+        for key, x in d.items():
+            if isinstance(x, dict):
+                self.arming(x, f"{name}.{key}")
+            elif x is not None:  # a measurement that could not be made is null
+                self.numbers(x, f"{name}.{key}")
+        return d
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """Read a calibration JSON written by :meth:`Calibration.save`, checking every value.
+
+    Thresholds must be finite, > 0 and at most ``MAX_THRESHOLD``; the arming instant
+    (``settings.arm_time_s``) finite and >= 0 s; ``dt_s``, the observer factors and
+    ``target_mtbfa_s`` finite and > 0; ``nominal_s`` >= 0; ``n_recordings`` >= 1;
+    ``sensors`` 1-based contact points per side; ``settings`` this chainwatch's detector
+    settings, each of its type; ``norm`` finite numbers (its sds > 0, one per channel);
+    ``bank_sha256`` a SHA-256.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and the JSON field and what is wrong with it; or that the
+        file is missing, not JSON, truncated, or not a calibration.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"calibration file '{path}': no such file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"calibration file '{path}': cannot be read: {exc}") from None
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"calibration file '{path}': cannot be read: not JSON (truncated or "
+                          f"not a calibration: {exc})") from None
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise ConfigError(f"calibration file '{path}': format must be '{FORMAT}'")
+    c = _Check(path)
+    for key in ("conveyor", "conveyor_hash"):
+        if not (isinstance(c.get(d, key, key), str) and d[key]):
+            c.fail(key, f"{_show(d[key])} must be a non-empty string")
+    sensors = c.sensors(c.get(d, "sensors", "sensors"))
+    dt_s = c.number(c.get(d, "dt_s", "dt_s"), "dt_s", low=0.0, strict=True, what=" (s)")
+    obs = c.obj(c.get(d, "observer", "observer"), "observer")
+    factors = [c.number(c.get(obs, k, f"observer.{k}"), f"observer.{k}", low=0.0, strict=True)
+               for k in ("stiffness_factor", "mass_factor")]
+    settings = c.settings(c.get(d, "settings", "settings"))
+    target = c.number(c.get(d, "target_mtbfa_s", "target_mtbfa_s"), "target_mtbfa_s", low=0.0,
+                      strict=True, what=" (s)")
+    nominal = c.number(c.get(d, "nominal_s", "nominal_s"), "nominal_s", low=0.0, what=" (s)")
+    n_rec = c.integer(c.get(d, "n_recordings", "n_recordings"), "n_recordings", 1)
+    norm = c.norm(c.get(d, "norm", "norm"), sensors)
+    tests: dict[str, CusumCalibration | None] = {}
+    for key in ("energy", "channel"):
+        tests[key] = c.cusum(c.get(d, key, key), key)
+    for key in ("jam", "breakage", "stuck", "jam_long"):
+        tests[key] = None if d.get(key) is None else c.cusum(d[key], key)
+    baselines = c.baselines(c.get(d, "baselines", "baselines"))
+    arming = c.arming(c.get(d, "arming", "arming"))
+    bank_file = d.get("bank_file")
+    if bank_file is not None and not (isinstance(bank_file, str) and bank_file):
+        c.fail("bank_file", f"{_show(bank_file)} must be a file name or null")
+    digest = d.get("bank_sha256")
+    if digest is not None and not (isinstance(digest, str)
+                                   and re.fullmatch(r"[0-9a-f]{64}", digest)):
+        c.fail("bank_sha256", f"{_show(digest)} must be a SHA-256 (64 hex digits) or null")
+    extra = c.obj(d.get("extra", {}), "extra")
     try:
         cal = Calibration(
-            conveyor=d["conveyor"], conveyor_hash=d["conveyor_hash"],
-            sensors={s: [int(p) for p in v] for s, v in d["sensors"].items()},
-            dt_s=float(d["dt_s"]), stiffness_factor=float(d["observer"]["stiffness_factor"]),
-            mass_factor=float(d["observer"]["mass_factor"]), settings=d["settings"],
-            target_mtbfa_s=float(d["target_mtbfa_s"]), nominal_s=float(d["nominal_s"]),
-            n_recordings=int(d["n_recordings"]), norm=d["norm"],
-            energy=CusumCalibration(**d["energy"]), channel=CusumCalibration(**d["channel"]),
-            baselines=d["baselines"], arming=d["arming"], bank_file=d.get("bank_file"),
-            extra=d.get("extra", {}),
-            jam=CusumCalibration(**d["jam"]) if d.get("jam") is not None else None,
-            breakage=(CusumCalibration(**d["breakage"]) if d.get("breakage") is not None
-                      else None),
-            stuck=CusumCalibration(**d["stuck"]) if d.get("stuck") is not None else None,
-            jam_long=(CusumCalibration(**d["jam_long"]) if d.get("jam_long") is not None
-                      else None))
-        if cal.settings.get("arm_time_s") is None:
-            raise KeyError("settings.arm_time_s")
-        # made before settings.jam_defer_s: it has no deferred kappa and decides at once
-        cal.settings.setdefault("jam_defer_s", 0.0)
+            conveyor=d["conveyor"], conveyor_hash=d["conveyor_hash"], sensors=sensors,
+            dt_s=dt_s, stiffness_factor=factors[0], mass_factor=factors[1], settings=settings,
+            target_mtbfa_s=target, nominal_s=nominal, n_recordings=n_rec, norm=norm,
+            energy=tests["energy"], channel=tests["channel"], baselines=baselines,
+            arming=arming, bank_file=bank_file, extra=dict(extra), jam=tests["jam"],
+            breakage=tests["breakage"], stuck=tests["stuck"], jam_long=tests["jam_long"],
+            bank_sha256=digest)
         if cal.jam is not None and "jam_side_kappa" not in cal.norm:
             raise KeyError("norm.jam_side_kappa (made by an older chainwatch: recalibrate)")
         if cal.jam_long is not None and "jam_long_side_kappa" not in cal.norm:
@@ -296,6 +634,44 @@ def load_calibration(path: str | Path) -> Calibration:
     if cal.bank_file and not Path(cal.bank_file).is_absolute():
         cal.bank_file = str(path.parent / cal.bank_file)
     return cal
+
+
+def load_calibrated_bank(cal: Calibration, source: str | Path,
+                         note: Callable[[str], None] | None = None) -> Any:
+    """The hypothesis bank of calibration ``cal`` (read from ``source``), once it is the bank
+    the calibration was made with: its SHA-256 is the calibration's ``bank_sha256``.  A
+    calibration made before the hash loads its bank unchecked, said on ``note``.
+
+    Raises
+    ------
+    ConfigError
+        If the calibration names no bank or the bank is missing, not a bank file, of another
+        bank version, or not the calibration's (its hash differs).
+    """
+    from chainwatch.detection.bank import load_bank
+    from chainwatch.fileio import sha256_file
+
+    if not cal.bank_file:
+        raise ConfigError(f"calibration '{source}': bank_file: none named (recalibrate with "
+                          "`chainwatch calibrate`, which writes the bank beside it)")
+    bank = Path(cal.bank_file)
+    if not bank.is_file():
+        raise ConfigError(f"calibration.bank_file: '{cal.bank_file}' not found (the bank "
+                          f"written with calibration '{source}': restore it, or recalibrate)")
+    if cal.bank_sha256 is None:
+        if note is not None:
+            note(f"note: calibration '{source}' records no bank_sha256 (made by an older "
+                 f"chainwatch), so bank '{bank}' is used unchecked: recalibrate to tie them")
+    else:
+        try:
+            got = sha256_file(bank)
+        except OSError as exc:
+            raise ConfigError(f"bank '{bank}': cannot be read: {exc.strerror or exc}") from None
+        if got != cal.bank_sha256:
+            raise ConfigError(f"bank '{bank}' is not the one calibration '{source}' was made "
+                              f"with (sha256 {got[:12]}..., the calibration's "
+                              f"{cal.bank_sha256[:12]}...): recalibrate, or restore the bank")
+    return load_bank(bank)
 
 
 def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count: int,
@@ -758,6 +1134,28 @@ def _drive_norm(drives: list[tuple[np.ndarray, int]]) -> dict[str, Any]:
     return {"drive_sd": sd.tolist(), "drive_z_max": float(np.abs(x / sd).max())}
 
 
+def _check_nominal_length(detector: Detector, rec: Any, number: int) -> None:
+    """Refuse a nominal recording too short for the arming measurement
+    (:func:`measure_arming`: a stationary second half of ``2 ARM_WINDOW_S`` at least, after
+    the arming floor plus ``ARM_WINDOW_S``), its time measured from its first sample; the
+    message says how long it is and how long it must be."""
+    if not isinstance(rec, Recording):
+        raise ConfigError("calibrate: nominal recordings must be Recording objects")
+    t = rec.time
+    t_end = float(t[-1] - t[0])
+    floor = detector.arm_floor_s
+    ref_from = max(0.5 * t_end, floor)
+    if t_end - ref_from < 2 * ARM_WINDOW_S or ref_from - floor < ARM_WINDOW_S:
+        need = 2 * max(2 * ARM_WINDOW_S, floor + ARM_WINDOW_S)
+        raise ConfigError(f"nominal recording {number}: {t.size * detector.dt:.3g} s long "
+                          f"({t.size} sample{'' if t.size == 1 else 's'}), too short to "
+                          "calibrate on: "
+                          f"measuring when the detector arms (at {floor:.2f} s after the start "
+                          f"at the earliest) needs {need:.2f} s from its first sample, a "
+                          f"stationary second half of >= {2 * ARM_WINDOW_S:g} s: record longer "
+                          "runs")
+
+
 def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT_MTBFA_S,
               progress: bool = False, bank: Any = None) -> Calibration:
     """Calibrate ``detector`` on nominal ``recordings`` (an iterable of :class:`Recording`).
@@ -771,7 +1169,15 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     target: each is calibrated for (number of tests) x the target mean time between false
     alarms.
     Sets ``detector.calibration`` and returns it.
+
+    Every time is measured from each recording's first sample
+    (:meth:`~chainwatch.recording.Recording.rebased`).  A recording too short for the arming
+    measurement is refused before any work on it (a list or tuple of recordings: before any
+    work at all).
     """
+    if isinstance(recordings, list | tuple):
+        for number, rec in enumerate(recordings, 1):
+            _check_nominal_length(detector, rec, number)
     detector.calibration = None  # a previous calibration's arming instant must not apply
     whitened, recs_t, arms, monitored, full = [], [], [], [], []
     omega0 = detector.conveyor.spec.drives.head.speed_rad_s
@@ -781,9 +1187,9 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     total = 0.0
     runs = []
     lowest: list[np.ndarray] = []  # per run, (T,) the lowest estimated tension over the ring
-    for rec in recordings:
-        if not isinstance(rec, Recording):
-            raise ConfigError("calibrate: nominal recordings must be Recording objects")
+    for number, rec in enumerate(recordings, 1):
+        _check_nominal_length(detector, rec, number)
+        rec = rec.rebased()  # times from its first sample
         res = detector.residuals(rec)
         w = np.concatenate([res[s].whitened for s in detector.sides], axis=1)
         # copies, not views: a column view would keep the (T, n) estimate (and the drive
@@ -813,6 +1219,14 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     arming["arm_time_s"] = float(given if given is not None else arming["arm_time_s"])
     detector.settings = dataclasses.replace(detector.settings, arm_time_s=arming["arm_time_s"])
     st: DetectorSettings = detector.settings
+    for number, (t_run, *_) in enumerate(runs, 1):  # before the fits and the bank
+        n_armed = t_run.size - detector.arm_index(t_run)
+        if n_armed < 100:
+            raise ConfigError(f"nominal recording {number}: {t_run.size * detector.dt:.3g} s "
+                              f"long, only "
+                              f"{max(n_armed, 0)} samples after the detector arms at "
+                              f"{detector.arm_time_s:.2f} s after its start (100 needed): "
+                              "record longer runs")
 
     def armed_innovations(rs: list[tuple]) -> list[np.ndarray]:  # each run's armed samples
         return [w[detector.arm_index(t):] for t, w, _, _ in rs]

@@ -49,6 +49,16 @@ CONFIG (TOML or JSON) keys, with defaults::
     [detector_settings]             # DetectorSettings fields over their defaults, e.g.
     drive_ar_order = 4              # whiten the drive residuals in time (default 0: not)
 
+The config is validated before any task is submitted (:class:`CampaignConfig`; a bad field is
+one line naming it, its rule and its value): strict types and finite numbers; ranges
+``[low, high]`` with ``low <= high``; counts >= 0 (``calibration_runs`` >= 1); ``rate_hz`` in
+100-20000 Hz; jam factors > 1 (a jam makes its link stiffer); stuck holding forces in N
+(>= 100 N); model errors within +-0.5; fault types from the known ones, no value listed twice;
+``q``, ``located_width`` and ``bank_step`` at most the conveyor's n; onsets after the
+detector's arming floor; calibration runs long enough to measure the arming; the longest run
+within the memory a worker holds for it (:data:`MAX_RUN_BYTES`).  An empty file (or one of
+comments only) is an error, not the default campaign.
+
 Arming: every setup's calibration measures its arming instant (the end of the start-up
 transient on its nominal runs, never before the conveyor's estimate of it,
 :func:`chainwatch.detection.calibration.measure_arming`).
@@ -60,27 +70,46 @@ bank's signatures are measured with the fault at the arming instant (in steady r
 Each (q, model error) is a *setup*: a detector calibrated on its own nominal runs and with its
 own hypothesis bank measured on a prototype given the same model error (a digital twin no better
 than the observer).  Tasks write ``DIR/results/<task_id>.json`` atomically (temporary file +
-rename), so an interrupted campaign rerun with the same DIR skips what is done; DIR keeps the
-config (``DIR/config.json``) and a rerun with another config is refused.  The summary goes
-to ``DIR/summary.json``, ``DIR/summary.md`` and plots in ``DIR/plots/``.
+rename, :mod:`chainwatch.fileio`), so an interrupted campaign rerun with the same DIR skips
+what is done (a result file that does not parse is redone); DIR keeps the config
+(``DIR/config.json``) and a rerun with another config is refused.  A task's error is raised in
+the main process with the task named (an unexpected one with its traceback in
+``DIR/failed_task.txt``).  The summary goes to ``DIR/summary.json`` (strict JSON: NaN and
+infinities are null), ``DIR/summary.md`` and plots in ``DIR/plots/``, every file written
+atomically.
 """
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
+import os
+import pickle
 import tomllib
+import traceback
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import (
+    AfterValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
+from chainwatch import fileio
+from chainwatch.conveyor import _format_validation_error, _Strict
 from chainwatch.detection.alarms import is_located, range_covers
-from chainwatch.errors import ConfigError
+from chainwatch.errors import ChainwatchError, ConfigError
 from chainwatch.points import point_after_travel
-from chainwatch.recording import json_default
 
-__all__ = ["load_config", "run_campaign", "summarise"]
+__all__ = ["CampaignConfig", "check_workers", "load_config", "run_campaign", "summarise",
+           "validate_config"]
 
 CHAIN = ("breakage", "stuck", "jam")
 SENSOR = ("sensor-bias", "sensor-drift", "sensor-stuck", "sensor-noise", "sensor-dropout")
@@ -101,108 +130,396 @@ DEFAULTS: dict[str, Any] = {
 ONSET_AFTER_ARM_DEFAULT = [0.2, 1.2]
 DETECTORS = ("chainwatch", "trend", "zero_speed", "overload")
 
+#: Sample rates a campaign may simulate at (Hz): the detector's shortest windows (10 ms,
+#: ``classify_s``) need 100 Hz; above 1 kHz the prototype integrates one step a sample.
+RATE_HZ_RANGE = (100.0, 20_000.0)
+#: Most runs of one kind per cell or setup (``runs_per_cell``, ``calibration_runs``,
+#: ``nominal_runs``).
+MAX_RUNS = 100_000
+#: Most fault and nominal runs (tasks) in one campaign folder.
+MAX_TASKS = 1_000_000
+#: Most bytes of true tensions (every contact point of every chain, float64) one prototype
+#: run may hold in a worker: 2 GiB.
+MAX_RUN_BYTES = 2 * 2**30
+#: Most samples the prototype simulates in one run (:func:`chainwatch.prototype.simulate`).
+MAX_RUN_SAMPLES = 5e7
+#: Largest campaign config file read (bytes).
+MAX_CONFIG_BYTES = 2**20
+#: Time to connect to a Dask scheduler given by address (s).
+SCHEDULER_TIMEOUT_S = 5.0
+#: Time for the first worker to join such a scheduler (s).
+SCHEDULER_WORKER_WAIT_S = 60.0
+#: The example config named by the message about an empty file.
+EXAMPLE_CONFIG = "campaigns/tiny.toml"
+
+
+# ---------------------------------------------------------------------- config
+def _rule(test: Callable[[Any], bool], rule: str) -> AfterValidator:
+    """A pydantic check: ``test(value)`` or a ValueError saying ``rule``."""
+
+    def check(v: Any) -> Any:
+        if not test(v):
+            raise ValueError(rule)
+        return v
+
+    return AfterValidator(check)
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Count = Annotated[int, Field(ge=0, le=MAX_RUNS)]
+PositiveCount = Annotated[int, Field(ge=1, le=MAX_RUNS)]
+FaultType = Literal["breakage", "stuck", "jam", "sensor-bias", "sensor-drift", "sensor-stuck",
+                    "sensor-noise", "sensor-dropout"]
+
+
+def _range(low_min: float, *, low_open: bool, top: float | None = None, unit: str = "",
+           hint: str = "") -> Any:
+    """The type of a ``[low, high]`` field: two finite numbers with ``low_min < low`` (or
+    ``<=`` when not ``low_open``), ``low <= high`` and ``high <= top`` (if given)."""
+    op = "<" if low_open else "<="
+    rule = (f"must be [low, high] with {low_min:g} {op} low <= high"
+            + (f" <= {top:g}" if top is not None else "") + unit + hint)
+
+    def ok(v: list[float]) -> bool:
+        return (len(v) == 2 and (v[0] > low_min if low_open else v[0] >= low_min)
+                and v[0] <= v[1] and (top is None or v[1] <= top))
+
+    return Annotated[list[Finite], _rule(ok, rule)]
+
+
+ForceRange = _range(0.0, low_open=True, unit=" (N)")
+StuckRange = _range(100.0, low_open=False, unit=" (N)",
+                    hint="; holding forces in N, e.g. [20e3, 50e3] for 20-50 kN")
+DriftRange = _range(0.0, low_open=True, unit=" (N/s)")
+SecondsRange = _range(0.0, low_open=False, unit=" (s)")
+RampRange = _range(0.0, low_open=True, unit=" (s)")
+CoalRange = _range(0.0, low_open=False, top=5000.0, unit=" (kg/m)")
+SpeedRange = _range(0.0, low_open=True, top=2.0, unit=" (x the steady speed)")
+SensorsPerChain = Annotated[int, Field(ge=1)]
+ModelError = Annotated[Finite, _rule(lambda v: -0.5 < v < 0.5,
+                                     "must be an observer stiffness error within (-0.5, 0.5), "
+                                     "e.g. 0.1 for 10 % stiffer")]
+JamFactor = Annotated[Finite, _rule(lambda v: 1.0 < v <= 10.0,
+                                    "a jam makes its link stiffer: must be a stiffness factor "
+                                    "> 1 and <= 10 (the paper's 1.1, 1.5, 2.0)")]
+TwinSpeed = Annotated[Finite, _rule(lambda v: 0.5 <= v <= 2.0,
+                                    "must be a wave-speed factor in [0.5, 2]")]
+
+
+def _bad(field: str, rule: str, got: Any) -> ValueError:
+    """A model-level error in the form of a field's: ``field 'a.b': rule (got value)``."""
+    return ValueError(f"field '{field}': {rule} (got {got!r})")
+
+
+def _stored_inf(value: float | None) -> float:
+    """A float read back from strict JSON, where an infinite value was written as null."""
+    return math.inf if value is None else float(value)
+
+
+def _setup_id(q: int, me: float) -> str:
+    return f"q{q}_me{me:+.2f}"
+
+
+class CampaignConfig(_Strict):
+    """A campaign CONFIG, validated: every field of the module docstring with its type and
+    rule; unknown fields are refused.
+
+    Types are strict (an integer field takes no float or string, a boolean no 0 or 1);
+    numbers are finite.  Forces in N, durations in s, rates in Hz, coal loads in kg/m.  The
+    rules that need the conveyor (``q`` and ``located_width`` at most its n contact points,
+    onsets and run lengths against the detector's arming, the memory of the longest run)
+    are checked against ``conveyor`` loaded here.  :meth:`as_dict` is the dict the campaign
+    runs on and stores.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    conveyor: str = DEFAULTS["conveyor"]
+    q: Annotated[list[SensorsPerChain], Field(min_length=1)] = DEFAULTS["q"]
+    rate_hz: Annotated[float, Field(ge=RATE_HZ_RANGE[0], le=RATE_HZ_RANGE[1],
+                                    allow_inf_nan=False)] = DEFAULTS["rate_hz"]
+    seed: Annotated[int, Field(ge=0)] = DEFAULTS["seed"]
+    faults: Annotated[list[FaultType], Field(min_length=1)] = DEFAULTS["faults"]
+    runs_per_cell: Count = DEFAULTS["runs_per_cell"]
+    stuck_n: StuckRange = DEFAULTS["stuck_n"]
+    jam_factor: Annotated[list[JamFactor], Field(min_length=1)] = DEFAULTS["jam_factor"]
+    bias_n: ForceRange = DEFAULTS["bias_n"]
+    drift_n_s: DriftRange = DEFAULTS["drift_n_s"]
+    noise_burst_n: ForceRange = DEFAULTS["noise_burst_n"]
+    onset_s: SecondsRange | None = None
+    onset_after_arm_s: SecondsRange | None = None
+    after_s: Positive = DEFAULTS["after_s"]
+    coal_kg_per_m: CoalRange = DEFAULTS["coal_kg_per_m"]
+    coal_swing_period_s: Positive = DEFAULTS["coal_swing_period_s"]
+    coal_swing_ramp_s: Positive = DEFAULTS["coal_swing_ramp_s"]
+    sensor_noise_n: ForceRange = DEFAULTS["sensor_noise_n"]
+    speed_factor: SpeedRange | None = None
+    speed_ramp_s: RampRange = DEFAULTS["speed_ramp_s"]
+    speed_change_every_s: Positive = DEFAULTS["speed_change_every_s"]
+    calibration_speed_changes: bool = DEFAULTS["calibration_speed_changes"]
+    model_error: Annotated[list[ModelError], Field(min_length=1)] = DEFAULTS["model_error"]
+    calibration_runs: PositiveCount = DEFAULTS["calibration_runs"]
+    nominal_runs: Count = DEFAULTS["nominal_runs"]
+    nominal_run_s: Positive = DEFAULTS["nominal_run_s"]
+    calibration_run_s: Positive | None = None
+    bank_step: Annotated[int, Field(ge=1)] = DEFAULTS["bank_step"]
+    target_mtbfa_s: Positive = DEFAULTS["target_mtbfa_s"]
+    bank_twin_speed: Annotated[list[TwinSpeed], Field(min_length=1, max_length=5)] = (
+        DEFAULTS["bank_twin_speed"])
+    located_width: Annotated[int, Field(ge=1)] = DEFAULTS["located_width"]
+    slack_n: NonNegative = DEFAULTS["slack_n"]
+    detector_settings: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("conveyor")
+    @classmethod
+    def _conveyor_loads(cls, v: str) -> str:
+        from chainwatch.conveyor import load_conveyor
+
+        try:
+            load_conveyor(v)
+        except (ValueError, OSError) as exc:  # ConfigError, undecodable file, unreadable
+            raise ValueError(" ".join(str(exc).split())) from None
+        return v
+
+    @field_validator("q", "faults")
+    @classmethod
+    def _distinct(cls, v: list[Any]) -> list[Any]:
+        twice = sorted({x for x in v if v.count(x) > 1}, key=str)
+        if twice:
+            raise ValueError(f"{twice[0]!r} is listed twice")
+        return v
+
+    @field_validator("model_error")
+    @classmethod
+    def _distinct_setups(cls, v: list[float]) -> list[float]:
+        ids = [_setup_id(1, me)[3:] for me in v]
+        twice = sorted({i for i in ids if ids.count(i) > 1})
+        if twice:
+            raise ValueError(f"two model errors make the same setup {twice[0]} (the setups "
+                             "are named by the model error to 0.01)")
+        return v
+
+    @field_validator("detector_settings")
+    @classmethod
+    def _settings_valid(cls, v: dict[str, Any]) -> dict[str, Any]:
+        _detector_settings(v)
+        return v
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> CampaignConfig:
+        from chainwatch.conveyor import load_conveyor
+        from chainwatch.detection.calibration import ARM_WINDOW_S, settling_estimate_s
+
+        if self.onset_s is not None and self.onset_after_arm_s is not None:
+            raise ValueError("field 'onset_s': give onset_s (absolute) or onset_after_arm_s "
+                             "(after the measured arming), not both")
+        if not self.speed_change_every_s > self.speed_ramp_s[1]:
+            raise _bad("speed_change_every_s", "must be a number of seconds longer than the "
+                       "longest speed ramp (speed_ramp_s)", self.speed_change_every_s)
+        conv = load_conveyor(self.conveyor)
+        n, name = conv.n, self.conveyor
+        for i, q in enumerate(self.q):
+            if q > n:
+                raise _bad(f"q.{i}", f"sensors a chain: at most the {n} contact points of "
+                           f"conveyor '{name}'", q)
+        for field in ("located_width", "bank_step"):
+            if getattr(self, field) > n:
+                raise _bad(field, f"points: at most the {n} contact points of conveyor "
+                           f"'{name}'", getattr(self, field))
+        settings = _detector_settings(self.detector_settings)
+        floor = conv.startup_ramp_s + settings.arm_delay_s
+        n_tau = float(settings.arm_time_constants)
+        arm_low = max(floor, settling_estimate_s(conv, n_tau) if n_tau > 0 else 0.0)
+        if self.onset_s is not None and self.onset_s[0] <= arm_low:
+            raise _bad("onset_s", f"onsets from {self.onset_s[0]:g} s are before the detector "
+                       f"can arm ({arm_low:.2f} s on '{name}': the start-up ramp + arm_delay_s, "
+                       "never before the conveyor's settling estimate); use onset_after_arm_s",
+                       self.onset_s)
+        cal_s = self.calibration_run_s or self.nominal_run_s
+        cal_field = ("calibration_run_s" if self.calibration_run_s is not None
+                     else "nominal_run_s")
+        need = max(4 * ARM_WINDOW_S, 2 * (floor + ARM_WINDOW_S))
+        if cal_s < need:
+            dflt = "" if cal_field == "calibration_run_s" else " (calibration_run_s not given)"
+            raise _bad(cal_field, f"calibration runs of {cal_s:g} s{dflt} are too short to measure "
+                       f"the arming instant: they need >= {need:.1f} s on '{name}' (a "
+                       f"stationary second half of >= {2 * ARM_WINDOW_S:g} s after the arming "
+                       f"floor at {floor:.2f} s)", cal_s)
+        if self.nominal_runs and not self.nominal_run_s > arm_low:
+            raise _bad("nominal_run_s", f"held-out nominal runs of {self.nominal_run_s:g} s end "
+                       f"before the detector can arm ({arm_low:.2f} s on '{name}')",
+                       self.nominal_run_s)
+        # the measured arming comes before the middle of the calibration runs
+        arm_high = max(arm_low, 0.5 * cal_s)
+        runs = [(cal_field, cal_s)]
+        if self.nominal_runs:
+            runs.append(("nominal_run_s", self.nominal_run_s))
+        if self.runs_per_cell:
+            onset = (self.onset_s[1] if self.onset_s is not None else
+                     arm_high + (self.onset_after_arm_s or ONSET_AFTER_ARM_DEFAULT)[1])
+            runs.append(("after_s", onset + self.after_s))
+        per_sample = conv.spec.num_chains * n * 8
+        for field, secs in runs:
+            samples = secs * self.rate_hz + 1
+            if samples * per_sample > MAX_RUN_BYTES or samples > MAX_RUN_SAMPLES:
+                what = "fault runs (onset + after_s)" if field == "after_s" else "runs"
+                raise _bad(field, f"{what} of up to {secs:g} s at {self.rate_hz:g} Hz hold "
+                           f"{samples * per_sample / 2**30:.1f} GiB of true tensions in a "
+                           f"worker ({samples:.3g} samples of {n} points x "
+                           f"{conv.spec.num_chains} chains), more than "
+                           f"{MAX_RUN_BYTES / 2**30:g} GiB or {MAX_RUN_SAMPLES:.0e} samples; "
+                           "use shorter runs or a lower rate_hz", secs)
+        tasks = len(self.q) * len(self.model_error) * (
+            len(self.faults) * self.runs_per_cell + self.nominal_runs)
+        if tasks > MAX_TASKS:
+            raise _bad("runs_per_cell", f"the campaign would run {tasks} fault and nominal runs "
+                       f"(q x model_error x (faults x runs_per_cell + nominal_runs)), more "
+                       f"than {MAX_TASKS}; split it into several campaigns", self.runs_per_cell)
+        return self
+
+    def as_dict(self) -> dict[str, Any]:
+        """The config as the campaign's tasks take it and ``DIR/config.json`` stores it: every
+        field, ``onset_after_arm_s`` filled in when no onsets are given and
+        ``calibration_run_s`` when not given (``nominal_run_s``)."""
+        cfg = self.model_dump()
+        if cfg["onset_s"] is None and cfg["onset_after_arm_s"] is None:
+            cfg["onset_after_arm_s"] = list(ONSET_AFTER_ARM_DEFAULT)
+        if cfg["calibration_run_s"] is None:
+            cfg["calibration_run_s"] = cfg["nominal_run_s"]
+        return cfg
+
+
+def validate_config(raw: Mapping[str, Any], source: str = "config") -> dict[str, Any]:
+    """Validate a campaign config held in a mapping (a parsed file, or a dict); return it as
+    the campaign runs on it (:meth:`CampaignConfig.as_dict`).
+
+    Parameters
+    ----------
+    raw : the fields (missing ones take their defaults).
+    source : how messages name the config, e.g. ``"'campaigns/quick.toml'"``.
+
+    Raises
+    ------
+    ConfigError
+        One line ``campaign <source>: ...`` naming every field that breaks a rule (dotted
+        path, e.g. ``field 'q.1'``), the rule and the value; an unknown key is named with the
+        known ones.
+    """
+    head = f"campaign {source}"
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{head}: must be a table of fields (got {type(raw).__name__})")
+    # a JSON round trip: tuples become lists, numpy scalars numbers, as in a parsed file
+    try:
+        data = json.loads(json.dumps(dict(raw), default=fileio.json_default))
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{head}: {exc}") from None
+    unknown = sorted(set(data) - set(CampaignConfig.model_fields), key=str)
+    if unknown:
+        near = difflib.get_close_matches(unknown[0], list(CampaignConfig.model_fields), n=1)
+        raise ConfigError(f"{head}: unknown key '{unknown[0]}'"
+                          + (f" (did you mean '{near[0]}'?)" if near else "")
+                          + f"; known: {', '.join(sorted(CampaignConfig.model_fields))}")
+    try:
+        model = CampaignConfig.model_validate(data)
+    except ValidationError as exc:
+        # the conveyor's one-line form, headed by the campaign
+        text = _format_validation_error(exc, source).removeprefix(f"conveyor {source}: ")
+        raise ConfigError(f"{head}: {text}") from None
+    return model.as_dict()
+
 
 def load_config(path: str | Path) -> dict[str, Any]:
-    """Read and validate a campaign CONFIG (TOML or JSON); unknown keys are errors."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"campaign config '{path}': no such file")
-    try:
-        raw = (json.loads(path.read_text()) if path.suffix.lower() == ".json"
-               else tomllib.loads(path.read_text()))
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"campaign config '{path}': cannot be parsed: {exc}") from None
-    bad = sorted(set(raw) - set(DEFAULTS))
-    if bad:
-        raise ConfigError(f"campaign config: unknown key '{bad[0]}' (known: "
-                          f"{', '.join(sorted(DEFAULTS))})")
-    cfg = {**DEFAULTS, **raw}
-    for f in cfg["faults"]:
-        if f not in CHAIN + SENSOR:
-            raise ConfigError(f"campaign config faults: unknown fault type {f!r}")
-    for key in ("q", "model_error", "faults"):
-        if not isinstance(cfg[key], list) or not cfg[key]:
-            raise ConfigError(f"campaign config {key}: must be a non-empty list")
-    for key in ("runs_per_cell", "calibration_runs", "nominal_runs", "bank_step"):
-        if not isinstance(cfg[key], int) or cfg[key] < 0 or (
-                key not in ("nominal_runs", "runs_per_cell") and cfg[key] < 1):
-            raise ConfigError(f"campaign config {key}: must be a positive integer")
-    for q in cfg["q"]:
-        if not isinstance(q, int) or q < 1:
-            raise ConfigError(f"campaign config q: {q!r} must be a positive integer")
-    for me in cfg["model_error"]:
-        if not -0.5 < float(me) < 0.5:
-            raise ConfigError(f"campaign config model_error: {me!r} must be within +-0.5")
-    if cfg["onset_s"] is not None and cfg["onset_after_arm_s"] is not None:
-        raise ConfigError("campaign config onset_s: give onset_s (absolute) or "
-                          "onset_after_arm_s (after the measured arming), not both")
-    if cfg["onset_s"] is None and cfg["onset_after_arm_s"] is None:
-        cfg["onset_after_arm_s"] = list(ONSET_AFTER_ARM_DEFAULT)
-    for key in ("onset_s", "onset_after_arm_s"):
-        v = cfg[key]
-        if v is None:
-            continue
-        if (not isinstance(v, list) or len(v) != 2
-                or not all(isinstance(x, int | float) for x in v) or not 0 <= v[0] <= v[1]):
-            raise ConfigError(f"campaign config {key}: must be [low, high] with 0 <= low <= high"
-                              " (s)")
-    if cfg["onset_s"] is not None:
-        from chainwatch.conveyor import load_conveyor
-        from chainwatch.detection.detector import DetectorSettings
+    """Read and validate a campaign CONFIG file (TOML, or JSON by its ``.json`` suffix).
 
-        floor = load_conveyor(cfg["conveyor"]).startup_ramp_s + DetectorSettings().arm_delay_s
-        if cfg["onset_s"][0] <= floor:
-            raise ConfigError(f"campaign config onset_s: onsets from {cfg['onset_s'][0]:g} s are "
-                              f"before the detector can arm ({floor:g} s = start-up ramp + "
-                              "arm_delay_s); use onset_after_arm_s")
-    if cfg["calibration_run_s"] is None:
-        cfg["calibration_run_s"] = cfg["nominal_run_s"]
-    for key in ("nominal_run_s", "calibration_run_s", "coal_swing_period_s",
-                "coal_swing_ramp_s"):
-        if not isinstance(cfg[key], int | float) or not cfg[key] > 0:
-            raise ConfigError(f"campaign config {key}: must be a positive number (s)")
-    if not isinstance(cfg["located_width"], int) or cfg["located_width"] < 1:
-        raise ConfigError("campaign config located_width: must be a positive integer (points)")
-    if not isinstance(cfg["slack_n"], int | float) or not cfg["slack_n"] >= 0:
-        raise ConfigError("campaign config slack_n: must be a number >= 0 (N)")
-    for key, top in (("speed_factor", 2.0), ("speed_ramp_s", math.inf)):
-        v = cfg[key]
-        if v is None and key == "speed_factor":
-            continue
-        if (not isinstance(v, list) or len(v) != 2
-                or not all(isinstance(x, int | float) for x in v)
-                or not 0 < v[0] <= v[1] <= top):
-            raise ConfigError(f"campaign config {key}: must be [low, high] with 0 < low <= high"
-                              + (f" <= {top:g}" if math.isfinite(top) else " (s)"))
-    if not isinstance(cfg["calibration_speed_changes"], bool):
-        raise ConfigError("campaign config calibration_speed_changes: must be true or false")
-    every = cfg["speed_change_every_s"]
-    if not isinstance(every, int | float) or not every > cfg["speed_ramp_s"][1]:
-        raise ConfigError("campaign config speed_change_every_s: must be a number of seconds "
-                          "longer than the longest speed ramp (speed_ramp_s)")
-    _settings(cfg)
-    return cfg
+    Returns
+    -------
+    dict
+        The config as the campaign runs on it (:func:`validate_config`).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and what is wrong: no such file, not readable, not UTF-8
+        text, not valid TOML / JSON, empty (or only comments), or a field that breaks a rule
+        (:class:`CampaignConfig`).
+    """
+    path = Path(path)
+    head = f"campaign '{path}'"
+    if not path.is_file():
+        raise ConfigError(f"{head}: no such file")
+    try:
+        size = path.stat().st_size
+        if size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{head}: {size} bytes, too large for a campaign config "
+                              f"(at most {MAX_CONFIG_BYTES} bytes); see {EXAMPLE_CONFIG}")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{head}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        text = data.decode("utf-8").removeprefix("\ufeff")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{head}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                          f"{exc.start}); a campaign config is a TOML file, see "
+                          f"{EXAMPLE_CONFIG}") from None
+    is_json = path.suffix.lower() == ".json"
+    if not is_json and "\x00" in text:
+        raise ConfigError(f"{head}: not valid TOML: a NUL byte at offset {text.index(chr(0))}"
+                          f" (a binary file?); see {EXAMPLE_CONFIG}")
+    try:
+        raw = json.loads(text) if is_json else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        kind = "JSON" if is_json else "TOML"
+        raise ConfigError(f"{head}: not valid {kind}: {' '.join(str(exc).split())}") from None
+    except RecursionError:
+        raise ConfigError(f"{head}: nested too deeply to be a campaign config") from None
+    if is_json and not isinstance(raw, dict):
+        raise ConfigError(f"{head}: must be a JSON object of fields (got "
+                          f"{type(raw).__name__}); see {EXAMPLE_CONFIG}")
+    if not raw:
+        raise ConfigError(f"{head}: empty; see {EXAMPLE_CONFIG} for the fields")
+    return validate_config(raw, f"'{path}'")
+
+
+def _detector_settings(values: Any):
+    """:class:`~chainwatch.detection.detector.DetectorSettings` of a campaign's
+    ``detector_settings`` table (its fields over their defaults; the arming instant is
+    measured, not given); a ValueError (a :class:`ConfigError`) names a bad one."""
+    from chainwatch.detection.detector import DetectorSettings
+
+    if not isinstance(values, dict):
+        raise ConfigError("must be a table of detector settings")
+    known = DetectorSettings.settable()
+    bad = sorted(set(values) - set(known), key=str)
+    if bad:
+        raise ConfigError(f"unknown setting '{bad[0]}' (known: {', '.join(sorted(known))})")
+    try:
+        return DetectorSettings(**values)
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise ConfigError(" ".join(str(exc).split())) from None
 
 
 def _settings(cfg: dict[str, Any]):
     """The detector settings of a campaign's setups (``detector_settings``, a table of
     :class:`~chainwatch.detection.detector.DetectorSettings` fields over its defaults; the
     arming instant is measured, not given), validated."""
-    from chainwatch.detection.detector import DetectorSettings
-
-    v = cfg.get("detector_settings", {})
-    if not isinstance(v, dict):
-        raise ConfigError("campaign config detector_settings: must be a table of detector "
-                          "settings")
-    known = DetectorSettings.settable()
-    bad = sorted(set(v) - set(known))
-    if bad:
-        raise ConfigError(f"campaign config detector_settings: unknown setting '{bad[0]}' "
-                          f"(known: {', '.join(sorted(known))})")
     try:
-        return DetectorSettings(**v)
+        return _detector_settings(cfg.get("detector_settings", {}))
     except ConfigError as exc:
         raise ConfigError(f"campaign config detector_settings: {exc}") from None
+
+
+def check_workers(n_workers: Any) -> None:
+    """Refuse a number of local worker processes (``--workers``) that is not an integer
+    from 1 to 4 x this machine's cores."""
+    top = 4 * (os.cpu_count() or 1)
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise ConfigError(f"--workers: must be an integer >= 1 (got {n_workers!r})")
+    if n_workers > top:
+        raise ConfigError(f"--workers: {n_workers} worker processes on {os.cpu_count()} cores; "
+                          f"use at most {top} (or a Dask scheduler, --scheduler, for more "
+                          "machines)")
 
 
 def speed_changes(cfg: dict[str, Any], rng: np.random.Generator, duration_s: float,
@@ -257,15 +574,26 @@ def layout(n: int, q: int) -> list[int]:
     return sorted({p % n + 1 if p in sprockets else p for p in pts})
 
 
-def _setup_id(q: int, me: float) -> str:
-    return f"q{q}_me{me:+.2f}"
-
-
 def _atomic_json(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, default=json_default))
-    tmp.replace(path)
+    """Write ``data`` to ``path`` as strict JSON (NaN and infinities as null), atomically."""
+    fileio.write_text(path, fileio.strict_json(data))
+
+
+def _read_json(path: Path, what: str) -> Any:
+    """A JSON file the campaign wrote, or a ConfigError naming it (``what``: what it is)."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{what} '{path}': cannot be read ({' '.join(str(exc).split())}); "
+                          "delete it and rerun the campaign to redo it") from None
+
+
+def _done(path: Path) -> bool:
+    """Whether a task's result file is there and complete (JSON that parses)."""
+    try:
+        return isinstance(json.loads(path.read_text(encoding="utf-8")), dict)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
 
 
 # ---------------------------------------------------------------------- worker side
@@ -425,7 +753,8 @@ def fault_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str,
                        sensor_model=SensorModel(noise_n=noise),
                        drives=DriveOptions(speed_changes=changes))
         alarms = _run_all(det, rec)
-        armed_s = max(0.0, truth["onset"] - rec.time[det.arm_index(rec.time)])
+        first = min(det.arm_index(rec.time), rec.time.size - 1)
+        armed_s = max(0.0, truth["onset"] - rec.time[first])
     _atomic_json(Path(out_path), {"task": task_id, "setup": _setup_id(q, me), "q": q,
                                   "model_error": me, "truth": truth, "coal_kg_per_m": coal,
                                   "sensor_noise_n": noise, "seed": seed, "alarms": alarms,
@@ -454,7 +783,8 @@ def nominal_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str
                                       noise_n=tuple(cfg["sensor_noise_n"]),
                                       speed_changes=changes))
         alarms = _run_all(det, rec)
-        armed_s = float(rec.time[-1] - rec.time[det.arm_index(rec.time)])
+        first = det.arm_index(rec.time)
+        armed_s = float(rec.time[-1] - rec.time[first]) if first < rec.time.size else 0.0
         tails = _tail_record(det, rec)
         truth = _slack_record(rec.time, _lowest_true_tension(rec), det.arm_time_s,
                               cfg["slack_n"])
@@ -615,33 +945,142 @@ def _tail_check(noms: list[dict], cals: dict[str, dict], q: int,
 
 
 # ---------------------------------------------------------------------- driver
+class _Failed:
+    """A task's exception carried back as the task's result, so that no worker logs a
+    traceback: its type name, message, formatted traceback and (when it pickles) itself."""
+
+    def __init__(self, exc: Exception) -> None:
+        self.kind = type(exc).__name__
+        self.message = " ".join(str(exc).split())
+        self.chainwatch = isinstance(exc, ChainwatchError)
+        self.trace = traceback.format_exc()
+        try:
+            self.exc: Exception | None = pickle.loads(pickle.dumps(exc))
+        except Exception:
+            self.exc = None
+
+
+def _guarded(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` in a worker, an exception returned as :class:`_Failed`."""
+    try:
+        return fn(*args)
+    except Exception as exc:
+        return _Failed(exc)
+
+
+def _outcome(result: Any, what: str, out: Path, echo: Callable[[str], Any]) -> Any:
+    """A task's result; a failed task's exception raised in the main process: a chainwatch
+    error with the task named, any other after its traceback is written to
+    ``DIR/failed_task.txt``."""
+    if not isinstance(result, _Failed):
+        return result
+    exc = result.exc
+    if result.chainwatch and exc is not None:
+        exc.args = (f"campaign {what}: {result.message}",)
+        raise exc
+    with_trace = f"{what}: {result.kind}: {result.message}\n\n{result.trace}"
+    try:
+        path = fileio.write_text(out / "failed_task.txt", with_trace)
+        echo(f"campaign: {what} failed; its traceback is in {path}")
+    except OSError:
+        pass
+    raise exc if exc is not None else RuntimeError(f"{result.kind}: {result.message}")
+
+
+def _check_out(out: Path, cfg: dict[str, Any]) -> None:
+    """Refuse an output folder that is a file or cannot be written, or that holds a
+    campaign with another config (a key missing there counts as its default)."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out '{out}': is a file, give a folder")
+    fileio.check_writable(out / "config.json", "--out")
+    stored = out / "config.json"
+    if not stored.is_file():
+        return
+    old = _read_json(stored, "--out: the campaign config")
+    if not isinstance(old, dict):
+        raise ConfigError(f"--out: '{stored}' is not a campaign config; use a new folder")
+    diff = sorted(k for k in set(old) | set(cfg)
+                  if old.get(k, DEFAULTS.get(k)) != cfg.get(k, DEFAULTS.get(k)))
+    if diff:
+        raise ConfigError(f"--out: '{out}' holds a campaign with another config ({diff[0]}: "
+                          f"{old.get(diff[0])!r} there, {cfg.get(diff[0])!r} now); resume "
+                          "with the same config or use a new folder")
+
+
+def _connect(scheduler: str | None, n_workers: int, processes: bool):
+    """A Dask client, and the local cluster it runs on (None for ``scheduler``).  A scheduler
+    that cannot be reached within :data:`SCHEDULER_TIMEOUT_S`, or that no worker joins within
+    :data:`SCHEDULER_WORKER_WAIT_S`, is a ConfigError."""
+    from dask.distributed import Client, LocalCluster
+
+    if not scheduler:
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
+                               dashboard_address=":0")
+        return Client(cluster), cluster
+    try:
+        client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+    except (OSError, ValueError, TypeError, TimeoutError) as exc:
+        raise ConfigError(f"--scheduler '{scheduler}': cannot connect to a Dask scheduler "
+                          f"({' '.join(str(exc).split())})") from None
+    try:
+        client.wait_for_workers(1, timeout=SCHEDULER_WORKER_WAIT_S)
+    except (OSError, TimeoutError):
+        client.close()
+        raise ConfigError(f"--scheduler '{scheduler}': no worker joined the scheduler within "
+                          f"{SCHEDULER_WORKER_WAIT_S:g} s; start one (`dask worker "
+                          f"{scheduler}`)") from None
+    return client, None
+
+
+def _check_setups(cfg: dict[str, Any], sdirs: dict[tuple[int, float], str]) -> None:
+    """Against every calibrated setup's measured arming instant: absolute onsets after it
+    (:func:`check_onsets`) and held-out nominal runs that outlast it."""
+    for (q, me), sdir in sdirs.items():
+        path = Path(sdir) / "calibration.json"
+        if not path.is_file():
+            continue
+        cal = _read_json(path, "calibration")
+        arm = cal.get("settings", {}).get("arm_time_s") if isinstance(cal, dict) else None
+        if not isinstance(arm, int | float):
+            continue
+        sid = _setup_id(q, me)
+        check_onsets(cfg, sid, float(arm))
+        if cfg["nominal_runs"] and not cfg["nominal_run_s"] > arm:
+            raise ConfigError(f"campaign config nominal_run_s: held-out nominal runs of "
+                              f"{cfg['nominal_run_s']:g} s end before setup {sid}'s measured "
+                              f"arming at {arm:.2f} s; make them longer")
+
+
 def run_campaign(cfg: dict[str, Any], out_dir: str | Path, *, scheduler: str | None = None,
                  n_workers: int = 2, processes: bool = True, progress: bool = True,
                  echo=print) -> dict[str, Any]:
-    """Run (or resume) a campaign into ``out_dir``; return the summary."""
-    from dask.distributed import Client, LocalCluster, as_completed
+    """Run (or resume) a campaign into ``out_dir``; return the summary.
 
+    Everything is checked in this process before a task is submitted: the config
+    (:func:`validate_config`), ``n_workers`` (:func:`check_workers`), the folder (a file, not
+    writable, or a campaign of another config there), the scheduler (reached within
+    :data:`SCHEDULER_TIMEOUT_S`), and after calibration each setup's arming against the
+    onsets and run lengths.  A task's error is raised here, the task named.
+
+    Raises
+    ------
+    ConfigError
+        For any of the above, one line.
+    """
+    from dask.distributed import as_completed
+
+    check_workers(n_workers)
+    cfg = validate_config(cfg)
     out = Path(out_dir)
-    stored = out / "config.json"
-    if stored.is_file():
-        old = json.loads(stored.read_text())
-        new = json.loads(json.dumps(cfg))
-        diff = sorted(k for k in set(old) | set(new)
-                      if old.get(k, DEFAULTS.get(k)) != new.get(k, DEFAULTS.get(k)))
-        if diff:
-            raise ConfigError(f"--out: '{out}' holds a campaign with another config ({diff[0]}: "
-                              f"{old.get(diff[0])!r} there, {new.get(diff[0])!r} now); resume "
-                              "with the same config or use a new folder")
-    (out / "results").mkdir(parents=True, exist_ok=True)
-    stored.write_text(json.dumps(cfg, indent=1))
-    if scheduler:
-        client = Client(scheduler)
-        cluster = None
-    else:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
-                               dashboard_address=":0")
-        client = Client(cluster)
+    _check_out(out, cfg)
+    client, cluster = _connect(scheduler, n_workers, processes)
     try:
+        try:
+            (out / "results").mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"--out '{out}': cannot create its results folder "
+                              f"({exc.strerror or exc})") from None
+        fileio.write_text(out / "config.json", fileio.strict_json(cfg, indent=1))
         setups = [(q, float(me)) for q in cfg["q"] for me in cfg["model_error"]]
         sdirs = {s: str((out / "setups" / _setup_id(*s)).resolve()) for s in setups}
         todo = [s for s in setups if not (Path(sdirs[s]) / "calibration.json").is_file()]
@@ -654,7 +1093,7 @@ def run_campaign(cfg: dict[str, Any], out_dir: str | Path, *, scheduler: str | N
                     tasks.append(("fault", q, me, tid, kind, i))
             for i in range(cfg["nominal_runs"]):
                 tasks.append(("nominal", q, me, f"{sid}_nominal_{i:04d}", None, i))
-        pending = [t for t in tasks if not (out / "results" / f"{t[3]}.json").is_file()]
+        pending = [t for t in tasks if not _done(out / "results" / f"{t[3]}.json")]
         echo(f"campaign: {len(setups)} setups ({len(todo)} to calibrate), {len(tasks)} tasks "
              f"({len(tasks) - len(pending)} already done) -> {out}")
         bar = None
@@ -673,24 +1112,27 @@ def run_campaign(cfg: dict[str, Any], out_dir: str | Path, *, scheduler: str | N
         try:
             if todo:
                 t_s = bar.add_task("calibrating setups", total=len(todo)) if bar else None
-                futs = [client.submit(setup_task, cfg, q, me, sdirs[(q, me)], pure=False)
-                        for q, me in todo]
-                for f in as_completed(futs):
-                    f.result()
+                names = {client.submit(_guarded, setup_task, cfg, q, me, sdirs[(q, me)],
+                                       pure=False): f"setup {_setup_id(q, me)}"
+                         for q, me in todo}
+                for f in as_completed(list(names)):
+                    _outcome(f.result(), names[f], out, echo)
                     if bar:
                         bar.advance(t_s)
+            _check_setups(cfg, sdirs)
             t_r = bar.add_task("fault and nominal runs", total=len(pending)) if bar else None
-            futs = []
+            names = {}
             for kind_t, q, me, tid, kind, i in pending:
                 path = str(out / "results" / f"{tid}.json")
                 if kind_t == "fault":
-                    futs.append(client.submit(fault_task, cfg, q, me, sdirs[(q, me)], tid, kind,
-                                              i, path, pure=False))
+                    f = client.submit(_guarded, fault_task, cfg, q, me, sdirs[(q, me)], tid,
+                                      kind, i, path, pure=False)
                 else:
-                    futs.append(client.submit(nominal_task, cfg, q, me, sdirs[(q, me)], tid, i,
-                                              path, pure=False))
-            for f in as_completed(futs):
-                f.result()
+                    f = client.submit(_guarded, nominal_task, cfg, q, me, sdirs[(q, me)], tid,
+                                      i, path, pure=False)
+                names[f] = f"task {tid}"
+            for f in as_completed(list(names)):
+                _outcome(f.result(), names[f], out, echo)
                 if bar:
                     bar.advance(t_r)
         finally:
@@ -823,10 +1265,11 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
     n = conv.n
     geometry = (conv.chain_speed_m_s, conv.loop_length_m / n)
     width = int(cfg.get("located_width", DEFAULTS["located_width"]))
-    rows = [json.loads(p.read_text()) for p in sorted((out / "results").glob("*.json"))]
+    rows = [_read_json(p, "campaign result")
+            for p in sorted((out / "results").glob("*.json"))]
     cals = {}
     for p in sorted((out / "setups").glob("*/calibration.json")):
-        cals[p.parent.name] = json.loads(p.read_text())
+        cals[p.parent.name] = _read_json(p, "calibration")
     summary: dict[str, Any] = {"conveyor": cfg["conveyor"], "located_width": width,
                                "slack_n": cfg.get("slack_n", DEFAULTS["slack_n"]),
                                "groups": {}}
@@ -846,7 +1289,8 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
                 "arm_time_s": c["settings"].get("arm_time_s"),
                 "settling_conveyor_estimate_s": arm.get("conveyor_estimate_s"),
                 "calibration_nominal_h": c["nominal_s"] / 3600,
-                "extrapolated_mtbfa_h": c["extra"].get("extrapolated_mtbfa_s", math.nan) / 3600,
+                "extrapolated_mtbfa_h": _stored_inf(
+                    c["extra"].get("extrapolated_mtbfa_s", math.nan)) / 3600,
                 "energy_threshold": c["energy"]["threshold"],
                 "energy_max_nominal": c["energy"]["max_nominal"],
                 "channel_threshold": c["channel"]["threshold"],
@@ -932,8 +1376,8 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
         grp["held_out_mtbfa_pooled_h"] = _held_out_mtbfa_pooled(noms, cals, q)
         summary["groups"][str(q)] = grp
         _plots(out / "plots", q, grp, faults, n, width, geometry)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default))
-    (out / "summary.md").write_text(summary_markdown(summary))
+    fileio.write_text(out / "summary.json", fileio.strict_json(summary, indent=1))
+    fileio.write_text(out / "summary.md", summary_markdown(summary))
     return summary
 
 
@@ -953,7 +1397,7 @@ def _calibration_chain_state(out: Path, q: int) -> dict[str, Any] | None:
     slack after arming, and their lowest true tension (N); None if no setup recorded it."""
     runs = []
     for p in sorted((out / "setups").glob(f"q{q}_*/truth.json")):
-        runs += json.loads(p.read_text())["calibration_runs"]
+        runs += _read_json(p, "calibration ground truth")["calibration_runs"]
     if not runs:
         return None
     lows = [r["lowest_n"] for r in runs if r["lowest_n"] is not None]
@@ -1153,7 +1597,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                 lines += ["Fitted on the held-out runs alone (a generalised Pareto tail above "
                           "the same base levels, every test), the mean time between false "
                           "alarms at the thresholds: " + ", ".join(
-                              f"{sid} {v:.3g} h" for sid, v in hm.items()) + ".", ""]
+                              f"{sid} {_fmt(v, 1, '{:.3g}')} h" for sid, v in hm.items())
+                          + ".", ""]
             hp = grp.get("held_out_mtbfa_pooled_h")
             if hp is not None:
                 lines += ["Fitted on the held-out runs of all the layout's setups together "
@@ -1221,12 +1666,22 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _save_png(fig: Any, path: Path) -> None:
+    """Save ``fig`` as a PNG at ``path`` atomically (:mod:`chainwatch.fileio`) and close it."""
+    from chainwatch.plots import _pyplot
+
+    try:
+        with fileio.atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+    finally:
+        _pyplot().close(fig)
+
+
 def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
            width: int, geometry: tuple[float, float]) -> None:
     from chainwatch.plots import _pyplot
 
     plt = _pyplot()
-    pdir.mkdir(parents=True, exist_ok=True)
     dets = grp["detectors"]
     kinds = list(dets["chainwatch"]["by_type"])
     fig, axes = plt.subplots(1, max(len(kinds), 1), figsize=(3.2 * max(len(kinds), 1), 3),
@@ -1245,8 +1700,7 @@ def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
     axes[0][0].set_ylabel("fraction detected")
     if axes[0][0].get_legend_handles_labels()[0]:
         axes[0][0].legend(fontsize=7)
-    fig.savefig(pdir / f"delay_ecdf_q{q}.png", dpi=110)
-    plt.close(fig)
+    _save_png(fig, pdir / f"delay_ecdf_q{q}.png")
     # confusion matrix of our detector
     labels = ["breakage", "jam", "stuck", "sensor", "missed"]
     true_l = ["breakage", "jam", "stuck", "sensor"]
@@ -1278,8 +1732,7 @@ def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
     a2.set_ylabel(f"located chain faults (range <= {width} points)")
     a2.legend(fontsize=8)
     a2.set_title("location error")
-    fig.savefig(pdir / f"confusion_location_q{q}.png", dpi=110)
-    plt.close(fig)
+    _save_png(fig, pdir / f"confusion_location_q{q}.png")
     # every detector side by side: detection rate per fault type, false alarms with bound
     fig, (b1, b2) = plt.subplots(1, 2, figsize=(11, 3.5), constrained_layout=True,
                                  gridspec_kw={"width_ratios": [3, 1]})
@@ -1306,5 +1759,4 @@ def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
     b2.set_ylim(bottom=0.0)
     b2.legend(fontsize=7)
     b2.set_title(f"{dets['chainwatch']['hours_monitored']:.2f} h fault-free", fontsize=9)
-    fig.savefig(pdir / f"detectors_q{q}.png", dpi=110)
-    plt.close(fig)
+    _save_png(fig, pdir / f"detectors_q{q}.png")

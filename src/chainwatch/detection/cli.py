@@ -3,7 +3,6 @@ faults."""
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -28,15 +27,39 @@ def _sensors_from(specs: tuple[str, ...], n: int, rec_points: dict[str, list[int
     return {s: list(p) for s, p in rec_points.items() if p}
 
 
-def load_calibration_and_bank(path: str):
-    """A calibration file and the hypothesis bank it names (refused when the bank is missing)."""
-    from chainwatch.detection.bank import load_bank
-    from chainwatch.detection.calibration import load_calibration
+def _note(text: str) -> None:
+    click.echo(text, err=True)
+
+
+def load_calibration_and_bank(path: str, note=_note):
+    """A calibration file and the hypothesis bank it names, its values checked and the bank
+    refused when it is missing, unreadable or not the one the calibration was made with
+    (:func:`~chainwatch.detection.calibration.load_calibrated_bank`; ``note`` says when an
+    older calibration has no hash to check the bank by; on stderr by default)."""
+    from chainwatch.detection.calibration import load_calibrated_bank, load_calibration
 
     cal = load_calibration(path)
-    if not cal.bank_file or not Path(cal.bank_file).is_file():
-        raise ConfigError(f"calibration.bank_file: '{cal.bank_file}' not found")
-    return cal, load_bank(cal.bank_file)
+    return cal, load_calibrated_bank(cal, path, note=note)
+
+
+def calibration_inputs(path: str | None) -> list[Path]:
+    """The files of a ``--calibration`` option (none without it), for the check that no output
+    of a command is one of its inputs."""
+    from chainwatch.detection.calibration import calibration_files
+
+    return calibration_files(path) if path else []
+
+
+def recording_inputs(*paths: str | Path) -> list[Path]:
+    """The files recordings bring into a command: each file and, for a CSV, its sidecar."""
+    from chainwatch.recording import sidecar_path
+
+    out: list[Path] = []
+    for p in paths:
+        out.append(Path(p))
+        if Path(p).suffix.lower() == ".csv":
+            out.append(sidecar_path(p))
+    return out
 
 
 def parse_settings(items: tuple[str, ...] | list[str]):
@@ -105,10 +128,7 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
     for line in calibration_low_tension_lines(det.calibration):
         echo(line)
     if save_to is not None:
-        det.raw_bank.save(save_to.with_suffix(".bank.npz"))
-        det.calibration.bank_file = save_to.with_suffix(".bank.npz").name
-        det.calibration.save(save_to)
-        det.calibration.bank_file = str(save_to.with_suffix(".bank.npz"))
+        det.calibration.save_with_bank(save_to, det.raw_bank)
     return det
 
 
@@ -137,6 +157,34 @@ def split_check_lines(cal, warnings_only: bool = False) -> list[str]:
         lines.insert(0, "tail split check (alternate runs fitted, the others counted): "
                      + "; ".join(seen))
     return lines
+
+
+def _hours(seconds: float) -> str:
+    return "an unbounded" if math.isinf(seconds) else f"{seconds / 3600:.3g} h"
+
+
+def mtbfa_support_lines(cal) -> list[str]:
+    """A warning when the mean time between false alarms (MTBFA) the calibration's tail fits
+    extrapolate to, or its target, lies beyond what its nominal running supports
+    (:meth:`~chainwatch.detection.calibration.Calibration.false_alarm_support`); none
+    otherwise."""
+    from chainwatch.detection.calibration import SUPPORTED_EXTRAPOLATION
+
+    f = cal.false_alarm_support()
+    supported, target = f["supported_mtbfa_s"], f["target_mtbfa_s"]
+    if max(f["extrapolated_mtbfa_s"], target) <= supported:
+        return []
+    ratio = f["extrapolation"]
+    times = "" if math.isinf(ratio) else f" ~{float(f'{ratio:.2g}'):g} x beyond it,"
+    head = (f"warning: the thresholds were fitted on {f['nominal_s'] / 3600:.2g} h of nominal "
+            f"running; {_hours(f['extrapolated_mtbfa_s'])} between false alarms, extrapolated "
+            f"by the tail fits, is{times} not a measured rate (that running shows more than "
+            f"{f['shown_mtbfa_s'] / 3600:.2g} h at 95 % by itself, and supports "
+            f"{supported / 3600:.2g} h, {SUPPORTED_EXTRAPOLATION:g} x it)")
+    if target > supported:
+        return [f"{head}: calibrate on at least {f['needed_nominal_s'] / 3600:.3g} h of "
+                f"nominal running for a {target / 3600:g} h target"]
+    return [f"{head}; the {target / 3600:g} h target is within what it supports"]
 
 
 def calibration_low_tension_lines(cal) -> list[str]:
@@ -197,36 +245,48 @@ def register(group: click.Group) -> None:
                   help="Calibration JSON (the hypothesis bank goes next to it, .bank.npz).")
     @click.option("--mtbfa-h", type=float, default=24.0, show_default=True,
                   help="Target mean time between false alarms (h).")
-    @click.option("--bank-step", type=int, default=3, show_default=True,
+    @click.option("--bank-step", type=click.IntRange(min=1), default=3, show_default=True,
                   help="Spacing of the chain-fault positions in the hypothesis bank.")
     @click.option("--setting", "settings", multiple=True, metavar="NAME=VALUE",
                   help="A detector setting over its default (DetectorSettings), e.g. "
                        "innov_ar_order=50; repeatable.  Stored in the calibration.")
+    @click.option("--allow-other-conveyor", is_flag=True,
+                  help="Use CONVEYOR even if a recording was made on another description "
+                       "(e.g. one fitted to this face); a warning says so.")
     def calibrate_cmd(conveyor: str, nominal: tuple[str, ...], sensors: tuple[str, ...],
                       out: str, mtbfa_h: float, bank_step: int,
-                      settings: tuple[str, ...]) -> None:
+                      settings: tuple[str, ...], allow_other_conveyor: bool) -> None:
         """Calibrate the detector of CONVEYOR on fault-free NOMINAL recordings."""
+        from chainwatch.checks import check_same_rate, screen_recording
         from chainwatch.conveyor import load_conveyor
         from chainwatch.detection.bank import build_bank
-        from chainwatch.detection.calibration import calibrate
+        from chainwatch.detection.calibration import bank_path_for, calibrate
         from chainwatch.detection.detector import Detector
+        from chainwatch.fileio import check_command, existing_file
         from chainwatch.recording import read_recording
 
-        if not mtbfa_h > 0:
-            raise ConfigError(f"--mtbfa-h: must be > 0 (got {mtbfa_h})")
+        if not (math.isfinite(mtbfa_h) and mtbfa_h > 0):
+            raise ConfigError(f"--mtbfa-h: must be a finite number of hours > 0 (got {mtbfa_h})")
+        path = Path(out)
+        check_command([existing_file(conveyor), *recording_inputs(*nominal)],
+                      [("--out", path), ("--out (its bank)", bank_path_for(path))])
         chosen = parse_settings(settings)
         conv = load_conveyor(conveyor)
-        recs = [read_recording(p) for p in nominal]
+        recs = []
+        for p in nominal:
+            rec, warned = screen_recording(read_recording(p), conv,
+                                           allow_other=allow_other_conveyor,
+                                           name=f"recording '{p}'")
+            for line in warned:
+                click.echo(f"warning: {line}", err=True)
+            recs.append(rec)
+        check_same_rate(recs, [f"recording '{p}'" for p in nominal])
         sens = _sensors_from(sensors, conv.n, recs[0].sensor_points)
         det = Detector(conv, sens, 1.0 / recs[0].rate_hz, settings=chosen)
         cal = calibrate(det, recs, target_mtbfa_s=mtbfa_h * 3600,
                         bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
                                                   progress=True))
-        bank = det.raw_bank
-        path = Path(out)
-        bank_path = bank.save(path.with_suffix(".bank.npz"))
-        cal.bank_file = bank_path.name
-        cal.save(path)
+        _, bank_path = cal.save_with_bank(path, det.raw_bank)
         drv = cal.arming.get("drive", {}).get("measured_s", float("nan"))
         click.echo(f"armed at {det.arm_time_s:.2f} s (start-up transient measured to settle by "
                    f"{cal.arming['measured_s']:.2f} s in the tension innovations and by "
@@ -238,6 +298,8 @@ def register(group: click.Group) -> None:
                    f"{cal.extrapolated_mtbfa_s() / 3600:.3g} h by the tail fits (target "
                    f"{mtbfa_h:g} h at the thresholds' {cal.channel.confidence * 100:.0f} % "
                    "confidence bound)")
+        for line in mtbfa_support_lines(cal):
+            click.echo(line)
         glr = [f"{name} GLR h = {getattr(cal, name).threshold:.2f} above its nominal median "
                f"{cal.norm[f'{name}_base']:.2f}"
                for name in ("jam", "jam_long", "breakage", "stuck")
@@ -271,18 +333,38 @@ def register(group: click.Group) -> None:
                   help="Also run the baselines (their alarms go to OUT with their name).")
     @click.option("--plot", "plot_path", default=None, type=click.Path(dir_okay=False),
                   help="Plot the monitored tension with the alarm to this PNG.")
+    @click.option("--allow-other-conveyor", is_flag=True,
+                  help="Use CONVEYOR even if the recording was made on another description "
+                       "(e.g. one fitted to this face); a warning says so.")
     def detect_cmd(conveyor: str, recording: str, calibration: str | None,
                    sensors: tuple[str, ...], out: str, baselines: bool,
-                   plot_path: str | None) -> None:
+                   plot_path: str | None, allow_other_conveyor: bool) -> None:
         """Detect, classify and locate chain faults in RECORDING."""
+        from chainwatch.checks import screen_recording
         from chainwatch.conveyor import load_conveyor
         from chainwatch.detection.alarms import write_alarms
+        from chainwatch.fileio import check_command, check_suffix, existing_file
         from chainwatch.recording import read_recording
 
+        check_suffix(plot_path, (".png",), label="--plot", what="plot (PNG)")
+        check_command([existing_file(conveyor), *recording_inputs(recording),
+                       *calibration_inputs(calibration)],
+                      [("--out", out), ("--plot", plot_path)])
         conv = load_conveyor(conveyor)
-        rec = read_recording(recording)
+        rec, warned = screen_recording(read_recording(recording), conv,
+                                       allow_other=allow_other_conveyor,
+                                       name=f"recording '{recording}'")
         sens = _sensors_from(sensors, conv.n, rec.sensor_points)
+        if calibration is None:  # before the long calibration; else once it is validated
+            for line in warned:
+                click.echo(f"warning: {line}", err=True)
+            from chainwatch.detection.detector import Detector
+
+            Detector(conv, sens, 1.0 / rec.rate_hz).check_armed(rec)
         det = prepare_detector(conv, sens, 1.0 / rec.rate_hz, calibration=calibration)
+        if calibration is not None:
+            for line in warned:
+                click.echo(f"warning: {line}", err=True)
         res, base = detect_recording(det, rec)
         from chainwatch.detection.calibration import (
             uncalibrated_speed_range,
@@ -335,6 +417,7 @@ def register(group: click.Group) -> None:
         """What the calibrated sensor layout can see and place at best (physical limits)."""
         from chainwatch.conveyor import load_conveyor
         from chainwatch.detection.limits import calibrated_limits, limits_markdown
+        from chainwatch.fileio import strict_json
 
         conv = load_conveyor(conveyor)
         cal, bank = load_calibration_and_bank(calibration)
@@ -344,7 +427,7 @@ def register(group: click.Group) -> None:
                                 jam_factor=_numbers(jam_factor, "--jam-factor"),
                                 target_mtbfa_s=cal.target_mtbfa_s)
         if as_json:
-            click.echo(json.dumps(res, indent=1))
+            click.echo(strict_json(res, indent=1))
             return
         sides = ", ".join(f"{s}: {','.join(map(str, p))}" for s, p in cal.sensors.items() if p)
         click.echo("\n".join(limits_markdown(res, f"{conv.name}, sensors {sides}")))
@@ -356,11 +439,12 @@ def register(group: click.Group) -> None:
     @click.option("--scheduler", default=None, metavar="ADDRESS",
                   help="Dask scheduler address (default: an in-process local cluster).")
     @click.option("--workers", type=int, default=2, show_default=True,
-                  help="Local cluster worker processes.")
+                  help="Local cluster worker processes (at least 1).")
     def campaign_cmd(config: str, out: str, scheduler: str | None, workers: int) -> None:
         """Run the evaluation campaign of CONFIG (Monte Carlo of faults + nominal runs)."""
-        from chainwatch.detection.campaign import load_config, run_campaign
+        from chainwatch.detection.campaign import check_workers, load_config, run_campaign
 
+        check_workers(workers)
         cfg = load_config(config)
         summary = run_campaign(cfg, out, scheduler=scheduler, n_workers=workers,
                                echo=click.echo)
@@ -412,9 +496,14 @@ def register_reproduce(reproduce_group: click.Group) -> None:
     def reproduce_faults(conveyor: str, out_dir: str, seed: int, as_json: bool) -> None:
         """Figs 10-12: breakage and jam at points 1, 37, 73 at 3.01 s, monitored point n/2."""
         from chainwatch.conveyor import load_conveyor
+        from chainwatch.detection.reproduce import OUTPUT_FILES
         from chainwatch.detection.reproduce import reproduce_faults as run
+        from chainwatch.fileio import check_command, existing_file, strict_json
 
-        res = run(load_conveyor(conveyor), Path(out_dir), seed=seed,
+        out = Path(out_dir)
+        check_command([existing_file(conveyor)],
+                      [("--out", out / name) for name in OUTPUT_FILES])
+        res = run(load_conveyor(conveyor), out, seed=seed,
                   echo=(lambda *_: None) if as_json else click.echo)
         if as_json:
-            click.echo(json.dumps(res))
+            click.echo(strict_json(res))

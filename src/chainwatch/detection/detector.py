@@ -6,8 +6,10 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    their steady-state covariance, stacked [left; right] into C = q_left + q_right channels.
 2. **Sensor health** (rule, per channel): a reading that repeats exactly for ``flat_samples``
    samples (a live sensor with noise never does) is ``sensor-stuck``; ``dropout_samples``
-   missing samples in a row are ``sensor-dropout``.  The channel is then dropped (treated as
-   missing, the observers use the other sensors) and monitoring goes on.
+   missing samples in a row (NaN, inf, or beyond the observers' outlier gate
+   :func:`~chainwatch.tdea.outlier_gate_n`: no usable reading) are ``sensor-dropout``, every
+   sensor failing at one sample alarmed.  The channel is then dropped (treated as missing,
+   the observers use the other sensors) and monitoring goes on.
 3. **Sequential tests**, armed at the calibration's arming instant ``settings.arm_time_s``
    (measured on the nominal runs as the end of the start-up transient; start-up is excluded,
    not modelled): one-sided CUSUMs (:mod:`chainwatch.sequential`) on
@@ -51,12 +53,20 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    side (so sensor alarms come ~60 ms later than they could).  A sensor alarm drops the channel
    and monitoring continues; a chain alarm latches (one alarm per fault; the conveyor is
    stopped).
+
+Time: arming, onsets and every window are measured from the recording's first sample
+(:meth:`~chainwatch.recording.Recording.rebased`), whatever its time column holds (seconds
+from the run's start, or real timestamps); alarms are reported in the recording's own time
+axis and, where the recording has an absolute start
+(:attr:`~chainwatch.recording.Recording.start_epoch_s`), in ISO-8601 too
+(:func:`iso_time`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
@@ -75,7 +85,7 @@ from chainwatch.estimation import estimate
 from chainwatch.recording import Recording
 from chainwatch.sequential import cusum_path
 
-__all__ = ["DetectionResult", "Detector", "DetectorSettings"]
+__all__ = ["DetectionResult", "Detector", "DetectorSettings", "iso_time"]
 
 #: Length (s) of the fault-free stretch before arming that starts the slow levels.
 INIT_WINDOW_S = 1.5
@@ -93,6 +103,14 @@ SLOW_CHAIN_TYPES = ("jam", "stuck")
 FAULT_TEST_WINDOWS = {"breakage": "break_window", "stuck": "stuck_window"}
 #: the jam tests' names in the run loop: over the jam span, and the long one
 JAM_TESTS = ("jam", "jam-long")
+_EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+
+
+def iso_time(epoch_s: float) -> str:
+    """A Unix time (s) as ISO-8601 UTC with milliseconds (rounded), e.g.
+    ``2024-05-01T04:00:03.010+00:00``."""
+    return (_EPOCH + timedelta(milliseconds=round(float(epoch_s) * 1000.0))).isoformat(
+        timespec="milliseconds")
 
 
 @dataclass(frozen=True)
@@ -449,12 +467,14 @@ class DetectionResult:
 
     Attributes
     ----------
-    alarms : list of :class:`Alarm`, in time order.
-    time : (T,) s.
+    alarms : list of :class:`Alarm`, in time order (the recording's own time axis).
+    time : (T,) s, the recording's own time axis.
     energy_stat, channel_stat : (T,) CUSUM statistics (0 before arming).
     monitored : per side, (T,) estimated tension at the monitored point (N).
     monitored_point : 1-based.
     arm_index : first armed sample.
+    info : ``masked`` ("side:point" -> first sample treated missing, of each dropped
+        sensor), ``low_tension`` (:func:`low_tension_spans`, in the recording's own time).
     """
 
     alarms: list[Alarm]
@@ -494,6 +514,9 @@ class Detector:
             if s == "right" and conveyor.spec.num_chains < 2:
                 raise ConfigError("sensors.right: the conveyor has a single chain")
         self.dt = float(dt)
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ConfigError(f"dt: the sample interval must be a finite number of seconds > 0 "
+                              f"(got {dt!r}; a recording of a single sample has no rate)")
         self.stiffness_factor = float(stiffness_factor)
         self.mass_factor = float(mass_factor)
         self.settings = settings or DetectorSettings()
@@ -650,6 +673,24 @@ class Detector:
         if abs(1.0 / rec.rate_hz - self.dt) > 1e-3 * self.dt:
             raise ConfigError(f"recording: sample rate {rec.rate_hz:g} Hz, the detector was "
                               f"built for {1 / self.dt:g} Hz")
+
+    def check_armed(self, rec: Recording) -> int:
+        """First armed sample of ``rec``, its time measured from its first sample; a
+        recording that ends before the detector arms (:attr:`arm_time_s`) is refused.
+
+        Raises
+        ------
+        ConfigError
+            Saying how long the recording is and when the detector arms.
+        """
+        t = rec.time
+        k_arm = self.arm_index(t - t[0])
+        if k_arm >= t.size:
+            raise ConfigError(f"recording: {t.size * self.dt:.3g} s long ({t.size} "
+                              f"sample{'' if t.size == 1 else 's'}), ends before the detector "
+                              f"arms at {self.arm_time_s:.2f} s after its start: record longer "
+                              "runs")
+        return k_arm
 
     def residuals(self, rec: Recording, masked: dict[tuple[str, int], int] | None = None):
         """Per-side residuals; ``masked`` maps (side, point) -> first sample treated missing."""
@@ -1113,6 +1154,8 @@ class Detector:
         if norm is None and cal is None:
             raise ConfigError("detector: no calibration (run `chainwatch calibrate` first)")
         norm = norm if norm is not None else cal.norm
+        rec = rec.rebased()
+        self.check_armed(rec)
         w = self.whitened_stack(rec)
         k_arm = self.arm_index(rec.time)
         e, ch, scale = self.statistics(w, norm, self.init_window(rec.time),
@@ -1136,12 +1179,27 @@ class Detector:
 
     # ------------------------------------------------------------------ running
     def run(self, rec: Recording) -> DetectionResult:
-        """Run the detector over a recording (needs a calibration and a bank)."""
+        """Run the detector over a recording (needs a calibration and a bank).
+
+        Arming, onsets and windows are measured from the recording's first sample; the
+        alarms and the result are in the recording's own time axis, the alarms with
+        ``time_iso`` / ``onset_iso`` where it has an absolute start (module docstring).
+
+        Raises
+        ------
+        ConfigError
+            Without a calibration or a bank; for a recording that ends before the detector
+            arms (:meth:`check_armed`), before any work.
+        """
         cal = self.calibration
         if cal is None:
             raise ConfigError("detector: no calibration (run `chainwatch calibrate` first)")
         if self.bank is None:
             raise ConfigError("detector: no hypothesis bank")
+        own = rec
+        start = own.start_epoch_s
+        rec = rec.rebased()
+        self.check_armed(rec)
         st = self.settings
         time = rec.time
         t_len = time.size
@@ -1149,6 +1207,7 @@ class Detector:
         alarms: list[Alarm] = []
         masked: dict[tuple[str, int], int] = {}
         health = self._health_events(rec, k_arm)
+        reported: set[int] = set()  # the health events already alarmed (positions in health)
         k_from = k_arm
         ge_all = np.zeros(t_len)
         gc_all = np.zeros(t_len)
@@ -1210,15 +1269,24 @@ class Detector:
                 hit_b = np.flatnonzero(bstat >= thr_b)
                 if hit_b.size:
                     cands.append((int(t_b[hit_b[0]]), kind, float(bstat[hit_b[0]]), thr_b))
-            pending = [h for h in health if h["index"] >= k_from
+            # every sensor health event not yet alarmed (one found while an alarm was being
+            # classified too), of a sensor not yet dropped
+            pending = [i for i, h in enumerate(health) if i not in reported
                        and (h["side"], h["point"]) not in masked]
-            first_h = min(pending, key=lambda h: h["index"]) if pending else None
+            first_h = (min((health[i] for i in pending), key=lambda h: h["index"])
+                       if pending else None)
             first_c = first_trigger(cands, self.settings.jam_stride)
             if first_h is not None and (first_c is None or first_h["index"] <= first_c[0]):
-                alarms.append(self._health_alarm(first_h, time))
-                masked[(first_h["side"], first_h["point"])] = first_h["onset_index"]
+                # every sensor failing at that sample is alarmed and dropped (several
+                # sensors can drop out at once)
+                for i in pending:
+                    h = health[i]
+                    if h["index"] == first_h["index"] and (h["side"], h["point"]) not in masked:
+                        alarms.append(self._health_alarm(h, time))
+                        masked[(h["side"], h["point"])] = h["onset_index"]
+                        reported.add(i)
                 res = self.residuals(rec, masked)
-                k_from = first_h["index"] + 1
+                k_from = max(k_from, first_h["index"] + 1)
                 continue
             if first_c is None:
                 break
@@ -1258,20 +1326,25 @@ class Detector:
         for a in alarms:
             before = slack_before(low, a.time if a.onset is None else a.onset)
             if before is not None:
-                a.extra["low_tension"] = before
-        return DetectionResult(alarms, time, ge_all, gc_all, monitored, self.monitored_point,
-                               k_arm, {"masked": {f"{s}:{p}": int(k) for (s, p), k in
-                                                  masked.items()},
-                                       "low_tension": low})
+                a.extra["low_tension"] = dict(before)
+        alarms.sort(key=lambda a: a.time)  # (stable: an alarm found late goes to its time)
+        res = DetectionResult(alarms, time, ge_all, gc_all, monitored, self.monitored_point,
+                              k_arm, {"masked": {f"{s}:{p}": int(k) for (s, p), k in
+                                                 masked.items()},
+                                      "low_tension": low})
+        return _in_own_time(res, own, start)
 
     def _health_events(self, rec: Recording, k_arm: int) -> list[dict[str, Any]]:
+        from chainwatch.tdea import outlier_gate_n
+
         st = self.settings
+        gate = outlier_gate_n(self.conveyor)
         events = []
         for s in self.sides:
             have, meas = rec.measured(s)
             for p in self.sensors[s]:
                 y = meas[:, have.index(p)]
-                nan = np.isnan(y)
+                nan = ~(np.abs(y) <= gate)  # no usable reading: NaN, inf or implausible
                 same = np.zeros(y.size, dtype=bool)
                 same[1:] = (y[1:] == y[:-1]) & ~nan[1:]
                 for mask, need, kind in ((nan, st.dropout_samples, "sensor-dropout"),
@@ -1819,6 +1892,43 @@ def _run_lengths(mask: np.ndarray) -> np.ndarray:
         out[i] = run
         prev = i
     return out
+
+
+def _in_own_time(res: DetectionResult, own: Recording, start: float | None
+                 ) -> DetectionResult:
+    """``res``, found on ``own`` rebased (time from 0), in ``own``'s time axis: its times,
+    the alarms' times and onsets (and ``detected_at``) and the low-tension stretches; with
+    ``time_iso`` / ``onset_iso`` on the alarms when ``start`` (:attr:`Recording.start_epoch_s`)
+    is not None.  A time that is a sample of the rebased axis becomes that sample's own time
+    exactly."""
+    base = res.time
+    offset = float(own.time[0])
+    if offset == 0.0 and start is None:
+        return res
+
+    def own_t(t: float | None) -> float | None:
+        if t is None or offset == 0.0:
+            return t
+        k = int(np.searchsorted(base, t))
+        return float(own.time[k]) if k < base.size and base[k] == t else float(t) + offset
+
+    def shift_span(e: dict[str, Any]) -> dict[str, Any]:
+        return {**e, "start_s": own_t(e["start_s"]), "end_s": own_t(e["end_s"])}
+
+    absolute = None if start is None else start + own.time_offset_s
+    for a in res.alarms:
+        a.time = own_t(a.time)
+        a.onset = own_t(a.onset)
+        if "detected_at" in a.extra:
+            a.extra["detected_at"] = own_t(a.extra["detected_at"])
+        if "low_tension" in a.extra:
+            a.extra["low_tension"] = shift_span(a.extra["low_tension"])
+        if absolute is not None:
+            a.time_iso = iso_time(absolute + a.time)
+            a.onset_iso = None if a.onset is None else iso_time(absolute + a.onset)
+    res.info["low_tension"] = [shift_span(e) for e in res.info.get("low_tension", [])]
+    res.time = own.time
+    return res
 
 
 def _masked_copy(rec: Recording, side: str, first: dict[int, int]) -> Recording:

@@ -16,9 +16,12 @@ import numpy as np
 
 from chainwatch.conveyor import Conveyor
 
-__all__ = ["reproduce_faults"]
+__all__ = ["OUTPUT_FILES", "reproduce_faults"]
 
 POINTS = (1, 37, 73)
+#: The files :func:`reproduce_faults` writes to its folder (besides the calibration it caches).
+OUTPUT_FILES = ("fig10_breakage.png", "fig11_jam_factor.png", "fig12_jam_position.png",
+                "faults_alarms.jsonl")
 FACTORS = (1.1, 1.5, 2.0)
 T_FAULT = 3.01
 
@@ -28,7 +31,7 @@ def reproduce_faults(conv: Conveyor, out: Path, *, seed: int = 1, echo=print) ->
     from chainwatch.detection.alarms import write_alarms
     from chainwatch.detection.calibration import conveyor_hash
     from chainwatch.detection.cli import detect_recording, prepare_detector
-    from chainwatch.plots import _pyplot
+    from chainwatch.plots import _pyplot, save_figure
     from chainwatch.prototype import simulate
 
     out.mkdir(parents=True, exist_ok=True)
@@ -92,19 +95,15 @@ def reproduce_faults(conv: Conveyor, out: Path, *, seed: int = 1, echo=print) ->
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
     panel(ax, [f"breakage@{p}" for p in points],
           f"Fig 10: breakage, left chain, {conv.name} (dotted: our alarms)")
-    fig.savefig(out / "fig10_breakage.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "fig10_breakage.png", dpi=110)
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), constrained_layout=True)
     for ax, f in zip(axes, FACTORS, strict=True):
         panel(ax, [f"jam@{p}x{f:g}" for p in points], f"Fig 11: jam k_i = {f:g} k")
-    fig.savefig(out / "fig11_jam_factor.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "fig11_jam_factor.png", dpi=110)
     fig, axes = plt.subplots(1, len(points), figsize=(13, 4), constrained_layout=True)
     for ax, p in zip(np.atleast_1d(axes), points, strict=True):
         panel(ax, [f"jam@{p}x{f:g}" for f in FACTORS], f"Fig 12: jam at point {p}")
-    fig.savefig(out / "fig12_jam_position.png", dpi=110)
-    plt.close(fig)
-    results["files"] = [str(out / f) for f in ("fig10_breakage.png", "fig11_jam_factor.png",
-                                               "fig12_jam_position.png", "faults_alarms.jsonl")]
+    save_figure(fig, out / "fig12_jam_position.png", dpi=110)
+    results["files"] = [str(out / f) for f in OUTPUT_FILES]
     echo("wrote " + ", ".join(results["files"]))
     return results

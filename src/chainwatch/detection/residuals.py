@@ -14,7 +14,9 @@ and summarised by the normalised chi-square energy
 zero-mean and unit-variance for white Gaussian innovations.  On the virtual prototype they are
 neither (the plant is a nonlinear double chain, the model a linear single ring), which is why
 every threshold is calibrated on nominal recordings (:mod:`.calibration`).  Missing samples
-(sensor dropout, NaN) are whitened with the sub-block of S of the sensors present.
+(sensor dropout: NaN or inf) and readings refused by the observers' outlier gate
+(:func:`chainwatch.tdea.outlier_gate_n`, twice the chain's breaking force: implausible) have
+no innovation; the others are whitened with the sub-block of S of the sensors present.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import compiled_observer, estimate
 from chainwatch.recording import Recording
-from chainwatch.tdea import ObserverSetup, build_observer, drive_inputs
+from chainwatch.tdea import ObserverSetup, build_observer, drive_inputs, outlier_gate_n
 
 __all__ = ["SideResiduals", "build_side_observer", "inv_sqrt", "side_residuals"]
 
@@ -124,7 +126,9 @@ def side_residuals(obs: SideObserver, conveyor: Conveyor, recording: Recording,
     """Run ``obs`` over ``recording``'s sensors on ``side``; return its residual streams.
 
     The observer starts from the rest state at the configured pretension (recordings start at
-    standstill; a start-up transient is excluded by arming later, see :mod:`.detector`).
+    standstill; a start-up transient is excluded by arming later, see :mod:`.detector`).  A
+    reading whose innovation exceeds :func:`~chainwatch.tdea.outlier_gate_n` is refused
+    (treated as missing).
     """
     have, measured = recording.measured(side)
     missing = [p for p in obs.points if p not in have]
@@ -140,6 +144,7 @@ def side_residuals(obs: SideObserver, conveyor: Conveyor, recording: Recording,
         z0 = model.rest_state(pretension)
     else:
         z0 = model.steady_state(model.steady_torques(speed0, conveyor.torque_shares), pretension)
-    res = estimate(obs.compiled, y, u, z0=obs.setup.initial_state(z0))
+    res = estimate(obs.compiled, y, u, z0=obs.setup.initial_state(z0),
+                   gate_n=outlier_gate_n(conveyor))
     w, energy = _whiten(res.innovations, obs.s, obs.s_inv_sqrt)
     return SideResiduals(side, obs.points, res.innovations, w, energy, res.tensions)

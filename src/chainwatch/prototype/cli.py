@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from chainwatch.checks import check_running_tension, check_simulation
 from chainwatch.conveyor import load_conveyor
 from chainwatch.points import parse_layout
 
@@ -42,16 +43,29 @@ def simulate_command(conveyor: str, duration_s: float, rate_hz: float, seed: int
                      sensors: tuple[str, ...], faults: tuple[str, ...], drive_mode: str,
                      speed_changes: tuple[str, ...], refine: int | None, max_step_s: float,
                      no_progress: bool) -> None:
-    """Simulate CONVEYOR (a preset name or TOML file) with the nonlinear virtual prototype."""
+    """Simulate CONVEYOR (a preset name or TOML file) with the nonlinear virtual prototype.
+
+    Refused before any work: a description whose pretension leaves the steady running
+    tension <= 0 somewhere, --duration, --rate or --step not positive, --rate above 20 kHz,
+    a run needing more than half the available memory, a fault or speed change at or after
+    the end of the run, a force without a unit.
+    """
+    from chainwatch.fileio import check_command, check_suffix, existing_file
     from chainwatch.prototype.drives import DriveOptions, parse_speed_change
     from chainwatch.prototype.physics import PhysicsOptions
     from chainwatch.prototype.scenario import simulate
-    from chainwatch.recording import write_recording
+    from chainwatch.recording import sidecar_path, write_recording
 
+    check_suffix(out, (".parquet", ".pq", ".csv"), what="recording")
+    side = sidecar_path(out) if out.suffix.lower() == ".csv" else None
+    check_command([existing_file(conveyor)], [("--out", out), ("--out (its sidecar)", side)])
     cv = load_conveyor(conveyor)
+    check_running_tension(cv)
+    layout = parse_layout(sensors, cv.n)
+    check_simulation(cv, duration_s, rate_hz, max_step_s, sensors=layout)
     rec = simulate(
         cv, duration_s, rate_hz, seed,
-        sensors=parse_layout(sensors, cv.n), faults=list(faults),
+        sensors=layout, faults=list(faults),
         physics=PhysicsOptions(refine=refine),
         drives=DriveOptions(mode=drive_mode,
                             speed_changes=tuple(parse_speed_change(x) for x in speed_changes)),

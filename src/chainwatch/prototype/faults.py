@@ -28,7 +28,9 @@ SPEC form (``KIND:SIDE:POINT@TIME[:ARG[:ARG]]``)::
     sensor-dropout:left:24@2.0[:0.5s]
     sensor-noise:left:24@2.0:20kN[:0.5s]
 
-Forces take the units N, kN or MN (plain numbers are N); durations s (plain numbers are s).
+Forces need a unit, N, kN or MN (a plain number is refused: ``50`` could mean 50 N or 50 kN);
+durations are in s (the unit may be left out).  A fault at or after the end of a run is refused
+by :func:`chainwatch.prototype.simulate`.
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ _FORMS = (
     "sensor-drift:SIDE:POINT@TIME:FORCE/s[:DURATION] "
     "(e.g. 'breakage:left:37@3.01', 'jam:left:19@3.01:x1.5', 'stuck:right:1@3.01:50kN')"
 )
-_FORCE_UNITS = {"": 1.0, "n": 1.0, "kn": 1e3, "mn": 1e6}
+_FORCE_UNITS = {"n": 1.0, "kn": 1e3, "mn": 1e6}
 _NUM = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
 
 
@@ -193,7 +195,13 @@ def _force(spec: str, text: str, per_second: bool = False) -> float:
     m = re.fullmatch(rf"({_NUM})\s*(n|kn|mn)?", t)
     if m is None:
         raise _fail(spec, f"{text!r} is not a force (e.g. 50kN, 2000N)")
-    return float(m.group(1)) * _FORCE_UNITS[m.group(2) or ""]
+    if m.group(2) is None:
+        x = float(m.group(1))
+        rate = "/s" if per_second else ""
+        raise FaultSpecError(
+            f"fault SPEC {spec!r}: the force {text!r} has no unit: write it with N, kN or MN, "
+            f"e.g. '{x:g}kN{rate}' or '{x * 1e3:g}N{rate}'")
+    return float(m.group(1)) * _FORCE_UNITS[m.group(2)]
 
 
 def _seconds(spec: str, text: str) -> float:

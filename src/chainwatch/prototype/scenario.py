@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from chainwatch.checks import check_size
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 from chainwatch.points import check_points
@@ -139,8 +140,33 @@ def _resolve_faults(conveyor: Conveyor, sc: Scenario,
                 f"fault {f.to_spec()!r}: no {f.side} tension sensor at point {f.point} "
                 f"(sensors: {sensors[f.side]})"
             )
+        if f.time_s >= sc.duration_s:
+            raise ConfigError(
+                f"fault {f.to_spec()!r}: at {f.time_s:g} s, at or after the end of the run "
+                f"(duration {sc.duration_s:g} s), so it would never happen: give a time "
+                "before the end, or a longer duration"
+            )
         faults.append(f)
     return faults
+
+
+def _check_speed_changes(sc: Scenario) -> None:
+    for i, (t, fac, ramp) in enumerate(sc.drives.speed_changes):
+        if float(t) >= sc.duration_s:
+            raise ConfigError(
+                f"drives.speed_changes[{i}] ({float(t):g}:{float(fac):g}:{float(ramp):g}): "
+                f"starts at {float(t):g} s, at or after the end of the run (duration "
+                f"{sc.duration_s:g} s), so it would never happen: give a time before the "
+                "end, or a longer duration"
+            )
+
+
+def _check_memory(conveyor: Conveyor, sc: Scenario, sensors: dict[str, list[int]]) -> None:
+    n_samples = math.floor(sc.duration_s * sc.rate_hz + 1e-9) + 1
+    columns = 10 + sum(len(p) for p in sensors.values()) + conveyor.spec.num_chains * conveyor.n
+    check_size(float(n_samples) * columns,
+               what=f"simulate ({n_samples} samples x {columns} columns)",
+               options="scenario.rate_hz or scenario.duration_s")
 
 
 def _progress_callback(progress: bool | Callable[[float, float], None]):
@@ -227,6 +253,8 @@ def run_scenario(conveyor: Conveyor, sc: Scenario,
     _check_scenario(sc)
     sensors = _resolve_sensors(conveyor, sc)
     faults = _resolve_faults(conveyor, sc, sensors)
+    _check_speed_changes(sc)
+    _check_memory(conveyor, sc, sensors)
     p = build_params(conveyor, sc.physics)
     nc, nb = p.num_chains, p.n_bodies
     coal = sc.coal or CoalProfile.uniform(conveyor.spec.load.coal_kg_per_m)
