@@ -2,7 +2,25 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from pathlib import Path
+
+
+def _oracle_dir() -> Path:
+    """The oracle plant's folder: $CHAINWATCH_ORACLE, else ``shared/plants/oracle`` beside the
+    checkout (``../shared`` of the repository), else /work/shared/plants/oracle."""
+    if "CHAINWATCH_ORACLE" in os.environ:
+        return Path(os.environ["CHAINWATCH_ORACLE"])
+    for base in (Path(__file__).resolve().parents[2], Path("/work")):
+        d = base / "shared" / "plants" / "oracle"
+        if (d / "record.py").is_file():
+            return d
+    return Path(__file__).resolve().parents[2] / "shared" / "plants" / "oracle"
+
+
+#: The oracle plant (a conveyor maker's simulator, written independently of chainwatch).
+ORACLE = _oracle_dir()
 
 # A 12-element conveyor small enough for quick CLI runs: 30 m loop, two left sensors.
 TINY_TOML = """

@@ -6,7 +6,6 @@ were set on chainwatch's own prototype and are not tuned to them."""
 from __future__ import annotations
 
 import dataclasses
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from _shared import ORACLE
 from chainwatch.checks import screen_recording
 from chainwatch.cli import cli
 from chainwatch.conveyor import load_conveyor
@@ -23,7 +23,6 @@ from chainwatch.recording import read_recording
 
 HERE = Path(__file__).parent
 DATASHEET = HERE / "plants" / "oracle_datasheet.toml"
-ORACLE = Path(os.environ.get("CHAINWATCH_ORACLE", HERE.parents[1] / "shared" / "plants" / "oracle"))
 HELD_OUT_SCATTER = (211, 212)
 
 pytestmark = pytest.mark.skipif(
