@@ -246,7 +246,7 @@ def estimate(conveyor: str, recording: str, sensors: tuple[str, ...], out: str, 
     check_command([existing_file(conveyor), *recording_inputs(recording)],
                   [("--out", out), ("--out (its sidecar)", out_side), ("--plot", plot_path)])
     conv = load_conveyor(conveyor)
-    rec = read_recording(recording)
+    rec = read_recording(recording, n=conv.n, num_chains=conv.spec.num_chains)
     rec, warned = screen_recording(rec, conv, allow_other=allow_other_conveyor,
                                    name=f"recording '{recording}'")
     echo_warnings(warned)

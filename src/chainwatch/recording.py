@@ -25,9 +25,11 @@ column                         meaning                                          
 ``true_torque_head`` ...       optional ground truth of the four drive signals             SI
 =============================  ==========================================================  =====
 
-``time``, the four drive columns and ``true_tension_left_1..n`` are required; the right-chain
-columns are required when the metadata says ``num_chains = 2``; measured columns exist only at
-sensor points (there may be none); a measured value may be NaN (sensor dropout).
+``time`` and the four drive columns are required.  The ``true_`` columns are the ground truth
+of a simulated run, optional: a measured recording has none, and only a score against the truth
+(zeta_F, errors) needs them; when present they cover every contact point 1..n of every chain.
+Measured columns exist only at sensor points (there may be none); a measured value may be NaN
+(sensor dropout).
 ``speed_setpoint`` is what the drive control asks the head sprocket for (the start-up ramp and
 any speed change; the tail follows the same set point); the detector uses it to tell a commanded
 speed change from a fault (:func:`chainwatch.detection.calibration.drive_columns`).  Any other
@@ -39,7 +41,8 @@ Keys written by the prototype: ``format`` (``"chainwatch-recording"``), ``format
 ``n_points`` (n), ``num_chains``, ``rate_hz``, ``seed``, ``conveyor`` (the full validated
 description), ``conveyor_name``, ``scenario`` (duration, drive mode, discretisation, step, faults,
 sensor model, ...).  ``n_points`` and ``num_chains`` are the only keys the reader needs; without
-them it infers n from the ``true_tension_left_<i>`` columns.
+them it takes n from the ``true_tension_left_<i>`` columns, else from the conveyor the caller
+gives (:func:`read_recording` ``n=``, ``num_chains=``).
 
 Time axis: ``time`` is the recording's own time, seconds from the start of the run as the
 prototype writes it, or any strictly increasing seconds (real timestamps, Unix epoch seconds).
@@ -105,8 +108,12 @@ class Recording:
     sensor_points : 1-based contact points with a tension sensor, per side (``left``/``right``).
     measured_tension : (T, q) measured tensions (N) per side, columns in ``sensor_points`` order.
     true_tension : (T, n) ground-truth tensions (N) at every contact point 1..n, per side (one
-        side per chain; ``right`` absent for a single-chain conveyor).
+        side per chain; ``right`` absent for a single-chain conveyor); empty (``{}``) for a
+        measured recording, which then needs metadata ``n_points``.
     metadata : JSON-serialisable description of the run (configuration, scenario, seed).
+        ``n_points`` and ``num_chains`` are set to the recording's n (from the truth's shape,
+        else the metadata's own ``n_points``) and number of chains (the truth's sides, else
+        ``num_chains``, else 2 if there are right-chain sensors, else 1).
     true_drive : optional ground truth of the drive signals, same keys as ``drive``.
     speed_setpoint : optional (T,) speed set point of the drives (rad/s, head sprocket).
     """
@@ -139,8 +146,6 @@ class Recording:
             self.speed_setpoint = _vector(self.speed_setpoint, t, SETPOINT_COLUMN)
             if not (np.all(np.isfinite(self.speed_setpoint)) and np.all(self.speed_setpoint >= 0)):
                 raise ConfigError(f"recording.{SETPOINT_COLUMN}: must be finite and >= 0 (rad/s)")
-        if "left" not in self.true_tension:
-            raise ConfigError("recording.true_tension: the left chain is required")
         n = None
         for side, arr in list(self.true_tension.items()):
             _check_side(side, "true_tension")
@@ -152,8 +157,28 @@ class Recording:
             elif a.shape[1] != n:
                 raise ConfigError("recording.true_tension: both sides must have the same n")
             self.true_tension[side] = a
-        if n is None or n < 4 or n % 2:
+        if self.true_tension and "left" not in self.true_tension:
+            raise ConfigError("recording.true_tension: the left chain is required")
+        meta = dict(self.metadata)
+        check_metadata(meta, "recording")
+        if n is None:
+            n = meta.get("n_points")
+            if n is None:
+                raise ConfigError(
+                    "recording: the number of contact points per chain is unknown (no "
+                    "true_tension_<side>_<i> columns and no metadata 'n_points'): give the "
+                    "conveyor's, e.g. read_recording(path, n=conveyor.n)")
+            n = int(n)
+        if n < 4 or n % 2:
             raise ConfigError(f"recording.true_tension: n must be even and >= 4 (got {n})")
+        if self.true_tension:
+            nc = len(self.true_tension)
+        elif meta.get("num_chains") is not None:
+            nc = int(meta["num_chains"])
+        else:
+            nc = 2 if len(self.sensor_points.get("right", [])) else 1
+        meta["n_points"], meta["num_chains"] = n, nc
+        self.metadata = meta
         self.sensor_points = {s: [int(p) for p in v] for s, v in self.sensor_points.items()}
         for side in _SIDES:
             pts = self.sensor_points.setdefault(side, [])
@@ -162,7 +187,7 @@ class Recording:
                     raise ConfigError(f"recording.sensor_points[{side}]: {p} not in 1..{n}")
             if len(set(pts)) != len(pts):
                 raise ConfigError(f"recording.sensor_points[{side}]: a point is listed twice")
-            if pts and side not in self.true_tension:
+            if pts and side not in self.sides:
                 raise ConfigError(f"recording.sensor_points[{side}]: no {side} chain recorded")
             arr = np.asarray(self.measured_tension.get(side, np.empty((t, 0))), dtype=float)
             if arr.ndim != 2 or arr.shape != (t, len(pts)):
@@ -175,15 +200,23 @@ class Recording:
     @property
     def n(self) -> int:
         """Number of contact points per chain."""
-        return int(self.true_tension["left"].shape[1])
+        return int(self.metadata["n_points"])
 
     @property
     def num_chains(self) -> int:
-        return 2 if "right" in self.true_tension else 1
+        """Number of chains (1 or 2)."""
+        return int(self.metadata["num_chains"])
 
     @property
     def sides(self) -> list[str]:
-        return [s for s in _SIDES if s in self.true_tension]
+        """The chains' sides, ``["left"]`` or ``["left", "right"]``."""
+        return list(_SIDES[: self.num_chains])
+
+    @property
+    def has_truth(self) -> bool:
+        """Whether the recording holds the ground-truth tensions (a simulated run); a measured
+        recording does not, and nothing but scoring against the truth needs them."""
+        return bool(self.true_tension)
 
     @property
     def rate_hz(self) -> float:
@@ -250,6 +283,10 @@ class Recording:
     def true_tensions(self, side: str = "left") -> np.ndarray:
         """(T, n) ground-truth tensions (N) at contact points 1..n of one chain."""
         _check_side(side, "true_tensions")
+        if not self.true_tension:
+            raise ConfigError(
+                "recording has no ground truth (no true_tension_<side>_<i> columns: measured "
+                "data): a score against the truth (zeta_F, errors) needs a simulated recording")
         if side not in self.true_tension:
             raise ConfigError(f"true_tensions: side '{side}' is not in this recording")
         return self.true_tension[side]
@@ -272,7 +309,7 @@ class Recording:
         for side in _SIDES:
             for k, p in enumerate(self.sensor_points.get(side, [])):
                 cols[f"tension_{side}_{p}"] = self.measured_tension[side][:, k]
-        for side in self.sides:
+        for side in (s for s in _SIDES if s in self.true_tension):
             arr = self.true_tension[side]
             for i in range(arr.shape[1]):
                 cols[f"true_tension_{side}_{i + 1}"] = arr[:, i]
@@ -291,8 +328,13 @@ class Recording:
 
     @classmethod
     def from_columns(cls, cols: Mapping[str, np.ndarray], metadata: dict[str, Any],
-                     source: str = "<columns>") -> Recording:
-        """Build from named columns, validating every name (see the module docstring)."""
+                     source: str = "<columns>", *, n_points: int | None = None,
+                     num_chains: int | None = None) -> Recording:
+        """Build from named columns, validating every name (see the module docstring).
+
+        ``n_points`` and ``num_chains`` (the conveyor's n and number of chains) are used when
+        neither the metadata nor the truth columns say them: a measured recording.
+        """
         where = f"recording {source}"
         for req in ("time", *DRIVE_COLUMNS):
             if req not in cols:
@@ -319,21 +361,31 @@ class Recording:
             raise ConfigError(f"{where}: metadata must be a JSON object (got "
                               f"{type(metadata).__name__})")
         check_metadata(metadata, where)
+        has_truth = bool(true["left"] or true["right"])
         n = metadata.get("n_points")
         if n is None:
-            if not true["left"]:
-                raise ConfigError(f"{where}: required column 'true_tension_left_1' is missing")
-            n = max(true["left"])
+            n = max(true["left"]) if true["left"] else n_points
+        if n is None:
+            raise ConfigError(
+                f"{where}: the number of contact points per chain is unknown: no metadata "
+                "'n_points' and no true_tension_left_<i> columns; give the conveyor "
+                "(CONVEYOR on the command line, n= to read_recording)")
         n = int(n)
         nc = metadata.get("num_chains")
-        nc = int(nc) if nc is not None else (2 if true["right"] else 1)
+        if nc is None and has_truth:
+            nc = 2 if true["right"] else 1
+        if nc is None:
+            nc = num_chains if num_chains is not None else (2 if measured["right"] else 1)
+        nc = int(nc)
         sides = list(_SIDES[:nc])
-        for side in sides:
-            for i in range(1, n + 1):
-                if i not in true[side]:
-                    raise ConfigError(
-                        f"{where}: required column 'true_tension_{side}_{i}' is missing"
-                    )
+        if has_truth:
+            for side in sides:
+                for i in range(1, n + 1):
+                    if i not in true[side]:
+                        raise ConfigError(
+                            f"{where}: required column 'true_tension_{side}_{i}' is missing "
+                            "(the truth is all contact points 1..n of every chain, or none)"
+                        )
         for side in _SIDES:
             for i in sorted(true[side]):
                 if i > n or side not in sides:
@@ -357,7 +409,8 @@ class Recording:
                 else np.empty((t.size, 0)))
             for s in _SIDES
         }
-        truth = {s: np.column_stack([true[s][i] for i in range(1, n + 1)]) for s in sides}
+        truth = ({s: np.column_stack([true[s][i] for i in range(1, n + 1)]) for s in sides}
+                 if has_truth else {})
         try:
             return cls(
                 time=t,
@@ -365,7 +418,7 @@ class Recording:
                 sensor_points=points,
                 measured_tension=meas,
                 true_tension=truth,
-                metadata=dict(metadata),
+                metadata={**metadata, "n_points": n, "num_chains": nc},
                 true_drive=true_drive or None,
                 speed_setpoint=(np.asarray(cols[SETPOINT_COLUMN], dtype=float)
                                 if SETPOINT_COLUMN in cols else None),
@@ -528,8 +581,14 @@ def check_sidecar(path: Path, meta: dict[str, Any]) -> dict[str, Any]:
     return meta
 
 
-def read_recording(path: str | Path) -> Recording:
+def read_recording(path: str | Path, *, n: int | None = None,
+                   num_chains: int | None = None) -> Recording:
     """Read a recording written by :func:`write_recording` (or by hand in the same format).
+
+    ``n`` and ``num_chains``, the conveyor's contact points per chain and number of chains,
+    are used only when the file says neither (no metadata ``n_points`` / ``num_chains``, no
+    ``true_tension_<side>_<i>`` columns: measured data from another writer); pass the
+    description's (``conveyor.n``, ``conveyor.spec.num_chains``).
 
     Raises
     ------
@@ -575,5 +634,6 @@ def read_recording(path: str | Path) -> Recording:
                 f"recording file '{path}': column '{name}' must be numeric (got {col.type})"
             )
         cols[name] = col.to_numpy(zero_copy_only=False).astype(float)
-    return Recording.from_columns(cols, meta, source=f"'{path}'")
+    return Recording.from_columns(cols, meta, source=f"'{path}'", n_points=n,
+                                  num_chains=num_chains)
 

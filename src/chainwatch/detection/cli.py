@@ -274,8 +274,8 @@ def register(group: click.Group) -> None:
         conv = load_conveyor(conveyor)
         recs = []
         for p in nominal:
-            rec, warned = screen_recording(read_recording(p), conv,
-                                           allow_other=allow_other_conveyor,
+            raw = read_recording(p, n=conv.n, num_chains=conv.spec.num_chains)
+            rec, warned = screen_recording(raw, conv, allow_other=allow_other_conveyor,
                                            name=f"recording '{p}'")
             for line in warned:
                 click.echo(f"warning: {line}", err=True)
@@ -351,7 +351,8 @@ def register(group: click.Group) -> None:
                        *calibration_inputs(calibration)],
                       [("--out", out), ("--plot", plot_path)])
         conv = load_conveyor(conveyor)
-        rec, warned = screen_recording(read_recording(recording), conv,
+        rec, warned = screen_recording(read_recording(recording, n=conv.n,
+                                                      num_chains=conv.spec.num_chains), conv,
                                        allow_other=allow_other_conveyor,
                                        name=f"recording '{recording}'")
         sens = _sensors_from(sensors, conv.n, rec.sensor_points)
