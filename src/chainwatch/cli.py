@@ -321,6 +321,9 @@ def _register_commands() -> None:
 
     register_detection(cli)
     register_reproduce(reproduce)
+    from chainwatch.ingest import register as register_import
+
+    register_import(cli)
 
 
 _register_commands()
