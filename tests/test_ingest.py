@@ -14,6 +14,8 @@ import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 
 from _shared import TINY_TOML
 from chainwatch.cli import cli
@@ -185,27 +187,36 @@ def test_resample_bridges_a_gap_within_the_stated_tolerance_only(logger):
     assert r.exit_code == 0, r.output
 
 
-def test_resampled_import_detects(logger, tmp_path):
+def test_imports_detect(logger, tmp_path):
     from chainwatch.conveyor import load_conveyor
     from chainwatch.prototype import simulate
     from chainwatch.recording import write_recording
 
-    d = logger["dir"]
-    if not (d / "r.parquet").exists():
-        _run("import", logger["conv"], logger["src"], "--map", logger["map"], "--out",
-             d / "r.parquet", "--on-gap", "resample", "--max-gap-s", "0.25")
+    base = ["import", logger["conv"], logger["src"], "--map", logger["map"], "--out"]
+    assert _run(*base, tmp_path / "r.parquet", "--on-gap", "resample",
+                "--max-gap-s", "0.25").exit_code == 0
+    assert _run(*base, tmp_path / "s.parquet", "--on-gap", "split").exit_code == 0
     conv = load_conveyor(logger["conv"])
     noms = [write_recording(simulate(conv, 12.0, 500.0, s), tmp_path / f"n{s}.parquet")
             for s in (11, 12)]
     cal = tmp_path / "cal.json"
     r = _run("calibrate", logger["conv"], *noms, "--out", cal)
     assert r.exit_code == 0, r.output
-    r = _run("detect", logger["conv"], d / "r.parquet", "--calibration", cal,
-             "--out", tmp_path / "a.jsonl", "--no-baselines")
-    assert r.exit_code == 0, r.output
-    alarms = [json.loads(x) for x in (tmp_path / "a.jsonl").read_text().splitlines()]
-    # no chain fault in this run: any alarm is the stuck sensor's or none
-    assert all(a["type"] == "sensor" for a in alarms), alarms
+
+    def detect(rec):
+        r = _run("detect", logger["conv"], rec, "--calibration", cal,
+                 "--out", tmp_path / "a.jsonl", "--no-baselines")
+        assert r.exit_code == 0, r.output
+        return [json.loads(x) for x in (tmp_path / "a.jsonl").read_text().splitlines()]
+
+    # the second segment: the stuck load pin (point 6 from 7.0 s) is what the detector sees
+    alarms = detect(tmp_path / "s_2.parquet")
+    assert [(a["type"], a["point"]) for a in alarms] == [("sensor", 6)], alarms
+    assert STUCK[0] < alarms[0]["time"] < STUCK[0] + 0.5
+    # resampled: the tensions missing across the gap are sensor dropouts, no chain alarm
+    alarms = detect(tmp_path / "r.parquet")
+    assert alarms and all(a["type"] == "sensor" for a in alarms), alarms
+    assert all(GAP[0] <= a["time"] <= GAP[1] for a in alarms), alarms
 
 
 # ------------------------------------------------------------------ units and places
@@ -399,3 +410,94 @@ def test_repeated_rows_and_short_stretches(tmp_path, logger):
            "written" in r.output
     assert (tmp_path / "s_1.parquet").is_file() and (tmp_path / "s_2.parquet").is_file()
     assert not (tmp_path / "s_3.parquet").exists()
+
+
+# ------------------------------------------------------------------ fuzz
+_MAP_EDITS = [
+    ('unit = "N"\n', 'unit = "kN"\n'), ('unit = "N"\n', 'unit = 5\n'),
+    ('unit = "rad/s"', 'unit = "rpm"'), ("point = 2", "point = 0"), ("point = 2", "point = 2.5"),
+    ("point = 2", "position_m = -1.0"), ("point = 2", "position_m = 29.999"),
+    ('column = "lc_1"', 'column = "t"'), ('column = "M_head"', 'column = "lc_1"'),
+    ('[time]\ncolumn = "t"', '[time]\ncolumn = "t"\nform = "iso8601"'),
+    ('[time]\ncolumn = "t"', '[time]\ncolumn = "t"\nform = "epoch_s"'),
+    ('[time]\ncolumn = "t"', '[time]\ncolumn = "t"\nform = "milliseconds"'),
+    ('unit = "N m"\n[[tension]]', 'unit = "N m"\ngain = 0.0\n[[tension]]'),
+    ('unit = "N m"\n[[tension]]', 'unit = "N m"\noffset = nan\n[[tension]]'),
+    ('column = "M_tail"', 'power_column = "M_tail"'), ("[speed_tail]", "[speed_tails]"),
+    ("[[tension]]", "[[tension]]\nside = \"right\""), ("point = 2", ""),
+]
+
+
+@settings(max_examples=25, deadline=None, derandomize=True, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(data=st.data())
+def test_fuzz_import_refuses_cleanly(tmp_path_factory, logger, data):
+    """Mutated maps and sources, any --on-gap: exit 0 or 2, no traceback, the inputs
+    unchanged, nothing written but the named outputs (complete), nothing at all on a
+    refusal."""
+    d = tmp_path_factory.mktemp("fz")
+    rec = logger["rec"]
+    rows = np.arange(1000, 1400)
+    if data.draw(st.booleans(), "cut rows"):
+        drop = data.draw(st.lists(st.integers(1, 398), max_size=4), "dropped rows")
+        rows = np.delete(rows, drop)
+    if data.draw(st.booleans(), "repeat a row"):
+        k = data.draw(st.integers(1, rows.size - 1), "repeated row")
+        rows = np.insert(rows, k, rows[k - 1])
+    cols = {"t": rec.time[rows], "n_head": rec.drive["speed_head"][rows],
+            "w_tail": rec.drive["speed_tail"][rows], "M_head": rec.drive["torque_head"][rows],
+            "M_tail": rec.drive["torque_tail"][rows],
+            "lc_1": rec.measured_tension["left"][rows, 0].copy()}
+    name = data.draw(st.sampled_from(sorted(cols)), "mutated column")
+    how = data.draw(st.sampled_from(["none", "nan", "inf", "scale", "const", "drop", "reverse"]),
+                    "mutation")
+    v = np.asarray(cols[name], dtype=float).copy()
+    if how == "nan":
+        v[data.draw(st.integers(0, v.size - 1), "row")] = np.nan
+    elif how == "inf":
+        v[data.draw(st.integers(0, v.size - 1), "row")] = np.inf
+    elif how == "scale":
+        v = v * data.draw(st.sampled_from([1e-3, 1e3, -1.0, 9.55]), "factor")
+    elif how == "const":
+        v[:] = 1.0
+    elif how == "reverse":
+        v = v[::-1].copy()
+    cols[name] = v
+    if how == "drop":
+        del cols[name]
+    suffix = data.draw(st.sampled_from([".parquet", ".csv"]), "source format")
+    src = d / f"src{suffix}"
+    table = pa.table(cols)
+    if suffix == ".csv":
+        pcsv.write_csv(table, src)
+    else:
+        pq.write_table(table, src)
+    mp = d / "m.toml"
+    text = SIMPLE
+    for e in data.draw(st.lists(st.sampled_from(_MAP_EDITS), max_size=2), "map edits"):
+        text = text.replace(e[0], e[1], 1)
+    mp.write_text(text)
+    out = d / data.draw(st.sampled_from(["o.parquet", "o.csv"]), "out")
+    on_gap = data.draw(st.sampled_from(["refuse", "split", "resample"]), "on-gap")
+    args = ["import", logger["conv"], src, "--map", mp, "--out", out, "--on-gap", on_gap]
+    if on_gap == "resample" and data.draw(st.booleans(), "max gap"):
+        args += ["--max-gap-s", data.draw(st.sampled_from(["0.001", "0.01", "1", "-1"]), "S")]
+    before = {p: p.read_bytes() for p in d.iterdir()}
+    r = _run(*args)
+    event(f"exit {r.exit_code}")
+    assert "Traceback" not in r.output and r.exit_code in (0, 2), r.output
+    assert {p: p.read_bytes() for p in before} == before
+    new = sorted(p.name for p in d.iterdir() if p not in before)
+    if r.exit_code == 2:
+        assert new == [], (new, r.output)
+        assert [line for line in r.output.splitlines() if line.startswith("error:")]
+        return
+    stem, sfx = out.stem, out.suffix
+    allowed = {out.name, f"{stem}_1{sfx}", f"{stem}_2{sfx}", f"{stem}_3{sfx}",
+               f"{stem}_4{sfx}", f"{stem}_5{sfx}", f"{stem}_6{sfx}"}
+    allowed |= {f"{a}.json" for a in allowed}
+    assert new and set(new) <= allowed, new
+    for p in new:
+        if not p.endswith(".json"):
+            got = read_recording(d / p)
+            assert not got.has_truth and got.n == 12

@@ -320,11 +320,13 @@ def read_source(path: str | Path, imap: ImportMap) -> dict[str, Any]:
         if col == imap.time.column and imap.time.form == "iso8601":
             out[col] = arr
             continue
-        out[col] = _floats(arr, col, head)
+        hint = (f" (is the time column in another form? set [time] form, now "
+                f"'{imap.time.form}')" if col == imap.time.column else "")
+        out[col] = _floats(arr, col, head, hint)
     return out
 
 
-def _floats(arr: Any, col: str, head: str) -> np.ndarray:
+def _floats(arr: Any, col: str, head: str, hint: str = "") -> np.ndarray:
     import pyarrow as pa
 
     t = arr.type
@@ -341,9 +343,9 @@ def _floats(arr: Any, col: str, head: str) -> np.ndarray:
                 out[k] = float(v)
             except ValueError:
                 raise ConfigError(f"{head}: column '{col}' row {k}: value {v!r} is not a "
-                                  "number") from None
+                                  f"number{hint}") from None
         return out
-    raise ConfigError(f"{head}: column '{col}' must be numeric (got {t})")
+    raise ConfigError(f"{head}: column '{col}' must be numeric (got {t}){hint}")
 
 
 def _time(values: Any, spec: TimeSpec, head: str) -> tuple[np.ndarray, str | None]:
