@@ -316,6 +316,7 @@ def test_torque_from_power_and_units_of_force(tmp_path, logger):
     (('column = "M_tail"', 'column = "M_tail"\npower_column = "P"'),
      ["field 'torque_tail'", "exactly one of column"]),
     (('[time]\ncolumn = "t"', '[time]\ncolumn = "t"\nform = "hours"'), ["field 'time.form'"]),
+    (('column = "lc_1"', 'column = "t"'), ["column 't' is the map's time column and a channel's"]),
 ])
 def test_map_and_source_errors_are_one_line_naming_the_field(tmp_path, logger, edit, parts):
     src = _tiny_source(tmp_path, logger)
@@ -501,3 +502,26 @@ def test_fuzz_import_refuses_cleanly(tmp_path_factory, logger, data):
         if not p.endswith(".json"):
             got = read_recording(d / p)
             assert not got.has_truth and got.n == 12
+
+
+def test_parquet_timestamps_with_a_zone_are_iso_times(tmp_path, logger):
+    rec = logger["rec"]
+    rows = slice(1000, 1600)
+    ms = np.round((1714536000.0 + rec.time[rows]) * 1e3).astype(np.int64)
+    stamps = pa.array(ms, pa.timestamp("ms", "Europe/Berlin"))
+    src = _tiny_source(tmp_path, logger, t=stamps)
+    mp = tmp_path / "m.toml"
+    mp.write_text(SIMPLE.replace('column = "t"', 'column = "t"\nform = "iso8601"'))
+    r = _run("import", logger["conv"], src, "--map", mp, "--out", tmp_path / "o.parquet")
+    assert r.exit_code == 0, r.output
+    got = read_recording(tmp_path / "o.parquet")
+    assert got.metadata["start_time"] == "2024-05-01T04:00:02Z"
+    np.testing.assert_allclose(got.time, rec.time[rows] - rec.time[1000], atol=1e-9)
+    # a zone-less timestamp column, and an empty time cell
+    src = _tiny_source(tmp_path, logger, t=pa.array(ms, pa.timestamp("ms")))
+    _refused(_run("import", logger["conv"], src, "--map", mp, "--out", tmp_path / "o2.parquet"),
+             "timestamps without a zone")
+    t = pa.array([None if k == 7 else f"2024-05-01T06:00:{k:02d}+02:00" for k in range(600)])
+    src = _tiny_source(tmp_path, logger, t=t)
+    _refused(_run("import", logger["conv"], src, "--map", mp, "--out", tmp_path / "o2.parquet"),
+             "column 't' row 7: empty")

@@ -306,6 +306,9 @@ def read_source(path: str | Path, imap: ImportMap) -> dict[str, Any]:
         raise ConfigError(f"{head}: cannot be read: {' '.join(str(exc).split())}") from None
     names = table.column_names
     out: dict[str, Any] = {}
+    if imap.time.column in imap.source_columns()[1:]:
+        raise ConfigError(f"{head}: column '{imap.time.column}' is the map's time column and "
+                          "a channel's: give each channel its own column")
     for col in imap.source_columns():
         if col not in names:
             shown = ", ".join(f"'{c}'" for c in names[:12]) + (", ..." if len(names) > 12
@@ -355,14 +358,25 @@ def _time(values: Any, spec: TimeSpec, head: str) -> tuple[np.ndarray, str | Non
     if spec.form == "iso8601":
         import pyarrow as pa
 
+        if values.null_count:
+            k = int(np.flatnonzero(values.is_null().to_numpy(zero_copy_only=False))[0])
+            raise ConfigError(f"{head}: column '{col}' row {k}: empty: every row needs its "
+                              "time")
         if pa.types.is_timestamp(values.type):
             if values.type.tz is None:
                 raise ConfigError(f"{head}: column '{col}': timestamps without a zone; "
                                   "ISO-8601 times need one (e.g. +02:00 or Z)")
-            ns = values.cast(pa.int64()).to_numpy(zero_copy_only=False)
+            ns = values.cast(pa.timestamp("ns", values.type.tz)).cast(pa.int64()).to_numpy(
+                zero_copy_only=False)
             stamps = None
         else:
-            stamps = values.to_pylist()
+            try:  # Arrow parses ISO-8601 with a zone; the rows are read one by one only to
+                # name the first bad one
+                ns = values.cast(pa.timestamp("ns", "UTC")).cast(pa.int64()).to_numpy(
+                    zero_copy_only=False)
+                stamps = None
+            except pa.ArrowException:
+                stamps = values.to_pylist()
         if stamps is not None:
             us = np.empty(len(stamps), dtype=np.int64)
             epoch = datetime(1970, 1, 1, tzinfo=UTC)
