@@ -321,7 +321,7 @@ def _register_commands() -> None:
 
     register_detection(cli)
     register_reproduce(reproduce)
-    from chainwatch.ingest import register as register_import
+    from chainwatch.ingest_cli import register as register_import
 
     register_import(cli)
 
