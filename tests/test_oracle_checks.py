@@ -31,7 +31,7 @@ pytestmark = pytest.mark.skipif(
 
 
 def _record(out: Path, *args: str) -> Path:
-    subprocess.run([sys.executable, str(ORACLE / "record.py"), "--duration", "5",
+    subprocess.run([sys.executable, str(ORACLE / "record.py"), "--duration", "5", "--no-truth",
                     "--out", str(out), *args], check=True, capture_output=True, timeout=600)
     return out
 
@@ -57,7 +57,7 @@ def datasheet():
 
 @pytest.mark.parametrize("run", ["nominal_q3", "nominal_q14", "breakage"])
 def test_oracle_recordings_pass_every_check_without_a_warning(oracle_runs, datasheet, run):
-    rec = read_recording(oracle_runs[run])
+    rec = read_recording(oracle_runs[run], n=datasheet.n)
     screened, warnings = screen_recording(rec, datasheet)
     assert warnings == []
     for side in ("left",):
@@ -90,6 +90,6 @@ def _scaled(rec, *, tension=1.0, speed=1.0, torque=1.0):
     ({"torque": -1.0}, r"column 'torque_head'.*sign reversed"),
 ])
 def test_unit_slips_on_the_oracle_are_named(oracle_runs, datasheet, scale, needle):
-    rec = _scaled(read_recording(oracle_runs["nominal_q3"]), **scale)
+    rec = _scaled(read_recording(oracle_runs["nominal_q3"], n=datasheet.n), **scale)
     with pytest.raises(ConfigError, match=needle):
         screen_recording(rec, datasheet)
