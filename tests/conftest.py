@@ -3,10 +3,28 @@
 from __future__ import annotations
 
 import itertools
+import os
+import shutil
+import tempfile
 import tomllib
 from importlib import resources
 
 import pytest
+
+_CACHE_DIR: str | None = None
+
+
+def pytest_configure(config):
+    """Designs are cached in a fresh folder per test process (never the user's cache), so
+    every run starts cold and the commands the tests run use the cache as a user's would."""
+    global _CACHE_DIR
+    _CACHE_DIR = tempfile.mkdtemp(prefix="chainwatch-test-cache-")
+    os.environ["CHAINWATCH_CACHE_DIR"] = _CACHE_DIR
+
+
+def pytest_unconfigure(config):
+    if _CACHE_DIR is not None:
+        shutil.rmtree(_CACHE_DIR, ignore_errors=True)
 
 
 @pytest.fixture

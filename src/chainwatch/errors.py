@@ -47,3 +47,8 @@ class NotDetectableError(ObservabilityError):
 
 class ConvergenceWarning(UserWarning):
     """An iterative solver or a statistical fit did not converge to its tolerance."""
+
+
+class CacheWarning(UserWarning):
+    """A cache entry could not be read, did not match or could not be written: it was ignored
+    (the result computed afresh) and the command went on."""

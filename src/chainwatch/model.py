@@ -51,7 +51,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from chainwatch.conveyor import Conveyor, ElementArrays
 from chainwatch.errors import ModelError
@@ -277,6 +276,8 @@ class ChainModel:
         k = len(borders)
         big = sp.bmat([[a, cols], [cols.T, None]]).tocsc()
         rhs = np.concatenate([-(b @ np.asarray(u, dtype=float)), rhs_extra])
+        import scipy.sparse.linalg as spla
+
         sol = spla.spsolve(big, rhs)
         z = sol[: 2 * n]
         resid = np.abs(a @ z + b @ u).max()

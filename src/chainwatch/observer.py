@@ -45,14 +45,15 @@ Krylov rank test is useless at this size (condition ~1e40).
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.signal as ss
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
@@ -63,6 +64,9 @@ from chainwatch.errors import (
     DesignError,
     NotDetectableError,
 )
+
+if TYPE_CHECKING:
+    from chainwatch.cache import DesignCache
 from chainwatch.model import ChainModel
 from chainwatch.points import to_indices, to_points
 
@@ -73,6 +77,7 @@ __all__ = [
     "ObservabilityReport",
     "Observer",
     "WeakMode",
+    "closed_loop_detectable",
     "design_observer",
     "measurement_matrix",
     "model_observability",
@@ -82,6 +87,13 @@ __all__ = [
 
 #: Largest model (number of states) on which :func:`design_observer` attempts pole placement.
 MAX_PLACE_STATES = 60
+#: Largest model (number of states) whose design runs its dense linear algebra on one BLAS
+#: thread: at this size threads gain little, and on a loaded machine they cost up to 10x
+#: (measured at 292 states on 2 shared cores: eig 1.18 s on two threads, 0.15 s on one).
+SINGLE_THREAD_MAX_STATES = 1000
+#: Version of the design code, part of every cache key: change it whenever a change of this
+#: module can change a designed observer.
+DESIGN_VERSION = "observer-design-2"
 
 
 # --------------------------------------------------------------------------- noise model
@@ -575,10 +587,22 @@ class DesignInfo:
         Relative DARE residual (Kalman designs).
     riccati_iterations : int
     riccati_seconds : float
+        Time of the gain computation (of the original design, for a cached one).
     innovation_covariance : (q, q) ndarray or None
         S = H P H^T + R (Kalman designs).
+    detectability : str
+        How the layout was found detectable: ``"closed loop"`` (the stabilising Kalman design
+        itself, :func:`closed_loop_detectable`), ``"pbh"`` (the modal test
+        :func:`model_observability`, run before the design) or ``"unchecked"``.
+    cached : bool
+        True if the design was read from a :class:`chainwatch.cache.DesignCache`.
+    notes : tuple of str
+        The design's convergence warnings (issued again when a cached design is read).
     observability : ObservabilityReport or None
+        The modal PBH report of the layout: computed on first access if the design did not
+        need it (None for a design made with ``check=False``).
     weak_modes : tuple of WeakMode
+        ``observability.weak_modes`` (computed on first access, as ``observability``).
     """
 
     method: str
@@ -590,8 +614,28 @@ class DesignInfo:
     riccati_iterations: int
     riccati_seconds: float
     innovation_covariance: np.ndarray | None
-    observability: ObservabilityReport | None
-    weak_modes: tuple[WeakMode, ...]
+    detectability: str = "unchecked"
+    cached: bool = False
+    notes: tuple[str, ...] = ()
+    report: ObservabilityReport | None = field(default=None, repr=False)
+    report_fn: Callable[[], ObservabilityReport] | None = field(
+        default=None, repr=False, compare=False)
+
+    @property
+    def observability(self) -> ObservabilityReport | None:
+        if self.report is None and self.report_fn is not None:
+            object.__setattr__(self, "report", self.report_fn())
+        return self.report
+
+    @property
+    def weak_modes(self) -> tuple[WeakMode, ...]:
+        rep = self.observability
+        return rep.weak_modes if rep is not None else ()
+
+    @property
+    def report_computed(self) -> bool:
+        """True if the modal report exists without computing it."""
+        return self.report is not None
 
 
 def _process_noise(model: ChainModel, ad_dt: float, noise: NoiseModel,
@@ -603,6 +647,62 @@ def _process_noise(model: ChainModel, ad_dt: float, noise: NoiseModel,
     sigma = noise.pretension_walk_n * np.sqrt(ad_dt / 1e-3)
     q += sigma**2 * np.outer(p, p)
     return 0.5 * (q + q.T)
+
+
+def closed_loop_detectable(spectral_radius: float, dt: float, rate_bound_per_s: float, *,
+                           stable_margin: float = 1e-9) -> bool:
+    """Detectability of (A, H) proven by a stabilising discrete observer of the pair.
+
+    A mode the sensors cannot see (A v = lambda v, H v = 0) keeps its eigenvalue in every
+    observer's error dynamics, (Ad - G H) v = Ad v = exp(lambda dt) v, whatever the gain G.
+    The modal test :func:`observability` calls such a mode undetectable if
+    Re(lambda) >= -``stable_margin`` max|lambda|; its closed-loop eigenvalue then has modulus
+    >= exp(-stable_margin rate_bound dt) for any ``rate_bound_per_s`` >= max|lambda| (a matrix
+    norm of A).  So an observer whose spectral radius is below that bound proves the layout
+    detectable in the PBH test's sense, at no cost beyond the design.  False means
+    inconclusive: run :func:`model_observability` for the verdict and the modes.
+
+    Parameters
+    ----------
+    spectral_radius : float
+        rho(Ad - G H) of a designed observer.
+    dt : float
+        Sample interval (s).
+    rate_bound_per_s : float
+        An upper bound of max|lambda(A)| (1/s), e.g. ``||A||_inf``.
+    stable_margin : float
+        As in :func:`observability`.
+    """
+    if not (np.isfinite(spectral_radius) and spectral_radius >= 0):
+        return False
+    return bool(spectral_radius < np.exp(-stable_margin * rate_bound_per_s * dt))
+
+
+def _rate_bound(model: ChainModel) -> float:
+    """||A||_inf (1/s), an upper bound of the magnitude of every eigenvalue of A."""
+    return float(abs(model.A).sum(axis=1).max())
+
+
+@contextlib.contextmanager
+def _blas_threads(n_states: int) -> Iterator[None]:
+    """One BLAS thread for designs of at most :data:`SINGLE_THREAD_MAX_STATES` states."""
+    if n_states > SINGLE_THREAD_MAX_STATES:
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def _refuse(report: ObservabilityReport, pts: list[int]) -> None:
+    if not report.detectable:
+        modes = "; ".join(str(m) for m in report.undetectable_modes[:5])
+        raise NotDetectableError(
+            f"points {pts}: the layout leaves {len(report.undetectable_modes)} mode(s) "
+            f"unobservable and not asymptotically stable: {modes}. Move or add sensors, or "
+            "measure the drive speeds (include_speeds=True)"
+        )
 
 
 def design_observer(
@@ -623,6 +723,7 @@ def design_observer(
     output_points: Sequence[int] | None = None,
     measurement: np.ndarray | None = None,
     sensor_names: Sequence[str] | None = None,
+    cache: DesignCache | None = None,
 ) -> tuple[Observer, DesignInfo]:
     """Design a discrete observer (eqs 7-8) for ``model`` at sample interval ``dt``.
 
@@ -648,13 +749,22 @@ def design_observer(
         Discrete observer poles for ``method="place"``; default exp((lambda_i - shift) dt) for the
         continuous eigenvalues lambda_i of A, shift = ``pole_shift_per_s`` (1/s).
     check : bool
-        Run :func:`model_observability` first and refuse an undetectable layout.
+        Refuse an undetectable layout.  A Kalman design is its own test: a stabilising gain
+        proves the layout detectable (:func:`closed_loop_detectable`); only if the Riccati
+        solve fails or its closed loop is not clearly stable is the dense modal test
+        :func:`model_observability` run, to refuse the layout naming the modes (or, if it
+        finds the layout detectable, to go on).  Pole placement runs the modal test first.
     output, output_points : optional
         Output map from the state to tensions and its 1-based points (default: all n points of
         ``model``); used by the lumped observer of :mod:`chainwatch.reduction`.
     measurement, sensor_names : optional
         An explicit H (q x 2n) and its sensor names, replacing the one built from ``points``
         (used by the lumped observer).
+    cache : chainwatch.cache.DesignCache, optional
+        Read the design from this cache if it holds one for exactly these inputs (model
+        matrices, dt, H, noise, options, design code and library versions), else design and
+        store it.  A cached design is bit-identical to a fresh one; a refused layout is never
+        stored.
 
     Returns
     -------
@@ -707,21 +817,59 @@ def design_observer(
             "first with chainwatch.reduction.lump(model, i0) to at most "
             f"{MAX_PLACE_STATES // 2} elements"
         )
+    out = output if output is not None else model.tension_output(None)
+    out = sp.csr_matrix(out)
+    if out.shape[1] != n_states:
+        raise DataError(f"output: must have {n_states} columns, got shape {out.shape}")
+    opts = tuple(output_points) if output_points is not None else tuple(to_points(range(model.n)))
+    if len(opts) != out.shape[0]:
+        raise DataError("output_points: one point per output row is needed")
+
+    def report_fn() -> ObservabilityReport:
+        with _blas_threads(n_states):
+            return model_observability(model, pts, include_speeds=include_speeds,
+                                       measurement=h)
+
+    key = None
+    if cache is not None:
+        key = cache.key("observer", _design_inputs(
+            model, dt, h, names, include_speeds, method, noise, process_covariance,
+            measurement_covariance, riccati, poles, pole_shift_per_s, check, out, opts))
+        entry = cache.load("observer", key)
+        if entry is not None:
+            return _design_from_entry(entry, float(dt), h, names, out, opts, method, report_fn)
+
+    with _blas_threads(n_states):
+        obs, info = _design(model, float(dt), pts, h, names, nq, include_speeds, method, noise,
+                            process_covariance, measurement_covariance, riccati, poles,
+                            pole_shift_per_s, check, out, opts, report_fn)
+    if cache is not None and key is not None:
+        cache.store("observer", key, _design_entry(obs, info),
+                    about={"n_states": n_states, "dt_s": float(dt), "sensors": list(names),
+                           "method": method, "design": DESIGN_VERSION})
+    return obs, info
+
+
+def _design(model: ChainModel, dt: float, pts: list[int], h: np.ndarray,
+            names: tuple[str, ...], nq: int, include_speeds: bool, method: str,
+            noise: NoiseModel, process_covariance: np.ndarray | None,
+            measurement_covariance: np.ndarray | None, riccati: str,
+            poles: Sequence[complex] | None, pole_shift_per_s: float, check: bool,
+            out: sp.csr_matrix, opts: tuple[int, ...],
+            report_fn: Callable[[], ObservabilityReport]) -> tuple[Observer, DesignInfo]:
+    """The design of :func:`design_observer` (arguments checked, no cache)."""
+    n_states = model.n_states
     report = None
-    if check:
-        report = model_observability(model, pts, include_speeds=include_speeds, measurement=h)
-        if not report.detectable:
-            modes = "; ".join(str(m) for m in report.undetectable_modes[:5])
-            raise NotDetectableError(
-                f"points {pts}: the layout leaves {len(report.undetectable_modes)} mode(s) "
-                f"unobservable and not asymptotically stable: {modes}. Move or add sensors, or "
-                "measure the drive speeds (include_speeds=True)"
-            )
+    detectability = "unchecked"
+    if check and method == "place":
+        report = report_fn()
+        _refuse(report, pts)
+        detectability = "pbh"
 
     # ZOH of [B, M^-1 (force on each element)]: one expm
     n = model.n
     minv = sp.vstack([sp.csr_matrix((n, n)), sp.diags(1.0 / model.mass_kg)]).tocsr()
-    ad, bdg = zoh(model.A, sp.hstack([model.B, minv]).tocsr(), float(dt))
+    ad, bdg = zoh(model.A, sp.hstack([model.B, minv]).tocsr(), dt)
     bd, gd = bdg[:, :2], bdg[:, 2:]
 
     if measurement_covariance is not None:
@@ -740,6 +888,7 @@ def design_observer(
     s_cov = None
     resid = None
     iters = 0
+    caught: list[warnings.WarningMessage] = []
     if method == "kalman":
         if process_covariance is not None:
             q = np.asarray(process_covariance, dtype=float)
@@ -748,17 +897,28 @@ def design_observer(
                     f"process_covariance: expected shape ({n_states}, {n_states}), got {q.shape}"
                 )
         else:
-            q = _process_noise(model, float(dt), noise, gd)
+            q = _process_noise(model, dt, noise, gd)
         sc = _state_scale(model)
         a_s = ad * sc[:, None] / sc[None, :]
         h_s = h / sc[None, :]
         q_s = q * sc[:, None] * sc[None, :]
-        p_s, resid, iters = solve_dare(a_s, h_s, q_s, r, method=riccati)
+        try:
+            # a non-converging solve is judged below, with the layout's detectability
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", ConvergenceWarning)
+                p_s, resid, iters = solve_dare(a_s, h_s, q_s, r, method=riccati)
+        except DesignError:
+            if check:  # an undetectable layout is the likely cause: say which modes
+                report = report_fn()
+                _refuse(report, pts)
+            raise
         p = p_s / sc[:, None] / sc[None, :]
         p = 0.5 * (p + p.T)
         s_cov = h @ p @ h.T + r
         gain = sla.solve(s_cov, h @ p, assume_a="pos").T
     else:
+        import scipy.signal as ss
+
         if poles is None:
             lam = np.linalg.eigvals(model.A.toarray())
             poles_d = np.exp((lam - pole_shift_per_s) * dt)
@@ -789,22 +949,25 @@ def design_observer(
         gain = np.asarray(res.gain_matrix).T
     secs = time.perf_counter() - t0
 
-    out = output if output is not None else model.tension_output(None)
-    out = sp.csr_matrix(out)
-    if out.shape[1] != n_states:
-        raise DataError(f"output: must have {n_states} columns, got shape {out.shape}")
-    opts = tuple(output_points) if output_points is not None else tuple(to_points(range(n)))
-    if len(opts) != out.shape[0]:
-        raise DataError("output_points: one point per output row is needed")
     obs = Observer(
-        dt=float(dt), ad=ad, bd=bd, h=h, gain=gain, covariance=p, r=r, output=out,
+        dt=dt, ad=ad, bd=bd, h=h, gain=gain, covariance=p, r=r, output=out,
         sensor_names=names, output_points=opts, process_covariance=q,
     )
     rho = float(np.abs(np.linalg.eigvals(obs.closed_loop())).max())
+    if check and method == "kalman":
+        if closed_loop_detectable(rho, dt, _rate_bound(model)):
+            detectability = "closed loop"
+        else:
+            report = report_fn()
+            _refuse(report, pts)
+            detectability = "pbh"
+    notes = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     tau = float(-dt / np.log(rho)) if 0 < rho < 1 else float("inf")
     if rho >= 1:
-        warnings.warn(f"design_observer: spectral radius {rho:.6f} >= 1; the observer diverges",
-                      ConvergenceWarning, stacklevel=2)
+        notes.append(f"design_observer: spectral radius {rho:.6f} >= 1; the observer diverges")
+        warnings.warn(notes[-1], ConvergenceWarning, stacklevel=3)
     info = DesignInfo(
         method=method,
         gain=gain,
@@ -815,9 +978,100 @@ def design_observer(
         riccati_iterations=iters,
         riccati_seconds=secs,
         innovation_covariance=s_cov,
-        observability=report,
-        weak_modes=report.weak_modes if report is not None else (),
+        detectability=detectability,
+        report=report,
+        report_fn=report_fn if check else None,
+        notes=tuple(notes),
     )
+    return obs, info
+
+
+def _design_inputs(model: ChainModel, dt: float, h: np.ndarray, names: tuple[str, ...],
+                   include_speeds: bool, method: str, noise: NoiseModel,
+                   process_covariance: np.ndarray | None,
+                   measurement_covariance: np.ndarray | None, riccati: str,
+                   poles: Sequence[complex] | None, pole_shift_per_s: float, check: bool,
+                   out: sp.csr_matrix, opts: tuple[int, ...]) -> dict:
+    """Everything a design depends on, for its cache key."""
+    import scipy
+
+    return {
+        "design": DESIGN_VERSION,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "model": (model.mass_kg, model.stiffness_n_per_m, model.damping_n_s_per_m,
+                  model.resistance_n_s_per_m, float(model.radius_head_m),
+                  float(model.radius_tail_m)),
+        "dt_s": float(dt),
+        "h": h,
+        "sensor_names": names,
+        "include_speeds": bool(include_speeds),
+        "method": method,
+        "noise": noise,
+        "process_covariance": (None if process_covariance is None
+                               else np.asarray(process_covariance, dtype=float)),
+        "measurement_covariance": (None if measurement_covariance is None
+                                   else np.asarray(measurement_covariance, dtype=float)),
+        "riccati": riccati,
+        "poles": None if poles is None else np.asarray(poles, dtype=complex),
+        "pole_shift_per_s": float(pole_shift_per_s),
+        "check": bool(check),
+        "output": out,
+        "output_points": opts,
+    }
+
+
+_OPTIONAL = ("covariance", "process_covariance", "innovation_covariance")
+
+
+def _design_entry(obs: Observer, info: DesignInfo) -> dict[str, np.ndarray]:
+    """The arrays of a design for :meth:`chainwatch.cache.DesignCache.store`."""
+    arrays = {
+        "ad": obs.ad, "bd": obs.bd, "gain": obs.gain, "r": obs.r,
+        "predictor_gain": info.predictor_gain,
+        "scalars": np.array([info.spectral_radius, info.slowest_time_constant_s,
+                             np.nan if info.riccati_residual is None else info.riccati_residual,
+                             float(info.riccati_iterations), info.riccati_seconds]),
+        "detectability": np.array(info.detectability),
+        "notes": np.array(info.notes, dtype=str),
+    }
+    for name, val in (("covariance", obs.covariance),
+                      ("process_covariance", obs.process_covariance),
+                      ("innovation_covariance", info.innovation_covariance)):
+        if val is not None:
+            arrays[name] = val
+    return arrays
+
+
+def _design_from_entry(entry: dict[str, np.ndarray], dt: float, h: np.ndarray,
+                       names: tuple[str, ...], out: sp.csr_matrix, opts: tuple[int, ...],
+                       method: str, report_fn: Callable[[], ObservabilityReport]
+                       ) -> tuple[Observer, DesignInfo]:
+    """Observer and info from a verified cache entry (H, output and names are part of the key
+    and come from the caller)."""
+    rho, tau, resid, iters, secs = (float(x) for x in entry["scalars"])
+    detectability = str(entry["detectability"])
+    opt = {name: entry.get(name) for name in _OPTIONAL}
+    obs = Observer(dt=dt, ad=entry["ad"], bd=entry["bd"], h=h, gain=entry["gain"],
+                   covariance=opt["covariance"], r=entry["r"], output=out, sensor_names=names,
+                   output_points=opts, process_covariance=opt["process_covariance"])
+    info = DesignInfo(
+        method=method,
+        gain=obs.gain,
+        predictor_gain=entry["predictor_gain"],
+        spectral_radius=rho,
+        slowest_time_constant_s=tau,
+        riccati_residual=None if np.isnan(resid) else resid,
+        riccati_iterations=int(iters),
+        riccati_seconds=secs,
+        innovation_covariance=opt["innovation_covariance"],
+        detectability=detectability,
+        cached=True,
+        notes=tuple(str(x) for x in entry["notes"]),
+        report_fn=report_fn if detectability != "unchecked" else None,
+    )
+    for note in info.notes:
+        warnings.warn(note, ConvergenceWarning, stacklevel=3)
     return obs, info
 
 

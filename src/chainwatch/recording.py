@@ -547,7 +547,8 @@ def read_recording(path: str | Path) -> Recording:
         if kind == "parquet":
             import pyarrow.parquet as pq
 
-            table = pq.read_table(path)
+            with pq.ParquetFile(path) as pf:  # not read_table: it imports pandas (0.7 s)
+                table = pf.read()
             raw = (table.schema.metadata or {}).get(_META_KEY)
             meta = json.loads(raw.decode("utf-8")) if raw else {}
         else:

@@ -23,14 +23,16 @@ metadata (key ``chainwatch``; sidecar ``<file>.json`` for CSV).
 
 from __future__ import annotations
 
+import warnings as warnings_module
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from chainwatch.cache import DesignCache, default_cache
 from chainwatch.conveyor import Conveyor
-from chainwatch.errors import ConfigError
+from chainwatch.errors import CacheWarning, ConfigError
 from chainwatch.estimation import estimate
 from chainwatch.model import ChainModel
 from chainwatch.observer import DesignInfo, NoiseModel, Observer, design_observer
@@ -134,12 +136,15 @@ def build_observer(
     mass_factor: float = 1.0,
     noise: NoiseModel | None = None,
     sensor_map: str = "interpolate",
+    cache: DesignCache | str | None = "default",
 ) -> ObserverSetup:
     """Design the observer of one chain of ``conveyor`` for sensors at ``points`` (1-based).
 
     ``i0 = 1`` is the full 2n-state observer; ``i0 > 1`` the paper's dimension-minimized one
     (I0 consecutive elements lumped; :func:`chainwatch.reduction.design_lumped_observer`, whose
-    ``sensor_map`` it takes).  ``noise`` defaults to :func:`default_noise`.
+    ``sensor_map`` it takes).  ``noise`` defaults to :func:`default_noise`.  ``cache`` is the
+    design cache (:mod:`chainwatch.cache`): ``"default"`` the one the environment names
+    (:func:`chainwatch.cache.default_cache`), None none.
     """
     pts = check_points(points, conveyor.n, field="sensors")
     if not pts:
@@ -149,12 +154,16 @@ def build_observer(
     model = observer_model(conveyor, stiffness_factor=stiffness_factor, mass_factor=mass_factor)
     if noise is None:
         noise = default_noise(conveyor)
+    if isinstance(cache, str):
+        if cache != "default":
+            raise ConfigError(f"cache: expected a DesignCache, None or 'default' (got {cache!r})")
+        cache = default_cache()
     if i0 == 1:
-        obs, info = design_observer(model, dt, pts, noise=noise)
+        obs, info = design_observer(model, dt, pts, noise=noise, cache=cache)
         lumped = None
     else:
         obs, info, lumped = design_lumped_observer(
-            model, i0, dt, pts, sensor_map=sensor_map, noise=noise
+            model, i0, dt, pts, sensor_map=sensor_map, noise=noise, cache=cache
         )
     return ObserverSetup(obs, info, tuple(pts), i0, model, lumped)
 
@@ -311,8 +320,16 @@ def estimate_recording(
                             "mass_factor": mass_factor, "gate_n": gate, "sides": {},
                             "warnings": warnings}
     for side, (points, dead, y) in chosen.items():
-        setup = build_observer(conveyor, points, dt, i0=i0, stiffness_factor=stiffness_factor,
-                               mass_factor=mass_factor, noise=noise)
+        with warnings_module.catch_warnings(record=True) as caught:
+            warnings_module.simplefilter("always", CacheWarning)
+            setup = build_observer(conveyor, points, dt, i0=i0,
+                                   stiffness_factor=stiffness_factor, mass_factor=mass_factor,
+                                   noise=noise)
+        for w in caught:  # a cache note goes with the command's warnings; others pass on
+            if issubclass(w.category, CacheWarning):
+                warnings.append(str(w.message))
+            else:
+                warnings_module.warn_explicit(w.message, w.category, w.filename, w.lineno)
         z0 = _start_state(setup, conveyor, recording, u)
         res = estimate(setup.observer, y, u, z0=z0, gate_n=gate)
         out[side] = res.tensions
@@ -342,7 +359,10 @@ def estimate_recording(
             "spectral_radius": setup.info.spectral_radius,
             "slowest_time_constant_s": setup.info.slowest_time_constant_s,
             "riccati_residual": setup.info.riccati_residual,
-            "weak_modes": len(setup.info.weak_modes),
+            "detectability": setup.info.detectability,
+            "design_cached": setup.info.cached,
+            "weak_modes": (len(setup.info.weak_modes) if setup.info.report_computed
+                           else None),
         }
     return Estimates(recording.time, out, setups, meta)
 

@@ -6,10 +6,6 @@ from pathlib import Path
 
 import click
 
-from chainwatch.checks import check_running_tension, check_simulation
-from chainwatch.conveyor import load_conveyor
-from chainwatch.points import parse_layout
-
 __all__ = ["register", "simulate_command"]
 
 
@@ -50,7 +46,10 @@ def simulate_command(conveyor: str, duration_s: float, rate_hz: float, seed: int
     a run needing more than half the available memory, a fault or speed change at or after
     the end of the run, a force without a unit.
     """
+    from chainwatch.checks import check_running_tension, check_simulation
+    from chainwatch.conveyor import load_conveyor
     from chainwatch.fileio import check_command, check_suffix, existing_file
+    from chainwatch.points import parse_layout
     from chainwatch.prototype.drives import DriveOptions, parse_speed_change
     from chainwatch.prototype.physics import PhysicsOptions
     from chainwatch.prototype.scenario import simulate
