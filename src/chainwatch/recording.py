@@ -478,8 +478,7 @@ def write_recording(rec: Recording, path: str | Path) -> Path:
     meta = rec.full_metadata()
     meta.pop(CSV_FINGERPRINT_KEY, None)
     cols = rec.columns()
-    table = pa.table({k: pa.array(np.ascontiguousarray(v), type=pa.float64())
-                      for k, v in cols.items()})
+    table = pa.table({k: arrow_float64(v) for k, v in cols.items()})
     if kind == "parquet":
         import pyarrow.parquet as pq
 
@@ -490,6 +489,35 @@ def write_recording(rec: Recording, path: str | Path) -> Path:
     else:
         write_csv_pair(table, meta, path)
     return path
+
+
+def arrow_float64(values: Any) -> Any:
+    """A float64 ``pyarrow.Array`` of the 1-D ``values`` (NaN stays NaN, no nulls).
+
+    Built from the array's buffer: ``pyarrow.array`` of a numpy array imports pandas
+    (0.3-0.7 s) to check for pandas types.
+    """
+    import pyarrow as pa
+
+    a = np.ascontiguousarray(values, dtype=np.float64)
+    if a.ndim != 1:
+        raise ValueError(f"expected a 1-D column, got shape {a.shape}")
+    return pa.Array.from_buffers(pa.float64(), a.size, [None, pa.py_buffer(a)])
+
+
+def _float64_values(col: Any) -> np.ndarray:
+    """A column (``pyarrow.ChunkedArray``) as a new float64 numpy array; nulls become NaN.
+
+    A float64 column without nulls is read from its buffers (``to_numpy`` imports pandas);
+    the values are the same bits either way.
+    """
+    import pyarrow as pa
+
+    if pa.types.is_float64(col.type) and col.null_count == 0:
+        parts = [np.frombuffer(c.buffers()[1], dtype=np.float64, count=len(c), offset=c.offset * 8)
+                 for c in col.chunks if len(c)]
+        return np.concatenate(parts) if parts else np.empty(0)
+    return col.to_numpy(zero_copy_only=False).astype(float)
 
 
 def write_csv_pair(table: Any, meta: dict[str, Any], path: Path) -> None:
@@ -575,6 +603,6 @@ def read_recording(path: str | Path) -> Recording:
             raise ConfigError(
                 f"recording file '{path}': column '{name}' must be numeric (got {col.type})"
             )
-        cols[name] = col.to_numpy(zero_copy_only=False).astype(float)
+        cols[name] = _float64_values(col)
     return Recording.from_columns(cols, meta, source=f"'{path}'")
 

@@ -384,14 +384,13 @@ def write_estimates(est: Estimates, path: str | Path) -> Path:
     import pyarrow as pa
 
     from chainwatch.fileio import atomic_path, strict_json
-    from chainwatch.recording import write_csv_pair
+    from chainwatch.recording import arrow_float64, write_csv_pair
 
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".parquet", ".pq", ".csv"):
         raise ConfigError(f"--out '{path}': use a .parquet, .pq or .csv file name")
-    table = pa.table({k: pa.array(np.ascontiguousarray(v, dtype=float))
-                      for k, v in est.columns().items()})
+    table = pa.table({k: arrow_float64(v) for k, v in est.columns().items()})
     if suffix == ".csv":
         write_csv_pair(table, dict(est.metadata), path)
     else:
