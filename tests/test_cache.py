@@ -357,3 +357,19 @@ def _toml(conv) -> str:
 
     emit("", data)
     return "\n".join(lines + tables) + "\n"
+
+
+def test_the_folder_is_kept_below_its_size_least_recently_used_first(tmp_path):
+    one = np.zeros(1000)  # 8 kB of data per entry
+    cache = DesignCache(tmp_path, max_bytes=3 * 8000 + 3 * 2000)  # three entries and headers
+    keys = [cache.key("demo", {"i": i}) for i in range(5)]
+    for i, key in enumerate(keys[:3]):
+        cache.store("demo", key, {"a": one})
+        os.utime(cache.path("demo", key), ns=(10**18 + i * 10**9,) * 2)  # distinct ages
+    assert cache.load("demo", keys[0]) is not None  # used: now the most recent
+    cache.store("demo", keys[3], {"a": one})
+    assert cache.load("demo", keys[1]) is None  # the least recently used went
+    assert all(cache.load("demo", k) is not None for k in (keys[0], keys[2], keys[3]))
+    huge = DesignCache(tmp_path / "small", max_bytes=10)
+    path = huge.store("demo", keys[4], {"a": one})  # the entry just written is always kept
+    assert path.is_file() and huge.entries() == [path]

@@ -22,6 +22,10 @@ is either the bytes that were stored or not used at all.  Arrays come back bit-i
 a cached design gives the same numbers as the fresh one.  A cache folder that cannot be
 written gives a warning and the command goes on without storing.
 
+The folder is kept below :data:`DEFAULT_MAX_BYTES` (1 GiB; an observer of 292 states takes
+2.1 MB): after a store, the entries used longest ago (by modification time, refreshed on
+every hit) are removed until it fits.
+
 Examples
 --------
 >>> import numpy as np, tempfile
@@ -36,6 +40,7 @@ array([1., 1.])
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import io
@@ -59,6 +64,8 @@ OFF_VALUES = frozenset({"off", "0", "no", "none", "false", "disabled"})
 #: Manifest format of an entry.
 ENTRY_FORMAT = "chainwatch-cache-1"
 _MANIFEST = "__manifest__"
+#: Size (bytes) above which the least recently used entries are removed after a store.
+DEFAULT_MAX_BYTES = 1 << 30
 
 
 def cache_dir(environ: Mapping[str, str] | None = None) -> Path | None:
@@ -152,10 +159,14 @@ class DesignCache:
     ----------
     root : path
         The cache folder (created on the first store).
+    max_bytes : int or None
+        Size the folder is kept below (least recently used entries removed first); None
+        keeps everything.
     """
 
-    def __init__(self, root: str | Path) -> None:
+    def __init__(self, root: str | Path, max_bytes: int | None = DEFAULT_MAX_BYTES) -> None:
         self.root = Path(root)
+        self.max_bytes = max_bytes
 
     def __repr__(self) -> str:
         return f"DesignCache({str(self.root)!r})"
@@ -183,6 +194,8 @@ class DesignCache:
             warnings.warn(f"{kind} cache: entry {path} ignored ({_reason(exc)}); computed "
                           "afresh", CacheWarning, stacklevel=2)
             return None
+        with contextlib.suppress(OSError):  # recently used: kept longest by the pruning
+            os.utime(path)
         return arrays
 
     @staticmethod
@@ -233,7 +246,35 @@ class DesignCache:
                           f"without it (set {CACHE_ENV} to a writable folder, or to 'off')",
                           CacheWarning, stacklevel=2)
             return None
+        self._prune(keep=path)
         return path
+
+    def entries(self) -> list[Path]:
+        """Every entry file, least recently used first."""
+        found = []
+        for p in self.root.glob("*/*.npz"):
+            with contextlib.suppress(OSError):
+                found.append((p.stat().st_mtime_ns, p))
+        return [p for _, p in sorted(found)]
+
+    def _prune(self, keep: Path) -> None:
+        """Remove the least recently used entries (never ``keep``) until the folder holds
+        at most ``max_bytes``."""
+        if self.max_bytes is None:
+            return
+        sized = []
+        for p in self.entries():
+            with contextlib.suppress(OSError):
+                sized.append((p, p.stat().st_size))
+        total = sum(size for _, size in sized)
+        for p, size in sized:
+            if total <= self.max_bytes:
+                break
+            if p == keep:
+                continue
+            with contextlib.suppress(OSError):
+                p.unlink()
+                total -= size
 
 
 def _reason(exc: BaseException) -> str:
