@@ -45,7 +45,7 @@ class _Counter:
     def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
         self.dare = 0
         self.pbh = 0
-        solve, pbh = observer_mod.solve_dare, observer_mod.model_observability
+        solve, pbh = observer_mod._solve_dare, observer_mod.model_observability
 
         def counted_solve(*args, **kwargs):
             self.dare += 1
@@ -55,7 +55,7 @@ class _Counter:
             self.pbh += 1
             return pbh(*args, **kwargs)
 
-        monkeypatch.setattr(observer_mod, "solve_dare", counted_solve)
+        monkeypatch.setattr(observer_mod, "_solve_dare", counted_solve)
         monkeypatch.setattr(observer_mod, "model_observability", counted_pbh)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from chainwatch.errors import DesignError, NotDetectableError
@@ -76,6 +76,7 @@ def _dare_verdict(a: np.ndarray, h: np.ndarray, dt: float, riccati: str) -> bool
 @given(seed=st.integers(0, 2**31 - 1), n_obs=st.integers(1, 5), q=st.integers(1, 2),
        hidden=st.lists(st.sampled_from(STABLE + MARGINAL + UNSTABLE), max_size=2),
        riccati=st.sampled_from(["sda", "scipy"]))
+@example(seed=0, n_obs=1, q=2, hidden=[0.6], riccati="sda")  # SDA ends on a singular H P H^T
 def test_closed_loop_verdict_equals_the_dense_pbh_test(seed, n_obs, q, hidden, riccati):
     a, h = _system(seed, n_obs, hidden, q)
     expect = all(complex(lam).real < 0 for lam in hidden)  # by construction

@@ -47,7 +47,7 @@ import io
 import json
 import os
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -162,11 +162,22 @@ class DesignCache:
     max_bytes : int or None
         Size the folder is kept below (least recently used entries removed first); None
         keeps everything.
+    on_note : callable, optional
+        Called with each one-line note (an entry ignored, an entry not stored) instead of
+        issuing it as a :class:`~chainwatch.errors.CacheWarning`.
     """
 
-    def __init__(self, root: str | Path, max_bytes: int | None = DEFAULT_MAX_BYTES) -> None:
+    def __init__(self, root: str | Path, max_bytes: int | None = DEFAULT_MAX_BYTES,
+                 on_note: Callable[[str], Any] | None = None) -> None:
         self.root = Path(root)
         self.max_bytes = max_bytes
+        self.on_note = on_note
+
+    def _note(self, text: str) -> None:
+        if self.on_note is not None:
+            self.on_note(text)
+        else:
+            warnings.warn(text, CacheWarning, stacklevel=4)
 
     def __repr__(self) -> str:
         return f"DesignCache({str(self.root)!r})"
@@ -191,8 +202,7 @@ class DesignCache:
         try:
             arrays = self._read(path, kind, key)
         except Exception as exc:  # a corrupt file can fail in any layer (zip, npy, json)
-            warnings.warn(f"{kind} cache: entry {path} ignored ({_reason(exc)}); computed "
-                          "afresh", CacheWarning, stacklevel=2)
+            self._note(f"{kind} cache: entry {path} ignored ({_reason(exc)}); computed afresh")
             return None
         with contextlib.suppress(OSError):  # recently used: kept longest by the pruning
             os.utime(path)
@@ -242,9 +252,8 @@ class DesignCache:
                 with open(tmp, "wb") as f:
                     f.write(buf.getbuffer())
         except (OSError, ChainwatchError) as exc:
-            warnings.warn(f"{kind} cache: cannot store {path} ({_reason(exc)}); going on "
-                          f"without it (set {CACHE_ENV} to a writable folder, or to 'off')",
-                          CacheWarning, stacklevel=2)
+            self._note(f"{kind} cache: cannot store {path} ({_reason(exc)}); going on without "
+                       f"it (set {CACHE_ENV} to a writable folder, or to 'off')")
             return None
         self._prune(keep=path)
         return path
@@ -282,7 +291,8 @@ def _reason(exc: BaseException) -> str:
     return text if len(text) <= 160 else text[:157] + "..."
 
 
-def default_cache() -> DesignCache | None:
-    """The cache of :func:`cache_dir` (from the environment), or None if it is disabled."""
+def default_cache(on_note: Callable[[str], Any] | None = None) -> DesignCache | None:
+    """The cache of :func:`cache_dir` (from the environment), or None if it is disabled;
+    ``on_note`` as for :class:`DesignCache`."""
     root = cache_dir()
-    return DesignCache(root) if root is not None else None
+    return DesignCache(root, on_note=on_note) if root is not None else None

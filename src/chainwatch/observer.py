@@ -40,7 +40,10 @@ Pole placement (``method="place"``, ``scipy.signal.place_poles``) is offered for
 :func:`chainwatch.reduction.lump`.
 
 The observability check (:func:`observability`) is a modal PBH test by eigenvalue group; the
-Krylov rank test is useless at this size (condition ~1e40).
+Krylov rank test is useless at this size (condition ~1e40).  A Kalman design needs it only when
+its own closed loop does not settle the question: a stabilising gain proves the layout
+detectable (:func:`closed_loop_detectable`), at no cost beyond the design.  Designs can be
+cached on disk (``cache=``, :mod:`chainwatch.cache`).
 """
 
 from __future__ import annotations
@@ -377,11 +380,12 @@ def _dare_residual(a: np.ndarray, h: np.ndarray, q: np.ndarray, r: np.ndarray,
 
 
 def _sda(a: np.ndarray, g: np.ndarray, hq: np.ndarray, tol: float,
-         max_iter: int) -> tuple[np.ndarray, int]:
+         max_iter: int) -> tuple[np.ndarray, int, str | None]:
     """Structured doubling for X = a^T X (I + g X)^{-1} a + hq (Chu, Fan & Lin 2005).
 
     A_{k+1} = A_k W^{-1} A_k,  G_{k+1} = G_k + A_k W^{-1} G_k A_k^T,
     H_{k+1} = H_k + A_k^T H_k W^{-1} A_k,  W = I + G_k H_k.  H_k -> X quadratically.
+    Returns (X, doublings, None), or (last iterate, max_iter, a note) if it did not converge.
     """
     n = a.shape[0]
     eye = np.eye(n)
@@ -403,13 +407,9 @@ def _sda(a: np.ndarray, g: np.ndarray, hq: np.ndarray, tol: float,
         change = np.linalg.norm(h_new - hk) / max(np.linalg.norm(h_new), 1e-300)
         hk = h_new
         if change < tol:
-            return hk, it
-    warnings.warn(
-        f"solve_dare: SDA did not converge in {max_iter} doublings (last change {change:.2e})",
-        ConvergenceWarning,
-        stacklevel=3,
-    )
-    return hk, max_iter
+            return hk, it, None
+    return hk, max_iter, (f"solve_dare: SDA did not converge in {max_iter} doublings (last "
+                          f"change {change:.2e})")
 
 
 def solve_dare(
@@ -456,10 +456,21 @@ def solve_dare(
     DesignError
         If the solver finds no finite stabilising solution.
     """
+    p, resid, it, note = _solve_dare(a, h, q, r, method=method, tol=tol, max_iter=max_iter)
+    if note is not None:
+        warnings.warn(note, ConvergenceWarning, stacklevel=2)
+    return p, resid, it
+
+
+def _solve_dare(a: np.ndarray, h: np.ndarray, q: np.ndarray, r: np.ndarray, *, method: str,
+                tol: float = 1e-14, max_iter: int = 60
+                ) -> tuple[np.ndarray, float, int, str | None]:
+    """:func:`solve_dare` returning its convergence note (or None) instead of warning."""
+    note = None
     if method == "sda":
         rinv_h = sla.solve(r, h, assume_a="pos")
         g = h.T @ rinv_h
-        p, it = _sda(a.T, 0.5 * (g + g.T), q, tol, max_iter)
+        p, it, note = _sda(a.T, 0.5 * (g + g.T), q, tol, max_iter)
     elif method == "scipy":
         try:
             p = sla.solve_discrete_are(a.T, h.T, q, r)
@@ -469,7 +480,12 @@ def solve_dare(
     else:
         raise DesignError(f"method: must be 'sda' or 'scipy' (got {method!r})")
     p = 0.5 * (p + p.T)
-    return p, _dare_residual(a, h, q, r, p), it
+    try:
+        resid = _dare_residual(a, h, q, r, p)
+    except np.linalg.LinAlgError:  # H P H^T + R singular: P is no covariance
+        raise DesignError("solve_dare: the solution is not a covariance (H P H^T + R singular); "
+                          "no stabilising solution, check detectability") from None
+    return p, resid, it, note
 
 
 # --------------------------------------------------------------------------- observer
@@ -888,7 +904,7 @@ def _design(model: ChainModel, dt: float, pts: list[int], h: np.ndarray,
     s_cov = None
     resid = None
     iters = 0
-    caught: list[warnings.WarningMessage] = []
+    notes: list[str] = []
     if method == "kalman":
         if process_covariance is not None:
             q = np.asarray(process_covariance, dtype=float)
@@ -903,19 +919,22 @@ def _design(model: ChainModel, dt: float, pts: list[int], h: np.ndarray,
         h_s = h / sc[None, :]
         q_s = q * sc[:, None] * sc[None, :]
         try:
-            # a non-converging solve is judged below, with the layout's detectability
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always", ConvergenceWarning)
-                p_s, resid, iters = solve_dare(a_s, h_s, q_s, r, method=riccati)
-        except DesignError:
+            # a solve that did not converge is judged below with the layout's detectability
+            p_s, resid, iters, note = _solve_dare(a_s, h_s, q_s, r, method=riccati)
+            p = p_s / sc[:, None] / sc[None, :]
+            p = 0.5 * (p + p.T)
+            s_cov = h @ p @ h.T + r
+            gain = sla.solve(s_cov, h @ p, assume_a="pos").T
+        except (DesignError, np.linalg.LinAlgError) as exc:
             if check:  # an undetectable layout is the likely cause: say which modes
                 report = report_fn()
                 _refuse(report, pts)
-            raise
-        p = p_s / sc[:, None] / sc[None, :]
-        p = 0.5 * (p + p.T)
-        s_cov = h @ p @ h.T + r
-        gain = sla.solve(s_cov, h @ p, assume_a="pos").T
+            if isinstance(exc, DesignError):
+                raise
+            raise DesignError(f"design_observer: the Riccati solution gives no gain ({exc}); "
+                              "check detectability") from None
+        if note is not None:
+            notes.append(note)
     else:
         import scipy.signal as ss
 
@@ -961,9 +980,8 @@ def _design(model: ChainModel, dt: float, pts: list[int], h: np.ndarray,
             report = report_fn()
             _refuse(report, pts)
             detectability = "pbh"
-    notes = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
-    for w in caught:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    for note in notes:
+        warnings.warn(note, ConvergenceWarning, stacklevel=3)
     tau = float(-dt / np.log(rho)) if 0 < rho < 1 else float("inf")
     if rho >= 1:
         notes.append(f"design_observer: spectral radius {rho:.6f} >= 1; the observer diverges")

@@ -23,7 +23,6 @@ metadata (key ``chainwatch``; sidecar ``<file>.json`` for CSV).
 
 from __future__ import annotations
 
-import warnings as warnings_module
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,7 +31,7 @@ import numpy as np
 
 from chainwatch.cache import DesignCache, default_cache
 from chainwatch.conveyor import Conveyor
-from chainwatch.errors import CacheWarning, ConfigError
+from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
 from chainwatch.model import ChainModel
 from chainwatch.observer import DesignInfo, NoiseModel, Observer, design_observer
@@ -244,6 +243,7 @@ def estimate_recording(
     stiffness_factor: float = 1.0,
     mass_factor: float = 1.0,
     noise: NoiseModel | None = None,
+    cache: DesignCache | str | None = "default",
 ) -> Estimates:
     """Estimate every contact tension of each observed chain in ``recording``.
 
@@ -257,7 +257,8 @@ def estimate_recording(
     sensors : dict side -> 1-based points, optional
         Which recorded sensors to use; default every recorded sensor.  A point the recording
         has no ``tension_<side>_<i>`` column for is an error naming the column.
-    i0, stiffness_factor, mass_factor, noise : see :func:`build_observer`.
+    i0, stiffness_factor, mass_factor, noise, cache : see :func:`build_observer`; the notes
+        of the default cache (an entry ignored or not stored) join the warnings.
 
     Returns
     -------
@@ -319,17 +320,13 @@ def estimate_recording(
                             "i0": i0, "stiffness_factor": stiffness_factor,
                             "mass_factor": mass_factor, "gate_n": gate, "sides": {},
                             "warnings": warnings}
+    if isinstance(cache, str):  # its notes go with the estimate's warnings
+        if cache != "default":
+            raise ConfigError(f"cache: expected a DesignCache, None or 'default' (got {cache!r})")
+        cache = default_cache(on_note=warnings.append)
     for side, (points, dead, y) in chosen.items():
-        with warnings_module.catch_warnings(record=True) as caught:
-            warnings_module.simplefilter("always", CacheWarning)
-            setup = build_observer(conveyor, points, dt, i0=i0,
-                                   stiffness_factor=stiffness_factor, mass_factor=mass_factor,
-                                   noise=noise)
-        for w in caught:  # a cache note goes with the command's warnings; others pass on
-            if issubclass(w.category, CacheWarning):
-                warnings.append(str(w.message))
-            else:
-                warnings_module.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        setup = build_observer(conveyor, points, dt, i0=i0, stiffness_factor=stiffness_factor,
+                               mass_factor=mass_factor, noise=noise, cache=cache)
         z0 = _start_state(setup, conveyor, recording, u)
         res = estimate(setup.observer, y, u, z0=z0, gate_n=gate)
         out[side] = res.tensions
