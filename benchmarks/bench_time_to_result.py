@@ -93,23 +93,25 @@ def _design_in_process() -> None:
 
 
 def main() -> None:
-    from chainwatch.conveyor import load_conveyor
-    from chainwatch.prototype import simulate
-    from chainwatch.recording import write_recording
-
+    # Nothing numerical runs in this process before the timings: the recording is simulated
+    # in a subprocess too (worker threads left spinning here by a simulation in this process
+    # doubled the measured wall times on the 2 cores).
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     py = sys.executable
     cli = [py, "-m", "chainwatch.cli"]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        conv = load_conveyor("paper_lab")
-        rec = write_recording(simulate(conv, DURATION_S, 1000.0, seed=1), tmp / "rec.parquet")
+        rec = tmp / "rec.parquet"
+        _wall([*cli, "simulate", "paper_lab", "--duration", str(DURATION_S), "--seed", "1",
+               "--no-progress", "--out", str(rec)], _env("off"))
         est = [*cli, "estimate", "paper_lab", str(rec), "--out"]
         cache = str(tmp / "cache")
         first = _wall([*est, str(tmp / "e0.parquet")], _env(cache))
         second = _best([*est, str(tmp / "e1.parquet")], _env(cache), 3)
         off = _wall([*est, str(tmp / "e2.parquet")], _env("off"))
         floor = _best([py, "-c", LIBRARIES], _env("off"), 3)
+        helps = _best([*cli, "--help"], _env(cache), 5)
+        nothing = _best([py, "-c", "pass"], _env(cache), 5)
         import pyarrow.parquet as pq
 
         same = pq.read_table(tmp / "e0.parquet").equals(pq.read_table(tmp / "e1.parquet"))
@@ -121,8 +123,6 @@ def main() -> None:
         print(f"  cache off                {off:6.2f} s")
         print(f"  baseline: import the libraries only {floor:5.2f} s (second call = "
               f"{second / floor:.2f}x that); estimates bit-identical cold/warm: {same}")
-        helps = _best([*cli, "--help"], _env(cache), 5)
-        nothing = _best([py, "-c", "pass"], _env(cache), 5)
         print(f"chainwatch --help {helps:.3f} s, python -c pass {nothing:.3f} s "
               f"(ratio {helps / nothing:.1f}x); goal <= {HELP_GOAL_S} s: "
               f"{_goal(helps <= HELP_GOAL_S)}")
