@@ -67,11 +67,11 @@ from chainwatch.errors import (
     DesignError,
     NotDetectableError,
 )
+from chainwatch.model import ChainModel
+from chainwatch.points import to_indices, to_points
 
 if TYPE_CHECKING:
     from chainwatch.cache import DesignCache
-from chainwatch.model import ChainModel
-from chainwatch.points import to_indices, to_points
 
 __all__ = [
     "MAX_PLACE_STATES",
@@ -609,7 +609,8 @@ class DesignInfo:
     detectability : str
         How the layout was found detectable: ``"closed loop"`` (the stabilising Kalman design
         itself, :func:`closed_loop_detectable`), ``"pbh"`` (the modal test
-        :func:`model_observability`, run before the design) or ``"unchecked"``.
+        :func:`model_observability`: before a pole placement, or after a closed loop that did
+        not settle it) or ``"unchecked"`` (``check=False``).
     cached : bool
         True if the design was read from a :class:`chainwatch.cache.DesignCache`.
     notes : tuple of str
