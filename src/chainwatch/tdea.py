@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from chainwatch.cache import DesignCache, default_cache
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
@@ -134,12 +135,15 @@ def build_observer(
     mass_factor: float = 1.0,
     noise: NoiseModel | None = None,
     sensor_map: str = "interpolate",
+    cache: DesignCache | str | None = "default",
 ) -> ObserverSetup:
     """Design the observer of one chain of ``conveyor`` for sensors at ``points`` (1-based).
 
     ``i0 = 1`` is the full 2n-state observer; ``i0 > 1`` the paper's dimension-minimized one
     (I0 consecutive elements lumped; :func:`chainwatch.reduction.design_lumped_observer`, whose
-    ``sensor_map`` it takes).  ``noise`` defaults to :func:`default_noise`.
+    ``sensor_map`` it takes).  ``noise`` defaults to :func:`default_noise`.  ``cache`` is the
+    design cache (:mod:`chainwatch.cache`): ``"default"`` the one the environment names
+    (:func:`chainwatch.cache.default_cache`), None none.
     """
     pts = check_points(points, conveyor.n, field="sensors")
     if not pts:
@@ -149,12 +153,16 @@ def build_observer(
     model = observer_model(conveyor, stiffness_factor=stiffness_factor, mass_factor=mass_factor)
     if noise is None:
         noise = default_noise(conveyor)
+    if isinstance(cache, str):
+        if cache != "default":
+            raise ConfigError(f"cache: expected a DesignCache, None or 'default' (got {cache!r})")
+        cache = default_cache()
     if i0 == 1:
-        obs, info = design_observer(model, dt, pts, noise=noise)
+        obs, info = design_observer(model, dt, pts, noise=noise, cache=cache)
         lumped = None
     else:
         obs, info, lumped = design_lumped_observer(
-            model, i0, dt, pts, sensor_map=sensor_map, noise=noise
+            model, i0, dt, pts, sensor_map=sensor_map, noise=noise, cache=cache
         )
     return ObserverSetup(obs, info, tuple(pts), i0, model, lumped)
 
@@ -235,6 +243,7 @@ def estimate_recording(
     stiffness_factor: float = 1.0,
     mass_factor: float = 1.0,
     noise: NoiseModel | None = None,
+    cache: DesignCache | str | None = "default",
 ) -> Estimates:
     """Estimate every contact tension of each observed chain in ``recording``.
 
@@ -248,7 +257,8 @@ def estimate_recording(
     sensors : dict side -> 1-based points, optional
         Which recorded sensors to use; default every recorded sensor.  A point the recording
         has no ``tension_<side>_<i>`` column for is an error naming the column.
-    i0, stiffness_factor, mass_factor, noise : see :func:`build_observer`.
+    i0, stiffness_factor, mass_factor, noise, cache : see :func:`build_observer`; the notes
+        of the default cache (an entry ignored or not stored) join the warnings.
 
     Returns
     -------
@@ -310,9 +320,13 @@ def estimate_recording(
                             "i0": i0, "stiffness_factor": stiffness_factor,
                             "mass_factor": mass_factor, "gate_n": gate, "sides": {},
                             "warnings": warnings}
+    if isinstance(cache, str):  # its notes go with the estimate's warnings
+        if cache != "default":
+            raise ConfigError(f"cache: expected a DesignCache, None or 'default' (got {cache!r})")
+        cache = default_cache(on_note=warnings.append)
     for side, (points, dead, y) in chosen.items():
         setup = build_observer(conveyor, points, dt, i0=i0, stiffness_factor=stiffness_factor,
-                               mass_factor=mass_factor, noise=noise)
+                               mass_factor=mass_factor, noise=noise, cache=cache)
         z0 = _start_state(setup, conveyor, recording, u)
         res = estimate(setup.observer, y, u, z0=z0, gate_n=gate)
         out[side] = res.tensions
@@ -342,7 +356,10 @@ def estimate_recording(
             "spectral_radius": setup.info.spectral_radius,
             "slowest_time_constant_s": setup.info.slowest_time_constant_s,
             "riccati_residual": setup.info.riccati_residual,
-            "weak_modes": len(setup.info.weak_modes),
+            "detectability": setup.info.detectability,
+            "design_cached": setup.info.cached,
+            "weak_modes": (len(setup.info.weak_modes) if setup.info.report_computed
+                           else None),
         }
     return Estimates(recording.time, out, setups, meta)
 
@@ -364,14 +381,13 @@ def write_estimates(est: Estimates, path: str | Path) -> Path:
     import pyarrow as pa
 
     from chainwatch.fileio import atomic_path, strict_json
-    from chainwatch.recording import write_csv_pair
+    from chainwatch.recording import arrow_float64, write_csv_pair
 
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".parquet", ".pq", ".csv"):
         raise ConfigError(f"--out '{path}': use a .parquet, .pq or .csv file name")
-    table = pa.table({k: pa.array(np.ascontiguousarray(v, dtype=float))
-                      for k, v in est.columns().items()})
+    table = pa.table({k: arrow_float64(v) for k, v in est.columns().items()})
     if suffix == ".csv":
         write_csv_pair(table, dict(est.metadata), path)
     else:
