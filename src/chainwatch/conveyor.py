@@ -19,6 +19,7 @@ A description looks like this (every table and field is documented on its model 
 
     [geometry]
     loop_length_m = 602.0          # or element_length_m
+    sprocket_element_length_m = 4.2  # optional: elements 1 and n/2+1 (the sprocket wraps)
 
     [damping]
     ratio = 0.05                   # on the first elastic mode, or coefficient_n_s_per_m
@@ -29,6 +30,7 @@ A description looks like this (every table and field is documented on its model 
     [drives.head]
     speed_rad_s = 3.333
     ramp_s = 1.0
+    ramp_shape = "smooth"          # or "linear", "s-curve"
     torque_share = 2.0
 
     [drives.tail]
@@ -40,7 +42,7 @@ A description looks like this (every table and field is documented on its model 
     coal_kg_per_m = 534.0
 
     [friction]
-    chain_trough = 0.35
+    chain_trough = 0.35            # both strands, unless chain_trough_carrying/_return is given
     coal_trough = 0.5
 
     [tension]
@@ -51,9 +53,21 @@ A description looks like this (every table and field is documented on its model 
     noise_n = 2000.0
     sample_rate_hz = 1000.0
 
-    [[element]]                    # per-element overrides (wear, faults)
+    [[element]]                    # per-element overrides (wear, faults, lengths)
     index = 37
     stiffness_n_per_m = 2.0e7
+
+Element lengths and positions
+-----------------------------
+Element j (1..n) is a piece of chain of length l_j, its mass lumped at its centre; element 1 is
+centred on the tail sprocket (0 m) and element n/2 + 1 on the head sprocket.  Contact point i is
+the end of element i (where element i + 1 begins), so link i, whose stiffness and damping are
+those of contact point i, spans the centres of elements i and i + 1: its length is
+lambda_i = (l_i + l_{i+1}) / 2 and k_i = EA / lambda_i.  The loop length is the sum of the l_j.
+Elements with a length of their own (``geometry.sprocket_element_length_m``, ``[[element]]
+length_m``) keep it; the others have ``geometry.element_length_m`` each, or share equally what
+``geometry.loop_length_m`` leaves.  Positions along the loop are metres from the tail sprocket
+in the direction of travel (:meth:`Conveyor.point_position_m`, :meth:`Conveyor.nearest_point`).
 """
 
 from __future__ import annotations
@@ -61,6 +75,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -76,15 +91,18 @@ from pydantic import (
 )
 
 from chainwatch.errors import ConfigError
-from chainwatch.points import check_points
+from chainwatch.points import check_points, to_index, to_point
 
 __all__ = [
     "GRAVITY",
     "MAX_ELEMENTS",
+    "RAMP_SHAPES",
     "Conveyor",
     "ElementArrays",
     "list_presets",
     "load_conveyor",
+    "ramp_fraction",
+    "ramp_peak_rate",
     "round_link_pitch_radius",
 ]
 
@@ -98,6 +116,37 @@ MAX_ELEMENTS = 1000
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Coefficient = Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)]
+
+#: Start-up ramp shapes: speed fraction w(x) at x = t / ramp_s in [0, 1].
+#: ``smooth``: (1 - cos(pi x)) / 2 (zero acceleration at both ends); ``linear``: x (constant
+#: acceleration); ``s-curve``: 10 x^3 - 15 x^4 + 6 x^5 (zero acceleration and jerk at both ends).
+RAMP_SHAPES = ("smooth", "linear", "s-curve")
+
+#: Peak of dw/dx of each ramp shape: the peak acceleration is this x speed / ramp_s.
+_RAMP_PEAK = {"smooth": math.pi / 2, "linear": 1.0, "s-curve": 1.875}
+
+
+def ramp_fraction(x: np.ndarray | float, shape: str) -> np.ndarray:
+    """Speed fraction (0..1) of a start-up ramp of ``shape`` at x = t / ramp_s (clipped to 0..1).
+
+    See :data:`RAMP_SHAPES`.  Returns an array of the shape of ``x``.
+    """
+    u = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+    if shape == "smooth":
+        return 0.5 * (1.0 - np.cos(np.pi * u))
+    if shape == "linear":
+        return u
+    if shape == "s-curve":
+        return u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    raise ConfigError(f"ramp_shape: must be one of {', '.join(RAMP_SHAPES)} (got {shape!r})")
+
+
+def ramp_peak_rate(shape: str) -> float:
+    """Peak of d(speed fraction)/d(t / ramp_s) of a ramp ``shape`` (pi/2, 1 or 1.875)."""
+    if shape not in _RAMP_PEAK:
+        raise ConfigError(f"ramp_shape: must be one of {', '.join(RAMP_SHAPES)} (got {shape!r})")
+    return _RAMP_PEAK[shape]
 
 
 def round_link_pitch_radius(pitch_m: float, wire_diameter_m: float, teeth: int) -> float:
@@ -159,10 +208,18 @@ class Chain(_Strict):
 
 
 class Geometry(_Strict):
-    """Loop size: give exactly one of ``loop_length_m`` (m) and ``element_length_m`` (m)."""
+    """Loop size and element lengths.
+
+    Give exactly one of ``loop_length_m`` (m, the sum of the element lengths) and
+    ``element_length_m`` (m, the length of every element without a length of its own).
+    ``sprocket_element_length_m`` (m) is the length of elements 1 and n/2 + 1, the chain
+    wrapped round the tail and head sprockets (e.g. a multibody loop's 1.67 m sprocket wraps
+    against 0.29 m elements on the strands); ``[[element]] length_m`` sets any element's.
+    """
 
     loop_length_m: Positive | None = None
     element_length_m: Positive | None = None
+    sprocket_element_length_m: Positive | None = None
 
     @model_validator(mode="after")
     def _exactly_one(self) -> Geometry:
@@ -177,7 +234,9 @@ class Damping(_Strict):
     ``ratio`` (0 <= ratio < 1) sets stiffness-proportional damping c_j = beta * k_j with
     beta = 2 * ratio / omega_1, omega_1 the first elastic angular frequency of the uniform ring
     (base element mass and stiffness, overrides excluded).  ``coefficient_n_s_per_m`` sets
-    c_j directly (N s/m per element).
+    c_j directly (N s/m per element) for elements of the mean length L / n; with element
+    lengths of their own, c_j = beta k_j with beta = coefficient / (EA n / L), so the damping,
+    like the stiffness, follows each link's length.
     """
 
     ratio: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] | None = None
@@ -206,14 +265,24 @@ class Drive(_Strict):
     Attributes
     ----------
     speed_rad_s : steady sprocket angular speed (rad/s) after start-up.
-    ramp_s : duration of the smooth start-up from rest (s); 0 means a step.
+    ramp_s : duration of the start-up from rest (s); 0 means a step.
+    ramp_shape : the start-up's speed shape, one of :data:`RAMP_SHAPES` (``smooth``, the
+        half-cosine, by default; ``linear``; ``s-curve``), see :func:`ramp_fraction`.
     torque_share : relative weight of this drive in the steady torque split (head 2, tail 1
         means 2:1); weights are normalised over the two drives.
     """
 
     speed_rad_s: Positive
     ramp_s: NonNegative = 1.0
+    ramp_shape: Literal["smooth", "linear", "s-curve"] = "smooth"
     torque_share: Positive = 1.0
+
+    def speed_at(self, t_s: np.ndarray | float) -> np.ndarray:
+        """Speed reference (rad/s) at ``t_s`` (s from start-up): the ramp, then the steady speed."""
+        t = np.asarray(t_s, dtype=float)
+        if self.ramp_s <= 0:
+            return np.where(t > 0, self.speed_rad_s, 0.0)
+        return self.speed_rad_s * ramp_fraction(t / self.ramp_s, self.ramp_shape)
 
 
 class Drives(_Strict):
@@ -250,10 +319,32 @@ class Load(_Strict):
 
 
 class Friction(_Strict):
-    """Coulomb friction coefficients: chain and flights on the trough, coal on the trough."""
+    """Coulomb friction coefficients on the trough (pan).
 
-    chain_trough: Annotated[float, Field(ge=0, le=2)] = 0.35
-    coal_trough: Annotated[float, Field(ge=0, le=2)] = 0.5
+    Attributes
+    ----------
+    chain_trough : chain and flights on the trough, both strands unless a strand has its own.
+    chain_trough_carrying : chain and flights on the carrying strand (default ``chain_trough``).
+    chain_trough_return : chain and flights on the return strand (default ``chain_trough``).
+    coal_trough : coal on the trough (the carrying strand; the return strand carries none).
+    """
+
+    chain_trough: Coefficient = 0.35
+    chain_trough_carrying: Coefficient | None = None
+    chain_trough_return: Coefficient | None = None
+    coal_trough: Coefficient = 0.5
+
+    @property
+    def carrying(self) -> float:
+        """Chain coefficient of the carrying strand."""
+        c = self.chain_trough_carrying
+        return self.chain_trough if c is None else c
+
+    @property
+    def returning(self) -> float:
+        """Chain coefficient of the return strand."""
+        r = self.chain_trough_return
+        return self.chain_trough if r is None else r
 
 
 class Tension(_Strict):
@@ -286,10 +377,15 @@ class ElementOverride(_Strict):
     """Per-element values that replace the uniform ones for element ``index`` (1..n).
 
     The stiffness and damping of element j are those of link j, i.e. of contact point j (joining
-    element j and j+1).  ``stiffness_n_per_m = 0`` is a broken link.
+    element j and j+1).  ``stiffness_n_per_m = 0`` is a broken link.  ``mass_kg`` is the whole
+    moving mass of the element (chain, flights and coal); ``resistance_n_s_per_m`` the whole
+    resistance of the place the element occupies (f_j, the Coulomb force at the steady speed over
+    that speed).  ``length_m`` (m) is the element's length; the uniform stiffness, damping, mass
+    and resistance of the element and its link follow it (an explicit override wins).
     """
 
     index: int
+    length_m: Positive | None = None
     mass_kg: Positive | None = None
     stiffness_n_per_m: NonNegative | None = None
     damping_n_s_per_m: NonNegative | None = None
@@ -341,7 +437,41 @@ class ConveyorSpec(_Strict):
             if ov.index in seen:
                 raise ValueError(f"element[{k}].index: element {ov.index} is overridden twice")
             seen.add(ov.index)
+        _element_lengths(self)
         return self
+
+
+def _element_lengths(spec: ConveyorSpec) -> np.ndarray:
+    """Lengths l_j (m) of elements 1..n (0-based array); ValueError naming the field if the
+    given lengths cannot make up the loop."""
+    n, g = spec.n_elements, spec.geometry
+    own = np.full(n, np.nan)
+    if g.sprocket_element_length_m is not None:
+        own[[0, n // 2]] = g.sprocket_element_length_m
+    for ov in spec.element:
+        if ov.length_m is not None:
+            own[ov.index - 1] = ov.length_m
+    free = np.isnan(own)
+    if g.element_length_m is not None:
+        return np.where(free, g.element_length_m, own)
+    fixed = float(np.sum(own[~free]))
+    if not free.any():
+        if abs(fixed - g.loop_length_m) > 1e-9 * g.loop_length_m:
+            raise ValueError(
+                f"geometry.loop_length_m: {g.loop_length_m} m, but the {n} element lengths "
+                f"given sum to {fixed:.6g} m; give the sum, or leave an element without a length"
+            )
+        return own
+    rest = g.loop_length_m - fixed
+    if not rest > 0:
+        raise ValueError(
+            f"geometry.loop_length_m: {g.loop_length_m} m leaves {rest:.6g} m for the "
+            f"{int(free.sum())} elements without a length of their own (the others take "
+            f"{fixed:.6g} m); make the loop longer or the given lengths shorter"
+        )
+    if free.all():
+        return np.full(n, g.loop_length_m / n)
+    return np.where(free, rest / int(free.sum()), own)
 
 
 @dataclass(frozen=True)
@@ -404,13 +534,89 @@ class Conveyor:
         return self.spec.n_elements
 
     @property
-    def loop_length_m(self) -> float:
+    def uniform_lengths(self) -> bool:
+        """True when no element has a length of its own (all are L / n)."""
         g = self.spec.geometry
-        return g.loop_length_m if g.loop_length_m is not None else g.element_length_m * self.n
+        return g.sprocket_element_length_m is None and all(
+            ov.length_m is None for ov in self.spec.element
+        )
+
+    @cached_property
+    def element_lengths_m(self) -> np.ndarray:
+        """Lengths l_j (m) of elements 1..n, 0-based array of shape (n,); they sum to the loop."""
+        if self.uniform_lengths:
+            g = self.spec.geometry
+            loop = g.loop_length_m if g.loop_length_m is not None else g.element_length_m * self.n
+            out = np.full(self.n, loop / self.n)
+        else:
+            out = _element_lengths(self.spec)
+        out.setflags(write=False)
+        return out
+
+    @property
+    def link_lengths_m(self) -> np.ndarray:
+        """Lengths lambda_i = (l_i + l_{i+1}) / 2 (m) of links 1..n (centre of element i to
+        centre of element i + 1), shape (n,)."""
+        ell = self.element_lengths_m
+        return 0.5 * (ell + np.roll(ell, -1))
+
+    @property
+    def loop_length_m(self) -> float:
+        """Loop length L (m): the sum of the element lengths."""
+        g = self.spec.geometry
+        if g.loop_length_m is not None:
+            return g.loop_length_m
+        if self.uniform_lengths:
+            return g.element_length_m * self.n
+        return float(np.sum(self.element_lengths_m))
 
     @property
     def element_length_m(self) -> float:
+        """Mean element length L / n (m); every element's length when the lengths are uniform."""
         return self.loop_length_m / self.n
+
+    @property
+    def element_positions_m(self) -> np.ndarray:
+        """Positions (m) of the centres of elements 1..n along the loop from the tail sprocket,
+        shape (n,): element 1 at 0, element j + 1 at element j's plus lambda_j."""
+        lam = self.link_lengths_m
+        return np.concatenate([[0.0], np.cumsum(lam[:-1])])
+
+    @property
+    def head_position_m(self) -> float:
+        """Position (m) of the head sprocket along the loop: the centre of element n/2 + 1
+        (L / 2 when the lengths are symmetric)."""
+        return float(self.element_positions_m[self.n // 2])
+
+    @property
+    def contact_point_positions_m(self) -> np.ndarray:
+        """Positions (m) of contact points 1..n along the loop from the tail sprocket, shape
+        (n,): the end of element i, i.e. (i - 1/2) L / n for uniform lengths."""
+        ell = self.element_lengths_m
+        if self.uniform_lengths:
+            return (np.arange(1, self.n + 1) - 0.5) * self.loop_length_m / self.n
+        return self.element_positions_m + 0.5 * ell
+
+    def point_position_m(self, point: int) -> float:
+        """Position (m) along the loop from the tail sprocket of 1-based contact ``point``."""
+        return float(self.contact_point_positions_m[to_index(point, self.n)])
+
+    def nearest_point(self, position_m: float) -> int:
+        """The 1-based contact point nearest ``position_m`` (m along the loop from the tail
+        sprocket, in the direction of travel; taken modulo the loop length).
+
+        Raises
+        ------
+        ConfigError
+            If ``position_m`` is not a finite number.
+        """
+        if isinstance(position_m, bool) or not isinstance(position_m, int | float | np.number) \
+                or not math.isfinite(position_m):
+            raise ConfigError(f"position_m: must be a finite number of metres (got {position_m!r})")
+        big_l = self.loop_length_m
+        d = np.abs(self.contact_point_positions_m - float(position_m) % big_l)
+        d = np.minimum(d, big_l - d)
+        return to_point(int(np.argmin(d)))
 
     @property
     def face_length_m(self) -> float:
@@ -454,18 +660,18 @@ class Conveyor:
         """Coulomb resistance per metre of carrying strand, one chain (N/m)."""
         fr = self.spec.friction
         return GRAVITY * (
-            fr.chain_trough * self.moving_mass_per_m_kg
+            fr.carrying * self.moving_mass_per_m_kg
             + fr.coal_trough * self.coal_per_chain_kg_per_m
         )
 
     @property
     def return_resistance_n_per_m(self) -> float:
         """Coulomb resistance per metre of return strand, one chain (N/m)."""
-        return GRAVITY * self.spec.friction.chain_trough * self.moving_mass_per_m_kg
+        return GRAVITY * self.spec.friction.returning * self.moving_mass_per_m_kg
 
     @property
     def element_stiffness_n_per_m(self) -> float:
-        """Uniform link stiffness k = EA / l_e (N/m)."""
+        """Link stiffness k = EA / l_e (N/m) of the mean element length l_e = L / n."""
         return self.spec.chain.ea_n / self.element_length_m
 
     @property
@@ -478,6 +684,12 @@ class Conveyor:
         mask = np.zeros(self.n, dtype=bool)
         mask[: self.n // 2] = True
         return mask
+
+    def startup_speed_rad_s(self, t_s: np.ndarray | float) -> np.ndarray:
+        """(2, ...) head and tail speed references (rad/s) at ``t_s`` (s from start-up), each
+        drive's ramp of its ``ramp_shape`` (:func:`ramp_fraction`)."""
+        drives = self.spec.drives
+        return np.stack([drives.head.speed_at(t_s), drives.tail.speed_at(t_s)])
 
     @property
     def startup_ramp_s(self) -> float:
@@ -509,18 +721,28 @@ class Conveyor:
 
     # ----------------------------------------------------------------- element arrays
     def _base_mass(self) -> np.ndarray:
-        le = self.element_length_m
-        mass = np.full(self.n, self.moving_mass_per_m_kg * le)
-        mass[self.carrying_elements] += self.coal_per_chain_kg_per_m * le
+        le = self.element_lengths_m
+        mass = self.moving_mass_per_m_kg * le
+        mass[self.carrying_elements] += self.coal_per_chain_kg_per_m * le[self.carrying_elements]
         return mass
 
+    def element_coal_kg(self) -> np.ndarray:
+        """Coal (kg) the description puts on each element of one chain, shape (n,): coal per
+        chain per metre x l_j on elements 1..n/2, 0 on the return strand."""
+        return np.where(self.carrying_elements,
+                        self.coal_per_chain_kg_per_m * self.element_lengths_m, 0.0)
+
     def element_arrays(self) -> ElementArrays:
-        """Per-element m_j, k_j, c_j, f_j for the linear model (eqs 1-4), overrides applied."""
-        n, le = self.n, self.element_length_m
+        """Per-element m_j, k_j, c_j, f_j for the linear model (eqs 1-4), overrides applied.
+
+        m_j and f_j follow the element length l_j, k_j = EA / lambda_j and c_j = beta k_j the
+        link length lambda_j (see the module docstring).
+        """
+        le = self.element_lengths_m
         v0 = self.chain_speed_m_s
         mass = self._base_mass()
-        k = np.full(n, self.element_stiffness_n_per_m)
-        c = np.full(n, self.damping_time_constant_s * self.element_stiffness_n_per_m)
+        k = self.spec.chain.ea_n / self.link_lengths_m
+        c = self.damping_time_constant_s * k
         coulomb = np.where(
             self.carrying_elements,
             self.carrying_resistance_n_per_m * le,

@@ -1,7 +1,9 @@
 """Drives of the prototype: speed-controlled (PI, torque-limited) or prescribed sprocket speeds.
 
-Speed reference (both modes): the smooth start-up omega_ref(t) = omega0 (1 - cos(pi t / ramp)) / 2
-for 0 <= t < ramp, then omega0 (``drives.<head|tail>.speed_rad_s`` and ``ramp_s``); then, if
+Speed reference (both modes): the start-up omega_ref(t) = omega0 w(t / ramp) for 0 <= t < ramp,
+then omega0 (``drives.<head|tail>.speed_rad_s``, ``ramp_s`` and ``ramp_shape``: w(x) =
+(1 - cos(pi x)) / 2 for ``smooth``, x for ``linear``, 10 x^3 - 15 x^4 + 6 x^5 for ``s-curve``,
+see :func:`chainwatch.conveyor.ramp_fraction`); then, if
 ``DriveOptions.speed_changes`` asks for them, speed changes of the same smooth shape: from
 ``t_i`` over ``ramp_i`` seconds the reference goes from its level to ``factor_i`` x omega0
 (both drives; a variable-speed face drive slowing down for a light load, say).
@@ -36,8 +38,9 @@ from typing import Literal
 
 import numpy as np
 
-from chainwatch.conveyor import Conveyor
+from chainwatch.conveyor import Conveyor, ramp_peak_rate
 from chainwatch.errors import ConfigError
+from chainwatch.prototype.integrator import SHAPE_CODES
 
 __all__ = ["DriveGains", "DriveOptions", "drive_gains", "parse_speed_change"]
 
@@ -118,6 +121,8 @@ class DriveGains:
     omega0: float
     ramp_head_s: float
     ramp_tail_s: float
+    shape_head: int  # integrator code of the head's ramp_shape
+    shape_tail: int
     inertia: np.ndarray  # (2,) head, tail
     kp: float
     ki: float
@@ -135,6 +140,8 @@ class DriveGains:
             "omega0_rad_s": self.omega0,
             "ramp_head_s": self.ramp_head_s,
             "ramp_tail_s": self.ramp_tail_s,
+            "ramp_shape_head": next(k for k, v in SHAPE_CODES.items() if v == self.shape_head),
+            "ramp_shape_tail": next(k for k, v in SHAPE_CODES.items() if v == self.shape_tail),
             "inertia_kg_m2": self.inertia.tolist(),
             "kp_nm_s": self.kp,
             "ki_nm": self.ki,
@@ -148,6 +155,13 @@ class DriveGains:
         }
 
 
+def _peak_acceleration(drive, omega0: float) -> float:
+    """Peak start-up angular acceleration (rad/s^2) of a drive's ramp; a step counts as 0.1 s."""
+    if drive.ramp_s <= 0:
+        return omega0 / 0.1
+    return omega0 * ramp_peak_rate(drive.ramp_shape) / drive.ramp_s
+
+
 def drive_gains(conveyor: Conveyor, options: DriveOptions, total_mass_kg: float) -> DriveGains:
     """Controller gains and limits from the conveyor and the moving mass (kg, all chains+coal)."""
     spec = conveyor.spec
@@ -158,11 +172,10 @@ def drive_gains(conveyor: Conveyor, options: DriveOptions, total_mass_kg: float)
     ki = kp * options.bandwidth_rad_s / 2
     share = np.array(conveyor.torque_shares)
     nc = spec.num_chains
-    half = conveyor.face_length_m
-    f_steady = nc * half * (conveyor.carrying_resistance_n_per_m
-                            + conveyor.return_resistance_n_per_m)
-    ramp = min(spec.drives.head.ramp_s, spec.drives.tail.ramp_s)
-    alpha = omega0 * math.pi / (2 * ramp) if ramp > 0 else omega0 / 0.1
+    # steady Coulomb resistance of all chains: v0 sum(f_j), overrides and lengths included
+    f_steady = nc * conveyor.chain_speed_m_s * float(
+        np.sum(conveyor.element_arrays().resistance_n_s_per_m))
+    alpha = max(_peak_acceleration(d, omega0) for d in (spec.drives.head, spec.drives.tail))
     peak = f_steady * r + j_total * alpha
     ch = np.array(options.speed_changes, dtype=float).reshape(-1, 3)
     start_up = max(spec.drives.head.ramp_s, spec.drives.tail.ramp_s)
@@ -178,6 +191,8 @@ def drive_gains(conveyor: Conveyor, options: DriveOptions, total_mass_kg: float)
         omega0=omega0,
         ramp_head_s=spec.drives.head.ramp_s,
         ramp_tail_s=spec.drives.tail.ramp_s,
+        shape_head=SHAPE_CODES[spec.drives.head.ramp_shape],
+        shape_tail=SHAPE_CODES[spec.drives.tail.ramp_shape],
         inertia=np.full(2, options.inertia_kg_m2),
         kp=kp,
         ki=ki,

@@ -65,23 +65,42 @@ def find_span(xs, target, period, spacing):
     return a, 0.0
 
 
+SHAPE_SMOOTH = 0
+SHAPE_LINEAR = 1
+SHAPE_SCURVE = 2
+
+#: Integrator codes of the description's ``ramp_shape``.
+SHAPE_CODES = {"smooth": SHAPE_SMOOTH, "linear": SHAPE_LINEAR, "s-curve": SHAPE_SCURVE}
+
+
 @njit(cache=True, fastmath=True)
-def ramp_speed(t, omega0, ramp):
-    """Smooth start-up omega_ref(t) = omega0 (1 - cos(pi t / ramp)) / 2, then omega0."""
+def ramp_speed(t, omega0, ramp, shape):
+    """Start-up omega_ref(t) and its rate: omega0 w(t / ramp), then omega0.
+
+    w(x) = (1 - cos(pi x)) / 2 (``shape`` 0, smooth), x (1, linear) or 10 x^3 - 15 x^4 + 6 x^5
+    (2, s-curve).
+    """
     if ramp <= 0.0 or t >= ramp:
         return omega0, 0.0
     if t <= 0.0:
         return 0.0, 0.0
-    x = math.pi * t / ramp
-    return 0.5 * omega0 * (1.0 - math.cos(x)), 0.5 * omega0 * math.pi / ramp * math.sin(x)
+    x = t / ramp
+    if shape == SHAPE_LINEAR:
+        return omega0 * x, omega0 / ramp
+    if shape == SHAPE_SCURVE:
+        return (omega0 * x * x * x * (10.0 - 15.0 * x + 6.0 * x * x),
+                omega0 / ramp * 30.0 * x * x * (1.0 - x) * (1.0 - x))
+    y = math.pi * x
+    return 0.5 * omega0 * (1.0 - math.cos(y)), 0.5 * omega0 * math.pi / ramp * math.sin(y)
 
 
 @njit(cache=True, fastmath=True)
-def speed_reference(t, omega0, ramp, ch_t, ch_w, ch_r):
-    """The drive speed reference and its rate at t: the start-up (:func:`ramp_speed`), then
-    the speed changes (start ``ch_t``, target ``ch_w`` rad/s, duration ``ch_r``; in time order,
-    not overlapping), each the same smooth half-cosine from the level before it."""
-    w, a = ramp_speed(t, omega0, ramp)
+def speed_reference(t, omega0, ramp, ch_t, ch_w, ch_r, shape=0):
+    """The drive speed reference and its rate at t: the start-up (:func:`ramp_speed` of
+    ``shape``), then the speed changes (start ``ch_t``, target ``ch_w`` rad/s, duration
+    ``ch_r``; in time order, not overlapping), each a smooth half-cosine from the level before
+    it."""
+    w, a = ramp_speed(t, omega0, ramp, shape)
     prev = omega0
     for i in range(ch_t.size):
         if t < ch_t[i]:
@@ -98,11 +117,11 @@ def speed_reference(t, omega0, ramp, ch_t, ch_w, ch_r):
 
 
 @njit(cache=True)
-def speed_reference_series(times, omega0, ramp, ch_t, ch_w, ch_r):
+def speed_reference_series(times, omega0, ramp, ch_t, ch_w, ch_r, shape=0):
     """:func:`speed_reference` (the speed only) at every time of ``times``."""
     out = np.empty(times.size)
     for k in range(times.size):
-        out[k] = speed_reference(times[k], omega0, ramp, ch_t, ch_w, ch_r)[0]
+        out[k] = speed_reference(times[k], omega0, ramp, ch_t, ch_w, ch_r, shape)[0]
     return out
 
 
@@ -148,10 +167,9 @@ def _overlap(a, b, c, d):
 
 
 @njit(cache=True, fastmath=True)
-def carrying_fraction(s, lb, big_l):
-    """Part of the body span [s - l/2, s + l/2] on the carrying strand (0, L/2), in 0..1."""
+def carrying_fraction(s, lb, big_l, h):
+    """Part of the body span [s - l/2, s + l/2] on the carrying strand (0, h), in 0..1."""
     u = _wrap(s, big_l)
-    h = 0.5 * big_l
     a = u - 0.5 * lb
     b = u + 0.5 * lb
     ov = _overlap(a, b, 0.0, h) + _overlap(a, b, big_l, big_l + h)
@@ -248,11 +266,12 @@ def advance(
     s, v, xi, theta, omega, yst, ctrl, active, link_k, link_c, f_res, counters,
     # parameters
     base_mass, link_l0, scraper_k, scraper_c, tooth_k, tooth_c, radius, teeth,
-    mu_chain, mu_coal, v_eps, gravity, lb, big_l,
+    mu_chain, mu_chain_ret, mu_coal, v_eps, gravity, lb, big_l, body_len, head_pos,
+    res_edges, res_per_m,
     tk_k, tk_c, tk_m, tk_f0,
     c_times, c_pos, c_val,
-    mode, omega0, ramp_h, ramp_t, inertia, kp, ki, kd_tail, share, tq_lim, j_total,
-    ch_t, ch_w, ch_r,
+    mode, omega0, ramp_h, ramp_t, shape_h, shape_t, inertia, kp, ki, kd_tail, share, tq_lim,
+    j_total, ch_t, ch_w, ch_r,
     f_type, f_side, f_pos, f_time, f_val, f_rise,
     point_pos,
     # outputs
@@ -268,7 +287,13 @@ def advance(
     bw = 2 * nc
     n_pts = point_pos.size
     nfault = f_type.size
-    sprocket_pos = np.array([0.5 * big_l, 0.0])  # head, tail
+    sprocket_pos = np.array([head_pos, 0.0])  # head, tail
+    n_el = res_edges.size
+    any_res = False
+    for e in range(n_el):
+        if res_per_m[e] >= 0.0:
+            any_res = True
+    el_len = big_l / n_el
     ab = np.zeros((nt, bw + 1))
     rhs = np.zeros((nt, 4))
     a_ee = np.zeros((3, 3))
@@ -314,14 +339,19 @@ def advance(
         # ---------------------------------------------------------------- masses, friction
         for c in range(nc):
             for j in range(nb):
-                fr = carrying_fraction(s[c, j], lb, big_l)
+                fr = carrying_fraction(s[c, j], body_len[j], big_l, head_pos)
                 mc = 0.0
                 if fr > 0.0:
-                    x = min(max(_wrap(s[c, j], big_l), 0.0), 0.5 * big_l)
-                    mc = fr * lb * coal_at(x, t, c_times, c_pos, c_val)
+                    x = min(max(_wrap(s[c, j], big_l), 0.0), head_pos)
+                    mc = fr * body_len[j] * coal_at(x, t, c_times, c_pos, c_val)
                 mcoal[c, j] = mc
                 mass[c, j] = base_mass[j] + mc
-                normal = (mu_chain * base_mass[j] + mu_coal * mc) * gravity
+                mu_ch = mu_chain_ret + (mu_chain - mu_chain_ret) * fr
+                normal = (mu_ch * base_mass[j] + mu_coal * mc) * gravity
+                if any_res:
+                    e, _ = find_span(res_edges, s[c, j], big_l, el_len)
+                    if res_per_m[e] >= 0.0:
+                        normal = res_per_m[e] * body_len[j]
                 th = math.tanh(v[c, j] / v_eps)
                 ff = -normal * th
                 slope = normal / v_eps * (1.0 - th * th)
@@ -347,8 +377,8 @@ def advance(
                 w_idx[q, c, 1] = (a + 1) % nb
                 w_val[q, c, 0] = 1.0 - frac
                 w_val[q, c, 1] = frac
-        wref_h, aref_h = speed_reference(t + dt, omega0, ramp_h, ch_t, ch_w, ch_r)
-        wref_t, _ = speed_reference(t + dt, omega0, ramp_t, ch_t, ch_w, ch_r)
+        wref_h, aref_h = speed_reference(t + dt, omega0, ramp_h, ch_t, ch_w, ch_r, shape_h)
+        wref_t, _ = speed_reference(t + dt, omega0, ramp_t, ch_t, ch_w, ch_r, shape_t)
         if mode == MODE_PI:
             err = wref_h - omega[0]
             total = j_total * aref_h + kp * err + ki * ctrl[0]

@@ -5,21 +5,26 @@ uses the observer's linear model.
 
 Model (one loop per chain, both chains alike unless a fault differs)
 --------------------------------------------------------------------
-* **Bodies.**  Each chain loop of length L is cut into N = ``refine`` x n lumped bodies of length
-  l = L/N (``refine`` bodies per observer element).  Bodies are Lagrangian: body k has an arc
-  position s_k(t) along the loop, measured in the direction of travel from the tail sprocket
-  (s = 0; the head sprocket is at s = L/2).  At rest body k sits at s = k l, so body 0 is on the
-  tail sprocket and body N/2 on the head sprocket, like the observer's elements 1 and n/2+1.
-  Whether a body is on the carrying strand (0 < s mod L < L/2) or on the return strand, and which
-  bodies are at a sprocket, follow from s mod L at every step.
-* **Mass.**  Chain mass per metre times l, plus the scrapers fixed to that body (each scraper's
-  mass is shared equally by the chains); on the carrying strand the coal lying ahead of the
-  body's scrapers (coal per chain per metre times the part of the body's span on the carrying
-  strand) moves with it.  Coal is picked up at the tail and discharged at the head; its momentum
-  flux is neglected.
+* **Bodies.**  Each chain loop of length L is cut into N = ``refine`` x n lumped bodies
+  (``refine`` bodies per observer element).  Bodies are Lagrangian: body k has an arc position
+  s_k(t) along the loop, measured in the direction of travel from the tail sprocket (s = 0).
+  The description's link i spans the centres of elements i and i + 1 (length lambda_i, see
+  :mod:`chainwatch.conveyor`); its ``refine`` prototype links of length lambda_i / refine put
+  bodies (i - 1) refine .. i refine - 1 at rest at the centre of element i and evenly after it.
+  So body 0 is on the tail sprocket and body refine n/2 on the head sprocket (the centre of
+  element n/2 + 1, ``Conveyor.head_position_m``), like the observer's elements 1 and n/2+1;
+  with uniform lengths body k sits at k L / N.  The carrying strand is 0 < s mod L < head
+  position; which bodies are on it and at a sprocket follow from s mod L at every step.
+* **Mass.**  Chain mass per metre times the body's length (half its two links), plus the
+  scrapers fixed to that body (each scraper's mass is shared equally by the chains); on the
+  carrying strand the coal lying ahead of the body's scrapers (coal per chain per metre times
+  the part of the body's span on the carrying strand) moves with it.  Coal is picked up at the
+  tail and discharged at the head; its momentum flux is neglected.  ``[[element]] mass_kg``
+  (the element's whole moving mass in the description) sets the bodies of that element to the
+  override less the coal the description puts on the element, which they carry by position.
 * **Links.**  Link k joins body k and k+1 (link N-1 closes the ring).  Kelvin-Voigt and
   tension-only: T_k = max(0, k_k e_k + c_k de_k/dt) while the link is taut, 0 when slack, with
-  e_k = s_{k+1} - s_k - l0_k the stretch, k_k = EA / l, c_k = beta k_k (beta =
+  e_k = s_{k+1} - s_k - l0_k the stretch, k_k = EA / l_k (l_k its length), c_k = beta k_k (beta =
   ``Conveyor.damping_time_constant_s``, a material constant, so the damping does not depend on
   the discretisation).  Element overrides of the description (``[[element]]``) act on the links of
   that element (stiffness and damping rescaled from the element to the link length).
@@ -34,8 +39,13 @@ Model (one loop per chain, both chains alike unless a fault differs)
   bodies it is fixed to by a spring-damper (stiffness ``scraper_stiffness_n_per_m`` per scraper,
   damping beta times it): the chains can only differ by the compliance of the flight bars.
 * **Friction.**  Coulomb, smoothed near zero speed: F = -mu N tanh(v / v_eps), N = m g, with
-  mu = ``friction.chain_trough`` for chain and scrapers on both strands and
-  ``friction.coal_trough`` for the coal on the carrying strand.
+  mu = ``friction.chain_trough_carrying`` / ``chain_trough_return`` (default
+  ``chain_trough``) for chain and scrapers on the part of the body on that strand and
+  ``friction.coal_trough`` for the coal on the carrying strand.  Where an element has
+  ``[[element]] resistance_n_s_per_m`` f_j, the place it occupies (from contact point j - 1 to
+  j, fixed to the frame) resists instead with f_j v0 / l_j newtons per metre of body there
+  (v0 the steady chain speed), Coulomb like the rest: the description's f_j is the Coulomb
+  force of element j at the steady speed over that speed.
 * **Sprockets.**  A sprocket drives the chain through its tooth (pocket) contact, a stiff
   spring-damper of deflection xi with d xi/dt = R_eff(theta) omega - v_chain, where v_chain is the
   chain speed at the sprocket (interpolated linearly between the two bodies either side of the
@@ -119,7 +129,10 @@ class PrototypeParams:
     refine: int
     n_bodies: int
     loop_length_m: float
-    body_length_m: float
+    body_length_m: float  # mean body length L / N, m
+    body_lengths_m: np.ndarray  # (N,) length of chain each body stands for, m
+    rest_positions_m: np.ndarray  # (N,) arc position of each body at rest, m
+    head_position_m: float  # arc position of the head sprocket, m
     base_mass_kg: np.ndarray  # (N,) chain + scrapers of one chain, without coal
     link_k: np.ndarray  # (C, N) N/m
     link_c: np.ndarray  # (C, N) N s/m
@@ -130,8 +143,11 @@ class PrototypeParams:
     tooth_c: float
     pitch_radius_m: float
     teeth: int
-    mu_chain: float
+    mu_chain: float  # carrying strand
+    mu_chain_return: float
     mu_coal: float
+    resistance_edges_m: np.ndarray  # (n,) start of the place of element 1..n (m), increasing
+    resistance_per_m: np.ndarray  # (n,) override resistance there (N per metre), -1 if none
     v_eps_m_s: float
     coal_per_chain_kg_per_m: float
     takeup_k: float
@@ -169,18 +185,32 @@ class PrototypeParams:
 def contact_point_positions(conveyor: Conveyor) -> np.ndarray:
     """Spatial arc positions (m) of contact points 1..n, from the tail sprocket along travel.
 
-    Element j (1-based) of the observer's numbering sits at (j - 1) L / n (element 1 on the tail
-    sprocket, element n/2 + 1 on the head sprocket); contact point i joins elements i and i + 1,
-    so it is the place (i - 1/2) L / n.  Point n, at L - L/(2n), closes the ring.
+    Element j (1-based) of the observer's numbering is centred at
+    ``Conveyor.element_positions_m`` (element 1 on the tail sprocket, element n/2 + 1 on the
+    head sprocket); contact point i is the end of element i (``Conveyor.contact_point_positions_m``:
+    (i - 1/2) L / n for uniform lengths).  Point n closes the ring.
     """
-    n = conveyor.n
-    return (np.arange(1, n + 1) - 0.5) * conveyor.loop_length_m / n
+    return np.array(conveyor.contact_point_positions_m, dtype=float)
 
 
 def _default_refine(conveyor: Conveyor) -> int:
-    if conveyor.element_length_m / 2 >= 2 * conveyor.spec.chain.pitch_m:
+    if float(conveyor.link_lengths_m.min()) / 2 >= 2 * conveyor.spec.chain.pitch_m:
         return 2
     return 1
+
+
+def _bodies(conveyor: Conveyor, refine: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rest positions, link lengths, body lengths) of the N = refine n bodies (m)."""
+    n = conveyor.n
+    nb = refine * n
+    big_l = conveyor.loop_length_m
+    if conveyor.uniform_lengths:
+        lb = big_l / nb
+        return np.arange(nb) * lb, np.full(nb, lb), np.full(nb, lb)
+    links = np.repeat(conveyor.link_lengths_m / refine, refine)
+    pos = np.concatenate([[0.0], np.cumsum(links[:-1])])
+    cells = 0.5 * (links + np.roll(links, 1))
+    return pos, links, cells
 
 
 def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> PrototypeParams:
@@ -198,12 +228,14 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
     nb = refine * n
     big_l = conveyor.loop_length_m
     lb = big_l / nb
+    rest, link_len, cell = _bodies(conveyor, refine)
     pitch = spec.chain.pitch_m
-    if lb < pitch * (1 - 1e-9):
+    shortest = float(link_len.min())
+    if shortest < pitch * (1 - 1e-9):
+        longest_ok = max(1, int(float(conveyor.link_lengths_m.min()) / pitch))
         raise ConfigError(
-            f"physics.refine: {refine} bodies per element makes a body {lb:.4f} m long, "
-            f"shorter than one chain link ({pitch} m); use refine <= "
-            f"{max(1, int(conveyor.element_length_m / pitch))}"
+            f"physics.refine: {refine} bodies per element makes a body {shortest:.4f} m long, "
+            f"shorter than one chain link ({pitch} m); use refine <= {longest_ok}"
         )
     nc = spec.num_chains
     ea = spec.chain.ea_n
@@ -213,17 +245,23 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
     ld = spec.load
     n_scr = max(1, round(big_l / ld.scraper_spacing_m))
     scr_pos = np.arange(n_scr) * (big_l / n_scr)
-    owner = np.rint(scr_pos / lb).astype(np.int64) % nb
+    if conveyor.uniform_lengths:
+        owner = np.rint(scr_pos / lb).astype(np.int64) % nb
+    else:
+        ext = np.concatenate([rest, [big_l]])
+        hi = np.clip(np.searchsorted(ext, scr_pos), 1, nb)
+        owner = np.where(scr_pos - ext[hi - 1] <= ext[hi] - scr_pos, hi - 1, hi) % nb
     count = np.bincount(owner, minlength=nb).astype(float)
-    base_mass = spec.chain.mass_per_m_kg * lb + count * ld.scraper_mass_kg / nc
+    base_mass = spec.chain.mass_per_m_kg * cell + count * ld.scraper_mass_kg / nc
 
-    k_link = ea / lb
-    link_k = np.full((nc, nb), k_link)
-    link_c = np.full((nc, nb), beta * k_link)
+    k_link = ea / link_len
+    link_k = np.tile(k_link, (nc, 1))
+    link_c = beta * link_k
     # element overrides: element j's link (contact point j) -> the refine links inside it.
-    # An element's stiffness k_e applies to its whole length l_e; each of its `refine` links in
+    # An element's stiffness k_e applies to its whole link; each of its `refine` links in
     # series then has refine * k_e (and likewise the damping).  Mass is spread evenly.
-    for ov in spec.element:
+    coal_on = conveyor.element_coal_kg()
+    for k, ov in enumerate(spec.element):
         j = ov.index - 1
         sl = slice(j * refine, (j + 1) * refine)
         if ov.stiffness_n_per_m is not None:
@@ -231,12 +269,30 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
         if ov.damping_n_s_per_m is not None:
             link_c[:, sl] = ov.damping_n_s_per_m * refine
         if ov.mass_kg is not None:
-            base_mass[sl] = ov.mass_kg / refine
+            own = ov.mass_kg - coal_on[j]
+            if not own > 0:
+                raise ConfigError(
+                    f"element[{k}].mass_kg: {ov.mass_kg} kg is not more than the "
+                    f"{coal_on[j]:.6g} kg of coal the description puts on element {ov.index}; "
+                    "give the element's whole moving mass (chain, flights and coal)"
+                )
+            base_mass[sl] = own / refine
     t0 = spec.tension.pretension_n
     with np.errstate(divide="ignore"):
-        l0 = np.where(link_k > 0, lb - t0 / np.where(link_k > 0, link_k, 1.0), lb)
+        l0 = np.where(link_k > 0, link_len - t0 / np.where(link_k > 0, link_k, 1.0), link_len)
     if np.any(l0 <= 0):
         raise ConfigError("tension.pretension_n: stretches a link beyond its own length")
+
+    # resistance overrides: a place fixed to the frame, from contact point j - 1 to j
+    ends = conveyor.contact_point_positions_m
+    edges = np.concatenate([[ends[-1] - big_l], ends[:-1]])
+    res_per_m = np.full(n, -1.0)
+    v0 = conveyor.chain_speed_m_s
+    ell = conveyor.element_lengths_m
+    for ov in spec.element:
+        if ov.resistance_n_s_per_m is not None:
+            j = ov.index - 1
+            res_per_m[j] = ov.resistance_n_s_per_m * v0 / ell[j]
 
     k_s_one = opts.scraper_stiffness_n_per_m or ea / (2 * pitch)
     scraper_k = count * k_s_one if nc == 2 else np.zeros(nb)
@@ -254,6 +310,10 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
         n_bodies=nb,
         loop_length_m=big_l,
         body_length_m=lb,
+        body_lengths_m=cell,
+        rest_positions_m=rest,
+        head_position_m=float(rest[refine * (n // 2)]) if not conveyor.uniform_lengths
+        else 0.5 * big_l,
         base_mass_kg=base_mass,
         link_k=link_k,
         link_c=link_c,
@@ -264,8 +324,11 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
         tooth_c=c_t,
         pitch_radius_m=conveyor.pitch_radius_m,
         teeth=spec.sprocket.teeth,
-        mu_chain=spec.friction.chain_trough,
+        mu_chain=spec.friction.carrying,
+        mu_chain_return=spec.friction.returning,
         mu_coal=spec.friction.coal_trough,
+        resistance_edges_m=edges,
+        resistance_per_m=res_per_m,
         v_eps_m_s=opts.v_eps_m_s,
         coal_per_chain_kg_per_m=conveyor.coal_per_chain_kg_per_m,
         takeup_k=kc,

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from chainwatch.conveyor import GRAVITY, Conveyor
+from chainwatch.conveyor import GRAVITY, Conveyor, ramp_fraction
 from chainwatch.prototype.drives import DriveOptions, drive_gains
 from chainwatch.prototype.physics import PhysicsOptions, build_params
 
@@ -77,15 +77,25 @@ def reference_solution(conveyor: Conveyor, t_eval: np.ndarray,
     """
     p = build_params(conveyor, physics)
     g = drive_gains(conveyor, DriveOptions(mode="prescribed"), 1.0)
-    nc, nb, big_l, lb = p.num_chains, p.n_bodies, p.loop_length_m, p.body_length_m
+    nc, nb, big_l = p.num_chains, p.n_bodies, p.loop_length_m
+    lb = p.body_lengths_m[None, :]
+    head = p.head_position_m
     coal = p.coal_per_chain_kg_per_m
-    sp_pos = np.array([0.5 * big_l, 0.0])
+    sp_pos = np.array([head, 0.0])
     pitch = math.pi / p.teeth
+    drives = conveyor.spec.drives
+    # the place of each element (fixed to the frame) and its override resistance per metre
+    ends = conveyor.contact_point_positions_m
+    res = p.resistance_per_m
 
-    def omega_ref(t: float, ramp: float) -> float:
+    def omega_ref(t: float, ramp: float, shape: str) -> float:
         if ramp <= 0 or t >= ramp:
             return g.omega0
-        return 0.5 * g.omega0 * (1 - math.cos(math.pi * max(t, 0.0) / ramp))
+        return g.omega0 * float(ramp_fraction(max(t, 0.0) / ramp, shape))
+
+    def place(sv: np.ndarray) -> np.ndarray:
+        # element j's place runs from contact point j - 1 to contact point j
+        return np.searchsorted(ends, np.mod(sv, big_l), side="right") % conveyor.n
 
     def r_eff(theta: float) -> float:
         phi = (theta + 0.5 * pitch) % pitch - 0.5 * pitch
@@ -96,7 +106,7 @@ def reference_solution(conveyor: Conveyor, t_eval: np.ndarray,
         a, b = u - lb / 2, u + lb / 2
         tot = np.zeros_like(u)
         for lo in (0.0, big_l, -big_l):
-            tot += np.clip(np.minimum(b, lo + big_l / 2) - np.maximum(a, lo), 0, None)
+            tot += np.clip(np.minimum(b, lo + head) - np.maximum(a, lo), 0, None)
         return tot / lb
 
     ns = nc * nb
@@ -111,11 +121,15 @@ def reference_solution(conveyor: Conveyor, t_eval: np.ndarray,
 
     def forces(t, z):
         s, v, xi, theta, y, yd = unpack(z)
-        omega = np.array([omega_ref(t, g.ramp_head_s), omega_ref(t, g.ramp_tail_s)])
+        omega = np.array([omega_ref(t, g.ramp_head_s, drives.head.ramp_shape),
+                          omega_ref(t, g.ramp_tail_s, drives.tail.ramp_shape)])
         fr = carrying(s)
         mc = fr * lb * coal
         mass = p.base_mass_kg[None, :] + mc
-        normal = (p.mu_chain * p.base_mass_kg[None, :] + p.mu_coal * mc) * GRAVITY
+        mu = fr * p.mu_chain + (1 - fr) * p.mu_chain_return
+        normal = (mu * p.base_mass_kg[None, :] + p.mu_coal * mc) * GRAVITY
+        here = res[place(s)]
+        normal = np.where(here >= 0, here * lb, normal)
         f = -normal * np.tanh(v / p.v_eps_m_s)
         e = np.roll(s, -1, axis=1) - s - p.link_l0
         e[:, -1] += big_l + 2 * y
@@ -149,7 +163,7 @@ def reference_solution(conveyor: Conveyor, t_eval: np.ndarray,
                                [unpack(z)[5], ydd]])
 
     z0 = np.zeros(2 * ns + 2 * nc + 4)
-    z0[:ns] = np.tile(np.arange(nb) * lb, nc)
+    z0[:ns] = np.tile(p.rest_positions_m, nc)
     sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), z0, method=method, t_eval=t_eval,
                     rtol=rtol, atol=atol)
     if not sol.success:

@@ -261,7 +261,7 @@ def run_scenario(conveyor: Conveyor, sc: Scenario,
     c_times, c_pos, c_val = coal.arrays()
     c_val = c_val / nc
     mean_coal = float(c_val.mean())
-    total_mass = nc * (float(p.base_mass_kg.sum()) + mean_coal * p.loop_length_m / 2)
+    total_mass = nc * (float(p.base_mass_kg.sum()) + mean_coal * p.head_position_m)
     gains = drive_gains(conveyor, sc.drives, total_mass)
 
     h_out = 1.0 / sc.rate_hz
@@ -271,7 +271,7 @@ def run_scenario(conveyor: Conveyor, sc: Scenario,
     n_steps = (n_samples - 1) * sub
 
     # state
-    s = np.tile(np.arange(nb) * p.body_length_m, (nc, 1))
+    s = np.tile(p.rest_positions_m, (nc, 1))
     v = np.zeros((nc, nb))
     xi = np.zeros((2, nc))
     theta = np.zeros(2)
@@ -309,11 +309,13 @@ def run_scenario(conveyor: Conveyor, sc: Scenario,
                 k, done, dt, sub, written,
                 s, v, xi, theta, omega, yst, ctrl, active, link_k, link_c, f_res, counters,
                 p.base_mass_kg, p.link_l0, p.scraper_k, p.scraper_c, p.tooth_k, p.tooth_c,
-                p.pitch_radius_m, p.teeth, p.mu_chain, p.mu_coal, p.v_eps_m_s, p.gravity,
-                p.body_length_m, p.loop_length_m,
+                p.pitch_radius_m, p.teeth, p.mu_chain, p.mu_chain_return, p.mu_coal,
+                p.v_eps_m_s, p.gravity, p.body_length_m, p.loop_length_m, p.body_lengths_m,
+                p.head_position_m, p.resistance_edges_m, p.resistance_per_m,
                 p.takeup_k, p.takeup_c, p.takeup_m, p.takeup_f0,
                 c_times, c_pos, c_val,
                 gains.mode_code, gains.omega0, gains.ramp_head_s, gains.ramp_tail_s,
+                gains.shape_head, gains.shape_tail,
                 gains.inertia, gains.kp, gains.ki, gains.kd_tail, gains.share,
                 gains.torque_limit, gains.j_total,
                 gains.change_t, gains.change_w, gains.change_r,
@@ -398,5 +400,5 @@ def run_scenario(conveyor: Conveyor, sc: Scenario,
         true_drive=true_drive,
         speed_setpoint=integrator.speed_reference_series(
             time, gains.omega0, gains.ramp_head_s, gains.change_t, gains.change_w,
-            gains.change_r),
+            gains.change_r, gains.shape_head),
     )
