@@ -377,11 +377,13 @@ class ElementOverride(_Strict):
     """Per-element values that replace the uniform ones for element ``index`` (1..n).
 
     The stiffness and damping of element j are those of link j, i.e. of contact point j (joining
-    element j and j+1).  ``stiffness_n_per_m = 0`` is a broken link.  ``mass_kg`` is the whole
-    moving mass of the element (chain, flights and coal); ``resistance_n_s_per_m`` the whole
-    resistance of the place the element occupies (f_j, the Coulomb force at the steady speed over
-    that speed).  ``length_m`` (m) is the element's length; the uniform stiffness, damping, mass
-    and resistance of the element and its link follow it (an explicit override wins).
+    element j and j+1).  The damping follows a stiffness override (c = beta k) unless
+    ``damping_n_s_per_m`` is given, so ``stiffness_n_per_m = 0`` is a broken link.
+    ``mass_kg`` is the whole moving mass of the element (chain, flights and coal);
+    ``resistance_n_s_per_m`` the whole resistance of the place the element occupies (f_j, the
+    Coulomb force at the steady speed over that speed).  ``length_m`` (m) is the element's
+    length; the uniform stiffness, damping, mass and resistance of the element and its link
+    follow it (an explicit override wins).
     """
 
     index: int
@@ -755,6 +757,7 @@ class Conveyor:
                 mass[j] = ov.mass_kg
             if ov.stiffness_n_per_m is not None:
                 k[j] = ov.stiffness_n_per_m
+                c[j] = self.damping_time_constant_s * k[j]  # c = beta k, unless given
             if ov.damping_n_s_per_m is not None:
                 c[j] = ov.damping_n_s_per_m
             if ov.resistance_n_s_per_m is not None:

@@ -17,8 +17,9 @@ __all__ = ["register", "simulate_command"]
 @click.argument("conveyor")
 @click.option("--duration", "duration_s", type=float, default=4.1, show_default=True,
               help="Simulated time (s).")
-@click.option("--rate", "rate_hz", type=float, default=1000.0, show_default=True,
-              help="Sample rate of the recording (Hz).")
+@click.option("--rate", "rate_hz", type=float, default=None,
+              help="Sample rate of the recording (Hz).  Default: the description's "
+                   "sensors.sample_rate_hz.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Noise seed.")
 @click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Output file: .parquet (or .pq) or .csv (+ .csv.json metadata sidecar).")
@@ -39,7 +40,8 @@ __all__ = ["register", "simulate_command"]
 @click.option("--step", "max_step_s", type=float, default=1e-3, show_default=True,
               help="Largest integrator step (s).")
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
-def simulate_command(conveyor: str, duration_s: float, rate_hz: float, seed: int, out: Path,
+def simulate_command(conveyor: str, duration_s: float, rate_hz: float | None, seed: int,
+                     out: Path,
                      sensors: tuple[str, ...], faults: tuple[str, ...], drive_mode: str,
                      speed_changes: tuple[str, ...], refine: int | None, max_step_s: float,
                      no_progress: bool) -> None:
@@ -62,6 +64,8 @@ def simulate_command(conveyor: str, duration_s: float, rate_hz: float, seed: int
     cv = load_conveyor(conveyor)
     check_running_tension(cv)
     layout = parse_layout(sensors, cv.n)
+    if rate_hz is None:
+        rate_hz = cv.spec.sensors.sample_rate_hz
     check_simulation(cv, duration_s, rate_hz, max_step_s, sensors=layout)
     rec = simulate(
         cv, duration_s, rate_hz, seed,

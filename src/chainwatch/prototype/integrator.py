@@ -178,6 +178,32 @@ def carrying_fraction(s, lb, big_l, h):
 
 
 @njit(cache=True, fastmath=True)
+def _place_resistance(s, length, normal, edges, per_m, big_l, spacing):
+    """Coulomb force level (N) of a body at ``s`` standing for ``length`` of chain: over the part
+    of its span [s - l/2, s + l/2] in the place of an element with an override (``per_m`` >= 0,
+    N per metre; places start at the cyclic increasing ``edges``) that override, elsewhere its
+    own ``normal`` spread evenly over its length."""
+    own = normal / length
+    lo = s - 0.5 * length
+    hi = lo + length
+    n_el = edges.size
+    e, _ = find_span(edges, lo, big_l, spacing)
+    covered = lo
+    acc = 0.0
+    for _ in range(n_el + 1):
+        start = covered - _wrap(covered - edges[e], big_l)
+        gap = (edges[e + 1] if e + 1 < n_el else edges[0] + big_l) - edges[e]
+        seg = min(hi, start + gap) - covered
+        if seg > 0.0:
+            acc += seg * (per_m[e] if per_m[e] >= 0.0 else own)
+            covered += seg
+        if covered >= hi:
+            break
+        e = (e + 1) % n_el
+    return acc
+
+
+@njit(cache=True, fastmath=True)
 def _zz(j, nb):
     if j < nb // 2:
         return 2 * j
@@ -265,7 +291,7 @@ def advance(
     # state (modified in place)
     s, v, xi, theta, omega, yst, ctrl, active, link_k, link_c, f_res, counters,
     # parameters
-    base_mass, link_l0, scraper_k, scraper_c, tooth_k, tooth_c, radius, teeth,
+    base_mass, fric_mass, link_l0, scraper_k, scraper_c, tooth_k, tooth_c, radius, teeth,
     mu_chain, mu_chain_ret, mu_coal, v_eps, gravity, lb, big_l, body_len, head_pos,
     res_edges, res_per_m,
     tk_k, tk_c, tk_m, tk_f0,
@@ -347,11 +373,10 @@ def advance(
                 mcoal[c, j] = mc
                 mass[c, j] = base_mass[j] + mc
                 mu_ch = mu_chain_ret + (mu_chain - mu_chain_ret) * fr
-                normal = (mu_ch * base_mass[j] + mu_coal * mc) * gravity
+                normal = (mu_ch * fric_mass[j] + mu_coal * mc) * gravity
                 if any_res:
-                    e, _ = find_span(res_edges, s[c, j], big_l, el_len)
-                    if res_per_m[e] >= 0.0:
-                        normal = res_per_m[e] * body_len[j]
+                    normal = _place_resistance(s[c, j], body_len[j], normal, res_edges,
+                                               res_per_m, big_l, el_len)
                 th = math.tanh(v[c, j] / v_eps)
                 ff = -normal * th
                 slope = normal / v_eps * (1.0 - th * th)

@@ -22,12 +22,16 @@ Model (one loop per chain, both chains alike unless a fault differs)
   tail and discharged at the head; its momentum flux is neglected.  ``[[element]] mass_kg``
   (the element's whole moving mass in the description) sets the bodies of that element to the
   override less the coal the description puts on the element, which they carry by position.
+  It is inertia only: as in the linear model, the friction those bodies feel stays that of
+  the description's chain and flights (``resistance_n_s_per_m`` sets an element's resistance).
 * **Links.**  Link k joins body k and k+1 (link N-1 closes the ring).  Kelvin-Voigt and
   tension-only: T_k = max(0, k_k e_k + c_k de_k/dt) while the link is taut, 0 when slack, with
   e_k = s_{k+1} - s_k - l0_k the stretch, k_k = EA / l_k (l_k its length), c_k = beta k_k (beta =
   ``Conveyor.damping_time_constant_s``, a material constant, so the damping does not depend on
   the discretisation).  Element overrides of the description (``[[element]]``) act on the links of
-  that element (stiffness and damping rescaled from the element to the link length).
+  that element (stiffness and damping rescaled from the element to the link length; a
+  stiffness override without a damping one keeps c = beta k, so a zero stiffness is a broken
+  link).
 * **Pretension and take-up.**  The tail sprocket sits on a hydraulic take-up: a carriage of mass
   ``takeup_mass_kg`` pushed by a cylinder modelled as a preloaded spring (stiffness
   ``takeup_stiffness_n_per_m``, damping ratio ``takeup_damping_ratio``).  Its displacement y
@@ -134,6 +138,7 @@ class PrototypeParams:
     rest_positions_m: np.ndarray  # (N,) arc position of each body at rest, m
     head_position_m: float  # arc position of the head sprocket, m
     base_mass_kg: np.ndarray  # (N,) chain + scrapers of one chain, without coal
+    friction_mass_kg: np.ndarray  # (N,) the same before [[element]] mass_kg overrides
     link_k: np.ndarray  # (C, N) N/m
     link_c: np.ndarray  # (C, N) N s/m
     link_l0: np.ndarray  # (C, N) unstretched length, m
@@ -253,6 +258,7 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
         owner = np.where(scr_pos - ext[hi - 1] <= ext[hi] - scr_pos, hi - 1, hi) % nb
     count = np.bincount(owner, minlength=nb).astype(float)
     base_mass = spec.chain.mass_per_m_kg * cell + count * ld.scraper_mass_kg / nc
+    friction_mass = base_mass.copy()
 
     k_link = ea / link_len
     link_k = np.tile(k_link, (nc, 1))
@@ -266,6 +272,7 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
         sl = slice(j * refine, (j + 1) * refine)
         if ov.stiffness_n_per_m is not None:
             link_k[:, sl] = ov.stiffness_n_per_m * refine
+            link_c[:, sl] = beta * link_k[:, sl]  # c = beta k, unless given
         if ov.damping_n_s_per_m is not None:
             link_c[:, sl] = ov.damping_n_s_per_m * refine
         if ov.mass_kg is not None:
@@ -315,6 +322,7 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
         head_position_m=float(rest[refine * (n // 2)]) if not conveyor.uniform_lengths
         else 0.5 * big_l,
         base_mass_kg=base_mass,
+        friction_mass_kg=friction_mass,
         link_k=link_k,
         link_c=link_c,
         link_l0=l0,

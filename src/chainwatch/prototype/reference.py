@@ -93,9 +93,22 @@ def reference_solution(conveyor: Conveyor, t_eval: np.ndarray,
             return g.omega0
         return g.omega0 * float(ramp_fraction(max(t, 0.0) / ramp, shape))
 
-    def place(sv: np.ndarray) -> np.ndarray:
-        # element j's place runs from contact point j - 1 to contact point j
-        return np.searchsorted(ends, np.mod(sv, big_l), side="right") % conveyor.n
+    starts = np.concatenate([[ends[-1] - big_l], ends[:-1]])  # element j's place: [j-1, j)
+
+    def overlap_per_m(sv: np.ndarray, own_per_m: np.ndarray) -> np.ndarray:
+        # Coulomb level over each body's span: the override where its place has one
+        out = np.zeros_like(sv)
+        lo_all = sv - lb / 2
+        for idx in np.ndindex(sv.shape):
+            lo = lo_all[idx]
+            hi = lo + lb[0, idx[1]]
+            total = 0.0
+            for shift in (-big_l, 0.0, big_l):
+                a = np.clip(np.minimum(hi, ends + shift) - np.maximum(lo, starts + shift), 0,
+                            None)
+                total += float(np.sum(np.where(res >= 0, a * res, a * own_per_m[idx])))
+            out[idx] = total
+        return out
 
     def r_eff(theta: float) -> float:
         phi = (theta + 0.5 * pitch) % pitch - 0.5 * pitch
@@ -127,9 +140,9 @@ def reference_solution(conveyor: Conveyor, t_eval: np.ndarray,
         mc = fr * lb * coal
         mass = p.base_mass_kg[None, :] + mc
         mu = fr * p.mu_chain + (1 - fr) * p.mu_chain_return
-        normal = (mu * p.base_mass_kg[None, :] + p.mu_coal * mc) * GRAVITY
-        here = res[place(s)]
-        normal = np.where(here >= 0, here * lb, normal)
+        normal = (mu * p.friction_mass_kg[None, :] + p.mu_coal * mc) * GRAVITY
+        if np.any(res >= 0):
+            normal = overlap_per_m(s, normal / lb)
         f = -normal * np.tanh(v / p.v_eps_m_s)
         e = np.roll(s, -1, axis=1) - s - p.link_l0
         e[:, -1] += big_l + 2 * y

@@ -190,7 +190,7 @@ def _progress_callback(progress: bool | Callable[[float, float], None]):
 def simulate(
     conveyor: Conveyor,
     duration_s: float,
-    rate_hz: float = 1000.0,
+    rate_hz: float | None = None,
     seed: int = 0,
     *,
     sensors: Mapping[str, Sequence[int]] | None = None,
@@ -208,7 +208,8 @@ def simulate(
     ----------
     conveyor : the conveyor description.
     duration_s : simulated time (s).
-    rate_hz : sample rate of the recording (Hz); every row is one sample.
+    rate_hz : sample rate of the recording (Hz); every row is one sample.  ``None``: the
+        description's ``sensors.sample_rate_hz``.
     seed : seed of the measurement noise.
     sensors : ``{"left": [...], "right": [...]}`` 1-based sensor points; default the conveyor's.
     faults : faults, as objects or SPEC strings (``"breakage:left:37@3.01"``, ...).
@@ -228,6 +229,8 @@ def simulate(
     ConfigError
         For any invalid input; the message names the field or SPEC.
     """
+    if rate_hz is None:
+        rate_hz = conveyor.spec.sensors.sample_rate_hz if isinstance(conveyor, Conveyor) else 0.0
     sc = Scenario(
         duration_s=duration_s, rate_hz=rate_hz, seed=seed, sensors=sensors, faults=list(faults),
         physics=physics or PhysicsOptions(), drives=drives or DriveOptions(),
@@ -308,7 +311,8 @@ def run_scenario(conveyor: Conveyor, sc: Scenario,
             got = integrator.advance(
                 k, done, dt, sub, written,
                 s, v, xi, theta, omega, yst, ctrl, active, link_k, link_c, f_res, counters,
-                p.base_mass_kg, p.link_l0, p.scraper_k, p.scraper_c, p.tooth_k, p.tooth_c,
+                p.base_mass_kg, p.friction_mass_kg, p.link_l0, p.scraper_k, p.scraper_c,
+                p.tooth_k, p.tooth_c,
                 p.pitch_radius_m, p.teeth, p.mu_chain, p.mu_chain_return, p.mu_coal,
                 p.v_eps_m_s, p.gravity, p.body_length_m, p.loop_length_m, p.body_lengths_m,
                 p.head_position_m, p.resistance_edges_m, p.resistance_per_m,
