@@ -250,3 +250,18 @@ def test_prototype_mass_override_is_the_whole_element(field_dict):
     d["element"] = [{"index": 3, "mass_kg": 0.5 * coal}]
     with pytest.raises(ConfigError, match=r"element\[0\].mass_kg"):
         build_params(Conveyor.from_dict(d))
+
+
+def test_recording_of_other_lengths_or_friction_is_told_apart(field_dict):
+    from chainwatch.checks import description_differences
+
+    plain = Conveyor.from_dict(field_dict)
+    wrapped = Conveyor.from_dict(_with(field_dict, geometry__sprocket_element_length_m=12.0))
+    diff = description_differences(wrapped.spec.model_dump(mode="json"), plain)
+    assert any(k.startswith("geometry.element_lengths_m") for k, *_ in diff)
+    # the same friction said two ways is the same description
+    same = Conveyor.from_dict(_with(field_dict, friction__chain_trough_return=0.35))
+    assert description_differences(same.spec.model_dump(mode="json"), plain) == []
+    other = Conveyor.from_dict(_with(field_dict, friction__chain_trough_return=0.2))
+    diff = description_differences(other.spec.model_dump(mode="json"), plain)
+    assert [k for k, *_ in diff] == ["friction.chain_trough_return"]

@@ -239,8 +239,9 @@ def _canonical(data: Mapping[str, Any]) -> dict[str, Any]:
     """Flat ``{dotted.field: value}`` of a description, with the derived values filled in.
 
     The name, free text and sources are left out, as is the sensor layout (a recording
-    carries its own sensor points); alternative fields (loop or element length, default
-    stiffness, breaking force and pitch radius) are compared by their derived values.
+    carries its own sensor points); alternative fields (loop or element length, the element
+    lengths, default stiffness, breaking force, pitch radius and per-strand friction) are
+    compared by their derived values.
     """
     try:
         conv = Conveyor.from_dict(dict(data))
@@ -250,6 +251,14 @@ def _canonical(data: Mapping[str, Any]) -> dict[str, Any]:
         d = conv.spec.model_dump(mode="json")
         d["geometry"] = {"loop_length_m": conv.loop_length_m,
                          "element_length_m": conv.element_length_m}
+        if not conv.uniform_lengths:
+            d["geometry"]["element_lengths_m"] = {
+                str(j + 1): float(v) for j, v in enumerate(conv.element_lengths_m)}
+        fr = conv.spec.friction  # a strand's own coefficient only where it differs
+        d["friction"]["chain_trough_carrying"] = (
+            None if fr.carrying == fr.chain_trough else fr.carrying)
+        d["friction"]["chain_trough_return"] = (
+            None if fr.returning == fr.chain_trough else fr.returning)
         d["chain"]["axial_stiffness_n"] = conv.spec.chain.ea_n
         d["chain"]["breaking_force_n"] = conv.spec.chain.mbf_n
         d["sprocket"]["pitch_radius_m"] = conv.pitch_radius_m
