@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from chainwatch.conveyor import Conveyor
 from chainwatch.prototype import DriveOptions, PhysicsOptions, simulate
 from chainwatch.prototype.reference import reference_solution, tiny_conveyor
 
@@ -40,3 +41,28 @@ def test_reference_is_not_trivial(reference):
     last = ref["tension"][0, -1]
     assert last.max() - last.min() > 500.0
     assert ref["torque_head"][-1] > 0
+
+
+@pytest.fixture(scope="module")
+def reference_uneven():
+    """Sprocket-wrap elements, a return strand of its own friction, a resistance override on
+    the carrying strand and an s-curve start-up."""
+    base = tiny_conveyor()
+    d = base.spec.model_dump()
+    d["geometry"] = {"loop_length_m": 12.0, "sprocket_element_length_m": 2.5}
+    d["friction"]["chain_trough_return"] = 0.2
+    d["element"] = [{"index": 3, "resistance_n_s_per_m": 4000.0}]
+    for side in ("head", "tail"):
+        d["drives"][side]["ramp_shape"] = "s-curve"
+    cv = Conveyor.from_dict(d)
+    t_eval = np.arange(0, 0.301, 0.01)
+    return cv, reference_solution(cv, t_eval, PhysicsOptions(refine=1))
+
+
+def test_uneven_description_matches_radau(reference_uneven):
+    cv, ref = reference_uneven
+    assert not cv.uniform_lengths
+    e1 = _errors(cv, ref, 2e-4)
+    e2 = _errors(cv, ref, 5e-5)
+    assert e2[0] < 2e-3 and e2[1] < 1e-2
+    assert e2[0] < 0.5 * e1[0] and e2[1] < 0.5 * e1[1]

@@ -97,18 +97,13 @@ def reference_solution(conveyor: Conveyor, t_eval: np.ndarray,
 
     def overlap_per_m(sv: np.ndarray, own_per_m: np.ndarray) -> np.ndarray:
         # Coulomb level over each body's span: the override where its place has one
-        out = np.zeros_like(sv)
-        lo_all = sv - lb / 2
-        for idx in np.ndindex(sv.shape):
-            lo = lo_all[idx]
-            hi = lo + lb[0, idx[1]]
-            total = 0.0
-            for shift in (-big_l, 0.0, big_l):
-                a = np.clip(np.minimum(hi, ends + shift) - np.maximum(lo, starts + shift), 0,
-                            None)
-                total += float(np.sum(np.where(res >= 0, a * res, a * own_per_m[idx])))
-            out[idx] = total
-        return out
+        lo = (sv - lb / 2)[..., None]
+        hi = lo + lb[..., None]
+        total = np.zeros_like(sv)
+        for shift in (-big_l, 0.0, big_l):
+            a = np.clip(np.minimum(hi, ends + shift) - np.maximum(lo, starts + shift), 0, None)
+            total += np.sum(np.where(res >= 0, a * res, a * own_per_m[..., None]), axis=-1)
+        return total
 
     def r_eff(theta: float) -> float:
         phi = (theta + 0.5 * pitch) % pitch - 0.5 * pitch
