@@ -81,8 +81,11 @@ def _info_text(rep: dict[str, Any]) -> str:
     k = rep["element_stiffness_n_per_m"]
     lines = [
         f"conveyor      {rep['name']}  ({rep['source']})",
-        f"elements      n = {rep['n']}, element length {rep['element_length_m']:.3f} m, "
-        f"loop {rep['loop_length_m']:.1f} m, {rep['num_chains']} chain(s)",
+        f"elements      n = {rep['n']}, element length "
+        + (f"{rep['element_length_m']:.3f} m" if rep["element_length_min_m"]
+           == rep["element_length_max_m"] else
+           f"{rep['element_length_min_m']:.3f} .. {rep['element_length_max_m']:.3f} m")
+        + f", loop {rep['loop_length_m']:.1f} m, {rep['num_chains']} chain(s)",
         f"element mass  {min(m):.2f} .. {max(m):.2f} kg",
         f"stiffness     {min(k):.4g} .. {max(k):.4g} N/m  (EA {rep['axial_stiffness_n']:.3g} N)",
         f"sprocket      R = {rep['pitch_radius_m']:.4f} m, chain speed "

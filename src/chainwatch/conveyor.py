@@ -774,6 +774,8 @@ class Conveyor:
             "num_chains": self.spec.num_chains,
             "loop_length_m": self.loop_length_m,
             "element_length_m": self.element_length_m,
+            "element_length_min_m": float(self.element_lengths_m.min()),
+            "element_length_max_m": float(self.element_lengths_m.max()),
             "pitch_radius_m": self.pitch_radius_m,
             "chain_speed_m_s": self.chain_speed_m_s,
             "axial_stiffness_n": self.spec.chain.ea_n,
