@@ -265,3 +265,14 @@ def test_recording_of_other_lengths_or_friction_is_told_apart(field_dict):
     other = Conveyor.from_dict(_with(field_dict, friction__chain_trough_return=0.2))
     diff = description_differences(other.spec.model_dump(mode="json"), plain)
     assert [k for k, *_ in diff] == ["friction.chain_trough_return"]
+
+
+def test_prototype_refuses_elements_shorter_than_a_link(field_dict):
+    d = _with(field_dict)
+    d["element"] = [{"index": 9, "length_m": 0.05}, {"index": 10, "length_m": 0.05}]
+    conv = Conveyor.from_dict(d)
+    assert conv.element_arrays().stiffness_n_per_m[8] == pytest.approx(
+        conv.spec.chain.ea_n / 0.05)  # the linear model takes it
+    with pytest.raises(ConfigError, match=r"geometry: the link from element 9 to element 10 "
+                                          r"is 0\.0500 m, shorter than one chain link"):
+        build_params(conv)

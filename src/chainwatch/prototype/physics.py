@@ -236,8 +236,17 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
     rest, link_len, cell = _bodies(conveyor, refine)
     pitch = spec.chain.pitch_m
     shortest = float(link_len.min())
+    shortest_link = float(conveyor.link_lengths_m.min())
+    if shortest_link < pitch * (1 - 1e-9):
+        i = int(np.argmin(conveyor.link_lengths_m))
+        raise ConfigError(
+            f"geometry: the link from element {i + 1} to element {(i + 1) % n + 1} is "
+            f"{shortest_link:.4f} m, shorter than one chain link ({pitch} m): the prototype "
+            "needs elements of at least one pitch; make the loop longer, the elements fewer or "
+            "the given element lengths longer"
+        )
     if shortest < pitch * (1 - 1e-9):
-        longest_ok = max(1, int(float(conveyor.link_lengths_m.min()) / pitch))
+        longest_ok = max(1, int(shortest_link / pitch))
         raise ConfigError(
             f"physics.refine: {refine} bodies per element makes a body {shortest:.4f} m long, "
             f"shorter than one chain link ({pitch} m); use refine <= {longest_ok}"
