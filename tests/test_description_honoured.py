@@ -605,6 +605,8 @@ CHECKS: dict[str, Callable[[], None]] = {
 #: Extra checks of a field beyond its entry in CHECKS.
 EXTRA: dict[str, Callable[[], None]] = {
     "element[].stiffness_n_per_m (0: broken)": check_broken_link,
+    "chain.mass_per_m_kg (frequency)": check_mode(chain__mass_per_m_kg=150.0),
+    "load.coal_kg_per_m (frequency)": check_mode(load__coal_kg_per_m=400.0),
 }
 
 
