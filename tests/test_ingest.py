@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from datetime import datetime, timedelta, timezone
 
 import numpy as np
@@ -19,8 +20,8 @@ from hypothesis import strategies as st
 
 from _shared import TINY_TOML
 from chainwatch.cli import cli
-from chainwatch.ingest import UNITS, unit_factor
-from chainwatch.points import point_at_distance
+from chainwatch.conveyor import Conveyor
+from chainwatch.ingest import UNITS, place_on_loop, unit_factor
 from chainwatch.recording import read_recording
 
 pytestmark = pytest.mark.xdist_group("ingest")
@@ -235,13 +236,21 @@ def test_unit_factors_are_the_defined_ones():
         unit_factor("furlong", "force")
 
 
-def test_place_along_the_loop_maps_to_the_contact_point_whose_span_holds_it():
-    # contact point i at (i - 1/2) x 2.5 m on a 12-element, 30 m loop
-    assert [point_at_distance(x, 2.5, 12) for x in (0.0, 1.25, 2.49, 2.5, 13.9, 29.99)] == \
+def test_place_along_the_loop_maps_to_the_nearest_contact_point(tmp_path):
+    # contact point i at (i - 1/2) x 2.5 m on a 12-element, 30 m loop; with 5 m sprocket
+    # wraps (elements 1 and 7) the strand elements are 2 m and the points move
+    uniform = Conveyor.from_dict(tomllib.loads(TINY_TOML))
+    assert [place_on_loop(uniform, x) for x in (0.0, 1.25, 2.49, 2.51, 13.9, 29.99)] == \
         [1, 1, 1, 2, 6, 12]
+    d = tomllib.loads(TINY_TOML)
+    d["geometry"]["sprocket_element_length_m"] = 5.0
+    wraps = Conveyor.from_dict(d)
+    pos = wraps.contact_point_positions_m
+    assert pos[0] == pytest.approx(2.5) and pos[1] == pytest.approx(4.5)
+    assert [place_on_loop(wraps, x) for x in (2.4, 3.6, 15.5)] == [1, 2, 7]
     for bad in (-0.1, 30.0, float("nan")):
         with pytest.raises(ValueError, match="must be a place on the loop"):
-            point_at_distance(bad, 2.5, 12)
+            place_on_loop(uniform, bad)
 
 
 def _tiny_source(tmp_path, logger, rows=slice(1000, 1600), **over):

@@ -60,7 +60,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, mo
 
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
-from chainwatch.points import point_at_distance, to_index
+from chainwatch.points import to_index
 from chainwatch.recording import DRIVE_COLUMNS, FORMAT_NAME, FORMAT_VERSION, Recording
 
 __all__ = [
@@ -496,6 +496,22 @@ class Analysis:
         return lines
 
 
+def place_on_loop(conveyor: Conveyor, position_m: float) -> int:
+    """The contact point (1..n) nearest ``position_m`` (m along the loop from the tail
+    sprocket, in the direction of travel), the element lengths of ``conveyor`` included.
+
+    Raises
+    ------
+    ConfigError
+        If ``position_m`` is not a finite number in ``[0, loop length)``.
+    """
+    loop = conveyor.loop_length_m
+    if isinstance(position_m, bool) or not math.isfinite(position_m) or not 0 <= position_m < loop:
+        raise ConfigError(f"position_m {position_m!r} m: must be a place on the loop, 0 <= "
+                          f"position < {loop:.6g} m from the tail sprocket")
+    return conveyor.nearest_point(position_m)
+
+
 def analyse(conveyor: Conveyor, source: str | Path, imap: ImportMap, *,
             tolerance: float | None = None, stuck_s: float = STUCK_S) -> Analysis:
     """Read ``source`` with ``imap``, convert every channel to SI and find the sampling's
@@ -565,9 +581,8 @@ def analyse(conveyor: Conveyor, source: str | Path, imap: ImportMap, *,
                 p = int(ch.point)
             else:
                 assert ch.position_m is not None
-                p = point_at_distance(ch.position_m, conveyor.element_length_m, n,
-                                      what="position_m")
-                at = (p - 0.5) * conveyor.element_length_m
+                p = place_on_loop(conveyor, ch.position_m)
+                at = conveyor.point_position_m(p)
                 notes.append(f"column '{ch.column}' at {ch.position_m:g} m: contact point {p} "
                              f"(at {at:.3f} m, {abs(at - ch.position_m):.3f} m off)")
         except ConfigError as exc:

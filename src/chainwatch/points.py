@@ -27,7 +27,6 @@ __all__ = [
     "parse_layout",
     "parse_points",
     "point_after_travel",
-    "point_at_distance",
     "return_points",
     "strand_of",
     "to_index",
@@ -82,32 +81,6 @@ def point_after_travel(point: int, distance_m: float, spacing_m: float, n: int) 
         raise PointError(f"spacing_m: must be > 0 (got {spacing_m})")
     to_index(point, n)
     return (int(point) - 1 + round(distance_m / spacing_m)) % n + 1
-
-
-def point_at_distance(distance_m: float, spacing_m: float, n: int, *,
-                      what: str = "position") -> int:
-    """Contact point (1..n) at the place ``distance_m`` (m) along the loop from the tail
-    sprocket, in the direction of travel, the contact points being ``spacing_m`` (m, the element
-    length) apart.
-
-    Contact point ``i`` sits at ``(i - 1/2) spacing_m`` (element ``j`` at ``(j - 1) spacing_m``,
-    element 1 on the tail sprocket), so the place maps to the point whose span
-    ``[(i - 1) spacing_m, i spacing_m)`` holds it: at most half an element off.
-
-    Raises
-    ------
-    PointError
-        If ``distance_m`` is not a finite number in ``[0, n spacing_m)`` (the loop).
-    """
-    _check_n(n)
-    if not (np.isfinite(spacing_m) and spacing_m > 0):
-        raise PointError(f"spacing_m: must be > 0 (got {spacing_m})")
-    loop = n * spacing_m
-    if isinstance(distance_m, bool) or not np.isfinite(distance_m) or not 0 <= distance_m < loop:
-        raise PointError(f"{what} {distance_m!r} m: must be a place on the loop, 0 <= position "
-                         f"< {loop:.6g} m ({n} elements of {spacing_m:.6g} m) from the tail "
-                         "sprocket")
-    return min(int(np.floor(distance_m / spacing_m)), n - 1) + 1
 
 
 def carrying_points(n: int) -> list[int]:
