@@ -59,6 +59,7 @@ A description looks like this (every table and field is documented on its model 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -274,12 +275,18 @@ class Sensors(_Strict):
     left, right : contact points (1..n) with a tension sensor on the left / right chain.
     noise_n : standard deviation of the tension measurement noise (N).
     sample_rate_hz : sample rate of the tension sensors and drive signals (Hz).
+    offset_n : per-sensor zero offset (N), keyed by the recording's column name
+        (``tension_left_5 = 850.0``): what the sensor reads above the true tension; the
+        estimator subtracts it from every reading of that column (``chainwatch fit`` measures
+        it).  A column not named has no offset.
     """
 
     left: list[int] = Field(default_factory=list)
     right: list[int] = Field(default_factory=list)
     noise_n: NonNegative = 2000.0
     sample_rate_hz: Positive = 1000.0
+    offset_n: dict[str, Annotated[float, Field(allow_inf_nan=False)]] = Field(
+        default_factory=dict)
 
 
 class ElementOverride(_Strict):
@@ -334,6 +341,11 @@ class ConveyorSpec(_Strict):
         n = self.n_elements
         check_points(self.sensors.left, n, field="sensors.left")
         check_points(self.sensors.right, n, field="sensors.right")
+        for key in self.sensors.offset_n:
+            m = re.fullmatch(r"tension_(left|right)_([0-9]+)", key)
+            if m is None or not 1 <= int(m.group(2)) <= n:
+                raise ValueError(f"sensors.offset_n: key {key!r} must name a tension column "
+                                 f"'tension_left_<i>' or 'tension_right_<i>', i in 1..{n}")
         seen: set[int] = set()
         for k, ov in enumerate(self.element):
             if not 1 <= ov.index <= n:
@@ -538,6 +550,14 @@ class Conveyor:
             if ov.resistance_n_s_per_m is not None:
                 f[j] = ov.resistance_n_s_per_m
         return ElementArrays(mass, k, c, f)
+
+    def sensor_offsets_n(self, side: str, points: list[int] | tuple[int, ...]) -> np.ndarray:
+        """(q,) the zero offsets (N) of the sensors at 1-based ``points`` on ``side``.
+
+        From ``sensors.offset_n``; 0 for a sensor it does not name.
+        """
+        off = self.spec.sensors.offset_n
+        return np.array([off.get(f"tension_{side}_{p}", 0.0) for p in points], dtype=float)
 
     # ----------------------------------------------------------------- presentation
     def summary(self) -> dict[str, Any]:

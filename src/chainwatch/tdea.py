@@ -289,7 +289,7 @@ def estimate_recording(
                 f"recording: no column 'tension_{side}_{missing[0]}' (sensors recorded on the "
                 f"{side} chain: {have or 'none'})"
             )
-        y = measured[:, [have.index(p) for p in points]]
+        y = measured[:, [have.index(p) for p in points]] - conveyor.sensor_offsets_n(side, points)
         alive = np.isfinite(y).any(axis=0)
         if not alive.any():
             names = [f"tension_{side}_{p}" for p in points]

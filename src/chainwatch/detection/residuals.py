@@ -136,6 +136,7 @@ def side_residuals(obs: SideObserver, conveyor: Conveyor, recording: Recording,
         raise ConfigError(f"recording: no column 'tension_{side}_{missing[0]}' (sensors "
                           f"recorded on the {side} chain: {have or 'none'})")
     y = measured[:, [have.index(p) for p in obs.points]]
+    y = y - conveyor.sensor_offsets_n(side, obs.points)
     u = drive_inputs(recording, conveyor.spec.num_chains)
     model = obs.setup.model
     pretension = conveyor.spec.tension.pretension_n
