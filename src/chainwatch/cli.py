@@ -321,6 +321,9 @@ def _register_commands() -> None:
 
     register_detection(cli)
     register_reproduce(reproduce)
+    from chainwatch.fit_cli import register as register_fit
+
+    register_fit(cli)
 
 
 _register_commands()
