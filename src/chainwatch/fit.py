@@ -82,6 +82,8 @@ STANDSTILL_SPEED_FRACTION = 0.002
 MIN_STANDSTILL_SAMPLES = 5
 #: Shortest settling time (s) after the start-up ramp before running counts as steady.
 SETTLE_MIN_S = 1.0
+#: Longest settling time (s) waited for.
+SETTLE_MAX_S = 3.0
 #: Steady running: both drive speeds within this fraction of the described speed.
 STEADY_SPEED_TOLERANCE = 0.05
 #: Blocks of a window whose medians' spread gives a median's standard error.
@@ -106,13 +108,14 @@ def settle_time_s(conveyor: Conveyor) -> float:
     """Time (s) after the start-up ramp before running is steady.
 
     Three decay time constants of the first elastic mode, 1 / (zeta_1 omega_1) = 2 / (beta
-    omega_1^2) for stiffness-proportional damping c = beta k, and at least
-    :data:`SETTLE_MIN_S`.
+    omega_1^2) for stiffness-proportional damping c = beta k, within :data:`SETTLE_MIN_S` ..
+    :data:`SETTLE_MAX_S`: a lightly damped first mode still ringing after that averages out
+    of the medians and block errors.
     """
     beta = conveyor.damping_time_constant_s
     w1 = conveyor.first_elastic_omega_rad_s
     tau = 2.0 / (beta * w1 * w1) if beta > 0 else math.inf
-    return float(max(SETTLE_MIN_S, min(3.0 * tau, 30.0)))
+    return float(max(SETTLE_MIN_S, min(3.0 * tau, SETTLE_MAX_S)))
 
 
 @dataclass(frozen=True)
