@@ -1,7 +1,10 @@
 """chainwatch fit and validate on prototype recordings of a small face (one chain, coal).
 
 The prototype is chainwatch's nonlinear simulator (Coulomb friction, polygon action, take-up),
-not the linear model the fit uses, so the static parameters are recovered to its model misfit.
+not the linear model the fit uses, so the parameters are recovered to its model misfit.  It
+runs with a 0.2 ms integrator step: its backward Euler step adds numerical damping and slows
+the waves at the polygon harmonics (20-40 Hz here) by about omega^2 h^2 / 3, which at the
+default 1 ms puts the apparent stiffness 3-5 % low.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ import pytest
 
 from chainwatch.conveyor import Conveyor, load_conveyor
 from chainwatch.errors import ConfigError
-from chainwatch.fit import description_toml, fit_static, fitted_conveyor
+from chainwatch.fit import description_toml, fit_dynamics, fit_static, fitted_conveyor
 from chainwatch.metrics import zeta_f
 from chainwatch.prototype import simulate
 from chainwatch.recording import Recording
@@ -43,7 +46,7 @@ def truth() -> Conveyor:
 
 @pytest.fixture(scope="module")
 def recording(truth: Conveyor) -> Recording:
-    return simulate(truth, 4.5, 1000.0, seed=5)
+    return simulate(truth, 4.5, 1000.0, seed=5, max_step_s=2e-4)
 
 
 def _biased(rec: Recording) -> Recording:
@@ -96,9 +99,22 @@ def test_fitted_description_round_trips_and_estimates_better(truth, recording, t
         f"tension_left_{p}": float(o) for p, o in zip(SMALL["sensors"]["left"], OFFSETS,
                                                     strict=True)})))
     z_wrong, z_fit, z_right = zeta(wrong), zeta(again), zeta(right)
-    print(z_wrong, z_fit, z_right)
     assert z_fit < z_wrong
     assert abs(z_fit - z_right) < 0.25 * z_right
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_dynamic_fit_recovers_the_stiffness(truth, recording, sign):
+    wrong = _off(truth, sign)
+    rec = _biased(recording)
+    dyn = fit_dynamics(fitted_conveyor(wrong, fit_static(wrong, [rec])), [rec])
+    assert not dyn.notes
+    assert dyn.stiffness_scale * (1 + 0.2 * sign) == pytest.approx(1.0, rel=0.05)
+    # the polygon harmonics the fit used are the tooth-passing frequency's multiples
+    f0 = 7 * 4.0 / (2 * np.pi)
+    assert dyn.harmonics
+    assert all(h["frequency_hz"] == pytest.approx(h["order"] * f0, rel=0.01)
+               for h in dyn.harmonics)
 
 
 def test_offset_keys_are_checked():

@@ -11,11 +11,17 @@
   the median of the summed drive torques; a weighted linear least-squares fit over all of them
   gives the parameters (:func:`fit_static`).
 * a **stiffness scale** and a **damping scale** (factors on every link stiffness k_j and on the
-  damping time constant beta of c_j = beta k_j), by prediction error: the mean square innovation
-  of the observer built from the fitted description, over the start-up transient and the first
-  seconds of steady running, minimised by a bounded 1-D search over the log of each scale in turn
-  (:func:`fit_dynamics`).  The masses are taken from the description: the dynamics fix k / m, not
-  k and m apart.
+  damping time constant beta of c_j = beta k_j) from the sprockets' polygon action: in steady
+  running the chain is forced at the tooth-passing frequency z omega / 2 pi and its harmonics,
+  and how that forcing spreads from the two sprockets to the sensors (amplitude and phase from
+  sensor to sensor) depends on the wave speeds sqrt(k / m) and the damping, not on the forcing's
+  unknown size.  Each harmonic that stands out of the noise is measured at every sensor (a
+  lock-in over the steady window, :func:`polygon_harmonics`), the model's transfer from the two
+  drive inputs is fitted to it with two free complex excitations, and the relative residual is
+  minimised over both scales (:func:`harmonic_misfit`, :func:`fit_dynamics`).  The masses are
+  taken from the description: the dynamics fix k / m, not k and m apart.  The observer's
+  one-step innovations were tried first and do not fix the stiffness (see
+  ``docs/decisions.md``); their mean square is reported before and after.
 
 Identifiability and what the fit assumes
 ----------------------------------------
@@ -35,10 +41,10 @@ Uncertainties
   chi-square of the fit when above one (model misfit counts as noise).  With several recordings
   the standard deviation of the per-recording fits over sqrt(R) is computed as well and the
   larger of the two is reported.
-* Scales: from the curvature of the Gaussian negative log-likelihood (N/2) log(mean square
-  innovation) at the minimum, N the number of innovation samples: a lower bound, as the
-  innovations of a misfitting model are not white; with several recordings the spread of the
-  per-recording minima over sqrt(R) as well, the larger reported.
+* Scales: from the curvature of (N/2) log(harmonic misfit) at the minimum (the Gaussian
+  likelihood of the residuals), N the number of real residual components (2 (q - 2) a
+  harmonic); with several recordings the spread of the per-recording fits over sqrt(R) as
+  well, the larger reported.
 
 All values SI; contact points are 1-based in results (:mod:`chainwatch.points`).
 """
@@ -62,6 +68,7 @@ from chainwatch.recording import Recording
 __all__ = [
     "DynamicFit",
     "FitResult",
+    "Harmonic",
     "Segments",
     "StaticFit",
     "block_median",
@@ -70,6 +77,8 @@ __all__ = [
     "fit_dynamics",
     "fit_static",
     "fitted_conveyor",
+    "harmonic_misfit",
+    "polygon_harmonics",
     "prediction_error",
     "segments",
     "settle_time_s",
@@ -97,6 +106,11 @@ STIFFNESS_BOUNDS = (0.5, 2.0)
 DAMPING_BOUNDS = (0.1, 10.0)
 #: A scale within this factor of a search bound counts as at the bound (not identified).
 BOUND_MARGIN = 1.02
+#: Polygon harmonics used by the dynamic fit: power over the between-harmonic power at least
+#: HARMONIC_SNR, below HARMONIC_MAX_HZ, at most HARMONIC_COUNT a side (the strongest).
+HARMONIC_SNR = 10.0
+HARMONIC_MAX_HZ = 200.0
+HARMONIC_COUNT = 8
 #: Iterations of the profile-misfit variance of the static fit.
 MISFIT_ITERATIONS = 6
 #: Names of the static parameters, in the order of :func:`static_sensitivities`.
@@ -586,6 +600,8 @@ class DynamicFit:
     evaluations: int
     per_recording: list[dict[str, float]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    harmonics: list[dict[str, float]] = field(default_factory=list)
+    harmonic_misfit: float = math.nan
 
 
 def _search(fun: Any, bounds: tuple[float, float], xatol: float) -> float:
@@ -605,64 +621,182 @@ def _curvature_sigma(fun: Any, x: float, n: int, rel: float = 0.02) -> float:
     return float(1.0 / math.sqrt(curv)) if curv > 0 else math.inf
 
 
+@dataclass(frozen=True)
+class Harmonic:
+    """The complex amplitude (N) of every sensor of one side at one polygon harmonic.
+
+    Attributes
+    ----------
+    side : ``left`` or ``right``.
+    points : 1-based sensor points.
+    order : k, the multiple of the tooth-passing frequency.
+    frequency_hz : k z omega / 2 pi, omega the recording's mean steady head speed.
+    amplitude_n : (q,) complex amplitudes (N) over the steady window (Hann-windowed).
+    snr : the harmonic's power over the mean power at four frequencies between harmonics.
+    """
+
+    side: str
+    points: tuple[int, ...]
+    order: int
+    frequency_hz: float
+    amplitude_n: np.ndarray
+    snr: float
+
+
+def _lockin(y: np.ndarray, t: np.ndarray, f: float, w: np.ndarray) -> np.ndarray:
+    e = np.exp(-2j * np.pi * f * t) * w
+    return (e @ y) * (2.0 / w.sum())
+
+
+def polygon_harmonics(conveyor: Conveyor, rec: Recording,
+                      min_snr: float = HARMONIC_SNR) -> list[Harmonic]:
+    """The polygon harmonics of ``rec``'s steady running that stand out of the noise.
+
+    In steady running the sprockets' polygon action forces the chain at k z omega / 2 pi;
+    each harmonic below :data:`HARMONIC_MAX_HZ` (and 0.4 x the sample rate) whose power over
+    the sensors exceeds ``min_snr`` times that between harmonics is kept, at most
+    :data:`HARMONIC_COUNT` of them (the strongest), on sides with at least three sensors.
+    """
+    seg = segments(conveyor, rec)
+    t = rec.time[seg.steady]
+    if t.size < 16:
+        return []
+    omega = float(np.mean(np.abs(rec.drive["speed_head"][seg.steady])))
+    f0 = conveyor.spec.sprocket.teeth * omega / (2 * math.pi)
+    fmax = min(HARMONIC_MAX_HZ, 0.4 * rec.rate_hz)
+    w = np.hanning(t.size)
+    out: list[Harmonic] = []
+    for side in rec.sides:
+        pts, y = rec.measured(side)
+        if len(pts) < 3:
+            continue
+        y = y[seg.steady] - conveyor.sensor_offsets_n(side, pts)
+        y = np.where(np.isfinite(y), y, np.nanmedian(y, axis=0))
+        y = y - y.mean(axis=0)
+        found = []
+        k = 1
+        while k * f0 <= fmax:
+            amp = _lockin(y, t, k * f0, w)
+            floor = np.mean([np.sum(np.abs(_lockin(y, t, (k + d) * f0, w)) ** 2)
+                             for d in (-0.61, -0.37, 0.37, 0.61)])
+            snr = float(np.sum(np.abs(amp) ** 2) / max(floor, 1e-300))
+            if snr >= min_snr:
+                found.append(Harmonic(side, tuple(pts), k, k * f0, amp, snr))
+            k += 1
+        found.sort(key=lambda h: -h.snr)
+        out += sorted(found[:HARMONIC_COUNT], key=lambda h: h.order)
+    return out
+
+
+def harmonic_misfit(conveyor: Conveyor, harmonics: Sequence[Harmonic],
+                    stiffness_scale: float = 1.0, damping_scale: float = 1.0) -> float:
+    """Mean relative misfit of the polygon harmonics by the scaled model.
+
+    For each harmonic, the model's transfer G = H (j w I - A)^-1 B from the two drive
+    inputs to the sensors is fitted to the measured amplitudes with two free complex
+    excitations (head and tail sprocket: the polygon forcing's size and phase are not known,
+    and any impedance at a sprocket only scales its excitation), and the residual energy over
+    the harmonic's energy is averaged over the harmonics.  Independent of the forcing's size;
+    it depends on the model's wave speeds and damping.
+    """
+    model = _scaled_model(conveyor, stiffness_scale, damping_scale)
+    a = model.A.toarray()
+    b = model.B.toarray()
+    eye = np.eye(a.shape[0])
+    total = 0.0
+    for h in harmonics:
+        hm = model.tension_output(list(h.points)).toarray()
+        g = hm @ np.linalg.solve(2j * np.pi * h.frequency_hz * eye - a, b)
+        x, *_ = np.linalg.lstsq(g, h.amplitude_n, rcond=None)
+        r = h.amplitude_n - g @ x
+        total += float(np.sum(np.abs(r) ** 2) / np.sum(np.abs(h.amplitude_n) ** 2))
+    return total / max(len(harmonics), 1)
+
+
+def _fit_scales(conveyor: Conveyor, harmonics: Sequence[Harmonic], damping: bool,
+                counter: list[int]) -> tuple[float, float]:
+    from scipy.optimize import minimize
+
+    lo = np.log([STIFFNESS_BOUNDS[0], DAMPING_BOUNDS[0]])
+    hi = np.log([STIFFNESS_BOUNDS[1], DAMPING_BOUNDS[1]])
+
+    def fun(x: np.ndarray) -> float:
+        counter[0] += 1
+        xc = np.clip(x, lo, hi)
+        ds = math.exp(xc[1]) if damping else 1.0
+        pen = float(np.sum((x - xc) ** 2))
+        return harmonic_misfit(conveyor, harmonics, math.exp(xc[0]), ds) * (1 + pen)
+
+    x0 = np.zeros(2 if damping else 1)
+    if damping:
+        res = minimize(fun, x0, method="Nelder-Mead",
+                       options={"xatol": 1e-3, "fatol": 1e-7, "maxiter": 400})
+        x = np.clip(res.x, lo, hi)
+        return math.exp(x[0]), math.exp(x[1])
+    ks = _search(lambda v: fun(np.array([math.log(v), 0.0])), STIFFNESS_BOUNDS, 1e-3)
+    return ks, 1.0
+
+
 def fit_dynamics(conveyor: Conveyor, recordings: Sequence[Recording], *,
-                 span_s: float = PEM_SPAN_S, xatol: float = 2e-3,
-                 damping: bool = True) -> DynamicFit:
-    """Fit the stiffness and damping scales by prediction error (see the module docstring).
+                 span_s: float = PEM_SPAN_S, damping: bool = True) -> DynamicFit:
+    """Fit the stiffness and damping scales to the polygon harmonics (module docstring).
 
     ``conveyor`` should already carry the fitted pretension, frictions and offsets
-    (:func:`fitted_conveyor` of :func:`fit_static`'s result).  The stiffness scale is searched
-    first with the damping scale 1, then the damping scale with the stiffness found, then the
-    stiffness once more; each a bounded search over the log of the scale
-    (:data:`STIFFNESS_BOUNDS`, :data:`DAMPING_BOUNDS`).
+    (:func:`fitted_conveyor` of :func:`fit_static`'s result).  Both scales are searched
+    together (Nelder-Mead over their logs, within :data:`STIFFNESS_BOUNDS` and
+    :data:`DAMPING_BOUNDS`) to minimise :func:`harmonic_misfit` over the harmonics of every
+    recording (:func:`polygon_harmonics`).  A scale at a search bound is not identified and
+    kept at 1; so are both when no harmonic stands out.  The observer's mean square innovation
+    over the first ``span_s`` (:func:`prediction_error`) is reported before and after.
     """
     evals = [0]
-
-    def mse(recs: Sequence[Recording], ks: float, ds: float) -> float:
-        evals[0] += 1
-        return prediction_error(conveyor, recs, ks, ds, span_s)[0]
-
-    def one(recs: Sequence[Recording]) -> tuple[float, float]:
-        ks = _search(lambda v: mse(recs, v, 1.0), STIFFNESS_BOUNDS, xatol)
-        ds = 1.0
-        if damping:
-            ds = _search(lambda v: mse(recs, ks, v), DAMPING_BOUNDS, 5 * xatol)
-            ks = _search(lambda v: mse(recs, v, ds), (ks / 1.1, ks * 1.1), xatol)
-        return ks, ds
-
-    ks, ds = one(recordings)
+    harmonics = [h for rec in recordings for h in polygon_harmonics(conveyor, rec)]
     notes: list[str] = []
-    for name, val, (lo, hi) in (("stiffness_scale", ks, STIFFNESS_BOUNDS),
-                                ("damping_scale", ds, DAMPING_BOUNDS)):
-        if val < lo * BOUND_MARGIN or val > hi / BOUND_MARGIN:
-            notes.append(f"{name} not identified: the prediction error falls all the way to "
-                         f"the search bound ({val:.3g}, bounds {lo:g}..{hi:g}), so the "
-                         "running does not fix it; kept at 1 (the description's value)")
-    if any(n.startswith("stiffness") for n in notes):
-        ks = 1.0
-        if damping:
-            ds = _search(lambda v: mse(recordings, 1.0, v), DAMPING_BOUNDS, 5 * xatol)
-            if not DAMPING_BOUNDS[0] * BOUND_MARGIN <= ds <= DAMPING_BOUNDS[1] / BOUND_MARGIN:
-                ds = 1.0
-    if any(n.startswith("damping") for n in notes):
-        ds = 1.0
+    n_res = sum(2 * (len(h.points) - 2) for h in harmonics)
+    if not harmonics or n_res <= 0:
+        notes.append("stiffness_scale not identified: no polygon harmonic stands out of the "
+                     f"noise (power ratio >= {HARMONIC_SNR:g}) on a side with >= 3 sensors; "
+                     "kept at 1 (the description's value)")
+        notes.append("damping_scale not identified: kept at 1")
+        ks = ds = 1.0
+    else:
+        ks, ds = _fit_scales(conveyor, harmonics, damping, evals)
+        for name, val, (lo, hi) in (("stiffness_scale", ks, STIFFNESS_BOUNDS),
+                                    ("damping_scale", ds, DAMPING_BOUNDS)):
+            if val < lo * BOUND_MARGIN or val > hi / BOUND_MARGIN:
+                notes.append(f"{name} not identified: the harmonic misfit falls all the way "
+                             f"to the search bound ({val:.3g}, bounds {lo:g}..{hi:g}); kept "
+                             "at 1 (the description's value)")
+        if any(n.startswith("stiffness") for n in notes):
+            ks = 1.0
+        if any(n.startswith("damping") for n in notes):
+            ds = 1.0
+    k_sd = d_sd = math.inf
+    if harmonics and n_res > 0:
+        k_sd = _curvature_sigma(lambda v: harmonic_misfit(conveyor, harmonics, v, ds), ks,
+                                n_res)
+        d_sd = _curvature_sigma(lambda v: harmonic_misfit(conveyor, harmonics, ks, v), ds,
+                                n_res, rel=0.05) if damping else 0.0
+    per: list[dict[str, float]] = []
+    if len(recordings) > 1 and harmonics:
+        for rec in recordings:
+            hs = polygon_harmonics(conveyor, rec)
+            if hs:
+                k1, d1 = _fit_scales(conveyor, hs, damping, evals)
+                per.append({"stiffness_scale": k1, "damping_scale": d1})
+        if len(per) > 1:
+            r = len(per)
+            k_sd = max(k_sd, float(np.std([p["stiffness_scale"] for p in per], ddof=1))
+                       / math.sqrt(r))
+            if damping:
+                d_sd = max(d_sd, float(np.std([p["damping_scale"] for p in per], ddof=1))
+                           / math.sqrt(r))
     best, n = prediction_error(conveyor, recordings, ks, ds, span_s)
     start, _ = prediction_error(conveyor, recordings, 1.0, 1.0, span_s)
-    k_sd = _curvature_sigma(lambda v: mse(recordings, v, ds), ks, n)
-    d_sd = _curvature_sigma(lambda v: mse(recordings, ks, v), ds, n, rel=0.1) if damping \
-        else 0.0
-    per: list[dict[str, float]] = []
-    if len(recordings) > 1:
-        for rec in recordings:
-            k1, d1 = one([rec])
-            per.append({"stiffness_scale": k1, "damping_scale": d1})
-        r = len(recordings)
-        k_sd = max(k_sd, float(np.std([p["stiffness_scale"] for p in per], ddof=1))
-                   / math.sqrt(r))
-        if damping:
-            d_sd = max(d_sd, float(np.std([p["damping_scale"] for p in per], ddof=1))
-                       / math.sqrt(r))
-    return DynamicFit(ks, ds, k_sd, d_sd, best, start, n, evals[0], per, notes)
+    used = sorted({(h.order, round(h.frequency_hz, 2)) for h in harmonics})
+    misfit = harmonic_misfit(conveyor, harmonics, ks, ds) if harmonics else math.nan
+    return DynamicFit(ks, ds, k_sd, d_sd, best, start, n, evals[0], per, notes,
+                      [{"order": o, "frequency_hz": f} for o, f in used], misfit)
 
 
 # --------------------------------------------------------------------- the description
@@ -783,7 +917,9 @@ class FitResult:
                 out["parameters"][nm] = {"value": val, "sigma": sd if ok else None,
                                          "fitted": ok}
             out["prediction_error"] = {"mse_n2": d.mse_n2, "mse_start_n2": d.mse_start_n2,
-                                       "samples": d.samples, "evaluations": d.evaluations}
+                                       "samples": d.samples}
+            out["harmonics"] = {"used": d.harmonics, "misfit": d.harmonic_misfit,
+                                "evaluations": d.evaluations}
             out["per_recording"]["dynamic"] = d.per_recording
             out["notes"] += list(d.notes)
         return out
