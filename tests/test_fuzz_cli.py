@@ -606,6 +606,33 @@ def test_fuzz_calibrate(world, data):
 
 @_settings(12)
 @given(data=st.data())
+def test_fuzz_validate(world, data):
+    s = Scratch(world, data)
+    conv, rec = s.conveyor(), s.recording()
+    args = ["validate", conv, rec]
+    if data.draw(st.booleans()):
+        args.append("--json")
+    if data.draw(st.booleans()):
+        args += ["--plot", s.out("png", [".png", ".json"], [rec, conv])]
+    s.run(args)
+
+
+@_settings(10)
+@given(data=st.data())
+def test_fuzz_fit(world, data):
+    s = Scratch(world, data)
+    conv = s.conveyor()
+    recs = [s.recording() for _ in range(data.draw(st.integers(1, 2)))]
+    args = ["fit", conv, *recs, "--out", s.out("toml", [".toml", ".json"], [*recs, conv])]
+    if data.draw(st.booleans()):
+        args.append("--no-dynamics")
+    if data.draw(st.booleans()):
+        args += ["--json", s.out("json", [".json", ".toml"], [*recs, conv])]
+    s.run(args)
+
+
+@_settings(12)
+@given(data=st.data())
 def test_fuzz_limits(world, data):
     s = Scratch(world, data)
     args = ["limits", s.conveyor(presets=False), "--calibration", s.calibration(),

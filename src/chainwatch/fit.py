@@ -106,6 +106,8 @@ STIFFNESS_BOUNDS = (0.5, 2.0)
 DAMPING_BOUNDS = (0.1, 10.0)
 #: A scale within this factor of a search bound counts as at the bound (not identified).
 BOUND_MARGIN = 1.02
+#: A scale whose standard uncertainty exceeds this fraction of it is not identified.
+MAX_REL_SIGMA = 0.1
 #: Polygon harmonics used by the dynamic fit: power over the between-harmonic power at least
 #: HARMONIC_SNR, below HARMONIC_MAX_HZ, at most HARMONIC_COUNT a side (the strongest).
 HARMONIC_SNR = 10.0
@@ -745,9 +747,11 @@ def fit_dynamics(conveyor: Conveyor, recordings: Sequence[Recording], *,
     (:func:`fitted_conveyor` of :func:`fit_static`'s result).  Both scales are searched
     together (Nelder-Mead over their logs, within :data:`STIFFNESS_BOUNDS` and
     :data:`DAMPING_BOUNDS`) to minimise :func:`harmonic_misfit` over the harmonics of every
-    recording (:func:`polygon_harmonics`).  A scale at a search bound is not identified and
-    kept at 1; so are both when no harmonic stands out.  The observer's mean square innovation
-    over the first ``span_s`` (:func:`prediction_error`) is reported before and after.
+    recording (:func:`polygon_harmonics`).  A scale at a search bound, or the stiffness more
+    than :data:`MAX_REL_SIGMA` uncertain, is not identified and kept at 1; the damping is kept
+    too when the stiffness is not identified, and both when no harmonic stands out.  The
+    observer's mean square innovation over the first ``span_s`` (:func:`prediction_error`) is
+    reported before and after.
     """
     evals = [0]
     harmonics = [h for rec in recordings for h in polygon_harmonics(conveyor, rec)]
@@ -767,8 +771,17 @@ def fit_dynamics(conveyor: Conveyor, recordings: Sequence[Recording], *,
                 notes.append(f"{name} not identified: the harmonic misfit falls all the way "
                              f"to the search bound ({val:.3g}, bounds {lo:g}..{hi:g}); kept "
                              "at 1 (the description's value)")
+        if not notes:
+            k_sd = _curvature_sigma(lambda v: harmonic_misfit(conveyor, harmonics, v, ds), ks,
+                                    n_res)
+            if not k_sd <= MAX_REL_SIGMA * ks:
+                notes.append(f"stiffness_scale not identified: {ks:.3g} +- {k_sd:.2g}, more "
+                             f"than {MAX_REL_SIGMA:.0%} uncertain; kept at 1")
         if any(n.startswith("stiffness") for n in notes):
             ks = 1.0
+            if damping and not any(n.startswith("damping") for n in notes):
+                notes.append("damping_scale not identified: it is fitted with the stiffness "
+                             "from the same harmonics; kept at 1")
         if any(n.startswith("damping") for n in notes):
             ds = 1.0
     k_sd = d_sd = math.inf
