@@ -128,6 +128,10 @@ def test_validate_flags_a_wrong_description(truth, recording):
     bad = validate_recording(_off(truth, 1.0), recording)
     assert good["verdicts"]["pretension_friction"]["verdict"] == "consistent"
     assert bad["verdicts"]["pretension_friction"]["verdict"] == "inconsistent"
+    assert good["verdicts"]["stiffness_mass_damping"]["verdict"] == "consistent"
+    stiff = bad["verdicts"]["stiffness_mass_damping"]
+    assert stiff["verdict"] == "inconsistent"
+    assert stiff["best_stiffness_scale"] * 1.2 == pytest.approx(1.0, rel=0.05)
     tooth = 7 * 4.0 / (2 * np.pi)
     # the strongest steady-running peaks are the polygon action's harmonics
     labels = [p["label"] for p in good["spectrum"]["peaks"] if p["frequency_hz"] < 20]

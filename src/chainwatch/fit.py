@@ -72,6 +72,8 @@ __all__ = [
     "Segments",
     "StaticFit",
     "block_median",
+    "bounded_log_search",
+    "curvature_sigma",
     "description_toml",
     "fit_description",
     "fit_dynamics",
@@ -606,7 +608,9 @@ class DynamicFit:
     harmonic_misfit: float = math.nan
 
 
-def _search(fun: Any, bounds: tuple[float, float], xatol: float) -> float:
+def bounded_log_search(fun: Any, bounds: tuple[float, float], xatol: float) -> float:
+    """The minimiser of ``fun`` over ``bounds`` (> 0), by a bounded search over its log
+    (``xatol`` in log units)."""
     from scipy.optimize import minimize_scalar
 
     lo, hi = math.log(bounds[0]), math.log(bounds[1])
@@ -615,7 +619,7 @@ def _search(fun: Any, bounds: tuple[float, float], xatol: float) -> float:
     return math.exp(float(res.x))
 
 
-def _curvature_sigma(fun: Any, x: float, n: int, rel: float = 0.02) -> float:
+def curvature_sigma(fun: Any, x: float, n: int, rel: float = 0.02) -> float:
     """Standard deviation of ``x`` from the curvature of (n/2) log fun at its minimum x."""
     h = rel * x
     f0, fp, fm = (math.log(fun(v)) for v in (x, x + h, x - h))
@@ -735,7 +739,7 @@ def _fit_scales(conveyor: Conveyor, harmonics: Sequence[Harmonic], damping: bool
                        options={"xatol": 1e-3, "fatol": 1e-7, "maxiter": 400})
         x = np.clip(res.x, lo, hi)
         return math.exp(x[0]), math.exp(x[1])
-    ks = _search(lambda v: fun(np.array([math.log(v), 0.0])), STIFFNESS_BOUNDS, 1e-3)
+    ks = bounded_log_search(lambda v: fun(np.array([math.log(v), 0.0])), STIFFNESS_BOUNDS, 1e-3)
     return ks, 1.0
 
 
@@ -772,7 +776,7 @@ def fit_dynamics(conveyor: Conveyor, recordings: Sequence[Recording], *,
                              f"to the search bound ({val:.3g}, bounds {lo:g}..{hi:g}); kept "
                              "at 1 (the description's value)")
         if not notes:
-            k_sd = _curvature_sigma(lambda v: harmonic_misfit(conveyor, harmonics, v, ds), ks,
+            k_sd = curvature_sigma(lambda v: harmonic_misfit(conveyor, harmonics, v, ds), ks,
                                     n_res)
             if not k_sd <= MAX_REL_SIGMA * ks:
                 notes.append(f"stiffness_scale not identified: {ks:.3g} +- {k_sd:.2g}, more "
@@ -786,9 +790,9 @@ def fit_dynamics(conveyor: Conveyor, recordings: Sequence[Recording], *,
             ds = 1.0
     k_sd = d_sd = math.inf
     if harmonics and n_res > 0:
-        k_sd = _curvature_sigma(lambda v: harmonic_misfit(conveyor, harmonics, v, ds), ks,
+        k_sd = curvature_sigma(lambda v: harmonic_misfit(conveyor, harmonics, v, ds), ks,
                                 n_res)
-        d_sd = _curvature_sigma(lambda v: harmonic_misfit(conveyor, harmonics, ks, v), ds,
+        d_sd = curvature_sigma(lambda v: harmonic_misfit(conveyor, harmonics, ks, v), ds,
                                 n_res, rel=0.05) if damping else 0.0
     per: list[dict[str, float]] = []
     if len(recordings) > 1 and harmonics:

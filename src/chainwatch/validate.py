@@ -13,6 +13,9 @@
   chain is forced at the tooth-passing frequency z omega / 2 pi and its harmonics, so each
   spectral peak is labelled ``polygon k`` (within 3 % of the k-th harmonic), ``mode j`` (within
   5 % of an elastic mode's frequency), or ``unexplained``;
+* the **polygon harmonics** (:func:`chainwatch.fit.polygon_harmonics`): the stiffness scale
+  whose model spreads them from the sprockets to the sensors best, with the damping as
+  described;
 * the observer's **innovations** over steady running: their whiteness (autocorrelation at lags
   1..20 against the 95 % band of white noise), their variance against the design's predicted
   innovation covariance S = H P H^T + R, and their means (per-sensor offsets).
@@ -48,6 +51,9 @@ PRETENSION_TOLERANCE = 0.03
 TORQUE_TOLERANCE = 0.10
 #: Noise verdict: innovation variance over the predicted one within this band.
 VARIANCE_BAND = (0.5, 2.0)
+#: Stiffness verdict: the stiffness that fits the polygon harmonics best within this fraction
+#: of the described one (or two of its standard uncertainties).
+STIFFNESS_TOLERANCE = 0.05
 #: Whiteness verdict: at most this share of the lags 1..WHITE_LAGS outside the 95 % band.
 WHITE_SHARE = 0.2
 WHITE_LAGS = 20
@@ -83,6 +89,37 @@ def _peaks(freq: np.ndarray, psd: np.ndarray, tooth_hz: float, modes_hz: np.ndar
                 label = mode if label == "unexplained" else f"{label}; near {mode}"
         out.append({"frequency_hz": fi, "psd_n2_per_hz": float(p[i]), "label": label})
     return sorted(out, key=lambda d: d["frequency_hz"])
+
+
+def _harmonic_stiffness(conveyor: Conveyor, rec: Recording) -> dict[str, Any]:
+    """The stiffness scale that fits the polygon harmonics best (damping as described)."""
+    from chainwatch.fit import (
+        MAX_REL_SIGMA,
+        STIFFNESS_BOUNDS,
+        bounded_log_search,
+        curvature_sigma,
+        harmonic_misfit,
+        polygon_harmonics,
+    )
+
+    hs = polygon_harmonics(conveyor, rec)
+    used = [{"order": h.order, "frequency_hz": h.frequency_hz, "snr": h.snr} for h in hs]
+    n_res = sum(2 * (len(h.points) - 2) for h in hs)
+    if not hs or n_res <= 0:
+        return {"used": used, "best_stiffness_scale": None, "best_stiffness_sigma": None,
+                "why": "no polygon harmonic stands out of the noise on a side with >= 3 "
+                       "sensors"}
+    ks = bounded_log_search(lambda v: harmonic_misfit(conveyor, hs, v, 1.0), STIFFNESS_BOUNDS, 1e-3)
+    sd = curvature_sigma(lambda v: harmonic_misfit(conveyor, hs, v, 1.0), ks, n_res)
+    at_bound = ks < STIFFNESS_BOUNDS[0] * 1.02 or ks > STIFFNESS_BOUNDS[1] / 1.02
+    out = {"used": used, "misfit_at_1": harmonic_misfit(conveyor, hs, 1.0, 1.0),
+           "misfit_at_best": harmonic_misfit(conveyor, hs, ks, 1.0)}
+    if at_bound or not sd <= MAX_REL_SIGMA * ks:
+        out.update(best_stiffness_scale=None, best_stiffness_sigma=None,
+                   why=f"the harmonics do not fix it (best {ks:.3g}, +- {sd:.2g})")
+        return out
+    out.update(best_stiffness_scale=ks, best_stiffness_sigma=sd)
+    return out
 
 
 def _acf(x: np.ndarray, lags: int) -> np.ndarray:
@@ -239,21 +276,31 @@ def validate_recording(conveyor: Conveyor, rec: Recording,
                       if still_d.size else ", no standstill samples")
                    + ("; run `chainwatch fit`" if not (p_ok and prof_ok and tq_ok) else "")),
     }
+    harm = _harmonic_stiffness(conveyor, rec)
+    out["polygon_harmonics"] = harm
     n_mode = sum("mode" in pk["label"] and "polygon" not in pk["label"] for pk in peaks)
     n_poly = sum("polygon" in pk["label"] for pk in peaks)
     n_unexpl = sum(pk["label"] == "unexplained" for pk in peaks)
     white_med = float(np.median(white_bad)) if white_bad else math.nan
-    dyn_ok = n_unexpl == 0 and white_med <= WHITE_SHARE
+    ks, ks_sd = harm.get("best_stiffness_scale"), harm.get("best_stiffness_sigma")
+    k_ok = ks is None or abs(ks - 1) <= max(STIFFNESS_TOLERANCE, 2 * ks_sd)
+    # judged on the harmonics when they fix the stiffness; else on the spectrum and whiteness
+    dyn_ok = k_ok if ks is not None else (n_unexpl == 0 and white_med <= WHITE_SHARE)
+    k_text = (f"the polygon harmonics ({len(harm['used'])}) fit best with the stiffness x "
+              f"{ks:.3f} +- {ks_sd:.3f} (misfit {harm['misfit_at_best']:.3f} against "
+              f"{harm['misfit_at_1']:.3f} as described; band +-{STIFFNESS_TOLERANCE:.0%})"
+              if ks is not None else f"stiffness not judged: {harm['why']}")
     v["stiffness_mass_damping"] = {
         "verdict": "consistent" if dyn_ok else "inconsistent",
         "peaks_polygon": n_poly, "peaks_mode": n_mode, "peaks_unexplained": n_unexpl,
         "median_share_of_lags_outside_white_band": white_med,
-        "reason": (f"{n_poly} spectral peaks are the sprockets' polygon action, {n_mode} at a "
-                   f"model mode, {n_unexpl} unexplained; innovations: median "
+        "best_stiffness_scale": ks, "best_stiffness_sigma": ks_sd,
+        "reason": (f"{k_text}; {n_poly} spectral peaks are the sprockets' polygon action, "
+                   f"{n_mode} at a model mode, {n_unexpl} unexplained; innovations: median "
                    f"{white_med:.0%} of lags 1..{WHITE_LAGS} outside the white band "
                    f"(band {WHITE_SHARE:.0%}); polygon forcing is not in the linear model, so "
                    "coloured innovations at its harmonics do not by themselves say the "
-                   "stiffness is wrong"),
+                   "stiffness is wrong" + ("" if dyn_ok else "; run `chainwatch fit`")),
     }
     means = np.array([r["median_n"] for r in inn_rows])
     worst = int(np.argmax(np.abs(means))) if means.size else -1
