@@ -753,9 +753,12 @@ def fit_dynamics(conveyor: Conveyor, recordings: Sequence[Recording], *,
     :data:`DAMPING_BOUNDS`) to minimise :func:`harmonic_misfit` over the harmonics of every
     recording (:func:`polygon_harmonics`).  A scale at a search bound, or the stiffness more
     than :data:`MAX_REL_SIGMA` uncertain, is not identified and kept at 1; the damping is kept
-    too when the stiffness is not identified, and both when no harmonic stands out.  The
-    observer's mean square innovation over the first ``span_s`` (:func:`prediction_error`) is
-    reported before and after.
+    too when the stiffness is not identified, and both when no harmonic stands out.  A damping
+    scale is kept only if the observer with it predicts the sensors no worse than with the
+    described damping (mean square innovation over the first ``span_s``,
+    :func:`prediction_error`, the criterion's value reported before and after): the harmonics'
+    damping takes up any dissipation at the sprockets, which the innovations judge
+    independently.  The innovations are not used for the stiffness, which they do not fix.
     """
     evals = [0]
     harmonics = [h for rec in recordings for h in polygon_harmonics(conveyor, rec)]
@@ -809,6 +812,14 @@ def fit_dynamics(conveyor: Conveyor, recordings: Sequence[Recording], *,
                 d_sd = max(d_sd, float(np.std([p["damping_scale"] for p in per], ddof=1))
                            / math.sqrt(r))
     best, n = prediction_error(conveyor, recordings, ks, ds, span_s)
+    if ds != 1.0:
+        undamped, _ = prediction_error(conveyor, recordings, ks, 1.0, span_s)
+        if best > undamped:
+            notes.append(f"damping_scale not confirmed: the harmonics fit best with x{ds:.3g}, "
+                         f"but the observer with it predicts the sensors worse (mean square "
+                         f"innovation {best:.4g} N^2 against {undamped:.4g} with the described "
+                         "damping); kept at 1")
+            ds, best = 1.0, undamped
     start, _ = prediction_error(conveyor, recordings, 1.0, 1.0, span_s)
     used = sorted({(h.order, round(h.frequency_hz, 2)) for h in harmonics})
     misfit = harmonic_misfit(conveyor, harmonics, ks, ds) if harmonics else math.nan

@@ -100,8 +100,8 @@ def fit_cmd(conveyor: str, recordings: tuple[str, ...], out: str, json_path: str
     res = fit_description(conv, recs, list(recordings), dynamics=not no_dynamics)
     rep = res.as_json()
     for name, p in rep["parameters"].items():
-        sd = "not identified" if p["sigma"] is None else f"+- {p['sigma']:.3g}"
-        kept = "" if p["fitted"] else " (kept)"
+        sd = "" if p["sigma"] is None else f"+- {p['sigma']:.3g}"
+        kept = "" if p["fitted"] else " (kept: see the notes)"
         click.echo(f"{name:16s} {p['value']:.6g} {sd}{kept}")
     for col, o in rep["offsets_n"].items():
         click.echo(f"offset {col:>20s} {o['value']:+8.0f} N +- {o['sigma']:.0f}")
