@@ -17,11 +17,11 @@
   sensor to sensor) depends on the wave speeds sqrt(k / m) and the damping, not on the forcing's
   unknown size.  Each harmonic that stands out of the noise is measured at every sensor (a
   lock-in over the steady window, :func:`polygon_harmonics`), the model's transfer from the two
-  drive inputs is fitted to it with two free complex excitations, and the relative residual is
-  minimised over both scales (:func:`harmonic_misfit`, :func:`fit_dynamics`).  The masses are
-  taken from the description: the dynamics fix k / m, not k and m apart.  The observer's
-  one-step innovations were tried first and do not fix the stiffness (see
-  ``docs/decisions.md``); their mean square is reported before and after.
+  drive inputs and the tail take-up is fitted to it with three free complex excitations, and
+  the relative residual is minimised over both scales (:func:`harmonic_misfit`,
+  :func:`fit_dynamics`).  The masses are taken from the description: the dynamics fix k / m,
+  not k and m apart.  The observer's one-step innovations were tried first and do not fix the
+  stiffness (see ``docs/decisions.md``); their mean square is reported before and after.
 
 Identifiability and what the fit assumes
 ----------------------------------------
@@ -42,7 +42,7 @@ Uncertainties
   the standard deviation of the per-recording fits over sqrt(R) is computed as well and the
   larger of the two is reported.
 * Scales: from the curvature of (N/2) log(harmonic misfit) at the minimum (the Gaussian
-  likelihood of the residuals), N the number of real residual components (2 (q - 2) a
+  likelihood of the residuals), N the number of real residual components (2 (q - 3) a
   harmonic); with several recordings the spread of the per-recording fits over sqrt(R) as
   well, the larger reported.
 
@@ -108,6 +108,8 @@ STIFFNESS_BOUNDS = (0.5, 2.0)
 DAMPING_BOUNDS = (0.1, 10.0)
 #: A scale within this factor of a search bound counts as at the bound (not identified).
 BOUND_MARGIN = 1.02
+#: Free complex excitations of each polygon harmonic (head, tail, take-up).
+N_EXCITATIONS = 3
 #: A scale whose standard uncertainty exceeds this fraction of it is not identified.
 MAX_REL_SIGMA = 0.1
 #: Polygon harmonics used by the dynamic fit: power over the between-harmonic power at least
@@ -661,7 +663,8 @@ def polygon_harmonics(conveyor: Conveyor, rec: Recording,
     In steady running the sprockets' polygon action forces the chain at k z omega / 2 pi;
     each harmonic below :data:`HARMONIC_MAX_HZ` (and 0.4 x the sample rate) whose power over
     the sensors exceeds ``min_snr`` times that between harmonics is kept, at most
-    :data:`HARMONIC_COUNT` of them (the strongest), on sides with at least three sensors.
+    :data:`HARMONIC_COUNT` of them (the strongest), on sides with more sensors than
+    :data:`N_EXCITATIONS`.
     """
     seg = segments(conveyor, rec)
     t = rec.time[seg.steady]
@@ -674,7 +677,7 @@ def polygon_harmonics(conveyor: Conveyor, rec: Recording,
     out: list[Harmonic] = []
     for side in rec.sides:
         pts, y = rec.measured(side)
-        if len(pts) < 3:
+        if len(pts) <= N_EXCITATIONS:
             continue
         y = y[seg.steady] - conveyor.sensor_offsets_n(side, pts)
         y = np.where(np.isfinite(y), y, np.nanmedian(y, axis=0))
@@ -694,20 +697,33 @@ def polygon_harmonics(conveyor: Conveyor, rec: Recording,
     return out
 
 
+def _excitations(model: ChainModel) -> np.ndarray:
+    """(2n, 3) the polygon forcing's input directions: the head and tail drive forces (the
+    model's B) and a stretch of the ring-closing link n at the tail sprocket (equal and
+    opposite forces on elements 1 and n), where the take-up moves the sprocket and changes the
+    chain's path."""
+    n = model.n
+    dip = np.zeros((2 * n, 1))
+    dip[n, 0] = 1.0 / model.mass_kg[0]
+    dip[2 * n - 1, 0] = -1.0 / model.mass_kg[n - 1]
+    return np.hstack([model.B.toarray(), dip])
+
+
 def harmonic_misfit(conveyor: Conveyor, harmonics: Sequence[Harmonic],
                     stiffness_scale: float = 1.0, damping_scale: float = 1.0) -> float:
     """Mean relative misfit of the polygon harmonics by the scaled model.
 
-    For each harmonic, the model's transfer G = H (j w I - A)^-1 B from the two drive
-    inputs to the sensors is fitted to the measured amplitudes with two free complex
-    excitations (head and tail sprocket: the polygon forcing's size and phase are not known,
-    and any impedance at a sprocket only scales its excitation), and the residual energy over
-    the harmonic's energy is averaged over the harmonics.  Independent of the forcing's size;
+    For each harmonic, the model's transfer G = H (j w I - A)^-1 E to the sensors from three
+    inputs E (:func:`_excitations`: the head and tail sprockets' forces and the tail
+    take-up's stretch) is fitted to the measured amplitudes with three free complex
+    excitations (the polygon forcing's size and phase are not known, and any impedance at a
+    sprocket only scales its excitation), and the residual energy over the harmonic's energy
+    is averaged over the harmonics.  Independent of the forcing's size;
     it depends on the model's wave speeds and damping.
     """
     model = _scaled_model(conveyor, stiffness_scale, damping_scale)
     a = model.A.toarray()
-    b = model.B.toarray()
+    b = _excitations(model)
     eye = np.eye(a.shape[0])
     total = 0.0
     for h in harmonics:
@@ -763,10 +779,11 @@ def fit_dynamics(conveyor: Conveyor, recordings: Sequence[Recording], *,
     evals = [0]
     harmonics = [h for rec in recordings for h in polygon_harmonics(conveyor, rec)]
     notes: list[str] = []
-    n_res = sum(2 * (len(h.points) - 2) for h in harmonics)
+    n_res = sum(2 * (len(h.points) - N_EXCITATIONS) for h in harmonics)
     if not harmonics or n_res <= 0:
         notes.append("stiffness_scale not identified: no polygon harmonic stands out of the "
-                     f"noise (power ratio >= {HARMONIC_SNR:g}) on a side with >= 3 sensors; "
+                     f"noise (power ratio >= {HARMONIC_SNR:g}) on a side with more than "
+                     f"{N_EXCITATIONS} sensors; "
                      "kept at 1 (the description's value)")
         notes.append("damping_scale not identified: kept at 1")
         ks = ds = 1.0

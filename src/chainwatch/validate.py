@@ -95,6 +95,7 @@ def _harmonic_stiffness(conveyor: Conveyor, rec: Recording) -> dict[str, Any]:
     """The stiffness scale that fits the polygon harmonics best (damping as described)."""
     from chainwatch.fit import (
         MAX_REL_SIGMA,
+        N_EXCITATIONS,
         STIFFNESS_BOUNDS,
         bounded_log_search,
         curvature_sigma,
@@ -104,11 +105,11 @@ def _harmonic_stiffness(conveyor: Conveyor, rec: Recording) -> dict[str, Any]:
 
     hs = polygon_harmonics(conveyor, rec)
     used = [{"order": h.order, "frequency_hz": h.frequency_hz, "snr": h.snr} for h in hs]
-    n_res = sum(2 * (len(h.points) - 2) for h in hs)
+    n_res = sum(2 * (len(h.points) - N_EXCITATIONS) for h in hs)
     if not hs or n_res <= 0:
         return {"used": used, "best_stiffness_scale": None, "best_stiffness_sigma": None,
-                "why": "no polygon harmonic stands out of the noise on a side with >= 3 "
-                       "sensors"}
+                "why": "no polygon harmonic stands out of the noise on a side with more "
+                       f"than {N_EXCITATIONS} sensors"}
     ks = bounded_log_search(lambda v: harmonic_misfit(conveyor, hs, v, 1.0), STIFFNESS_BOUNDS, 1e-3)
     sd = curvature_sigma(lambda v: harmonic_misfit(conveyor, hs, v, 1.0), ks, n_res)
     at_bound = ks < STIFFNESS_BOUNDS[0] * 1.02 or ks > STIFFNESS_BOUNDS[1] / 1.02
