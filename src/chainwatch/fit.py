@@ -8,12 +8,15 @@
   drive torques are linear in the two frictions (:func:`static_sensitivities`); at standstill
   every link carries P.  Each recording gives, per sensor, the median of its standstill samples at
   the start (reading = P + offset) and of its steady running (reading = T_i(P, mu) + offset), and
-  the median of the summed drive torques; a weighted linear least-squares fit over all of them
-  gives the parameters (:func:`fit_static`).
+  the median of the summed drive torques.  The offsets come first, from the standstill medians
+  alone (each sensor's reading minus the mean over the sensors); then a weighted linear
+  least-squares fit over the offset-corrected steady and standstill medians and the torque sums
+  gives P and the frictions (:func:`fit_static`).  Fitting the offsets jointly with the profile
+  would let them absorb the model's misfit of the profile's shape.
 * a **stiffness scale** and a **damping scale** (factors on every link stiffness k_j and on the
   damping time constant beta of c_j = beta k_j) from the sprockets' polygon action: in steady
   running the chain is forced at the tooth-passing frequency z omega / 2 pi and its harmonics,
-  and how that forcing spreads from the two sprockets to the sensors (amplitude and phase from
+  and how that forcing spreads from the sprockets to the sensors (amplitude and phase from
   sensor to sensor) depends on the wave speeds sqrt(k / m) and the damping, not on the forcing's
   unknown size.  Each harmonic that stands out of the noise is measured at every sensor (a
   lock-in over the steady window, :func:`polygon_harmonics`), the model's transfer from the two
