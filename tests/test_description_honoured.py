@@ -475,6 +475,17 @@ def check_noise() -> None:
     assert np.all(np.abs(resid.std(axis=0) / 3000.0 - 1) < 0.1)
 
 
+def check_offset() -> None:
+    """A sensor's described zero offset is in its readings (the estimator subtracts it)."""
+    d = _changed(BASE, sensors__offset_n={"tension_left_8": 4000.0, "tension_right_5": -3000.0})
+    rec = _run(d, 0.6)
+    for side, want in (("left", {8: 4000.0}), ("right", {5: -3000.0})):
+        pts = list(rec.sensor_points[side])
+        resid = rec.measured_tension[side] - rec.true_tensions(side)[:, [p - 1 for p in pts]]
+        for j, p in enumerate(pts):
+            assert abs(resid[:, j].mean() - want.get(p, 0.0)) < 100.0, (side, p)
+
+
 def check_rate() -> None:
     """Without an explicit rate the recording is sampled at the described rate."""
     d = _changed(BASE, sensors__sample_rate_hz=800.0)
@@ -593,6 +604,7 @@ CHECKS: dict[str, Callable[[], None]] = {
     "sensors.left": check_sensor_points("left"),
     "sensors.right": check_sensor_points("right"),
     "sensors.noise_n": check_noise,
+    "sensors.offset_n": check_offset,
     "sensors.sample_rate_hz": check_rate,
     "element[].index": check_resistance_jump(index=11, moved_from=4),
     "element[].length_m": check_positions(element=[{"index": 4, "length_m": 8.0}]),

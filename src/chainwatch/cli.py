@@ -327,6 +327,9 @@ def _register_commands() -> None:
     from chainwatch.ingest_cli import register as register_import
 
     register_import(cli)
+    from chainwatch.fit_cli import register as register_fit
+
+    register_fit(cli)
 
 
 _register_commands()

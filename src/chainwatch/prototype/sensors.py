@@ -3,7 +3,7 @@
 Tension sensors are spatially fixed at contact points: a sensor at point i reads the true
 tension of the chain passing that place (:func:`physics.contact_point_positions`).  A reading is
 
-    measured = Q(true + noise + additive sensor faults),  noise ~ N(0, noise_n^2)
+    measured = Q(true + offset + noise + additive sensor faults),  noise ~ N(0, noise_n^2)
 
 with Q a uniform quantiser of step ``quantum_n`` (default: a 16-bit converter over the chain's
 breaking force).  With ``mode = "strain"`` the gauge reads strain eps = T / (E A) (two link legs,
@@ -77,6 +77,7 @@ class SensorModel:
             "calibration_error": self.calibration_error,
             "torque_noise_nm": self.torque_noise_nm,
             "speed_noise_rad_s": self.speed_noise_rad_s,
+            "offset_n": dict(conveyor.spec.sensors.offset_n),
         }
 
 
@@ -100,7 +101,8 @@ def measure_tensions(
     out = np.empty_like(true_at_points)
     for k, p in enumerate(points):
         mine = [f for f in faults if f.side == side and f.point == p]
-        additive = rng.standard_normal(time.size) * noise
+        additive = (rng.standard_normal(time.size) * noise
+                    + resolved.get("offset_n", {}).get(f"tension_{side}_{p}", 0.0))
         for f in mine:
             on = (time >= f.time_s) & (
                 time < (np.inf if f.duration_s is None else f.time_s + f.duration_s))
