@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import itertools
+import os
+import tempfile
 import tomllib
 from importlib import resources
 
 import pytest
+
+
+def pytest_configure(config):
+    """The simulation-based starts the tests make are cached in a folder of this run, not in
+    the user's ``~/.cache/chainwatch`` (unless CHAINWATCH_CACHE_DIR is set)."""
+    os.environ.setdefault("CHAINWATCH_CACHE_DIR", tempfile.mkdtemp(prefix="chainwatch-cache-"))
 
 
 @pytest.fixture

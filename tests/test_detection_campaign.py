@@ -87,8 +87,12 @@ def test_arming_on_field_300m_is_after_the_startup_transient():
                               swing_period_s=100.0, noise_n=(2000.0, 2000.0))
     arm = measure_arming(det, [(r.time, det.whitened_stack(r)) for r in recs])
     t_arm = arm["arm_time_s"]
-    assert det.arm_floor_s + 1.0 < arm["measured_s"] <= t_arm < 10.0
-    assert t_arm == pytest.approx(max(arm["measured_s"], settling_estimate_s(conv)))
+    # measured, not the model's estimate: the latest settling + its margin (one window when
+    # only one run showed a start-up excess)
+    assert det.arm_floor_s + 1.0 < arm["measured_s"] < t_arm < 10.0
+    assert arm["source"] == "measured"
+    assert t_arm == pytest.approx(arm["measured_s"] + arm["margin_s"])
+    assert arm["conveyor_estimate_s"] == pytest.approx(settling_estimate_s(conv))
     held = simulate(conv, 14.0, 1000.0, 99, sensors=det.sensors,
                     coal=CoalProfile.uniform(780.0), sensor_model=SensorModel(noise_n=2000.0))
     t_end, m = _windowed_energy(held.time, det.whitened_stack(held))
@@ -101,11 +105,15 @@ def test_config_with_onsets_before_arming_is_refused(tmp_path):
     cfg.write_text('conveyor = "field_300m"\nonset_s = [1.2, 1.5]\n')
     with pytest.raises(ConfigError, match=r"'onset_s': onsets from 1.2 s are before"):
         cp.load_config(cfg)
+    # with the model floor (settings.arm_time_constants = 3, the field_300m campaigns'),
     # field_300m's arming is never before its settling estimate (7.09 s)
-    cfg.write_text('conveyor = "field_300m"\nonset_s = [3.0, 4.0]\n')
+    cfg.write_text('conveyor = "field_300m"\nonset_s = [3.0, 4.0]\n'
+                   '[detector_settings]\narm_time_constants = 3.0\n')
     with pytest.raises(ConfigError, match=r"onsets from 3 s are before the detector can arm "
                                           r"\(7.09 s on 'field_300m'"):
         cp.load_config(cfg)
+    cfg.write_text('conveyor = "field_300m"\nonset_s = [3.0, 4.0]\n')  # measured: later
+    cp.load_config(cfg)
     cfg.write_text('conveyor = "field_300m"\nonset_s = [8.0, 9.0]\n')
     c = cp.load_config(cfg)
     with pytest.raises(ConfigError, match=r"before setup q15_me\+0.00's measured arming at 8.50"):

@@ -38,9 +38,10 @@ def test_calibrate_settings_are_parsed_by_their_field_type():
     st = parse_settings(["innov_ar_order=50", "adapt_scale=false", "channel_drift=1.5"])
     assert (st.innov_ar_order, st.adapt_scale, st.channel_drift) == (50, False, 1.5)
     assert parse_settings([]).innov_ar_order == 0
+    assert parse_settings(["arm_time_s=4.5"]).arm_time_s == 4.5
     for bad, msg in ((["innov_ar_order"], "is not NAME=VALUE"),
                      (["nope=1"], "unknown setting 'nope'"),
-                     (["arm_time_s=3"], "unknown setting 'arm_time_s'"),
+                     (["arm_time_s=nan"], "settings.arm_time_s: must be a number"),
                      (["innov_ar_order=4.5"], "innov_ar_order: '4.5' is not an integer"),
                      (["adapt_scale=maybe"], "adapt_scale: 'maybe' is not true or false"),
                      (["innov_ar_order=-3"], "innov_ar_order: must be an integer")):

@@ -404,10 +404,57 @@ def _linear_responses(detector: Any, dy: list[dict[str, np.ndarray]],
     return np.concatenate(out, axis=2)[:, _PRE:]
 
 
+def training_onsets(conveyor: Conveyor, rate_hz: float, onset_s: float,
+                    training: TrainingConfig | None = None) -> list[int]:
+    """Sample indices of the training runs' fault onsets: ``onset_s`` and the others of
+    ``training.phases`` spread over one scraper period after it."""
+    tr = training or TrainingConfig()
+    period = tr.scraper_period_s(conveyor)
+    return sorted({round((onset_s + j * period / tr.phases) * rate_hz)
+                   for j in range(tr.phases)})
+
+
+def training_cost_body_s(conveyor: Conveyor, sensors: dict[str, list[int]], rate_hz: float,
+                         onset_s: float, step: int, *, window: int = 60,
+                         training: TrainingConfig | None = None) -> float:
+    """What the training runs of :func:`build_bank` cost: prototype bodies x simulated
+    seconds, summed over the runs (the simulation time is about proportional to it).
+
+    One run per chain-fault hypothesis (kind, side, position every ``step`` points, phase),
+    from start-up to the last onset + ``window``; the right chain's are mirrored from the
+    left's where the layout allows (as :func:`build_bank` does).
+    """
+    from chainwatch.prototype.physics import build_params
+
+    tr = training or TrainingConfig()
+    k0s = training_onsets(conveyor, rate_hz, onset_s, tr)
+    duration = (max(k0s) + window + 1) / rate_hz
+    bodies = build_params(conveyor, tr.physics(conveyor)).n_bodies * conveyor.spec.num_chains
+    sides = [s for s, p in sensors.items() if p]
+    mirror = (len(sides) == 2 and conveyor.spec.num_chains == 2
+              and sensors["left"] == sensors["right"])
+    runs = len(CHAIN_TYPES) * (1 if mirror else len(sides)) * len(range(1, conveyor.n + 1, step))
+    return float(runs * len(k0s) * duration * bodies)
+
+
+def bank_step_within(conveyor: Conveyor, sensors: dict[str, list[int]], rate_hz: float,
+                     onset_s: float, budget_body_s: float, *, least: int = 3,
+                     window: int = 60, training: TrainingConfig | None = None) -> int:
+    """The finest spacing of the bank's chain-fault positions, no finer than ``least``,
+    whose training runs cost at most ``budget_body_s`` (:func:`training_cost_body_s`; at
+    most n / 2, one position a strand, whatever the cost)."""
+    step = max(1, int(least))
+    while (step < conveyor.n // 2 and training_cost_body_s(
+            conveyor, sensors, rate_hz, onset_s, step, window=window, training=training)
+           > budget_body_s):
+        step += 1
+    return step
+
+
 def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float | None = None,
                progress: bool = False, seed: int | None = None,
                twin_speed: tuple[float, ...] = (1.0,),
-               training: TrainingConfig | None = None) -> Bank:
+               training: TrainingConfig | None = None, workers: int = 1) -> Bank:
     """Measure the signature of every hypothesis for ``detector``'s conveyor and layout.
 
     The chain-fault signatures are measured on a *training* prototype that is deliberately
@@ -452,6 +499,9 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         location errors; the default is one twin.
     training : TrainingConfig, optional
         The training configuration (default :class:`TrainingConfig`).
+    workers : int
+        Training runs simulated at once, in threads (the prototype's integrator runs without
+        the interpreter lock); the bank is the same for any number.
     """
     from chainwatch.prototype import CoalProfile, simulate
 
@@ -465,7 +515,7 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
     rate = 1.0 / detector.dt
     t_first = float(onset_s if onset_s is not None else detector.arm_time_s)
     period = tr.scraper_period_s(conv)
-    k0s = sorted({round((t_first + j * period / tr.phases) * rate) for j in range(tr.phases)})
+    k0s = training_onsets(conv, rate, t_first, tr)
     sensors = detector.sensors
     n = conv.n
     points = list(range(1, n + 1, step))
@@ -498,22 +548,33 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         bar = Progress(transient=True)
         bar.start()
         task = bar.add_task("measuring fault signatures", total=len(specs))
+
+    def measure(spec: tuple) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, float]:
+        kind, side, p, f_tw, _, k0 = spec
+        nominal = nominals[f_tw]
+        t0 = k0 / rate
+        if kind == "breakage":
+            f = f"breakage:{side}:{p}@{t0:.6f}"
+            scale = float(nominal.true_tension[side][k0 - 1, p - 1])
+        elif kind == "stuck":
+            f = f"stuck:{side}:{p}@{t0:.6f}:{TEMPLATE_STUCK_N:g}N:{TEMPLATE_STUCK_RISE_S:g}s"
+            scale = TEMPLATE_STUCK_N
+        else:
+            f = f"jam:{side}:{p}@{t0:.6f}:x{TEMPLATE_JAM_FACTOR:g}"
+            scale = 1.0 - 1.0 / TEMPLATE_JAM_FACTOR
+        rec = simulate(twins[f_tw], duration, rate, tr.seed,
+                       sensors=sensors, faults=[f], physics=physics, coal=coal)
+        return (*_difference_inputs(detector, rec, nominal, k0, window), scale)
+
+    pool = None
+    if workers > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(max_workers=int(workers))
     try:
-        for kind, side, p, f_tw, ph, k0 in specs:
-            nominal = nominals[f_tw]
-            t0 = k0 / rate
-            if kind == "breakage":
-                f = f"breakage:{side}:{p}@{t0:.6f}"
-                scale = float(nominal.true_tension[side][k0 - 1, p - 1])
-            elif kind == "stuck":
-                f = f"stuck:{side}:{p}@{t0:.6f}:{TEMPLATE_STUCK_N:g}N:{TEMPLATE_STUCK_RISE_S:g}s"
-                scale = TEMPLATE_STUCK_N
-            else:
-                f = f"jam:{side}:{p}@{t0:.6f}:x{TEMPLATE_JAM_FACTOR:g}"
-                scale = 1.0 - 1.0 / TEMPLATE_JAM_FACTOR
-            rec = simulate(twins[f_tw], duration, rate, tr.seed,
-                           sensors=sensors, faults=[f], physics=physics, coal=coal)
-            dy, du, dd = _difference_inputs(detector, rec, nominal, k0, window)
+        results = pool.map(measure, specs) if pool is not None else map(measure, specs)
+        for (kind, side, p, _, ph, _), (dy, du, dd, scale) in zip(specs, results,
+                                                                         strict=True):
             both = [(side, dy)]
             if mirror:
                 both.append(("right", {"left": dy["right"], "right": dy["left"]}))
@@ -530,6 +591,8 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
             if bar is not None:
                 bar.advance(task)
     finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
         if bar is not None:
             bar.stop()
     sigs = list(_linear_responses(detector, dys, dus))

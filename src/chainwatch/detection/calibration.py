@@ -116,6 +116,10 @@ ARM_MARGIN = 2.0
 #: need not contain the heaviest start-up load; a start-up transient is several times the
 #: nominal level (field_300m: 17 x).
 ARM_RATIO = 1.5
+#: Damping time constants of the slowest elastic mode after the start-up ramp in the
+#: conveyor's own estimate of the settling time (:func:`settling_estimate_s`), used where the
+#: arming cannot be measured on the nominal runs.
+FALLBACK_TIME_CONSTANTS = 3.0
 #: Largest threshold a calibration file may hold.  Every test statistic is standardised (a
 #: CUSUM of unit-variance terms, a GLR in chi-square units): with an exponential tail of unit
 #: scale at a thousand excursions a second, the level a false alarm takes a million years to
@@ -543,6 +547,10 @@ class _Check:
         for key, x in d.items():
             if isinstance(x, dict):
                 self.arming(x, f"{name}.{key}")
+            elif key == "source":
+                if x not in ("measured", "conveyor estimate"):
+                    self.fail(f"{name}.{key}", f"{_show(x)} must be \"measured\" or "
+                              "\"conveyor estimate\"")
             elif x is not None:  # a measurement that could not be made is null
                 self.numbers(x, f"{name}.{key}")
         return d
@@ -759,6 +767,24 @@ def settling_estimate_s(conveyor: Conveyor, time_constants: float = 3.0) -> floa
     return conveyor.startup_ramp_s + time_constants * tau1
 
 
+def arming_margin_s(settled: list[float], window_s: float, block_s: float) -> float:
+    """Margin (s) added to the latest measured settling instant of nominal runs.
+
+    ``settled`` holds the settling instants of the runs that showed a start-up excess at all
+    (a run that never left the envelope tells only that its transient, if any, was below it).
+    The latest of N such instants is exceeded by another run's with probability 1 / (N + 1);
+    for instants spread evenly the expected excess of the next one is about their mean
+    spacing, (latest - earliest) / (N - 1).  The margin is that spacing, and at least one
+    block (``block_s``, the measurement's resolution).  One run shows no spread: then the
+    margin is the measurement's window ``window_s``; none, no margin (nothing to extend).
+    """
+    if not settled:
+        return 0.0
+    if len(settled) < 2:
+        return float(max(window_s, block_s))
+    return float(max((max(settled) - min(settled)) / (len(settled) - 1), block_s))
+
+
 def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]], *,
                    window_s: float = ARM_WINDOW_S) -> dict[str, Any]:
     """Measure when the start-up transient has settled on nominal runs.
@@ -768,11 +794,14 @@ def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]]
     second half of every run is the stationary reference; the nominal envelope is the larger
     of its median + ARM_MARGIN x (maximum - median) over all runs (the spread of nominal
     running, coal-load swings included) and ARM_RATIO x its maximum.  A run has settled at
-    the end of its last window above the envelope (conservative by up to one window); the
-    arming instant is the latest settling time over
-    the runs, and never before the floor (ramp + ``arm_delay_s``) nor before the conveyor's
-    estimate :func:`settling_estimate_s` with ``settings.arm_time_constants`` (the pooled
-    envelope is wide: a heavy-load run still decaying can be within it).
+    the end of its last window above the envelope (conservative by up to one window).  The
+    arming instant is the latest settling time over the runs plus a margin for the runs not
+    seen (:func:`arming_margin_s`, at least one block), and never before the floor (ramp +
+    ``arm_delay_s``).  The conveyor's estimate :func:`settling_estimate_s` (ramp + 3 damping
+    time constants of the slowest elastic mode) is reported beside it; it decides only where
+    the measurement cannot be made (a stream with no finite, positive reference level:
+    ``source`` says ``"conveyor estimate"``), or, as a floor, with
+    ``settings.arm_time_constants`` > 0 (that many time constants).
 
     Parameters
     ----------
@@ -783,7 +812,9 @@ def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]]
     Returns
     -------
     dict
-        ``arm_time_s``, ``settled_s`` (per run), ``floor_s``, ``conveyor_estimate_s``,
+        ``arm_time_s``, ``settled_s`` (per run), ``measured_s`` (their latest),
+        ``runs_with_excess`` (runs that left the envelope at all), ``margin_s``, ``source``
+        (``"measured"`` or ``"conveyor estimate"``), ``floor_s``, ``conveyor_estimate_s``,
         ``envelope``, ``reference_median``, ``block_s``, ``window_s``.
 
     Raises
@@ -802,13 +833,13 @@ def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]]
     for time, w in runs:
         t_end = float(time[-1])
         ref_from = max(0.5 * t_end, floor)
-        if t_end - ref_from < 2 * window_s or ref_from - floor < window_s:
+        nblk = w.shape[0] // nb
+        if t_end - ref_from < 2 * window_s or ref_from - floor < window_s or nblk < nw + 1:
             raise ConfigError(f"nominal recording: {t_end:.1f} s is too short to measure the "
                               f"arming time (need > {2 * (floor + 2 * window_s):.1f} s: a "
                               f"stationary second half of >= {2 * window_s:g} s after the arming "
                               f"floor at {floor:.2f} s)")
-        nblk = w.shape[0] // nb
-        e = np.nan_to_num(w[:nblk * nb]) ** 2
+        e = np.nan_to_num(w[:nblk * nb], nan=0.0, posinf=0.0, neginf=0.0) ** 2
         b = e.reshape(nblk, nb, -1).mean(axis=(1, 2))
         c = np.concatenate([[0.0], np.cumsum(b)])
         m = (c[nw:] - c[:-nw]) / nw
@@ -816,9 +847,20 @@ def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]]
         t1 = t0 + nw * nb * dt
         per_run.append((t0, t1, m, ref_from))
     ref = np.concatenate([m[t0 >= ref_from] for t0, _, m, ref_from in per_run])
+    n_tau = float(detector.settings.arm_time_constants)
+    fallback = settling_estimate_s(detector.conveyor, n_tau if n_tau > 0
+                                   else FALLBACK_TIME_CONSTANTS)
+    block = nb * dt
+    out = {"floor_s": floor, "conveyor_estimate_s": fallback, "block_s": block,
+           "window_s": nw * nb * dt}
+    if ref.size == 0 or not np.all(np.isfinite(ref)) or float(ref.max()) <= 0.0:
+        # nothing to measure against (no signal in the reference): the conveyor's estimate
+        return {**out, "arm_time_s": max(floor, fallback), "settled_s": [], "measured_s": None,
+                "margin_s": 0.0, "source": "conveyor estimate", "envelope": None,
+                "reference_median": None, "reference_max": None}
     med = float(np.median(ref))
     envelope = max(med + ARM_MARGIN * (float(ref.max()) - med), ARM_RATIO * float(ref.max()))
-    settled = []
+    settled, seen = [], []
     for t0, t1, m, ref_from in per_run:
         over = np.flatnonzero(m > envelope)
         t_r = float(t1[over[-1]]) if over.size else float(t0[0])
@@ -827,12 +869,14 @@ def measure_arming(detector: Detector, runs: list[tuple[np.ndarray, np.ndarray]]
                               f"{ref_from:.1f} s, the middle of the run; record longer nominal "
                               "runs")
         settled.append(t_r)
-    n_tau = float(detector.settings.arm_time_constants)
-    estimate = settling_estimate_s(detector.conveyor, n_tau) if n_tau > 0 else 0.0
-    return {"arm_time_s": max(floor, max(settled), estimate), "settled_s": settled,
-            "measured_s": max(settled), "floor_s": floor, "conveyor_estimate_s": estimate,
-            "envelope": envelope, "reference_median": med, "reference_max": float(ref.max()),
-            "block_s": nb * dt, "window_s": nw * nb * dt}
+        seen.append(over.size > 0)
+    margin = arming_margin_s([t for t, v in zip(settled, seen, strict=True) if v],
+                             nw * nb * dt, block)
+    arm = max(floor, max(settled) + margin, fallback if n_tau > 0 else 0.0)
+    return {**out, "arm_time_s": arm, "settled_s": settled, "measured_s": max(settled),
+            "runs_with_excess": int(sum(seen)), "margin_s": margin, "source": "measured",
+            "envelope": envelope,
+            "reference_median": med, "reference_max": float(ref.max())}
 
 
 def measure_drive_arming(detector: Detector, drives: list[tuple[np.ndarray, np.ndarray]]
@@ -1211,11 +1255,15 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                                                              strict=True)])
     arming["tension_arm_time_s"] = arming["arm_time_s"]
     arming["drive"] = drive_arming
-    arming["arm_time_s"] = max(arming["arm_time_s"], drive_arming["measured_s"])
+    arming["arm_time_s"] = max(arming["arm_time_s"], drive_arming["arm_time_s"])
+    arming["measured_arm_time_s"] = arming["arm_time_s"]
     given = detector.settings.arm_time_s
-    if given is not None and given < arming["arm_time_s"] - 1e-9:
-        raise ConfigError(f"settings.arm_time_s: {given:g} s is before the start-up transient "
-                          f"has settled on the nominal runs ({arming['arm_time_s']:.2f} s)")
+    if given is not None:
+        if given < detector.arm_floor_s - 1e-9:
+            raise ConfigError(f"settings.arm_time_s: {given:g} s is before the end of the "
+                              f"start-up ramp + settings.arm_delay_s ({detector.arm_floor_s:.2f}"
+                              " s); lower arm_delay_s too to arm that early")
+        arming["given_s"] = float(given)  # the thresholds are fitted from it on
     arming["arm_time_s"] = float(given if given is not None else arming["arm_time_s"])
     detector.settings = dataclasses.replace(detector.settings, arm_time_s=arming["arm_time_s"])
     st: DetectorSettings = detector.settings

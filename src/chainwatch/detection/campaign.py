@@ -490,7 +490,7 @@ def _detector_settings(values: Any):
 
     if not isinstance(values, dict):
         raise ConfigError("must be a table of detector settings")
-    known = DetectorSettings.settable()
+    known = DetectorSettings.settable(arming=False)
     bad = sorted(set(values) - set(known), key=str)
     if bad:
         raise ConfigError(f"unknown setting '{bad[0]}' (known: {', '.join(sorted(known))})")

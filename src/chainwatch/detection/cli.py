@@ -4,6 +4,7 @@ faults."""
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -64,8 +65,8 @@ def recording_inputs(*paths: str | Path) -> list[Path]:
 
 def parse_settings(items: tuple[str, ...] | list[str]):
     """:class:`~chainwatch.detection.detector.DetectorSettings` from ``NAME=VALUE`` strings
-    (``--setting``), each value read as its field's type (int, float, bool); the arming
-    instant is measured by the calibration, not given."""
+    (``--setting``), each value read as its field's type (int, float, bool; the arming instant
+    ``arm_time_s`` in s, over the calibration's measurement)."""
     from chainwatch.detection.detector import DetectorSettings
 
     fields = DetectorSettings.settable()
@@ -95,13 +96,13 @@ def parse_settings(items: tuple[str, ...] | list[str]):
 
 
 def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
-                     calibration: str | None = None, nominal_runs: int = 4,
-                     nominal_s: float = 20.0, bank_step: int = 3, save_to: Path | None = None,
-                     echo=click.echo, progress: bool = True):
-    """A calibrated detector with its bank: from a calibration file, or calibrated on nominal
-    prototype simulations of ``conv`` (said so on ``echo``)."""
-    from chainwatch.detection.bank import build_bank
-    from chainwatch.detection.calibration import calibrate, nominal_recordings
+                     calibration: str | None = None, save_to: Path | None = None,
+                     echo=click.echo, progress: bool = True, use_cache: bool = True):
+    """A calibrated detector with its bank: from a calibration file, or the simulation-based
+    start, calibrated on nominal prototype simulations of ``conv`` and cached
+    (:func:`chainwatch.detection.default_calibration.default_detector`; said so on stderr,
+    its other lines on ``echo``)."""
+    from chainwatch.detection.default_calibration import default_detector
     from chainwatch.detection.detector import Detector, DetectorSettings
 
     if calibration:
@@ -112,16 +113,9 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
         det.calibration = cal
         det.bank = bank
         return det
-    echo(f"no --calibration: calibrating on {nominal_runs} nominal simulations of "
-         f"'{conv.name}' ({nominal_runs * nominal_s:.0f} s, coal-load swings) and measuring the "
-         "fault signatures on a training prototype (physics unlike the evaluation runs); "
-         "the thresholds are upper confidence bounds, the wider the shorter the nominal "
-         "running: for the sensitivity of a deployment, `chainwatch calibrate` on an hour")
-    det = Detector(conv, sensors, dt)
-    calibrate(det, nominal_recordings(conv, sensors, nominal_runs, nominal_s,
-                                      rate_hz=1.0 / dt), progress=progress,
-              bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
-                                        progress=progress))
+    det = default_detector(conv, sensors, dt, note=_note, progress=progress,
+                           use_cache=use_cache)
+    echo(arming_line(det.calibration))
     echo(f"jam test {det.calibration.extra.get('jam_test', 'off')}")
     for line in split_check_lines(det.calibration, warnings_only=True):
         echo(line)
@@ -130,6 +124,33 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
     if save_to is not None:
         det.calibration.save_with_bank(save_to, det.raw_bank)
     return det
+
+
+def arming_line(cal) -> str:
+    """The line saying when a calibration's detector arms and on what that rests: the
+    measured settling of the tension innovations and of the drive residuals with the margin,
+    a value given by hand, or the conveyor's estimate where nothing could be measured."""
+    a = cal.arming
+    parts = []
+    for name, m in (("tension innovations", a), ("drive residuals", a.get("drive", {}))):
+        if m.get("source") == "conveyor estimate" or m.get("measured_s") is None:
+            parts.append(f"{name} not measurable (conveyor estimate "
+                         f"{m.get('conveyor_estimate_s', float('nan')):.2f} s used)")
+        elif m.get("runs_with_excess") == 0:
+            parts.append(f"{name} within their nominal envelope from the start")
+        else:
+            margin = m.get("margin_s")
+            extra = f" + {margin:.2f} s margin" if margin is not None else ""
+            parts.append(f"{name} settled by {m['measured_s']:.2f} s{extra}")
+    head = f"armed at {a['arm_time_s']:.2f} s after start-up"
+    if a.get("given_s") is not None:
+        head += (f" (given by settings.arm_time_s; measured "
+                 f"{a.get('measured_arm_time_s', float('nan')):.2f} s)")
+    est = a.get("conveyor_estimate_s")
+    tail = ("" if est is None else f"; the conveyor model's estimate {est:.2f} s"
+            + (" is a floor (settings.arm_time_constants)"
+               if cal.settings.get("arm_time_constants", 0) else " is not used"))
+    return f"{head}: {', '.join(parts)} on the nominal runs{tail}"
 
 
 def split_check_lines(cal, warnings_only: bool = False) -> list[str]:
@@ -283,15 +304,12 @@ def register(group: click.Group) -> None:
         check_same_rate(recs, [f"recording '{p}'" for p in nominal])
         sens = _sensors_from(sensors, conv.n, recs[0].sensor_points)
         det = Detector(conv, sens, 1.0 / recs[0].rate_hz, settings=chosen)
+        workers = min(2, os.cpu_count() or 1)  # training runs at once (same bank for any)
         cal = calibrate(det, recs, target_mtbfa_s=mtbfa_h * 3600,
                         bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
-                                                  progress=True))
+                                                  progress=True, workers=workers))
         _, bank_path = cal.save_with_bank(path, det.raw_bank)
-        drv = cal.arming.get("drive", {}).get("measured_s", float("nan"))
-        click.echo(f"armed at {det.arm_time_s:.2f} s (start-up transient measured to settle by "
-                   f"{cal.arming['measured_s']:.2f} s in the tension innovations and by "
-                   f"{drv:.2f} s in the drive residuals, conveyor estimate "
-                   f"{cal.arming['conveyor_estimate_s']:.2f} s)")
+        click.echo(arming_line(cal))
         click.echo(f"calibrated on {cal.n_recordings} recordings ({cal.nominal_s:.1f} s armed): "
                    f"energy CUSUM h = {cal.energy.threshold:.2f}, channel CUSUM h = "
                    f"{cal.channel.threshold:.2f}; extrapolated mean time between false alarms "

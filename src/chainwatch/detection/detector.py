@@ -123,17 +123,21 @@ class DetectorSettings:
         the measured arming time.
     arm_time_s : arming instant (s from the start of the recording), measured by the
         calibration as the time after which the start-up transient has settled on the nominal
-        runs, in the tension innovations and in the drive residuals (see
-        :func:`chainwatch.detection.calibration.measure_arming` and
+        runs, in the tension innovations and in the drive residuals, plus a margin for runs
+        not seen (see :func:`chainwatch.detection.calibration.measure_arming` and
         :func:`~chainwatch.detection.calibration.measure_drive_arming`); ``None`` before
-        calibration (then the floor, ramp + ``arm_delay_s``).  A value set by hand is checked
-        against the measurement by the calibration (an earlier one is refused).
+        calibration (then the floor, ramp + ``arm_delay_s``).  A value given by hand
+        (``--setting arm_time_s=X``, not before the floor) is used instead, the measurement
+        stored beside it; the thresholds are fitted on the running from it on.
     arm_block_s : block length of the arming measurement (s).
-    arm_time_constants : the arming instant is also never before the conveyor's estimate of
-        the settling time, ramp + this many damping time constants 1 / (zeta_1 omega_1) of the
-        slowest elastic mode (0 = measurement only).  On field_300m at heavy coal the
-        innovation energy is still decaying (9 -> 5 x its light-load level) where the pooled
-        measurement already calls it nominal.
+    arm_time_constants : with a value > 0 the arming instant is also never before the
+        conveyor's own estimate of the settling time, ramp + this many damping time
+        constants 1 / (zeta_1 omega_1) of the slowest elastic mode (default 0: the
+        measurement decides; the estimate is used only where it cannot be made).  The
+        field_300m campaigns set 3: at heavy coal the innovation energy there is still
+        decaying (9 -> 5 x its light-load level) where the pooled measurement calls it
+        nominal.  The model estimate ignores the damping the drives and the coal add (on
+        the oracle plant's 400 m loop it is 25.7 s, the measured settling 2.75 s).
     energy_drift, channel_drift : CUSUM reference values k (standard deviations).
     classify_s : data after the estimated onset used to classify (s); the alarm is raised at
         max(detection, onset + classify_s).
@@ -339,7 +343,7 @@ class DetectorSettings:
     arm_delay_s: float = 0.7
     arm_time_s: float | None = None
     arm_block_s: float = 0.25
-    arm_time_constants: float = 3.0
+    arm_time_constants: float = 0.0
     energy_drift: float = 2.0
     channel_drift: float = 1.0
     classify_s: float = 0.010
@@ -382,6 +386,14 @@ class DetectorSettings:
     jam_defer_s: float = 0.5
 
     def __post_init__(self) -> None:
+        t = self.arm_time_s
+        if t is not None and not (isinstance(t, (int, float)) and np.isfinite(t) and t >= 0):
+            raise ConfigError(f"settings.arm_time_s: must be a number of seconds >= 0 from the "
+                              f"recording's start (got {t!r})")
+        v = self.arm_time_constants
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 100):
+            raise ConfigError(f"settings.arm_time_constants: must be a number in [0, 100] "
+                              f"(0 = the measurement decides; got {v!r})")
         a = self.drive_glr_weight
         if not (isinstance(a, (int, float)) and np.isfinite(a) and a >= 0):
             raise ConfigError(f"settings.drive_glr_weight: must be a number >= 0 (got {a!r})")
@@ -455,10 +467,11 @@ class DetectorSettings:
         return dict(self.__dict__)
 
     @classmethod
-    def settable(cls) -> dict[str, str]:
-        """The settings a user may give, name -> type name (the arming instant is measured by
-        the calibration, not given)."""
-        return {f.name: str(f.type) for f in dataclasses.fields(cls) if f.name != "arm_time_s"}
+    def settable(cls, arming: bool = True) -> dict[str, str]:
+        """The settings a user may give, name -> type name; without ``arming`` not the arming
+        instant ``arm_time_s`` (a campaign measures it on its own calibration runs)."""
+        return {f.name: str(f.type) for f in dataclasses.fields(cls)
+                if arming or f.name != "arm_time_s"}
 
 
 @dataclass

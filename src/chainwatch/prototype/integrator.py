@@ -241,7 +241,7 @@ def _solve3(a, b):
     return x
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, nogil=True)
 def advance(
     n_steps, step0, dt, sub, out0,
     # state (modified in place)
