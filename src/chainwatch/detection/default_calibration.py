@@ -38,8 +38,9 @@ RUNS = 4
 MIN_RUN_S = 20.0
 MAX_RUN_S = 120.0
 #: Training budget of the bank (prototype bodies x simulated seconds over its runs): what
-#: paper_lab's bank at every third point up to 2.5 s arming (4.6e5 at 1.70 s), about 3 min of one
-#: core on a loaded machine at ~3e3 body-seconds per second.
+#: paper_lab's bank at every third point costs up to 2.5 s arming (4.6e5 at 1.70 s); the
+#: prototype runs ~7e3 body-seconds per CPU second (oracle datasheet, n = 146: 80 s of CPU for
+#: the whole start, 5.0e5 of them in the bank).
 TRAINING_BUDGET_BODY_S = 6.0e5
 #: Finest spacing of the bank's positions (points).
 LEAST_BANK_STEP = 3
