@@ -8,8 +8,9 @@ on its stationary second half), at least ``MIN_RUN_S``, at most ``MAX_RUN_S``; t
 bank's positions are spaced so that its training runs stay within ``TRAINING_BUDGET_BODY_S``
 (:func:`~chainwatch.detection.bank.bank_step_within`).  The result is cached on disk
 (:func:`cache_dir`), keyed by the description, the layout, the sample rate, the settings, the
-plan and the package and bank versions; written atomically and checked when read (values, the
-bank's SHA-256, the key), and recomputed when a cached file is not usable.
+plan, the package version and sources and the bank version; written atomically and checked
+when read (values, the bank's SHA-256, the key), and recomputed when a cached file is not
+usable.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import hashlib
 import json
 import math
 import os
+import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -100,16 +102,30 @@ def cache_dir() -> Path:
     return base / "default-calibrations"
 
 
+def code_digest() -> str:
+    """SHA-256 (hex) of the package's Python sources: a cached start made by other code is
+    another entry, whatever the version number says."""
+    import chainwatch
+
+    h = hashlib.sha256()
+    root = Path(chainwatch.__file__).parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def cache_key(conveyor: Conveyor, sensors: dict[str, list[int]], dt: float, settings: Any,
               plan: DefaultPlan) -> str:
     """SHA-256 (hex) of everything the simulation-based start depends on: the full
     description, the sensor layout, the sample interval, the detector settings, the plan, the
-    package, bank and cache format versions."""
+    package version and sources (:func:`code_digest`), the bank and cache format versions."""
     import chainwatch
     from chainwatch.detection.bank import BANK_VERSION
 
     text = json.dumps({
         "format": CACHE_FORMAT, "chainwatch": chainwatch.__version__, "bank": BANK_VERSION,
+        "code": code_digest(),
         "conveyor": conveyor.spec.model_dump(mode="json"),
         "sensors": {s: [int(p) for p in v] for s, v in sorted(sensors.items()) if v},
         "dt_s": float(dt).hex(), "settings": settings.as_json(), "plan": plan.key_fields(),
@@ -161,7 +177,8 @@ def default_detector(conveyor: Conveyor, sensors: dict[str, list[int]], dt: floa
     plan = default_plan(conveyor, workers)
     settings = DetectorSettings()
     key = cache_key(conveyor, sensors, dt, settings, plan)
-    path = cache_dir() / f"{conveyor.name}-{key[:20]}.json"
+    label = re.sub(r"[^A-Za-z0-9_.-]", "_", conveyor.name)[:40].lstrip(".") or "conveyor"
+    path = cache_dir() / f"{label}-{key[:20]}.json"
     note(start_notice(conveyor, plan))
     if use_cache:
         try:
