@@ -15,8 +15,9 @@ _CACHE_DIR: str | None = None
 
 
 def pytest_configure(config):
-    """Designs are cached in a fresh folder per test process (never the user's cache), so
-    every run starts cold and the commands the tests run use the cache as a user's would."""
+    """Observer designs and simulation-based starts are cached in a fresh folder per test
+    process (never the user's cache), so every run starts cold and the commands the tests run
+    use the cache as a user's would."""
     global _CACHE_DIR
     _CACHE_DIR = tempfile.mkdtemp(prefix="chainwatch-test-cache-")
     os.environ["CHAINWATCH_CACHE_DIR"] = _CACHE_DIR
