@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from chainwatch.cache import CACHE_ENV
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ChainwatchError
 
@@ -32,7 +33,6 @@ __all__ = ["CACHE_ENV", "DefaultPlan", "cache_dir", "cache_key", "default_detect
            "default_plan", "start_notice"]
 
 #: Environment variable naming the cache folder (default ``~/.cache/chainwatch``).
-CACHE_ENV = "CHAINWATCH_CACHE_DIR"
 #: Format of the cached files; a change makes every older entry a miss.
 CACHE_FORMAT = 1
 #: Nominal runs of the simulation-based start and their shortest and longest length (s).
@@ -94,12 +94,13 @@ def default_plan(conveyor: Conveyor, workers: int | None = None) -> DefaultPlan:
                        training_budget_body_s=TRAINING_BUDGET_BODY_S, workers=int(workers))
 
 
-def cache_dir() -> Path:
-    """The folder of cached simulation-based starts: ``$CHAINWATCH_CACHE_DIR`` or
-    ``~/.cache/chainwatch``, then ``default-calibrations``."""
-    root = os.environ.get(CACHE_ENV)
-    base = Path(root).expanduser() if root else Path.home() / ".cache" / "chainwatch"
-    return base / "default-calibrations"
+def cache_dir() -> Path | None:
+    """The folder of cached simulation-based starts: ``default-calibrations`` in the cache
+    folder of :func:`chainwatch.cache.cache_dir`; None when the cache is off."""
+    from chainwatch.cache import cache_dir as root
+
+    base = root()
+    return None if base is None else base / "default-calibrations"
 
 
 def code_digest() -> str:
@@ -178,7 +179,9 @@ def default_detector(conveyor: Conveyor, sensors: dict[str, list[int]], dt: floa
     settings = DetectorSettings()
     key = cache_key(conveyor, sensors, dt, settings, plan)
     label = re.sub(r"[^A-Za-z0-9_.-]", "_", conveyor.name)[:40].lstrip(".") or "conveyor"
-    path = cache_dir() / f"{label}-{key[:20]}.json"
+    folder = cache_dir()
+    use_cache = use_cache and folder is not None
+    path = (folder or Path()) / f"{label}-{key[:20]}.json"
     note(start_notice(conveyor, plan))
     if use_cache:
         try:
