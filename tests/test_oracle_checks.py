@@ -6,6 +6,7 @@ were set on chainwatch's own prototype and are not tuned to them."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -30,8 +31,9 @@ pytestmark = pytest.mark.skipif(
     reason=f"the oracle plant is not at {ORACLE} (set CHAINWATCH_ORACLE to its folder)")
 
 
-def _record(out: Path, *args: str) -> Path:
-    subprocess.run([sys.executable, str(ORACLE / "record.py"), "--duration", "5", "--no-truth",
+def _record(out: Path, *args: str, duration_s: float = 5.0) -> Path:
+    subprocess.run([sys.executable, str(ORACLE / "record.py"), "--duration", f"{duration_s:g}",
+                    "--no-truth",
                     "--out", str(out), *args], check=True, capture_output=True, timeout=600)
     return out
 
@@ -93,3 +95,18 @@ def test_unit_slips_on_the_oracle_are_named(oracle_runs, datasheet, scale, needl
     rec = _scaled(read_recording(oracle_runs["nominal_q3"], n=datasheet.n), **scale)
     with pytest.raises(ConfigError, match=needle):
         screen_recording(rec, datasheet)
+
+
+def test_fit_and_validate_read_the_oracle_without_truth_columns(tmp_path):
+    """A measured recording (no truth columns, no n_points metadata) takes its contact count
+    from CONVEYOR, as ``estimate`` and ``detect`` do; 7 s leave the fit its steady second."""
+    rec = _record(tmp_path / "n3_7s.parquet", "--seed", "24", "--scatter",
+                  str(HELD_OUT_SCATTER[1]), "--sensors", "19,68,117", duration_s=7.0)
+    out = tmp_path / "fitted.toml"
+    res = CliRunner().invoke(cli, ["fit", str(DATASHEET), str(rec), "--no-dynamics",
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert load_conveyor(out).n == 146
+    res = CliRunner().invoke(cli, ["validate", str(DATASHEET), str(rec), "--json"])
+    assert res.exit_code == 0, res.output
+    assert set(json.loads(res.output)["verdicts"]) >= {"noise", "stiffness_mass_damping"}

@@ -93,7 +93,7 @@ __all__ = [
 #: A drive slower than this fraction of the described speed is at standstill.
 STANDSTILL_SPEED_FRACTION = 0.002
 #: Fewest standstill samples at a recording's start that measure the offsets.
-MIN_STANDSTILL_SAMPLES = 5
+MIN_STANDSTILL_SAMPLES = 6
 #: Shortest settling time (s) after the start-up ramp before running counts as steady.
 SETTLE_MIN_S = 1.0
 #: Longest settling time (s) waited for.
@@ -409,6 +409,8 @@ def _offsets(obs: list[_Observed]) -> tuple[dict[tuple[str, int], float],
     ses: dict[tuple[str, int], list[float]] = {}
     for o in obs:
         ok = np.isfinite(o.standstill)
+        if not ok.any():  # no sensor measured at standstill: this recording says nothing
+            continue
         base = float(np.mean(o.standstill[ok]))
         for j, s in enumerate(o.sensors):
             if ok[j]:
@@ -453,16 +455,19 @@ def fit_static(conveyor: Conveyor, recordings: Sequence[Recording],
         free.remove(2)
         notes.append("coal_trough kept: the description carries no coal "
                      "(load.coal_kg_per_m = 0), so the coal friction does not act")
-    with_offsets = all(o.standstill_samples >= MIN_STANDSTILL_SAMPLES for o in obs)
+    def measured_still(o: _Observed) -> bool:
+        return (o.standstill_samples >= MIN_STANDSTILL_SAMPLES
+                and bool(np.isfinite(o.standstill).any()))
+
+    with_offsets = all(measured_still(o) for o in obs)
     if with_offsets:
         notes.append("sensor offsets assumed to average zero over all sensors: a bias common "
                      "to every sensor cannot be told from the pretension and is in "
                      "pretension_n")
     else:
-        short = [nm for o, nm in zip(obs, names, strict=True)
-                 if o.standstill_samples < MIN_STANDSTILL_SAMPLES]
+        short = [nm for o, nm in zip(obs, names, strict=True) if not measured_still(o)]
         notes.append(f"sensor offsets not fitted (kept at 0): {', '.join(short)} start(s) "
-                     f"with fewer than {MIN_STANDSTILL_SAMPLES} standstill samples, and "
+                     f"with fewer than {MIN_STANDSTILL_SAMPLES} finite standstill samples, and "
                      "without them an offset cannot be told from the tension profile")
     if with_offsets:
         off, off_se = _offsets(obs)

@@ -17,7 +17,8 @@ def _read(conveyor: str, recordings: tuple[str, ...], allow_other: bool):
     conv = load_conveyor(conveyor)
     recs = []
     for p in recordings:
-        rec, warned = screen_recording(read_recording(p), conv, allow_other=allow_other,
+        raw = read_recording(p, n=conv.n, num_chains=conv.spec.num_chains)
+        rec, warned = screen_recording(raw, conv, allow_other=allow_other,
                                        name=f"recording '{p}'")
         echo_warnings(warned)
         recs.append(rec)
