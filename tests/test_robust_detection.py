@@ -239,3 +239,18 @@ def test_an_implausible_sample_is_refused_by_the_observers_not_believed(det, bro
     assert res.whitened[1900, 1] == 0.0
     assert np.abs(res.tensions[1950] - ref.tensions[1950]).max() < 0.05 * np.abs(
         ref.tensions[1950]).max()
+
+
+def test_a_trend_tail_too_thin_to_fit_leaves_that_baseline_off_and_says_why():
+    from chainwatch.detection.baselines import calibrate_baselines
+
+    dt, rng = 1e-3, np.random.default_rng(5)
+    # one long excursion downwards (a drifting trend), many small ones upwards
+    down = np.cumsum(np.abs(rng.normal(size=4000)))
+    up = np.maximum(rng.normal(size=4000), 0.0)
+    paths = [{"trend_down": down, "trend_up": up, "slip": np.zeros(4000),
+              "torque_head": np.ones(4000), "torque_tail": np.ones(4000)}]
+    cal = calibrate_baselines(paths, dt, 3600.0)
+    assert cal["trend_down_threshold"] is None
+    assert "1 CUSUM excursions" in cal["trend_down_tail"]["not_calibrated"]
+    assert cal["trend_up_threshold"] > 0 and "not_calibrated" not in cal["trend_up_tail"]

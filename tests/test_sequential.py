@@ -262,3 +262,21 @@ def test_split_check_needs_runs_and_checks_its_input():
         split_check(m, secs[:3])
     with pytest.raises(ConfigError, match="counts"):
         split_check(m, secs, counts=(3.0, 0.0))
+
+
+def test_too_few_excursions_refuse_by_default_or_bound_on_the_nominal_data():
+    rng = np.random.default_rng(3)
+    quiet = np.zeros(20_000)  # a CUSUM path with four small excursions in 20 s
+    for k, top in ((1000, 0.4), (6000, 1.1), (9000, 0.2), (15000, 0.7)):
+        quiet[k:k + 30] = top * np.hanning(30)
+    with pytest.raises(ConfigError, match="CUSUM excursions, need at least 10"):
+        calibrate_threshold([quiet], 1e-3, 1.0, "up", 86400.0, min_excursions=10)
+    c = calibrate_threshold([quiet], 1e-3, 1.0, "up", 86400.0, min_excursions=10, few="bound")
+    m = excursion_maxima(quiet)
+    assert 0 < m.size < 10 and not c.tail_fitted
+    assert c.threshold == max(2 * quiet.max(), 5.0)
+    # the rate is the Poisson 95 % upper bound of the count seen, not a tail's extrapolation
+    assert c.expected_excursions(c.threshold, 20.0) > m.size
+    busy = np.maximum(rng.normal(size=20_000), 0.0)
+    fitted = calibrate_threshold([busy], 1e-3, 0.0, "up", 86400.0, few="bound")
+    assert fitted.tail_fitted

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import gammaincinv
 
 from chainwatch.errors import ConfigError
 
@@ -202,6 +203,9 @@ class CusumCalibration:
     point_threshold : float or None
         The fit's own estimate of the level for the target (the threshold at ``confidence``
         0); None in calibrations made before the bound.
+    tail_fitted : bool
+        False when the nominal data had too few excursions to fit a tail (``few="bound"`` of
+        :func:`calibrate_threshold`): the threshold then rests on the nominal data alone.
     """
 
     threshold: float
@@ -216,6 +220,7 @@ class CusumCalibration:
     tail_shape: float = 0.0
     confidence: float = 0.0
     point_threshold: float | None = None
+    tail_fitted: bool = True
 
     def expected_excursions(self, level: float, seconds: float) -> float:
         """Expected number of excursions whose maximum exceeds ``level`` (>= base_level) in
@@ -235,6 +240,16 @@ class CusumCalibration:
             raise ConfigError("count and seconds: must be > 0")
         p = min(count / (self.excursions_per_s * seconds), 1.0)
         return self.base_level + _quantile(p, self.tail_shape, self.tail_scale)
+
+
+#: Least threshold, in drift units (at least 1), of a test whose nominal data show too few
+#: excursions to fit a tail: the textbook CUSUM decision interval of about five.
+FEW_FLOOR = 5.0
+
+
+def _poisson_upper_95(k: int) -> float:
+    """One-sided 95 % upper bound of a Poisson mean after ``k`` events (3.00 for none)."""
+    return float(gammaincinv(k + 1, 0.95))
 
 
 def excursion_maxima(path: np.ndarray) -> np.ndarray:
@@ -276,6 +291,7 @@ def calibrate_threshold(
     confidence: float = 0.9,
     n_boot: int = 200,
     seed: int = 0,
+    few: str = "refuse",
 ) -> CusumCalibration:
     """Threshold for a target mean time between false alarms, from nominal CUSUM paths.
 
@@ -313,12 +329,27 @@ def calibrate_threshold(
         Bootstrap resamples for the bound.
     seed : int
         Seed of the bootstrap (the threshold is reproducible).
+    few : {"refuse", "bound"}
+        With fewer than ``min_excursions`` excursions: refuse, or set the threshold on the
+        nominal data alone, at twice their largest value and at least :data:`FEW_FLOOR` drift
+        units (at least 1), with the excursion rate at its one-sided 95 % Poisson upper bound
+        (``tail_fitted`` False; the extrapolated time between false alarms is then what the
+        nominal data support, not a tail's extrapolation).
 
     Raises
     ------
     ConfigError
-        If fewer than ``min_excursions`` excursions are available to fit the tail, or an
-        argument is out of range.
+        If fewer than ``min_excursions`` excursions are available to fit the tail and ``few``
+        is "refuse", or an argument is out of range.
+
+    Examples
+    --------
+    A statistic that never leaves zero in 10 s gives no tail to fit:
+
+    >>> import numpy as np
+    >>> c = calibrate_threshold([np.zeros(10_000)], 1e-3, 1.0, "up", 86400.0, few="bound")
+    >>> c.tail_fitted, c.threshold, round(1 / c.excursions_per_s, 2)
+    (False, 5.0, 3.34)
     """
     _check(drift, 1.0, mode)
     if not (dt > 0 and target_mtbfa_s > 0):
@@ -327,6 +358,8 @@ def calibrate_threshold(
         raise ConfigError(f"base_quantile: {base_quantile:g} must be in (0, 1)")
     if tail not in ("gpd", "exponential"):
         raise ConfigError(f"tail: {tail!r} is not 'gpd' or 'exponential'")
+    if few not in ("refuse", "bound"):
+        raise ConfigError(f"few: {few!r} is not 'refuse' or 'bound'")
     if not 0 <= confidence < 1:
         raise ConfigError(f"confidence: {confidence:g} must be in [0, 1)")
     if confidence > 0 and n_boot < 20:
@@ -342,6 +375,14 @@ def calibrate_threshold(
         per_run.append(excursion_maxima(g) if g.size else np.zeros(0))
     total_s = float(sum(secs))
     m = np.concatenate(per_run) if per_run else np.zeros(0)
+    if m.size < min_excursions and few == "bound" and total_s > 0:
+        h = max(2.0 * top, FEW_FLOOR * max(float(drift), 1.0))
+        return CusumCalibration(
+            threshold=h, drift=float(drift), mode=mode, target_mtbfa_s=float(target_mtbfa_s),
+            nominal_s=total_s, tail_scale=1e-12,
+            excursions_per_s=_poisson_upper_95(m.size) / total_s, base_level=h,
+            max_nominal=top, tail_shape=0.0, confidence=0.0, point_threshold=None,
+            tail_fitted=False)
     if m.size < min_excursions:
         raise ConfigError(
             f"nominal data: {m.size} CUSUM excursions, need at least {min_excursions} to fit "

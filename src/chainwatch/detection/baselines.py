@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from chainwatch.detection.alarms import Alarm
+from chainwatch.errors import ConfigError
 from chainwatch.recording import Recording
 from chainwatch.sequential import calibrate_threshold, cusum_path
 
@@ -79,17 +80,24 @@ def baseline_paths(rec: Recording, monitored: dict[str, np.ndarray], k_arm: int,
 
 def calibrate_baselines(paths: list[dict[str, Any]], dt: float, target_mtbfa_s: float,
                         drift: float = 0.5) -> dict[str, Any]:
-    """Thresholds of the baselines from nominal :func:`baseline_paths`."""
-    cal_d = calibrate_threshold([p["trend_down"] for p in paths], dt, drift, "down",
-                                2 * target_mtbfa_s, min_excursions=5)
-    cal_u = calibrate_threshold([p["trend_up"] for p in paths], dt, drift, "up",
-                                2 * target_mtbfa_s, min_excursions=5)
+    """Thresholds of the baselines from nominal :func:`baseline_paths`.
+
+    A trend direction whose nominal CUSUM has too few excursions to fit its tail gets no
+    threshold (``None``, the reason in ``trend_<dir>_tail["not_calibrated"]``): the trend
+    baseline then does not run in that direction, and the calibration says so."""
+    trend: dict[str, Any] = {}
+    for key, mode in (("trend_down", "down"), ("trend_up", "up")):
+        try:
+            c = calibrate_threshold([p[key] for p in paths], dt, drift, mode,
+                                    2 * target_mtbfa_s, min_excursions=5)
+            trend[f"{key}_threshold"], trend[f"{key}_tail"] = c.threshold, c.__dict__
+        except ConfigError as e:
+            trend[f"{key}_threshold"] = None
+            trend[f"{key}_tail"] = {"not_calibrated": str(e)}
     slip_max = max(float(np.max(p["slip"])) for p in paths)
     th = max(float(np.max(p["torque_head"])) for p in paths)
     tt = max(float(np.max(p["torque_tail"])) for p in paths)
-    return {"drift": drift, "trend_down_threshold": cal_d.threshold,
-            "trend_up_threshold": cal_u.threshold, "trend_down_tail": cal_d.__dict__,
-            "trend_up_tail": cal_u.__dict__,
+    return {"drift": drift, **trend,
             "slip_threshold": max(0.05, 1.2 * slip_max), "slip_nominal_max": slip_max,
             "torque_head_threshold": 1.2 * th, "torque_tail_threshold": 1.2 * tt,
             "torque_nominal_max": [th, tt]}
@@ -108,6 +116,8 @@ def run_baselines(rec: Recording, monitored: dict[str, np.ndarray], k_arm: int, 
     hits = []
     for key, typ in (("trend_down", "breakage"), ("trend_up", "jam")):
         thr = cal[f"{key}_threshold"]
+        if thr is None:  # not calibrated (too few nominal excursions)
+            continue
         k = np.flatnonzero(p[key] >= thr)
         if k.size:
             hits.append((int(k[0]), typ, float(p[key][k[0]]), thr, key))

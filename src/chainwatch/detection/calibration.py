@@ -267,11 +267,13 @@ class Calibration:
                 "needed_nominal_s": float(self.target_mtbfa_s) / SUPPORTED_EXTRAPOLATION}
 
     def extrapolated_mtbfa_s(self) -> float:
-        """Mean time between false alarms of the combined tests from their tail fits (s)."""
+        """Mean time between false alarms of the combined tests from their tail fits (s); a
+        test without a fitted tail (``tail_fitted`` False) has no extrapolation and is left
+        out."""
         rate = 0.0
         for c in (self.energy, self.channel, self.jam, self.jam_long, self.breakage,
                   self.stuck):
-            if c is None:
+            if c is None or not c.tail_fitted:
                 continue
             rate += c.expected_excursions(c.threshold, 1.0)
         return float(1.0 / rate) if rate > 0 else float("inf")
@@ -464,6 +466,8 @@ class _Check:
             self.fail(f"{name}.confidence", f"{_show(conf)} must be a number in [0, 1)")
         if d.get("point_threshold") is not None:
             self.number(d["point_threshold"], f"{name}.point_threshold")
+        if not isinstance(d.get("tail_fitted", True), bool):
+            self.fail(f"{name}.tail_fitted", f"{_show(d['tail_fitted'])} must be true or false")
         return CusumCalibration(**d)
 
     def sensors(self, v: Any) -> dict[str, list[int]]:
@@ -538,7 +542,14 @@ class _Check:
             elif key == "mode":
                 if x not in ("up", "down"):
                     self.fail(f"{name}.{key}", f"{_show(x)} must be \"up\" or \"down\"")
-            elif not (key == "point_threshold" and x is None):
+            elif key == "tail_fitted":
+                if not isinstance(x, bool):
+                    self.fail(f"{name}.{key}", f"{_show(x)} must be true or false")
+            elif key == "not_calibrated":
+                if not isinstance(x, str):
+                    self.fail(f"{name}.{key}", f"{_show(x)} must be the reason, a string")
+            elif not (key in ("point_threshold", "trend_down_threshold", "trend_up_threshold")
+                      and x is None):
                 self.numbers(x, f"{name}.{key}")
         return d
 
@@ -1523,7 +1534,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         cj = calibrate_threshold([p[:, j] for p in pcm], detector.dt, st.channel_drift, "up",
                                  n_tests * cd * target_mtbfa_s, min_excursions=10,
                                  base_quantile=TAIL_QUANTILE, tail="exponential",
-                                 confidence=0.0)
+                                 confidence=0.0, few="bound")
         h_c[j] = cj.threshold
         if cj.threshold <= cj.max_nominal * (1 + 1e-6) + 1e-12:
             h_c[j] = CHANNEL_MARGIN * cj.max_nominal
@@ -1545,9 +1556,9 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                                max(float(r.max()) for r in have)]
     pc = [(p * np.asarray(norm["channel_weight"])).max(axis=1) for p in pcm]
     cal_e = calibrate_threshold(pe, detector.dt, st.energy_drift, "up", n_tests * target_mtbfa_s,
-                                min_excursions=10, base_quantile=TAIL_QUANTILE)
+                                min_excursions=10, base_quantile=TAIL_QUANTILE, few="bound")
     cal_c = calibrate_threshold(pc, detector.dt, st.channel_drift, "up", n_tests * target_mtbfa_s,
-                                min_excursions=10, base_quantile=TAIL_QUANTILE)
+                                min_excursions=10, base_quantile=TAIL_QUANTILE, few="bound")
     if cal_c.threshold < h_ref:  # keep the per-channel (Bonferroni) thresholds
         cal_c = dataclasses.replace(cal_c, threshold=h_ref)
     bases = calibrate_baselines(base_paths, detector.dt, target_mtbfa_s)
@@ -1561,7 +1572,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         tails[name] = ([np.maximum(p - base, 0.0) for p in paths], detector.path_step_s(name))
         return calibrate_threshold(tails[name][0], tails[name][1], 0.0, "up",
                                    n_tests * target_mtbfa_s, min_excursions=10,
-                                   base_quantile=TAIL_QUANTILE)
+                                   base_quantile=TAIL_QUANTILE, few="bound")
 
     def side_kappas(key: str, span_s: float) -> None:
         # a jam test's one-side kappa over the span its alarms are decided on, and over

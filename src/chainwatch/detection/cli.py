@@ -208,6 +208,22 @@ def mtbfa_support_lines(cal) -> list[str]:
     return [f"{head}; the {target / 3600:g} h target is within what it supports"]
 
 
+def unfitted_tail_lines(cal) -> list[str]:
+    """A warning per test whose nominal excursions were too few to fit a tail (its threshold
+    set on the nominal data alone, :func:`chainwatch.sequential.calibrate_threshold`)."""
+    out = []
+    for name in ("energy", "channel", "jam", "jam_long", "breakage", "stuck"):
+        c = getattr(cal, name)
+        if c is not None and not c.tail_fitted:
+            out.append(f"warning: the {name} test's nominal statistic had too few excursions "
+                       f"for a tail fit in {c.nominal_s:.0f} s; its threshold "
+                       f"{c.threshold:.3g} is twice the nominal maximum "
+                       f"({c.max_nominal:.3g}, at least 5 drift units) and it is left out of the "
+                       "extrapolated time between false alarms: record longer nominal running "
+                       "for a fitted false-alarm rate")
+    return out
+
+
 def calibration_low_tension_lines(cal) -> list[str]:
     """A warning when nominal recordings of the calibration ran armed with an estimated
     tension below the low-tension level (``extra.low_tension``, see
@@ -328,6 +344,12 @@ def register(group: click.Group) -> None:
             click.echo(line)
         for line in calibration_low_tension_lines(cal):
             click.echo(line)
+        for line in unfitted_tail_lines(cal):
+            click.echo(line)
+        for key in ("trend_down", "trend_up"):
+            why = cal.baselines.get(f"{key}_tail", {}).get("not_calibrated")
+            if why:
+                click.echo(f"baseline {key} not calibrated, it will not run ({why})")
         if "speed_range" in cal.norm:
             lo, hi = cal.norm["speed_range"]
             click.echo(f"speed set point {lo:.2f}-{hi:.2f} x the steady speed in the nominal "
