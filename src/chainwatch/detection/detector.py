@@ -1478,7 +1478,9 @@ class Detector:
                 l_any, _ = self.any_sensor_lambda(wm, k_on, k_issue, masked_idx)
                 glr_chain = (lc >= st.chain_lambda_ratio * l_any
                              and lc - l_any >= st.chain_lambda_margin)
-            both = (len(z) < 2 or min(z.values()) >= st.both_sides_z
+            # one chain: no other side to witness a chain fault; the drives and the bank
+            # (glr_chain) are the witnesses, waited for up to max_defer_s like the other side
+            both = ((len(z) >= 2 and min(z.values()) >= st.both_sides_z)
                     or dz >= drive_thr or glr_chain)
             if both and k_issue < k_side and _side_share(bank, lam, is_chain) < st.side_confidence:
                 k_issue = min(k_issue + st.defer_step, k_side)  # wait for the side to settle
