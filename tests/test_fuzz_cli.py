@@ -104,6 +104,12 @@ def tiny_conveyor() -> dict:
     d["n_elements"] = 24
     d["sensors"]["left"] = [3, 9, 15, 21]
     d["sensors"]["right"] = [3, 15]
+    # the schema's less common fields, so that mutations reach them too
+    d["geometry"]["sprocket_element_length_m"] = 0.2
+    d["friction"]["chain_trough_return"] = 0.3
+    d["drives"]["head"]["ramp_shape"] = "s-curve"
+    d["sensors"]["offset_n"] = {"tension_left_9": 150.0}
+    d["element"] = [{"index": 8, "resistance_n_s_per_m": 400.0, "length_m": 0.16}]
     return d
 
 
@@ -180,7 +186,8 @@ def mutate_toml(data: st.DataObject, src: Path, dst: Path) -> None:
     elif how == "delete":
         del node[path[-1]]
     else:
-        node[data.draw(st.sampled_from(["bogus", "rate", "speed"]))] = 1.0
+        node[data.draw(st.sampled_from(["bogus", "rate", "speed", "ramp_shape",
+                                        "chain_trough_carrying", "length_m"]))] = 1.0
     dst.write_text(dump_toml(d))
 
 
