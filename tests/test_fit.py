@@ -14,7 +14,13 @@ import pytest
 
 from chainwatch.conveyor import Conveyor, load_conveyor
 from chainwatch.errors import ConfigError
-from chainwatch.fit import description_toml, fit_dynamics, fit_static, fitted_conveyor
+from chainwatch.fit import (
+    description_toml,
+    fit_description,
+    fit_dynamics,
+    fit_static,
+    fitted_conveyor,
+)
 from chainwatch.metrics import zeta_f
 from chainwatch.prototype import simulate
 from chainwatch.recording import Recording
@@ -77,6 +83,24 @@ def test_static_fit_recovers_pretension_frictions_and_offsets(truth, recording, 
     # standstill is the first ~25 ms of the ramp: 300 N noise over ~25 samples
     assert np.all(np.abs(got - OFFSETS) < np.maximum(5 * sd, 150.0))
     assert st.offsets_fitted
+
+
+def test_a_strand_friction_of_its_own_is_fitted_with_the_chain_friction():
+    """A description that gives the return strand its own chain friction: the fit scales it
+    with ``chain_trough`` (their ratio kept), recovering both within 5 %, and says so."""
+    d = {**SMALL, "friction": {**SMALL["friction"], "chain_trough_return": 0.25}}
+    truth = Conveyor.from_dict(d)
+    rec = simulate(truth, 4.5, 1000.0, seed=6, max_step_s=2e-4)
+    wrong = _off(truth, 1.0)
+    assert wrong.spec.friction.chain_trough_return == 0.25  # _off leaves it: ratio 0.25 / 0.28
+    low = wrong.replace(friction={**wrong.spec.friction.model_dump(),
+                                  "chain_trough_return": 0.25 * 0.8})
+    res = fit_description(low, [rec], dynamics=False)
+    fr = res.conveyor.spec.friction
+    assert fr.chain_trough == pytest.approx(0.35, rel=0.05)
+    assert fr.chain_trough_return == pytest.approx(0.25, rel=0.05)
+    assert any("chain_trough_return fitted with chain_trough" in x
+               for x in res.as_json()["notes"])
 
 
 def test_fitted_description_round_trips_and_estimates_better(truth, recording, tmp_path):

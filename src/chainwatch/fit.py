@@ -203,11 +203,27 @@ def block_median(x: np.ndarray, n_blocks: int = N_BLOCKS) -> tuple[np.ndarray, n
 
 
 # --------------------------------------------------------------------- static fit
+STRAND_FRICTIONS = ("chain_trough_carrying", "chain_trough_return")
+
+
+def _scaled_frictions(friction: dict[str, Any], chain: float, coal: float) -> dict[str, Any]:
+    """``friction`` (a ``[friction]`` table) with ``chain_trough`` set to ``chain`` and a
+    strand's own coefficient scaled alike (their ratio to ``chain_trough`` kept), and
+    ``coal_trough`` set to ``coal``."""
+    out = dict(friction)
+    base = float(friction["chain_trough"])
+    for key in STRAND_FRICTIONS:
+        if out.get(key) is not None:
+            out[key] = float(out[key]) * (chain / base) if base > 0 else chain
+    out.update(chain_trough=chain, coal_trough=coal)
+    return out
+
+
 def _with_static(conveyor: Conveyor, theta: Sequence[float]) -> Conveyor:
-    """``conveyor`` with pretension and frictions set to ``theta`` (see :data:`STATIC_NAMES`)."""
+    """``conveyor`` with pretension and frictions set to ``theta`` (see :data:`STATIC_NAMES`;
+    the chain friction scales a strand's own coefficient too)."""
     p, mc, mk = (float(v) for v in theta)
-    fr = conveyor.spec.friction.model_dump()
-    fr.update(chain_trough=mc, coal_trough=mk)
+    fr = _scaled_frictions(conveyor.spec.friction.model_dump(), mc, mk)
     return conveyor.replace(tension={"pretension_n": p}, friction=fr)
 
 
@@ -455,6 +471,11 @@ def fit_static(conveyor: Conveyor, recordings: Sequence[Recording],
         free.remove(2)
         notes.append("coal_trough kept: the description carries no coal "
                      "(load.coal_kg_per_m = 0), so the coal friction does not act")
+    own = [k for k in STRAND_FRICTIONS if getattr(spec.friction, k) is not None]
+    if own:
+        notes.append(f"{', '.join(own)} fitted with chain_trough as one scale on the "
+                     "description's values (their ratio to chain_trough kept)")
+
     def measured_still(o: _Observed) -> bool:
         return (o.standstill_samples >= MIN_STANDSTILL_SAMPLES
                 and bool(np.isfinite(o.standstill).any()))
@@ -867,8 +888,8 @@ def fitted_conveyor(conveyor: Conveyor, static: StaticFit | None = None,
     data = conveyor.spec.model_dump()
     if static is not None:
         data["tension"]["pretension_n"] = static.values["pretension_n"]
-        data["friction"]["chain_trough"] = static.values["chain_trough"]
-        data["friction"]["coal_trough"] = static.values["coal_trough"]
+        data["friction"] = _scaled_frictions(data["friction"], static.values["chain_trough"],
+                                             static.values["coal_trough"])
         offsets = dict(data["sensors"].get("offset_n") or {})
         if static.offsets_fitted:
             offsets.update(static.offsets_n)
