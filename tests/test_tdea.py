@@ -79,7 +79,9 @@ def test_table1_protocol_beats_paper():
         assert r["stiffness_factor"] != 1.0  # the reported row carries the model error
     q3 = next(r for r in res.rows if r["q"] == 3)
     assert q3["zeta_F"] < 0.02
-    assert 0 < res.delta_f < 1 and PAPER_DELTA_F == 0.1119
+    # with no coal the tension hardly changes after start-up, so the ARMA forecast of the
+    # 1-2 s mean is already close: far below the paper's figure on its own plant
+    assert 0 < res.delta_f < 0.2 * PAPER_DELTA_F
 
 
 def test_carrying_layout():
