@@ -3,6 +3,7 @@ faults."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from pathlib import Path
@@ -266,8 +267,15 @@ def register(group: click.Group) -> None:
                   help="Calibration JSON (the hypothesis bank goes next to it, .bank.npz).")
     @click.option("--mtbfa-h", type=float, default=24.0, show_default=True,
                   help="Target mean time between false alarms (h).")
-    @click.option("--bank-step", type=click.IntRange(min=1), default=3, show_default=True,
-                  help="Spacing of the chain-fault positions in the hypothesis bank.")
+    @click.option("--bank-step", type=click.IntRange(min=1), default=None,
+                  help="Spacing of the chain-fault positions in the hypothesis bank "
+                       "[default: 3 for the prototype's bank, 1 for the model's].")
+    @click.option("--bank-source", type=click.Choice(["auto", "model", "prototype"]),
+                  default="auto", show_default=True,
+                  help="Where the fault signatures come from: the conveyor's linear model "
+                       "(single-chain conveyors), or simulations of the virtual prototype "
+                       "(twin chains: the model has no scrapers coupling them); auto picks "
+                       "by the number of chains.")
     @click.option("--setting", "settings", multiple=True, metavar="NAME=VALUE",
                   help="A detector setting over its default (DetectorSettings), e.g. "
                        "innov_ar_order=50; repeatable.  Stored in the calibration.")
@@ -275,7 +283,7 @@ def register(group: click.Group) -> None:
                   help="Use CONVEYOR even if a recording was made on another description "
                        "(e.g. one fitted to this face); a warning says so.")
     def calibrate_cmd(conveyor: str, nominal: tuple[str, ...], sensors: tuple[str, ...],
-                      out: str, mtbfa_h: float, bank_step: int,
+                      out: str, mtbfa_h: float, bank_step: int | None, bank_source: str,
                       settings: tuple[str, ...], allow_other_conveyor: bool) -> None:
         """Calibrate the detector of CONVEYOR on fault-free NOMINAL recordings."""
         from chainwatch.checks import check_same_rate, screen_recording
@@ -303,11 +311,25 @@ def register(group: click.Group) -> None:
             recs.append(rec)
         check_same_rate(recs, [f"recording '{p}'" for p in nominal])
         sens = _sensors_from(sensors, conv.n, recs[0].sensor_points)
+        source = bank_source
+        if source == "auto":
+            source = "model" if conv.spec.num_chains == 1 else "prototype"
+        if source == "model":
+            from chainwatch.detection.model_bank import MODEL_SETTINGS, build_model_bank
+
+            given = {item.partition("=")[0].strip() for item in settings}
+            chosen = dataclasses.replace(chosen, **{k: v for k, v in MODEL_SETTINGS.items()
+                                                    if k not in given})
         det = Detector(conv, sens, 1.0 / recs[0].rate_hz, settings=chosen)
         workers = min(2, os.cpu_count() or 1)  # training runs at once (same bank for any)
-        cal = calibrate(det, recs, target_mtbfa_s=mtbfa_h * 3600,
-                        bank=lambda d: build_bank(d, step=bank_step, onset_s=d.arm_time_s,
-                                                  progress=True, workers=workers))
+        if source == "model":
+            def make_bank(d):
+                return build_model_bank(d, step=bank_step or 1, progress=True)
+        else:
+            def make_bank(d):
+                return build_bank(d, step=bank_step or 3, onset_s=d.arm_time_s, progress=True,
+                                  workers=workers)
+        cal = calibrate(det, recs, target_mtbfa_s=mtbfa_h * 3600, bank=make_bank)
         _, bank_path = cal.save_with_bank(path, det.raw_bank)
         click.echo(arming_line(cal))
         click.echo(f"calibrated on {cal.n_recordings} recordings ({cal.nominal_s:.1f} s armed): "

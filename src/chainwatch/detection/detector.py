@@ -193,6 +193,15 @@ class DetectorSettings:
         for the side to settle: with three sensors a chain, a breakage far from them is seen
         by the shared drives first and both chains look alike for ~10 ms (paper_lab q = 3:
         the side was right in 11 of 15 breakages at 10 ms, 14-15 of 15 at 16-20 ms).
+    place_confidence, place_defer_s, place_radius : a chain alarm whose type and place are
+        not yet settled (the likelihood share of the hypotheses of the best one's fault type
+        within ``place_radius`` contact points of it, among all chain hypotheses of its side,
+        weighed as for ``range_rel``, below ``place_confidence``) is held back, up to
+        ``place_defer_s`` after the fitted onset (0 = never), to settle: with few sensors on a
+        long loop a fault is seen by one sensor first, whose first milliseconds fit places on
+        either side of it, and a breakage on one side and a stuck scraper on the other, alike
+        (the oracle plant, 3 sensors on a 400 m loop: a breakage 7 points from a sensor was
+        placed 7 points beyond it at 16 ms and at its point from 30 ms on).
     drive_glr_weight : weight a of the drive residual channels in the bank's GLR (their noise
         taken as nominal sd / a): the drives' response to a fault depends on the sprocket
         contact, which the training prototype deliberately gets wrong (tooth stiffness x1.25),
@@ -367,6 +376,9 @@ class DetectorSettings:
     defer_step: int = 2
     side_confidence: float = 0.9
     side_defer_s: float = 0.018
+    place_confidence: float = 0.9
+    place_defer_s: float = 0.0
+    place_radius: int = 3
     drive_glr_weight: float = 0.5
     drive_ar_order: int = 0
     innov_ar_order: int = 0
@@ -449,6 +461,17 @@ class DetectorSettings:
         if not (isinstance(self.side_confidence, (int, float)) and 0 < self.side_confidence <= 1):
             raise ConfigError(f"settings.side_confidence: must be in (0, 1] (got "
                               f"{self.side_confidence!r})")
+        if not (isinstance(self.place_confidence, (int, float))
+                and 0 < self.place_confidence <= 1):
+            raise ConfigError(f"settings.place_confidence: must be in (0, 1] (got "
+                              f"{self.place_confidence!r})")
+        v = self.place_defer_s
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 1):
+            raise ConfigError(f"settings.place_defer_s: must be a number of seconds in [0, 1] "
+                              f"(0 = never; got {v!r})")
+        if not (isinstance(self.place_radius, int) and self.place_radius >= 0):
+            raise ConfigError(f"settings.place_radius: must be an integer >= 0 (contact "
+                              f"points; got {self.place_radius!r})")
         if not (isinstance(self.side_defer_s, (int, float)) and self.side_defer_s >= 0):
             raise ConfigError(f"settings.side_defer_s: must be a number of seconds >= 0 (got "
                               f"{self.side_defer_s!r})")
@@ -1401,6 +1424,7 @@ class Detector:
         wm = self._masked(w, masked)
         n_class = max(1, round(st.classify_s / self.dt))
         n_defer = max(0, round(st.max_defer_s / self.dt))
+        n_place = max(0, round(st.place_defer_s / self.dt))
         t_len = w.shape[0]
 
         # the GLR fits the tension channels and, when the bank has them, the drive residuals
@@ -1411,7 +1435,8 @@ class Detector:
                                   "are missing")
             wg = np.concatenate([wm, st.drive_glr_weight * drive_x], axis=1)
         corr = GlrCorrelation(bank, wg, int(starts.min()),
-                              min(max(k_issue, int(starts.min())) + n_class + n_defer + 1,
+                              min(max(k_issue, int(starts.min())) + n_class
+                                  + max(n_defer, n_place) + 1,
                                   t_len))
 
         def fit_at(k_end: int):
@@ -1446,6 +1471,7 @@ class Detector:
                         * float(self.calibration.norm.get("drive_z_max", 0.0)))
         jam_info: dict[str, Any] = {}
         k_side = min(tau + round(st.side_defer_s / self.dt), t_len - 1)
+        k_place = min(k_issue + n_place, t_len - 1)
         while True:
             if jam_trigger:
                 # the jam test's own evidence: its matched filter found a jam signature; a
@@ -1482,6 +1508,12 @@ class Detector:
                     or dz >= drive_thr or glr_chain)
             if both and k_issue < k_side and _side_share(bank, lam, is_chain) < st.side_confidence:
                 k_issue = min(k_issue + st.defer_step, k_side)  # wait for the side to settle
+                fit, lam = fit_at(k_issue)
+                continue
+            if (both and k_issue < k_place and _place_share(bank, lam, is_chain, self.conveyor.n,
+                                                             st.place_radius, st.range_rel)
+                    < st.place_confidence):
+                k_issue = min(k_issue + st.defer_step, k_place)  # wait for the place to settle
                 fit, lam = fit_at(k_issue)
                 continue
             if both or k_issue >= k_limit:
@@ -1799,6 +1831,27 @@ def _side_share(bank: Bank, lam: np.ndarray, is_chain: np.ndarray) -> float:
     group = is_chain & (bank.kind == bank.kind[h]) & np.isfinite(lam)
     wts = np.where(group, np.exp(0.5 * (np.where(group, lam, lc[h]) - lc[h])), 0.0)
     return float(wts[bank.side == bank.side[h]].sum() / wts.sum())
+
+
+def _place_share(bank: Bank, lam: np.ndarray, is_chain: np.ndarray, n: int,
+                 radius: int, rel: float = 0.0) -> float:
+    """Likelihood share of the chain hypotheses of the best one's fault type within
+    ``radius`` contact points (on the ring of ``n``) of it, among all chain hypotheses of its
+    side (weights exp(lambda / 2), as the alarm's confidence): low while another place *or*
+    another fault type fits about as well (a breakage on one side of a sensor and a stuck
+    scraper on the other send it the same first wave).  With ``rel`` > 0 the differences of
+    lambda count in units of max(1, ``rel`` x the best lambda): the signatures are a model's, so
+    the true hypothesis' misfit grows with the signal (``DetectorSettings.range_rel``)."""
+    lc = np.where(is_chain & np.isfinite(lam), lam, -np.inf)
+    if not np.isfinite(lc).any():
+        return 1.0
+    h = int(np.argmax(lc))
+    group = is_chain & (bank.side == bank.side[h]) & np.isfinite(lam)
+    unit = max(1.0, rel * float(lc[h]))
+    wts = np.where(group, np.exp(0.5 * (np.where(group, lam, lc[h]) - lc[h]) / unit), 0.0)
+    d = np.abs(bank.point - bank.point[h]) % n
+    near = (np.minimum(d, n - d) <= radius) & (bank.kind == bank.kind[h])
+    return float(wts[near].sum() / wts.sum())
 
 
 def ring_arc(points: np.ndarray, n: int, widen: int = 0) -> tuple[int, int]:
