@@ -16,9 +16,9 @@ from chainwatch.detection.calibration import calibrate
 from chainwatch.detection.detector import Detector, DetectorSettings, _place_share
 from chainwatch.detection.model_bank import (
     MODEL_CLASSIFY_SAMPLES,
-    MODEL_SETTINGS,
     blind_time_s,
     build_model_bank,
+    model_settings,
     model_window,
 )
 from chainwatch.errors import ConfigError
@@ -67,13 +67,13 @@ def test_breakage_signature_is_causal_and_scaled_by_the_model_tension(tiny_bank)
                            det.conveyor.spec.tension.pretension_n)
     brk = np.flatnonzero(bank.kind == "breakage")
     np.testing.assert_allclose(bank.scale[brk], model.tensions(z)[bank.point[brk] - 1])
-    # a breakage at point 5 reaches sensor 3 (2 hops) long before sensor 12 (7 hops): the
-    # sensor-12 channel has nothing until about then
+    # a breakage at point 5 reaches sensor 3 (2 elements) long before sensor 12 (7 elements):
+    # the sensor-3 channel peaks before the wave can reach sensor 12, the sensor-12 channel
+    # after it
     s = _sig(bank, "breakage", 5)
     hop = np.sqrt(model.mass_kg / model.stiffness_n_per_m)
     k12 = int(hop[5:12].sum() / det.dt)
-    early = np.abs(s[: k12 // 2, 2]).max()
-    assert early < 0.05 * np.abs(s[:, 2]).max()
+    assert np.argmax(np.abs(s[:, 0])) < k12 <= np.argmax(np.abs(s[:, 2]))
     # the tension falls at the nearest sensor (point 3): its innovation goes negative
     assert s[: int(4 * hop[3:5].sum() / det.dt), 0].min() < -10.0
 
@@ -128,7 +128,8 @@ def test_model_bank_places_faults_on_the_prototype():
     conv = load_conveyor(DATASHEET)
     sensors = {"left": [19, 68, 117]}
     nominal = [simulate(conv, 10.0, 1000.0, 11 + i, sensors=sensors) for i in range(2)]
-    det = Detector(conv, sensors, 1e-3, settings=DetectorSettings(**MODEL_SETTINGS))
+    det = Detector(conv, sensors, 1e-3,
+                   settings=DetectorSettings(**model_settings(conv, sensors)))
     calibrate(det, nominal, bank=lambda d: build_model_bank(d, step=2))
     assert det.raw_bank.meta["source"] == "linear model"
     for rec in nominal:
@@ -146,3 +147,46 @@ def test_model_bank_places_faults_on_the_prototype():
                    faults=[f"stuck:left:71@{t0}:50kN:0.02s"])
     (a, *_) = det.run(rec).alarms
     assert a.type == "stuck", a
+
+
+def test_the_chain_behind_a_breakage_goes_slack_not_into_compression(tiny_bank):
+    from chainwatch.detection.model_bank import _slack_run
+
+    det, _ = tiny_bank
+    model = observer_model(det.conveyor)
+    conv = det.conveyor
+    z = model.steady_state(model.steady_torques(conv.chain_speed_m_s, conv.torque_shares),
+                           conv.spec.tension.pretension_n)
+    t_ss = model.tensions(z)
+    n = model.n
+    # the carrying strand's tension rises towards the head: a breakage at point 6 releases
+    # more than sensor 3 (behind it, towards the tail) carries, which the linear equations
+    # would take below zero
+    assert t_ss[5] > t_ss[2]
+    k = model.stiffness_n_per_m.copy()[None]
+    c = model.damping_n_s_per_m.copy()[None]
+    k[0, 5] = c[0, 5] = 0.0
+    tens, _ = _slack_run(model, z, k, c, np.zeros((1, n)), np.zeros((1, 40)), np.zeros(n),
+                         1e-3, 40, {"left": np.array([2])}, (model.head_element, 0))
+    at3 = tens["left"][:, 0, 0]
+    assert at3.min() >= 0.0
+    assert at3[20:].max() < 0.05 * t_ss[2]  # slack once the release has passed
+
+
+def test_bounded_magnitude_is_fitted_at_the_bound():
+    from chainwatch.detection.bank import glr_fit
+
+    rng = np.random.default_rng(3)
+    sig = rng.standard_normal((1, 20, 2))
+    bank = Bank(np.array(["breakage"]), np.array(["left"]), np.array([5]), np.array([-1]),
+                sig, np.ones(1), 1e-3, {}, magnitude_range=np.array([[0.5, 2.0]]))
+    free = Bank(bank.kind, bank.side, bank.point, bank.channel, sig, bank.scale, 1e-3, {})
+    den = float((sig ** 2).sum())
+    for m, lam in ((1.0, den), (0.1, 2 * 0.5 * 0.1 * den - 0.25 * den),
+                   (3.0, 2 * 2.0 * 3.0 * den - 4.0 * den)):
+        w = m * sig[0]
+        fit = glr_fit(bank, w, np.array([0]), 20, min_energy=0.0)
+        assert fit.lam[0] == pytest.approx(lam)
+        assert fit.magnitude[0] == pytest.approx(min(max(m, 0.5), 2.0))
+        assert glr_fit(free, w, np.array([0]), 20, min_energy=0.0).lam[0] == pytest.approx(
+            m * m * den)

@@ -81,6 +81,11 @@ class Bank:
         measured at (-1 for sensor hypotheses).
     drive_signatures : (H, W, 4) drive residual signatures per unit magnitude (N m, rad/s), or
         ``None`` (then the bank fits the tension channels only).
+    magnitude_range : (H, 2) smallest and largest magnitude a chain hypothesis is fitted with
+        (0, inf: none), or ``None`` (no bounds): where the fault's magnitude is known (the
+        model bank's breakage releases about the model's tension there) or its signature holds
+        only up to some severity (the model's stuck flight: while the chain behind it stays
+        taut; :mod:`chainwatch.detection.model_bank`), a fit outside is fitted at the bound.
     """
 
     kind: np.ndarray
@@ -93,6 +98,7 @@ class Bank:
     meta: dict[str, Any]
     phase: np.ndarray | None = None
     drive_signatures: np.ndarray | None = None
+    magnitude_range: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.phase is None:
@@ -119,7 +125,8 @@ class Bank:
             ds = ar_whiten(ds, ar, axis=1)
         sig = np.concatenate([self.signatures, ds / sd], axis=2)
         return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
-                    {**self.meta, "drive_sd": sd.tolist()}, self.phase)
+                    {**self.meta, "drive_sd": sd.tolist()}, self.phase,
+                    magnitude_range=self.magnitude_range)
 
     def projected(self, proj: Any) -> Bank:
         """The bank with every signature's tension channels through the nuisance projection
@@ -131,7 +138,7 @@ class Bank:
                     self.scale, self.dt,
                     {**self.meta,
                      "innov_nuisance_removed": round(float(p.shape[0] - np.trace(p)))},
-                    self.phase, self.drive_signatures)
+                    self.phase, self.drive_signatures, self.magnitude_range)
 
     def time_whitened(self, ar: Any, sd: Any) -> Bank:
         """The bank with every signature's tension channels through the innovations'
@@ -143,7 +150,7 @@ class Bank:
         sig = ar_whiten(self.signatures, ar, axis=1) / np.asarray(sd, dtype=float)
         return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
                     {**self.meta, "innov_ar_order": int(np.asarray(ar).shape[1])}, self.phase,
-                    self.drive_signatures)
+                    self.drive_signatures, self.magnitude_range)
 
     @property
     def cum_energy(self) -> np.ndarray:
@@ -188,7 +195,10 @@ class Bank:
                                 phase=self.phase,
                                 drive_signatures=(self.drive_signatures
                                                   if self.drive_signatures is not None
-                                                  else np.zeros((0, 0, 0))))
+                                                  else np.zeros((0, 0, 0))),
+                                magnitude_range=(self.magnitude_range
+                                                 if self.magnitude_range is not None
+                                                 else np.zeros((0, 2))))
 
 
 #: The arrays of a bank file.
@@ -221,6 +231,8 @@ def load_bank(path: str | Path) -> Bank:
             if missing:
                 raise ValueError(f"array '{missing[0]}' is missing")
             arrays = {k: f[k] for k in _BANK_ARRAYS}
+            arrays["magnitude_range"] = (f["magnitude_range"] if "magnitude_range" in f.files
+                                         else np.zeros((0, 2)))
         meta = json.loads(str(arrays["meta"]))
         if not isinstance(meta, dict):
             raise ValueError("its meta is not a JSON object")
@@ -238,6 +250,10 @@ def load_bank(path: str | Path) -> Bank:
             if arrays[k].shape != (h,):
                 raise ValueError(f"array '{k}' has shape {arrays[k].shape}, the signatures "
                                  f"{sig.shape}")
+        mx = np.asarray(arrays["magnitude_range"], dtype=float)
+        if mx.size and mx.shape != (h, 2):
+            raise ValueError(f"array 'magnitude_range' has shape {mx.shape}, the signatures "
+                             f"{sig.shape}")
         if ds.size and ds.shape[:2] != sig.shape[:2]:
             raise ValueError(f"array 'drive_signatures' has shape {ds.shape}, the signatures "
                              f"{sig.shape}")
@@ -249,7 +265,7 @@ def load_bank(path: str | Path) -> Bank:
             from None
     return Bank(arrays["kind"].astype(str), arrays["side"].astype(str), arrays["point"],
                 arrays["channel"], sig, arrays["scale"], dt, meta, arrays["phase"],
-                ds if ds.size else None)
+                ds if ds.size else None, mx if mx.size else None)
 
 
 def bank_key(conveyor: Conveyor, sensors: dict[str, list[int]], dt: float, window: int,
@@ -661,12 +677,19 @@ class GlrCorrelation:
 
 
 def _keep_best(num: np.ndarray, den: np.ndarray, chain: np.ndarray, tau: int,
-               best: np.ndarray, mag: np.ndarray, st: np.ndarray, en: np.ndarray
+               best: np.ndarray, mag: np.ndarray, st: np.ndarray, en: np.ndarray,
+               bounds: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One window start's GLR, lambda = num^2 / den with magnitude m = num / den (m >= 0 for
-    ``chain`` hypotheses), kept per hypothesis where it beats the best so far."""
+    ``chain`` hypotheses), kept per hypothesis where it beats the best so far.  With
+    ``bounds`` (H, 2) a magnitude outside them is fitted at the nearer bound: lambda =
+    2 m num - m^2 den, the likelihood ratio at that magnitude."""
     m = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
     lam = np.where(den > 0, num * m, 0.0)
+    if bounds is not None:
+        out = (m < bounds[:, 0]) | (m > bounds[:, 1])
+        m = np.clip(m, bounds[:, 0], bounds[:, 1])
+        lam = np.where(out & (den > 0), 2.0 * m * num - m * m * den, lam)
     lam = np.where(chain & (m < 0), 0.0, lam)
     better = lam > best
     return (np.where(better, lam, best), np.where(better, m, mag), np.where(better, tau, st),
@@ -703,7 +726,8 @@ def glr_fit(bank: Bank, w: np.ndarray, starts: np.ndarray, end: int, *,
         k = np.arange(length)
         num = corr.g[:, k, tau - corr.t0 + k].sum(axis=1)
         den = cum[:, length - 1]
-        best, mag, st, en = _keep_best(num, den, chain, tau, best, mag, st, en)
+        best, mag, st, en = _keep_best(num, den, chain, tau, best, mag, st, en,
+                                       bank.magnitude_range)
     return GlrFit(best, mag, st, en, en >= min_energy, length)
 
 
@@ -797,7 +821,9 @@ def glr_fit_long(bank: Bank, w: np.ndarray, hyps: np.ndarray, starts: np.ndarray
             sum1 = c1[a1] - c1[a0] - (tau + k_ref) * sum0
             num = num + level @ sum0 + slope @ sum1
             den = den + _tail_energy(level, slope, np.arange(win, length, dtype=float) - k_ref)
-        best, mag, st, en = _keep_best(num, den, chain, tau, best, mag, st, en)
+        best, mag, st, en = _keep_best(num, den, chain, tau, best, mag, st, en,
+                                       None if bank.magnitude_range is None or signed
+                                       else bank.magnitude_range[hyps])
     out_lam = np.full(h_all, -np.inf)
     out_mag, out_st, out_en = np.zeros(h_all), np.zeros(h_all, dtype=np.int64), np.zeros(h_all)
     out_lam[hyps], out_mag[hyps], out_st[hyps], out_en[hyps] = best, mag, st, en

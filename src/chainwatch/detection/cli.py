@@ -315,11 +315,11 @@ def register(group: click.Group) -> None:
         if source == "auto":
             source = "model" if conv.spec.num_chains == 1 else "prototype"
         if source == "model":
-            from chainwatch.detection.model_bank import MODEL_SETTINGS, build_model_bank
+            from chainwatch.detection.model_bank import build_model_bank, model_settings
 
             given = {item.partition("=")[0].strip() for item in settings}
-            chosen = dataclasses.replace(chosen, **{k: v for k, v in MODEL_SETTINGS.items()
-                                                    if k not in given})
+            chosen = dataclasses.replace(chosen, **{k: v for k, v in model_settings(
+                conv, sens).items() if k not in given})
         det = Detector(conv, sens, 1.0 / recs[0].rate_hz, settings=chosen)
         workers = min(2, os.cpu_count() or 1)  # training runs at once (same bank for any)
         if source == "model":

@@ -197,9 +197,10 @@ class DetectorSettings:
         not yet settled (the likelihood share of the hypotheses of the best one's fault type
         within ``place_radius`` contact points of it, among all chain hypotheses of its side,
         weighed as for ``range_rel``, below ``place_confidence``) is held back, up to
-        ``place_defer_s`` after the fitted onset (0 = never), to settle: with few sensors on a
-        long loop a fault is seen by one sensor first, whose first milliseconds fit places on
-        either side of it, and a breakage on one side and a stuck scraper on the other, alike
+        ``place_defer_s`` after it could first be classified (0 = never), to settle: with few
+        sensors on a long loop a fault is seen by one sensor first, whose first milliseconds
+        fit places on either side of it, and a breakage on one side and a stuck scraper on
+        the other, alike
         (the oracle plant, 3 sensors on a 400 m loop: a breakage 7 points from a sensor was
         placed 7 points beyond it at 16 ms and at its point from 30 ms on).
     drive_glr_weight : weight a of the drive residual channels in the bank's GLR (their noise

@@ -6,15 +6,30 @@ shapes).  :func:`build_model_bank` derives them from the observer's own linear m
 description (:mod:`chainwatch.model`, eqs 1-6) instead, for a single-chain conveyor:
 
 * **breakage** at contact point p: link p loses its stiffness and damping at the onset, from
-  the model's steady running (its tension T_p goes to zero); the plant's state difference obeys
-  z' = A_f z + (A_f - A) z_ss, exactly, with A_f the model with the broken link.  A sensor on
-  the broken link reads zero from then on.  Scale: the model's steady tension T_p (N).
+  the model's steady running (its tension T_p goes to zero).  A sensor on the broken link reads
+  zero from then on.  Scale: the model's steady tension T_p (N); fitted with a magnitude
+  within ``BREAKAGE_MAGNITUDE`` of it (``Bank.magnitude_range``): a breakage releases the
+  tension there, which the model knows to within its own error (the oracle plant's tuning
+  breakages: 0.85-1.12 x the model's tension), so a small sharp change (a stuck flight, or a
+  weak early fit of the search) is not a breakage.
 * **stuck** (a stuck scraper / flight) at p: a resisting force of ``TEMPLATE_STUCK_N`` at the
   contact (half on each of its two elements), rising linearly over each of ``stuck_rises_s``
   (the rise is a nuisance parameter, the bank's "phase"; a step by default as well as the
-  prototype's 0.1 s); scale ``TEMPLATE_STUCK_N``.
+  prototype's 0.1 s); scale ``TEMPLATE_STUCK_N``.  Fitted with a force of at most twice the
+  model's steady tension T_p there (``Bank.magnitude_range``): the force sends a drop of
+  F / 2 back along the chain behind the flight, which goes slack beyond that (as behind a
+  breakage), where the template, scaled linearly, no longer holds.
 * **jam** at p: link p's stiffness and damping x ``TEMPLATE_JAM_FACTOR`` from the steady state
   (its tension x the factor at once); scale 1 - 1 / factor.
+
+The signatures are computed on the model's elements (masses, links, resistance of the
+description, eqs 1-4) with one physical limit the linear equations lack: a link carries no
+compression (a chain cannot push; T = max(0, k e + c (v_{i+1} - v_i))).  After a breakage the
+chain behind it, whose tension was below the released one (on the carrying strand everything
+towards the tail), goes slack instead of into compression; the linear model put the tension
+there below zero (-34 kN at sensor 19 of the oracle datasheet for a breakage at point 30), and
+its slack piece between a breakage and a held sprocket rang, so breakages near a sprocket were
+typed stuck flights and those beyond a sensor placed 4-6 points off.
 
 The drives are speed-controlled (:class:`chainwatch.conveyor.Drive`); over the signature's
 window they are taken as *holding their speed*: each sprocket element gets a damper of
@@ -59,18 +74,21 @@ from chainwatch.detection.bank import (
 )
 from chainwatch.errors import ConfigError
 
-__all__ = ["DRIVE_HOLD_FACTOR", "MODEL_CLASSIFY_SAMPLES", "MODEL_SETTINGS", "blind_time_s",
-           "build_model_bank", "model_window"]
+__all__ = ["BREAKAGE_MAGNITUDE", "DRIVE_HOLD_FACTOR", "MODEL_CLASSIFY_SAMPLES",
+           "MODEL_PLACE_DEFER_S", "MODEL_SEARCH_MARGIN_S", "blind_time_s", "build_model_bank",
+           "model_settings", "model_window"]
 
 #: The speed-holding damper of each drive, relative to the chain's wave impedance there.
 DRIVE_HOLD_FACTOR = 100.0
 #: Samples a signature runs past the longest time a fault can stay unseen (:func:`model_window`).
 MODEL_CLASSIFY_SAMPLES = 60
-#: Detector settings `chainwatch calibrate` gives a model bank unless told otherwise: the
-#: classification waits up to 40 ms after the fitted onset for the place to settle
-#: (:class:`~chainwatch.detection.detector.DetectorSettings`, ``place_defer_s``; the model's
-#: signatures fit a fault's first single-sensor milliseconds at several places alike).
-MODEL_SETTINGS: dict[str, Any] = {"place_defer_s": 0.04}
+#: Range of a model-bank breakage's magnitude (x the model's tension at its point).
+BREAKAGE_MAGNITUDE = (0.5, 2.0)
+#: How long a model bank's classification may wait for the fault's type and place to settle
+#: (``DetectorSettings.place_defer_s``, s).
+MODEL_PLACE_DEFER_S = 0.03
+#: Added to the blind time for a model bank's onset search (``cusum_search_s``, s).
+MODEL_SEARCH_MARGIN_S = 0.01
 
 
 def blind_time_s(conveyor: Any, sensors: dict[str, list[int]], *,
@@ -111,6 +129,70 @@ def model_window(conveyor: Any, sensors: dict[str, list[int]], dt: float, **fact
     return int(np.ceil(blind_time_s(conveyor, sensors, **factors) / dt)) + MODEL_CLASSIFY_SAMPLES
 
 
+def _slack_run(model: Any, z_ss: np.ndarray, k: np.ndarray, c: np.ndarray, force: np.ndarray,
+               levels: np.ndarray, hold: np.ndarray, dt: float, window: int,
+               sens_idx: dict[str, np.ndarray], drives: tuple[int, int]
+               ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The model's elements from its steady state z_ss with per-run link stiffness and damping
+    ``k``, ``c`` (B, n) and element forces ``force`` (B, n) x ``levels`` (B, W), links carrying
+    no compression (a chain cannot push: T = max(0, k e + c (v_{i+1} - v_i))), the drives'
+    holding dampers ``hold`` (n,) on their elements.  Symplectic Euler, the diagonal damping
+    (resistance and the dampers) implicit, at a sub-step of a tenth of the fastest link's wave
+    transit time.  Returns per side the sensor tensions (W, B, q) and the sprocket elements'
+    speed changes (W, B, 2) at the samples 0..W-1 after the onset (before each step)."""
+    n = model.n
+    m = model.mass_kg
+    f = model.resistance_n_s_per_m + hold
+    e = np.tile(z_ss[:n], (k.shape[0], 1))
+    v0 = z_ss[n:]
+    v = np.tile(v0, (k.shape[0], 1))
+    # the drives' steady forces: what balances the links and the resistance at z_ss
+    t_ss = model.tensions(z_ss)
+    drive = model.resistance_n_s_per_m * v0 - (t_ss - np.roll(t_ss, 1))
+    transit = float(np.sqrt(np.min(m) / max(float(np.max(k)), 1e-300)))
+    sub = max(1, int(np.ceil(dt / (0.1 * transit))))
+    h = dt / sub
+    ih, it = drives
+    tens = {s: np.empty((window, k.shape[0], idx.size)) for s, idx in sens_idx.items()}
+    vel = np.empty((window, k.shape[0], 2))
+    for step_k in range(window):
+        t_now = np.maximum(k * e + c * (np.roll(v, -1, axis=1) - v), 0.0)
+        for s, idx in sens_idx.items():
+            tens[s][step_k] = t_now[:, idx]
+        vel[step_k, :, 0] = v[:, ih] - v0[ih]
+        vel[step_k, :, 1] = v[:, it] - v0[it]
+        fx = drive + force * levels[:, step_k:step_k + 1] + hold * v0
+        for _ in range(sub):
+            t_l = np.maximum(k * e + c * (np.roll(v, -1, axis=1) - v), 0.0)
+            net = t_l - np.roll(t_l, 1, axis=1) + fx
+            v = (m * v + h * net) / (m + h * f)
+            e = e + h * (np.roll(v, -1, axis=1) - v)
+    return tens, vel
+
+
+def model_settings(conveyor: Any, sensors: dict[str, list[int]], **factors: float
+                   ) -> dict[str, Any]:
+    """Detector settings `chainwatch calibrate` gives a model bank unless told otherwise.
+
+    * ``place_defer_s`` = ``MODEL_PLACE_DEFER_S``: the classification waits up to 30 ms for
+      the fault's type and place to settle (the model's signatures fit a fault's first
+      single-sensor milliseconds at several places, and as a breakage or a stuck flight,
+      alike).
+    * ``cusum_search_s`` = the blind time (:func:`blind_time_s`) + ``MODEL_SEARCH_MARGIN_S``,
+      at least the default: a fault far from every witness is seen that long after its onset,
+      so its onset is searched that far back (on the oracle plant's 400 m loop with 3 sensors,
+      64 ms: breakages in the middle of the 49-point carrying-strand gap were placed 4-6
+      points off with the default 40 ms, at their point with 74 ms).
+
+    Chosen on the oracle plant's tuning runs (scatter seeds 321-323), see docs/decisions.md.
+    """
+    from chainwatch.detection.detector import DetectorSettings
+
+    search = blind_time_s(conveyor, sensors, **factors) + MODEL_SEARCH_MARGIN_S
+    return {"place_defer_s": MODEL_PLACE_DEFER_S,
+            "cusum_search_s": round(max(DetectorSettings().cusum_search_s, search), 3)}
+
+
 def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
                      stuck_rises_s: tuple[float, ...] = (0.0, TEMPLATE_STUCK_RISE_S),
                      progress: bool = False) -> Bank:
@@ -137,8 +219,6 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
         rise time.
     """
     from chainwatch.detection.calibration import DRIVE_GAP, DRIVE_REF, drive_stream
-    from chainwatch.discretise import zoh
-    from chainwatch.model import ChainModel
 
     conv = detector.conveyor
     if conv.spec.num_chains != 1:
@@ -162,7 +242,7 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
     side = detector.sides[0]
     model = detector.observers[side].setup.model
     n = model.n
-    radius = model.radius_head_m
+    radius, radius_t = model.radius_head_m, model.radius_tail_m
     ih, it = model.head_element, model.tail_element
     z_ss = model.steady_state(model.steady_torques(conv.chain_speed_m_s, conv.torque_shares),
                               conv.spec.tension.pretension_n)
@@ -172,89 +252,79 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
     hold = np.zeros(n)
     for j in (ih, it):
         hold[j] = DRIVE_HOLD_FACTOR * float(np.sqrt(k0[j] * m0[j]) + np.sqrt(k0[j - 1] * m0[j]))
-    res = model.resistance_n_s_per_m + hold
-    plant = ChainModel(m0, k0, c0, res, radius, model.radius_tail_m)
-    a_plant = plant.A.toarray()
-    per_force = np.zeros((2 * n, n))
-    per_force[n:, :] = np.diag(1.0 / m0)
-    ad, gd = zoh(a_plant, per_force, dt)
-    h_sens = {s: model.tension_output(detector.sensors[s]).toarray() for s in detector.sides}
-    h_speed = model.speed_output().toarray()  # (2, 2n): omega_head, omega_tail
+    sens_idx = {s: np.array(detector.sensors[s], dtype=np.int64) - 1 for s in detector.sides}
+    pts = list(range(1, n + 1, step))
+    # every hypothesis of the batch: (kind, point, phase, scale, magnitude bound, link factor,
+    # force level over the window)
+    t_mid = (np.arange(window) + 0.5) * dt
+    specs = []
+    for p in pts:
+        i = p - 1
+        specs.append(("breakage", p, 0, float(t_ss[i]), BREAKAGE_MAGNITUDE, 0.0, None))
+        specs.append(("jam", p, 0, 1.0 - 1.0 / TEMPLATE_JAM_FACTOR, (0.0, np.inf),
+                      TEMPLATE_JAM_FACTOR, None))
+        for ph, rise in enumerate(rises):
+            level = np.ones(window) if rise <= 0 else np.minimum(1.0, t_mid / rise)
+            specs.append(("stuck", p, ph, TEMPLATE_STUCK_N,
+                          (0.0, 2.0 * max(float(t_ss[i]), 0.0) / TEMPLATE_STUCK_N), 1.0, level))
+    bar = None
+    if progress:
+        from rich.progress import Progress
+        bar = Progress(transient=True)
+        bar.start()
+        task = bar.add_task("fault signatures from the conveyor's model", total=len(specs))
+    out_t = {s: [] for s in detector.sides}
+    out_v = []
+    try:
+        chunk = 256
+        for c0_ in range(0, len(specs), chunk):
+            part = specs[c0_:c0_ + chunk]
+            kk = np.tile(k0, (len(part), 1))
+            cc = np.tile(c0, (len(part), 1))
+            force = np.zeros((len(part), n))
+            levels = np.zeros((len(part), window))
+            for r, (kind, p, _, _, _, factor, level) in enumerate(part):
+                i = p - 1
+                if kind == "stuck":
+                    force[r, i] -= 0.5 * TEMPLATE_STUCK_N
+                    force[r, (i + 1) % n] -= 0.5 * TEMPLATE_STUCK_N
+                    levels[r] = level
+                else:
+                    kk[r, i] *= factor
+                    cc[r, i] *= factor
+            tens, vel = _slack_run(model, z_ss, kk, cc, force, levels, hold, dt, window,
+                                   sens_idx, (ih, it))
+            for s in detector.sides:
+                out_t[s].append(tens[s])
+            out_v.append(vel)
+            if bar is not None:
+                bar.advance(task, len(part))
+    finally:
+        if bar is not None:
+            bar.stop()
+    tens = {s: np.concatenate(out_t[s], axis=1) for s in detector.sides}  # (W, H, q)
+    vel = np.concatenate(out_v, axis=1)  # (W, H, 2) sprocket chain speed changes (m/s)
     hist = DRIVE_GAP + DRIVE_REF
-    on = (np.arange(window + _PRE) >= _PRE)[:, None]
-    kinds: list[str] = []
-    points: list[int] = []
-    phases: list[int] = []
-    scales: list[float] = []
+    kinds, points, phases, scales, caps = [], [], [], [], []
     dys: list[dict[str, np.ndarray]] = []
     dus: list[np.ndarray] = []
     dds: list[np.ndarray] = []
-
-    def record(kind: str, p: int, phase: int, scale: float, traj: np.ndarray,
-               h_out: dict[str, np.ndarray] | None = None) -> None:
-        z = np.vstack([np.zeros((_PRE, 2 * n)), traj])
-        dy = {}
-        for s in detector.sides:
-            if h_out is None:
-                dy[s] = z @ h_sens[s].T
-            else:  # the faulty plant's sensor map, its steady part changed from the onset
-                dy[s] = z @ h_out[s].T + np.where(on, (h_out[s] - h_sens[s]) @ z_ss, 0.0)
-        omega = z @ h_speed.T
-        # the holding dampers' force -b v on each sprocket element, as a drive torque
-        du = np.column_stack([-hold[ih] * omega[:, 0] * radius * radius,
-                              -hold[it] * omega[:, 1] * model.radius_tail_m ** 2])
+    for r, (kind, p, ph, scale, cap, _, _) in enumerate(specs):
+        dy = {s: np.vstack([np.zeros((_PRE, tens[s].shape[2])),
+                            tens[s][:, r] - t_ss[sens_idx[s]]]) for s in detector.sides}
+        dv = np.vstack([np.zeros((_PRE, 2)), vel[:, r]])
+        omega = dv / np.array([radius, radius_t])
+        # the holding dampers' force -b dv on each sprocket element, as a drive torque
+        du = np.column_stack([-hold[ih] * dv[:, 0] * radius, -hold[it] * dv[:, 1] * radius_t])
         dd = np.vstack([np.zeros((hist, 4)), np.column_stack([du, omega])])
         dys.append(dy)
         dus.append(du)
         dds.append(drive_stream(dd)[hist + _PRE:])
         kinds.append(kind)
         points.append(p)
-        phases.append(phase)
+        phases.append(ph)
         scales.append(scale)
-
-    def run(a_d: np.ndarray, drive: np.ndarray) -> np.ndarray:
-        x = np.zeros(2 * n)
-        out = np.empty((window, 2 * n))
-        for k in range(window):
-            out[k] = x
-            x = a_d @ x + drive[k]
-        return out
-
-    pts = list(range(1, n + 1, step))
-    bar = None
-    if progress:
-        from rich.progress import Progress
-        bar = Progress(transient=True)
-        bar.start()
-        task = bar.add_task("fault signatures from the linear model", total=len(pts))
-    try:
-        for p in pts:
-            i = p - 1
-            for kind, factor in (("breakage", 0.0), ("jam", TEMPLATE_JAM_FACTOR)):
-                k, c = k0.copy(), c0.copy()
-                k[i] *= factor
-                c[i] *= factor
-                faulty = ChainModel(m0, k, c, res, radius, model.radius_tail_m)
-                a_f = faulty.A.toarray()
-                ad_f, bd_f = zoh(a_f, ((a_f - a_plant) @ z_ss)[:, None], dt)
-                traj = run(ad_f, np.broadcast_to(bd_f[:, 0], (window, 2 * n)))
-                h_out = {s: faulty.tension_output(detector.sensors[s]).toarray()
-                         for s in detector.sides}
-                scale = float(t_ss[i]) if kind == "breakage" else 1.0 - 1.0 / factor
-                record(kind, p, 0, scale, traj, h_out)
-            force = np.zeros(n)
-            force[i] -= 0.5
-            force[(i + 1) % n] -= 0.5
-            g = gd @ force * TEMPLATE_STUCK_N
-            for ph, rise in enumerate(rises):
-                t = (np.arange(window) + 0.5) * dt
-                level = np.ones(window) if rise <= 0 else np.minimum(1.0, t / rise)
-                record("stuck", p, ph, TEMPLATE_STUCK_N, run(ad, level[:, None] * g[None, :]))
-            if bar is not None:
-                bar.advance(task)
-    finally:
-        if bar is not None:
-            bar.stop()
+        caps.append(cap)
     sigs = list(_linear_responses(detector, dys, dus))
     sides = [side] * len(kinds)
     chans = [-1] * len(kinds)
@@ -269,6 +339,7 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
             chans.append(ch)
             phases.append(-1)
             scales.append(level)
+            caps.append((-np.inf, np.inf))
     meta = {"version": BANK_VERSION, "source": "linear model", "conveyor": conv.name,
             "sensors": detector.sensors, "window": window, "step": step,
             "onsets_s": [float(detector.arm_time_s)],
@@ -276,8 +347,10 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
             "stiffness_factor": detector.stiffness_factor,
             "mass_factor": detector.mass_factor,
             "drives": f"speed held (damper {DRIVE_HOLD_FACTOR:g} x the wave impedance)",
-            "stuck_rises_s": list(rises),
+            "stuck_rises_s": list(rises), "stuck_force_max": "twice the model's tension there",
+            "breakage_magnitude": list(BREAKAGE_MAGNITUDE), "slack": "links carry no compression",
             "template": {"jam_factor": TEMPLATE_JAM_FACTOR, "stuck_n": TEMPLATE_STUCK_N}}
     return Bank(np.array(kinds), np.array(sides), np.array(points, dtype=np.int64),
                 np.array(chans, dtype=np.int64), np.stack(sigs), np.array(scales, dtype=float),
-                dt, meta, np.array(phases, dtype=np.int64), np.stack(dds))
+                dt, meta, np.array(phases, dtype=np.int64), np.stack(dds),
+                np.array(caps, dtype=float).reshape(-1, 2))
