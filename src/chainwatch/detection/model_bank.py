@@ -86,7 +86,7 @@ MODEL_CLASSIFY_SAMPLES = 60
 BREAKAGE_MAGNITUDE = (0.5, 2.0)
 #: How long a model bank's classification may wait for the fault's type and place to settle
 #: (``DetectorSettings.place_defer_s``, s).
-MODEL_PLACE_DEFER_S = 0.03
+MODEL_PLACE_DEFER_S = 0.02
 #: Added to the blind time for a model bank's onset search (``cusum_search_s``, s).
 MODEL_SEARCH_MARGIN_S = 0.01
 
@@ -102,7 +102,8 @@ def blind_time_s(conveyor: Any, sensors: dict[str, list[int]], *,
     n = model.n
     k = model.stiffness_n_per_m
     if np.any(k <= 0):
-        raise ConfigError("model bank: a link of the description has zero stiffness")
+        raise ConfigError("model bank: a link of the description has zero stiffness (a broken "
+                          "link; --bank-source prototype)")
     hop = np.sqrt(model.mass_kg / k)  # across element j (0-based), about one link
     # witnesses as 0-based contact indices: the sensors, and the contacts beside each sprocket
     wit = {p - 1 for pts in sensors.values() for p in pts}
@@ -174,7 +175,7 @@ def model_settings(conveyor: Any, sensors: dict[str, list[int]], **factors: floa
                    ) -> dict[str, Any]:
     """Detector settings `chainwatch calibrate` gives a model bank unless told otherwise.
 
-    * ``place_defer_s`` = ``MODEL_PLACE_DEFER_S``: the classification waits up to 30 ms for
+    * ``place_defer_s`` = ``MODEL_PLACE_DEFER_S``: the classification waits up to 20 ms for
       the fault's type and place to settle (the model's signatures fit a fault's first
       single-sensor milliseconds at several places, and as a breakage or a stuck flight,
       alike).
