@@ -75,8 +75,8 @@ from chainwatch.detection.bank import (
 from chainwatch.errors import ConfigError
 
 __all__ = ["BREAKAGE_MAGNITUDE", "DRIVE_HOLD_FACTOR", "MODEL_CLASSIFY_SAMPLES",
-           "MODEL_PLACE_DEFER_S", "MODEL_SEARCH_MARGIN_S", "blind_time_s", "build_model_bank",
-           "model_settings", "model_window"]
+           "MODEL_PLACE_DEFER_S", "MODEL_SEARCH_MARGIN_S", "STUCK_FORCE_MAX", "blind_time_s",
+           "build_model_bank", "model_settings", "model_window"]
 
 #: The speed-holding damper of each drive, relative to the chain's wave impedance there.
 DRIVE_HOLD_FACTOR = 100.0
@@ -84,6 +84,9 @@ DRIVE_HOLD_FACTOR = 100.0
 MODEL_CLASSIFY_SAMPLES = 60
 #: Range of a model-bank breakage's magnitude (x the model's tension at its point).
 BREAKAGE_MAGNITUDE = (0.5, 2.0)
+#: Largest force of a model-bank stuck flight (x the model's tension at its point): beyond
+#: it the chain behind the flight goes slack (its tension falls by F / 2).
+STUCK_FORCE_MAX = 2.0
 #: How long a model bank's classification may wait for the fault's type and place to settle
 #: (``DetectorSettings.place_defer_s``, s).
 MODEL_PLACE_DEFER_S = 0.02
@@ -267,7 +270,8 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
         for ph, rise in enumerate(rises):
             level = np.ones(window) if rise <= 0 else np.minimum(1.0, t_mid / rise)
             specs.append(("stuck", p, ph, TEMPLATE_STUCK_N,
-                          (0.0, 2.0 * max(float(t_ss[i]), 0.0) / TEMPLATE_STUCK_N), 1.0, level))
+                          (0.0, STUCK_FORCE_MAX * max(float(t_ss[i]), 0.0) / TEMPLATE_STUCK_N), 1.0,
+                          level))
     bar = None
     if progress:
         from rich.progress import Progress
