@@ -1,4 +1,4 @@
-"""The hypothesis bank from the conveyor's linear model (``chainwatch.detection.model_bank``):
+"""The hypothesis bank from the conveyor's model (``chainwatch.detection.model_bank``):
 its signatures' physics (causality, signs, scales), its window, its refusals, and how it places
 faults on chainwatch's own prototype of a single-chain conveyor (physics it was not made from:
 Coulomb friction, scrapers as bodies, sprocket teeth, PI drives)."""
@@ -55,7 +55,7 @@ def test_blind_time_and_window_follow_the_wave_speed(tiny_bank):
     w = model_window(det.conveyor, det.sensors, det.dt)
     assert w == int(np.ceil(blind_time_s(det.conveyor, det.sensors) / det.dt)) \
         + MODEL_CLASSIFY_SAMPLES
-    assert bank.window == w and bank.meta["source"] == "linear model"
+    assert bank.window == w and bank.meta["source"] == "conveyor model"
     assert set(bank.point[bank.kind == "breakage"]) == set(range(1, 17))
 
 
@@ -134,7 +134,7 @@ def test_model_bank_places_faults_on_the_prototype():
     det = Detector(conv, sensors, 1e-3,
                    settings=DetectorSettings(**model_settings(conv, sensors)))
     calibrate(det, nominal, bank=build_model_bank)
-    assert det.raw_bank.meta["source"] == "linear model"
+    assert det.raw_bank.meta["source"] == "conveyor model"
     for rec in nominal:
         assert not det.run(rec).alarms
     t0 = 6.01
@@ -196,3 +196,15 @@ def test_bounded_magnitude_is_fitted_at_the_bound():
         assert fit.magnitude[0] == pytest.approx(min(max(m, 0.5), 2.0))
         assert glr_fit(free, w, np.array([0]), 20, min_energy=0.0).lam[0] == pytest.approx(
             m * m * den)
+
+
+def test_magnitude_range_survives_save_load_and_transforms(tiny_bank, tmp_path):
+    from chainwatch.detection.bank import load_bank
+
+    _, bank = tiny_bank
+    back = load_bank(bank.save(tmp_path / "b.npz"))
+    np.testing.assert_array_equal(back.magnitude_range, bank.magnitude_range)
+    brk = bank.kind == "breakage"
+    np.testing.assert_allclose(bank.magnitude_range[brk], [[0.5, 2.0]] * int(brk.sum()))
+    wired = bank.projected(np.eye(bank.signatures.shape[2])).with_drive(np.ones(4))
+    assert wired.magnitude_range is bank.magnitude_range

@@ -272,7 +272,7 @@ def register(group: click.Group) -> None:
                        "[default: 3 for the prototype's bank, 1 for the model's].")
     @click.option("--bank-source", type=click.Choice(["auto", "model", "prototype"]),
                   default="auto", show_default=True,
-                  help="Where the fault signatures come from: the conveyor's linear model "
+                  help="Where the fault signatures come from: the conveyor's model "
                        "(single-chain conveyors), or simulations of the virtual prototype "
                        "(twin chains: the model has no scrapers coupling them); auto picks "
                        "by the number of chains.")

@@ -1,35 +1,33 @@
-"""Hypothesis bank from the conveyor's linear model: fault signatures without the prototype.
+"""Hypothesis bank from the conveyor's model: fault signatures without the prototype.
 
 :func:`~chainwatch.detection.bank.build_bank` measures the chain-fault signatures on the virtual
 prototype, so they carry the prototype's own physics (its scrapers, teeth, drives and faults'
-shapes).  :func:`build_model_bank` derives them from the observer's own linear model of the
-description (:mod:`chainwatch.model`, eqs 1-6) instead, for a single-chain conveyor:
+shapes).  :func:`build_model_bank` derives them from the observer's own model of the
+description (:mod:`chainwatch.model`, eqs 1-4: its elements' masses, links and resistance)
+instead, for a single-chain conveyor:
 
 * **breakage** at contact point p: link p loses its stiffness and damping at the onset, from
-  the model's steady running (its tension T_p goes to zero).  A sensor on the broken link reads
-  zero from then on.  Scale: the model's steady tension T_p (N); fitted with a magnitude
-  within ``BREAKAGE_MAGNITUDE`` of it (``Bank.magnitude_range``): a breakage releases the
-  tension there, which the model knows to within its own error (the oracle plant's tuning
-  breakages: 0.85-1.12 x the model's tension), so a small sharp change (a stuck flight, or a
-  weak early fit of the search) is not a breakage.
+  the model's steady running.  A sensor on the broken link reads zero from then on.  Scale:
+  the model's steady tension T_p (N), fitted with a magnitude within ``BREAKAGE_MAGNITUDE``
+  of it (``Bank.magnitude_range``): a breakage releases the tension there, which the model
+  knows to within its own error, so a small sharp change (a stuck flight, or a weak early fit
+  of the onset search) is not a breakage.
 * **stuck** (a stuck scraper / flight) at p: a resisting force of ``TEMPLATE_STUCK_N`` at the
   contact (half on each of its two elements), rising linearly over each of ``stuck_rises_s``
   (the rise is a nuisance parameter, the bank's "phase"; a step by default as well as the
-  prototype's 0.1 s); scale ``TEMPLATE_STUCK_N``.  Fitted with a force of at most twice the
-  model's steady tension T_p there (``Bank.magnitude_range``): the force sends a drop of
-  F / 2 back along the chain behind the flight, which goes slack beyond that (as behind a
-  breakage), where the template, scaled linearly, no longer holds.
+  prototype's 0.1 s); scale ``TEMPLATE_STUCK_N``, fitted with a force of at most
+  ``STUCK_FORCE_MAX`` x T_p: the force sends a drop of F / 2 back along the chain behind the
+  flight, which goes slack beyond that (as behind a breakage), where the template, scaled
+  linearly, no longer holds.
 * **jam** at p: link p's stiffness and damping x ``TEMPLATE_JAM_FACTOR`` from the steady state
   (its tension x the factor at once); scale 1 - 1 / factor.
 
-The signatures are computed on the model's elements (masses, links, resistance of the
-description, eqs 1-4) with one physical limit the linear equations lack: a link carries no
-compression (a chain cannot push; T = max(0, k e + c (v_{i+1} - v_i))).  After a breakage the
-chain behind it, whose tension was below the released one (on the carrying strand everything
-towards the tail), goes slack instead of into compression; the linear model put the tension
-there below zero (-34 kN at sensor 19 of the oracle datasheet for a breakage at point 30), and
-its slack piece between a breakage and a held sprocket rang, so breakages near a sprocket were
-typed stuck flights and those beyond a sensor placed 4-6 points off.
+The model's equations are linear; its signature runs add the one physical limit they lack: a
+link carries no compression (a chain cannot push; T = max(0, k e + c (v_{i+1} - v_i)),
+:func:`_slack_run`).  After a breakage the chain behind it, whose tension was below the
+released one (on the carrying strand everything towards the tail), goes slack; the linear
+equations put its tension below zero, and the piece between a breakage and a held sprocket
+rang, so such a breakage fitted a stuck flight better than a breakage.
 
 The drives are speed-controlled (:class:`chainwatch.conveyor.Drive`); over the signature's
 window they are taken as *holding their speed*: each sprocket element gets a damper of
@@ -38,20 +36,19 @@ window they are taken as *holding their speed*: each sprocket element gets a dam
 the drive torque's change, which the observers are fed as they are fed the measured torques.
 Held speed is the limit of a stiff speed loop; with the sprocket left free (torque held) the
 drives' speeds swing several times what a speed-controlled drive shows, and the drive channels
-then misplace a breakage near a sprocket (the oracle plant: a breakage at point 10 fitted with
-a fifth of its magnitude, dominated by the tail drive's speed channel).
+then misplace a breakage near a sprocket.
 
-Each signature is the observers' whitened innovation response to the plant's sensor-tension
+Each signature is the observers' whitened innovation response to the runs' sensor-tension
 and torque differences (:func:`~chainwatch.detection.bank._linear_responses`, as for the
 prototype's bank), and the drive residual channels' response
-(:func:`~chainwatch.detection.calibration.drive_stream`).  No simulation is run: the bank costs
-one matrix exponential per breakage and jam position and takes seconds, so every contact point
-gets its hypotheses (``step`` 1) and the window can be as long as the conveyor needs
+(:func:`~chainwatch.detection.calibration.drive_stream`).  The runs are of the model's n
+elements, all hypotheses at once, and take seconds, so every contact point gets its
+hypotheses (``step`` 1) and the window can be as long as the conveyor needs
 (:func:`model_window`).  The sensor hypotheses are the same exact ones as the prototype bank's.
 
-A twin-chain conveyor is refused: the linear model is one chain loop, and the scrapers that
-couple two chains (and move a breakage's load onto the other chain within metres) are not in
-it; its bank is the prototype's.
+A twin-chain conveyor is refused: the model is one chain loop, and the scrapers that couple
+two chains (and move a breakage's load onto the other chain within metres) are not in it; its
+bank is the prototype's.
 """
 
 from __future__ import annotations
@@ -200,7 +197,7 @@ def model_settings(conveyor: Any, sensors: dict[str, list[int]], **factors: floa
 def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
                      stuck_rises_s: tuple[float, ...] = (0.0, TEMPLATE_STUCK_RISE_S),
                      progress: bool = False) -> Bank:
-    """The hypothesis bank of ``detector`` from its conveyor's linear model (module docstring).
+    """The hypothesis bank of ``detector`` from its conveyor's model (module docstring).
 
     Parameters
     ----------
@@ -345,7 +342,7 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
             phases.append(-1)
             scales.append(level)
             caps.append((-np.inf, np.inf))
-    meta = {"version": BANK_VERSION, "source": "linear model", "conveyor": conv.name,
+    meta = {"version": BANK_VERSION, "source": "conveyor model", "conveyor": conv.name,
             "sensors": detector.sensors, "window": window, "step": step,
             "onsets_s": [float(detector.arm_time_s)],
             "scraper_period_s": TrainingConfig().scraper_period_s(conv),
