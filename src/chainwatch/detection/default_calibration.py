@@ -1,16 +1,17 @@
-"""The simulation-based start: a detector calibrated on nominal prototype simulations of a
-conveyor description, for ``chainwatch detect`` without ``--calibration``.
+"""The simulation-based start: a detector calibrated on nominal prototype simulations of a conveyor
+description, for ``chainwatch detect`` without ``--calibration``.
 
-It is not a deployment calibration: its thresholds are fitted on the prototype's running, not
-on the face's.  The plan (:func:`default_plan`) follows the conveyor: each nominal run lasts
-twice the conveyor's settling estimate plus two arming windows (so the arming can be measured
-on its stationary second half), at least ``MIN_RUN_S``, at most ``MAX_RUN_S``; the hypothesis
-bank's positions are spaced so that its training runs stay within ``TRAINING_BUDGET_BODY_S``
-(:func:`~chainwatch.detection.bank.bank_step_within`).  The result is cached on disk
+It is not a deployment calibration: its thresholds are fitted on the prototype's running, not on
+the face's. The plan (:func:`default_plan`) follows the conveyor: each nominal run lasts twice
+the conveyor's settling estimate plus two arming windows (so the arming can be measured on its
+stationary second half), at least ``MIN_RUN_S``, at most ``MAX_RUN_S``. A single chain's
+hypothesis bank comes from its model (:mod:`chainwatch.detection.model_bank`, with its settings
+:func:`~chainwatch.detection.model_bank.model_settings`); a twin chain's from the training
+prototype, its positions spaced so that its training runs stay within ``TRAINING_BUDGET_BODY_S``
+(:func:`~chainwatch.detection.bank.bank_step_within`). The result is cached on disk
 (:func:`cache_dir`), keyed by the description, the layout, the sample rate, the settings, the
-plan, the package version and sources and the bank version; written atomically and checked
-when read (values, the bank's SHA-256, the key), and recomputed when a cached file is not
-usable.
+plan, the package version and sources and the bank version; written atomically and checked when
+read (values, the bank's SHA-256, the key), and recomputed when a cached file is not usable.
 """
 
 from __future__ import annotations
@@ -139,8 +140,11 @@ def start_notice(conveyor: Conveyor, plan: DefaultPlan) -> str:
     return (f"note: no --calibration: a simulation-based start, not a deployment calibration: "
             f"the detector is calibrated on {plan.runs} nominal simulations of "
             f"'{conveyor.name}' ({plan.runs} x {plan.run_s:g} s of chainwatch's own prototype, "
-            "coal-load swings) and its fault signatures on a training prototype, not on this "
-            "face's running; its false-alarm rate holds for the prototype, not for the face. "
+            "coal-load swings) and its fault signatures "
+            + ("from the conveyor's model" if conveyor.spec.num_chains == 1
+               else "on a training prototype")
+            + ", not on this face's running; its false-alarm rate holds for the prototype, "
+            "not for the face. "
             "For a deployment: record fault-free running of the face (an hour, its usual "
             "loads and speeds), `chainwatch calibrate CONVEYOR nominal*.parquet --out "
             "cal.json`, then `chainwatch detect ... --calibration cal.json`")
@@ -174,9 +178,13 @@ def default_detector(conveyor: Conveyor, sensors: dict[str, list[int]], dt: floa
     from chainwatch.detection.bank import bank_step_within, build_bank
     from chainwatch.detection.calibration import calibrate, nominal_recordings
     from chainwatch.detection.detector import Detector, DetectorSettings
+    from chainwatch.detection.model_bank import build_model_bank, model_settings
 
     plan = default_plan(conveyor, workers)
-    settings = DetectorSettings()
+    # a single chain's fault signatures come from its model (as `chainwatch calibrate`'s
+    # --bank-source auto), a twin chain's from the training prototype
+    model = conveyor.spec.num_chains == 1
+    settings = DetectorSettings(**(model_settings(conveyor, sensors) if model else {}))
     key = cache_key(conveyor, sensors, dt, settings, plan)
     label = re.sub(r"[^A-Za-z0-9_.-]", "_", conveyor.name)[:40].lstrip(".") or "conveyor"
     folder = cache_dir()
@@ -202,6 +210,8 @@ def default_detector(conveyor: Conveyor, sensors: dict[str, list[int]], dt: floa
     rate = 1.0 / dt
 
     def bank(d: Detector):
+        if model:
+            return build_model_bank(d, progress=progress)
         step = bank_step_within(conveyor, d.sensors, rate, d.arm_time_s,
                                 plan.training_budget_body_s, least=plan.least_bank_step)
         return build_bank(d, step=step, onset_s=d.arm_time_s, progress=progress,
