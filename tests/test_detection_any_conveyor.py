@@ -27,6 +27,7 @@ from chainwatch.detection.calibration import (
     settling_estimate_s,
 )
 from chainwatch.detection.detector import Detector, DetectorSettings
+from chainwatch.detection.model_bank import model_settings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 from chainwatch.recording import Recording, read_recording, write_recording
@@ -262,7 +263,9 @@ def test_a_damaged_cache_entry_is_recomputed(tmp_path, monkeypatch):
     assert again.arm_time_s == det.arm_time_s
     # the key: another layout, rate, setting or description is another entry
     plan = dc.default_plan(conv)
-    key = dc.cache_key(conv, sensors, 1e-3, DetectorSettings(), plan)
+    # a single chain: the model bank's settings (model_settings) are the start's
+    key = dc.cache_key(conv, sensors, 1e-3, DetectorSettings(**model_settings(conv, sensors)),
+                       plan)
     assert key == first["extra"]["default_calibration_key"]
     other = load_conveyor(SHORT)
     assert len({key, dc.cache_key(conv, {"left": [3, 12]}, 1e-3, DetectorSettings(), plan),
