@@ -11,9 +11,10 @@ The detector scales the drive part by the calibration's nominal sd and fits both
 (:meth:`Bank.with_drive`): with few tension sensors a chain fault far from all of them is seen
 by the drives first.
 
-Chain-fault signatures are measured on the virtual prototype, not derived from the linear
-single-chain model: the real plant is a double chain coupled by stiff scrapers, which moves a
-breakage's load onto the other chain within metres, and the linear model gets that wrong.  Each
+Here chain-fault signatures are measured on the virtual prototype, not derived from the linear
+single-chain model: a twin-chain plant is coupled by stiff scrapers, which moves a breakage's
+load onto the other chain within metres, and the linear model gets that wrong.  A single
+chain's signatures come from its model instead (:mod:`chainwatch.detection.model_bank`).  Each
 signature is the difference of the innovations of a faulty and a fault-free run with the same
 noise seed; the observer is linear, so the noise cancels exactly and what is left is the fault's
 response (including the plant's nonlinearity at that operating point).  The prototype used for
