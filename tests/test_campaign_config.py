@@ -237,6 +237,19 @@ def test_an_unreachable_scheduler_fails_fast_in_one_line(tmp_path, monkeypatch):
     assert not (tmp_path / "o").exists()  # nothing written for a campaign that never ran
 
 
+def _local_cluster(local_cluster, attempts: int = 3):
+    """An in-process dask cluster without workers; its start is retried: on a loaded worker
+    distributed's IO-loop thread can miss its own 10 s start-up wait (``assert loop is not
+    None`` in distributed.utils), which says nothing about the campaign under test."""
+    for k in range(attempts):
+        try:
+            return local_cluster(n_workers=0, processes=False, dashboard_address=":0")
+        except AssertionError:
+            if k == attempts - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
 def test_a_scheduler_without_workers_is_refused_and_one_with_a_worker_runs(tmp_path,
                                                                            monkeypatch):
     from dask.distributed import LocalCluster
@@ -245,7 +258,7 @@ def test_a_scheduler_without_workers_is_refused_and_one_with_a_worker_runs(tmp_p
     _quick_tasks(monkeypatch)
     cfg = cp.validate_config({"conveyor": "paper_lab", "q": [3], "model_error": [0.0],
                               "faults": ["breakage"], "runs_per_cell": 1, "nominal_runs": 0})
-    with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as cluster:
+    with _local_cluster(LocalCluster) as cluster:
         addr = cluster.scheduler_address
         with pytest.raises(ConfigError, match=rf"--scheduler '{addr}': no worker joined the "
                                               r"scheduler within 0.3 s; start one"):
