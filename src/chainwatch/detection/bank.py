@@ -468,6 +468,25 @@ def bank_step_within(conveyor: Conveyor, sensors: dict[str, list[int]], rate_hz:
     return step
 
 
+def sensor_hypotheses(detector: Any, window: int) -> tuple[list, ...]:
+    """The sensor-fault hypotheses of a bank: a bias step and a drift ramp on every channel,
+    the observers' exact linear responses (``detector.sensor_signature``).
+
+    Returns
+    -------
+    (signatures (W, C) each, drive differences (W, 4) zeros, kinds, sides, points, channels,
+    phases (-1), scales): one list per bank column, in the bank's order.
+    """
+    cols: tuple[list, ...] = ([], [], [], [], [], [], [], [])
+    for kind, level in (("sensor-bias", TEMPLATE_BIAS_N), ("sensor-drift", TEMPLATE_DRIFT_N_S)):
+        for c, (side, p) in enumerate(detector.channels):
+            row = (level * detector.sensor_signature(c, window, ramp=kind == "sensor-drift"),
+                   np.zeros((window, 4)), kind, side, p, c, -1, level)
+            for col, x in zip(cols, row, strict=True):
+                col.append(x)
+    return cols
+
+
 def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float | None = None,
                progress: bool = False, seed: int | None = None,
                twin_speed: tuple[float, ...] = (1.0,),
@@ -613,18 +632,9 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         if bar is not None:
             bar.stop()
     sigs = list(_linear_responses(detector, dys, dus))
-    # sensor hypotheses: exact linear responses of the observers
-    for kind, level in (("sensor-bias", TEMPLATE_BIAS_N), ("sensor-drift", TEMPLATE_DRIFT_N_S)):
-        for c, (side, p) in enumerate(detector.channels):
-            sigs.append(level * detector.sensor_signature(c, window,
-                                                          ramp=kind == "sensor-drift"))
-            dds.append(np.zeros((window, 4)))
-            kinds.append(kind)
-            sides.append(side)
-            pts.append(p)
-            chans.append(c)
-            phases.append(-1)
-            scales.append(level)
+    for acc, more in zip((sigs, dds, kinds, sides, pts, chans, phases, scales),
+                         sensor_hypotheses(detector, window), strict=True):
+        acc.extend(more)
     meta = {"version": BANK_VERSION, "conveyor": conv.name, "sensors": sensors,
             "window": window, "step": step, "onsets_s": [k / rate for k in k0s],
             "scraper_period_s": period, "twin_speed": sorted(twins),

@@ -60,14 +60,13 @@ import numpy as np
 from chainwatch.detection.bank import (
     _PRE,
     BANK_VERSION,
-    TEMPLATE_BIAS_N,
-    TEMPLATE_DRIFT_N_S,
     TEMPLATE_JAM_FACTOR,
     TEMPLATE_STUCK_N,
     TEMPLATE_STUCK_RISE_S,
     Bank,
     TrainingConfig,
     _linear_responses,
+    sensor_hypotheses,
 )
 from chainwatch.errors import ConfigError
 
@@ -330,18 +329,11 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
     sigs = list(_linear_responses(detector, dys, dus))
     sides = [side] * len(kinds)
     chans = [-1] * len(kinds)
-    for kind, level in (("sensor-bias", TEMPLATE_BIAS_N), ("sensor-drift", TEMPLATE_DRIFT_N_S)):
-        for ch, (sd, p) in enumerate(detector.channels):
-            sigs.append(level * detector.sensor_signature(ch, window,
-                                                          ramp=kind == "sensor-drift"))
-            dds.append(np.zeros((window, 4)))
-            kinds.append(kind)
-            sides.append(sd)
-            points.append(p)
-            chans.append(ch)
-            phases.append(-1)
-            scales.append(level)
-            caps.append((-np.inf, np.inf))
+    sensor = sensor_hypotheses(detector, window)
+    for acc, more in zip((sigs, dds, kinds, sides, points, chans, phases, scales), sensor,
+                         strict=True):
+        acc.extend(more)
+    caps.extend([(-np.inf, np.inf)] * len(sensor[0]))
     meta = {"version": BANK_VERSION, "source": "conveyor model", "conveyor": conv.name,
             "sensors": detector.sensors, "window": window, "step": step,
             "onsets_s": [float(detector.arm_time_s)],
