@@ -34,7 +34,7 @@ from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 from chainwatch.model import ChainModel
 from chainwatch.points import to_index, to_point
-from chainwatch.recording import Recording
+from chainwatch.recording import Recording, read_recording
 
 __all__ = [
     "MAX_RATE_HZ",
@@ -49,6 +49,7 @@ __all__ = [
     "check_sampling",
     "check_simulation",
     "check_size",
+    "read_screened",
     "running_tension_problem",
     "screen_recording",
     "steady_running_tension",
@@ -696,6 +697,14 @@ def available_memory_bytes() -> int | None:
     except (OSError, ValueError):
         pass
     return min(found) if found else None
+
+
+def read_screened(path: str | Path, conveyor: Conveyor, *, allow_other: bool = False
+                  ) -> tuple[Recording, list[str]]:
+    """Read the recording at ``path`` for ``conveyor`` (its contact count and chains, which
+    a measured file does not carry) and :func:`screen_recording` it, named by its path."""
+    rec = read_recording(path, n=conveyor.n, num_chains=conveyor.spec.num_chains)
+    return screen_recording(rec, conveyor, allow_other=allow_other, name=f"recording '{path}'")
 
 
 def check_size(n_values: float, *, what: str, options: str,

@@ -235,12 +235,12 @@ def demo(conveyor: str, out_dir: str) -> None:
 def estimate(conveyor: str, recording: str, sensors: tuple[str, ...], out: str, i0: int,
              plot_path: str | None, allow_other_conveyor: bool) -> None:
     """Estimate the tension at every contact point of CONVEYOR from RECORDING."""
-    from chainwatch.checks import screen_recording
+    from chainwatch.checks import read_screened
     from chainwatch.conveyor import load_conveyor
     from chainwatch.detection.cli import recording_inputs
     from chainwatch.fileio import check_command, check_suffix, existing_file
     from chainwatch.points import parse_layout
-    from chainwatch.recording import read_recording, sidecar_path
+    from chainwatch.recording import sidecar_path
     from chainwatch.tdea import estimate_recording, write_estimates
 
     check_suffix(out, (".parquet", ".pq", ".csv"), what="file of estimates")
@@ -249,9 +249,7 @@ def estimate(conveyor: str, recording: str, sensors: tuple[str, ...], out: str, 
     check_command([existing_file(conveyor), *recording_inputs(recording)],
                   [("--out", out), ("--out (its sidecar)", out_side), ("--plot", plot_path)])
     conv = load_conveyor(conveyor)
-    rec = read_recording(recording, n=conv.n, num_chains=conv.spec.num_chains)
-    rec, warned = screen_recording(rec, conv, allow_other=allow_other_conveyor,
-                                   name=f"recording '{recording}'")
+    rec, warned = read_screened(recording, conv, allow_other=allow_other_conveyor)
     echo_warnings(warned)
     est = estimate_recording(conv, rec, parse_layout(sensors, conv.n), i0=i0)
     echo_warnings(est.metadata.get("warnings", []))

@@ -9,17 +9,14 @@ __all__ = ["register"]
 
 
 def _read(conveyor: str, recordings: tuple[str, ...], allow_other: bool):
-    from chainwatch.checks import screen_recording
+    from chainwatch.checks import read_screened
     from chainwatch.cli import echo_warnings
     from chainwatch.conveyor import load_conveyor
-    from chainwatch.recording import read_recording
 
     conv = load_conveyor(conveyor)
     recs = []
     for p in recordings:
-        raw = read_recording(p, n=conv.n, num_chains=conv.spec.num_chains)
-        rec, warned = screen_recording(raw, conv, allow_other=allow_other,
-                                       name=f"recording '{p}'")
+        rec, warned = read_screened(p, conv, allow_other=allow_other)
         echo_warnings(warned)
         recs.append(rec)
     return conv, recs

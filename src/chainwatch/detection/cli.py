@@ -302,13 +302,12 @@ def register(group: click.Group) -> None:
                       out: str, mtbfa_h: float, bank_step: int | None, bank_source: str,
                       settings: tuple[str, ...], allow_other_conveyor: bool) -> None:
         """Calibrate the detector of CONVEYOR on fault-free NOMINAL recordings."""
-        from chainwatch.checks import check_same_rate, screen_recording
+        from chainwatch.checks import check_same_rate, read_screened
         from chainwatch.conveyor import load_conveyor
         from chainwatch.detection.bank import build_bank
         from chainwatch.detection.calibration import bank_path_for, calibrate
         from chainwatch.detection.detector import Detector
         from chainwatch.fileio import check_command, existing_file
-        from chainwatch.recording import read_recording
 
         if not (math.isfinite(mtbfa_h) and mtbfa_h > 0):
             raise ConfigError(f"--mtbfa-h: must be a finite number of hours > 0 (got {mtbfa_h})")
@@ -319,9 +318,7 @@ def register(group: click.Group) -> None:
         conv = load_conveyor(conveyor)
         recs = []
         for p in nominal:
-            raw = read_recording(p, n=conv.n, num_chains=conv.spec.num_chains)
-            rec, warned = screen_recording(raw, conv, allow_other=allow_other_conveyor,
-                                           name=f"recording '{p}'")
+            rec, warned = read_screened(p, conv, allow_other=allow_other_conveyor)
             for line in warned:
                 click.echo(f"warning: {line}", err=True)
             recs.append(rec)
@@ -402,21 +399,17 @@ def register(group: click.Group) -> None:
                    sensors: tuple[str, ...], out: str, baselines: bool,
                    plot_path: str | None, allow_other_conveyor: bool) -> None:
         """Detect, classify and locate chain faults in RECORDING."""
-        from chainwatch.checks import screen_recording
+        from chainwatch.checks import read_screened
         from chainwatch.conveyor import load_conveyor
         from chainwatch.detection.alarms import write_alarms
         from chainwatch.fileio import check_command, check_suffix, existing_file
-        from chainwatch.recording import read_recording
 
         check_suffix(plot_path, (".png",), label="--plot", what="plot (PNG)")
         check_command([existing_file(conveyor), *recording_inputs(recording),
                        *calibration_inputs(calibration)],
                       [("--out", out), ("--plot", plot_path)])
         conv = load_conveyor(conveyor)
-        rec, warned = screen_recording(read_recording(recording, n=conv.n,
-                                                      num_chains=conv.spec.num_chains), conv,
-                                       allow_other=allow_other_conveyor,
-                                       name=f"recording '{recording}'")
+        rec, warned = read_screened(recording, conv, allow_other=allow_other_conveyor)
         sens = _sensors_from(sensors, conv.n, rec.sensor_points)
         if calibration is None:  # before the long calibration; else once it is validated
             for line in warned:
