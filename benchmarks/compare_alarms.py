@@ -22,16 +22,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from _golden import FAULTS  # the golden set's faults
+
 PY = sys.executable
 LAYOUTS = {"q15": ",".join(str(p) for p in range(5, 146, 10)), "q3": "10,58,107"}
-FAULTS = [
-    "breakage:left:37@3.01", "breakage:right:100@3.21", "breakage:left:5@3.11",
-    "breakage:right:140@3.31", "breakage:left:73@3.05",
-    "stuck:left:20@3.01:30kN", "stuck:right:90@3.11:50kN", "stuck:left:120@3.21:20kN",
-    "jam:left:19@3.01:x2", "jam:right:60@3.11:x1.5",
-    "sensor-bias:left:{s}@3.01:20kN", "sensor-drift:right:{s}@3.01:50kN/s",
-    "sensor-stuck:left:{s}@3.01", "sensor-dropout:right:{s}@3.01",
-]
 
 
 def run(src: str, *args: str) -> None:

@@ -28,6 +28,22 @@ def pytest_unconfigure(config):
         shutil.rmtree(_CACHE_DIR, ignore_errors=True)
 
 
+@pytest.fixture(scope="session")
+def paper_lab_det15():
+    """paper_lab detector, 15 sensors a chain, calibrated as for the golden alarms."""
+    from _golden import paper_lab_detector
+
+    return paper_lab_detector(15)
+
+
+@pytest.fixture(scope="session")
+def paper_lab_det3():
+    """paper_lab detector, 3 sensors a chain, calibrated as for the golden alarms."""
+    from _golden import paper_lab_detector
+
+    return paper_lab_detector(3)
+
+
 @pytest.fixture
 def field_dict() -> dict:
     """The field_300m preset as a plain dict, for building variants."""

@@ -26,22 +26,10 @@ from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 
 
-def _calibrated(q: int) -> Detector:
-    """paper_lab detector with q sensors per chain, calibrated on 4 x 20 s nominal runs (with
-    2 x 12 s the thresholds, extrapolated to a 24 h MTBFA from 24 s, let a held-out run
-    alarm)."""
-    conv = load_conveyor("paper_lab")
-    pts = layout(conv.n, q)
-    d = Detector(conv, {"left": pts, "right": pts}, 1e-3)
-    # two scraper phases keep the bank cheap (the campaign measures four)
-    calibrate(d, nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
-              bank=lambda d: build_bank(d, step=4, window=40, training=TrainingConfig(phases=2)))
-    return d
-
-
 @pytest.fixture(scope="module")
-def det():
-    return _calibrated(15)
+def det(paper_lab_det15):
+    """paper_lab, 15 sensors a chain (the session's detector of the golden alarms)."""
+    return paper_lab_det15
 
 
 def _run(det, faults, seed, duration=2.35):
@@ -360,8 +348,9 @@ def test_held_out_nominal_run_with_other_noise_and_coal_has_no_alarm(det):
 
 # ---------------------------------------------------------------- drive residual channels
 @pytest.fixture(scope="module")
-def det3():
-    return _calibrated(3)
+def det3(paper_lab_det3):
+    """paper_lab, 3 sensors a chain (the session's detector of the golden alarms)."""
+    return paper_lab_det3
 
 
 def test_breakage_far_from_three_sensors_is_caught_by_the_drive_channels(det3):
