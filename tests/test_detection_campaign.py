@@ -123,20 +123,23 @@ def test_config_with_onsets_before_arming_is_refused(tmp_path):
         cp.load_config(cfg)
 
 
-SHIPPED = sorted((Path(__file__).resolve().parents[1] / "campaigns").glob("*.toml"))
+#: The configs a user runs (campaigns/) and the experiment configs behind the docs' figures
+#: (docs/campaigns/).
+_REPO = Path(__file__).resolve().parents[1]
+SHIPPED = sorted(p for d in ("campaigns", "docs/campaigns") for p in (_REPO / d).glob("*.toml"))
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
 def test_shipped_campaign_configs_are_valid(path):
-    """Every config in campaigns/ loads (no unknown key, valid ranges) and names a conveyor
-    that loads: a typo in one would otherwise show only when someone runs it."""
+    """Every config in campaigns/ and docs/campaigns/ loads (no unknown key, valid ranges) and
+    names a conveyor that loads: a typo in one would otherwise show only when someone runs it."""
     c = cp.load_config(path)
     assert load_conveyor(c["conveyor"]).n == 146
     assert c["calibration_runs"] >= 1 and c["calibration_run_s"] > 0
 
 
 def test_a_config_with_an_unknown_key_is_refused(tmp_path):
-    assert len(SHIPPED) >= 10, "campaigns/ not found next to tests/"
+    assert len(SHIPPED) >= 10, "campaigns/ and docs/campaigns/ not found next to tests/"
     cfg = tmp_path / "c.toml"
     cfg.write_text('conveyor = "paper_lab"\ncalibraton_runs = 40\n')
     with pytest.raises(ConfigError, match="unknown key 'calibraton_runs'"):
