@@ -11,21 +11,18 @@ chainwatch's full observer, as in ``benchmarks/oracle_estimation.py``; the runs 
 2. **Where the error is**: zeta_F (eq 10, contacts 1..73) max per 0.1 s from 0 to 3 s, and the
    RMS error (kN) per group of contacts in the 0.2 s windows from 0.6 to 1.6 s.
 3. **Open loop from rest on the datasheet plant** (``--scatter`` none, so its rest state,
-   160 kN uniform at standstill, is known exactly): each candidate time update driven by the
-   recorded shaft torques alone, no sensor, zeta_F max per 0.1 s.  ``linear`` is today's model
+   160 kN uniform at standstill, is known exactly): each time update driven by the recorded
+   shaft torques alone, no sensor, zeta_F max per 0.1 s.  ``linear`` is the linear model
    (eq 5: the Coulomb friction linearised at the steady speed as a viscous f_j v_j);
-   ``coulomb`` replaces it by each element's own smoothed Coulomb force
-   F_j tanh(v_j / v_eps) (F_j = f_j v0, v_eps = 0.01 m/s, chainwatch's prototype's value);
-   ``coulomb+slack`` also makes every link tension-only (force max(T_i, 0)).
-4. **Closed loop**: today's estimator against the same steady gain with the nonlinear time
-   update of 3 (``coulomb+slack``; the ring's mass-weighted mean speed pulled to the measured
-   chain speed by f_j (vbar - v_meas) so that it cannot drift) and with Coulomb only, on the
-   datasheet plant and the scatter seeds (401 tuning, 402 and 403 held out: reported, not
-   tuned on), max zeta_F over [1.0, 1.6) s, over t >= 1.6 s, t >= 2 s and the mean over
-   t >= 2 s.
-
-The nonlinear time update runs as a plain numpy loop (about 2 s per 6 s run); it is an
-experiment, not part of the package.
+   ``coulomb+slack`` the ``[estimator] time_update = "coulomb"`` update
+   (:mod:`chainwatch.coulomb_update`: each element's own smoothed Coulomb force
+   F_j tanh(v_j / v_eps), F_j = f_j v0, v_eps = 0.01 m/s, tension-only links, the ring's mean
+   speed held to the measured chain speed); ``coulomb`` the same with links that push when
+   compressed.
+4. **Closed loop**: the default estimator (``today``) against the same steady gain with the
+   ``coulomb+slack`` and ``coulomb`` updates, on the datasheet plant and the scatter seeds
+   (401 tuning, 402 and 403 held out: reported, not tuned on), max zeta_F over
+   [0.2, 1.0) s (the ramp), [1.0, 1.6) s, t >= 1.6 s, t >= 2 s and the mean over t >= 2 s.
 
     python benchmarks/oracle_ramp.py [--workdir /tmp/ramp_rec] [--seeds 401,402,403]
 """
@@ -41,20 +38,18 @@ from pathlib import Path
 import numpy as np
 
 from chainwatch.conveyor import load_conveyor
+from chainwatch.coulomb_update import CoulombUpdate, estimate_coulomb
 from chainwatch.discretise import zoh
 from chainwatch.fileio import strict_json, write_text
 from chainwatch.metrics import zeta_f
 from chainwatch.model import ChainModel
 from chainwatch.recording import Recording, read_recording
-from chainwatch.tdea import ObserverSetup, build_observer, drive_inputs, estimate_recording
+from chainwatch.tdea import build_observer, drive_inputs, estimate_recording, measured_chain_speed
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from oracle_estimation import DATASHEET, LAYOUTS, ORACLE, TUNING_SEED
 
 DURATION_S = 6.0
-#: Speed scale (m/s) of the smoothed Coulomb friction, chainwatch's own prototype's default
-#: (chainwatch.prototype.physics.PhysicsOptions.v_eps_m_s), not a value of the oracle's.
-V_EPS_M_S = 0.01
 #: A true tension at or below this (N) is a slack link.
 SLACK_N = 1.0
 WINDOW_S = 0.1
@@ -78,59 +73,30 @@ def _record(workdir: Path, scatter: int | None, layout: str) -> Path:
     return out
 
 
-class TimeUpdate:
-    """The ring's time update z[k+1] = f(z[k], u[k]) with a choice of friction and links.
+class _LinksPush(CoulombUpdate):
+    """The ``coulomb`` update with links that push when compressed (linear links): to tell
+    the friction's share from the slack's."""
 
-    ``friction``: ``"linear"`` (eq 5's viscous f_j v_j, exact ZOH) or ``"coulomb"``
-    (F_j tanh(v_j / v_eps) per element, F_j = f_j v0, held over the step with the elastic part's
-    exact ZOH); ``slack``: links tension-only (the compression of a link is taken off as a pair
-    of forces on its two elements, held over the step).  ``v_ref`` (m/s per step): with
-    Coulomb friction, the mass-weighted mean speed is pulled towards it by f_j (vbar - v_ref).
-    """
-
-    def __init__(self, model: ChainModel, v0: float, dt: float, friction: str, slack: bool):
-        n = model.n
-        self.n, self.friction, self.slack = n, friction, slack
-        self.f = model.resistance_n_s_per_m
-        self.fc = self.f * v0
-        self.w = model.mass_kg / model.mass_kg.sum()
-        base = model if friction == "linear" else ChainModel(
-            model.mass_kg, model.stiffness_n_per_m, model.damping_n_s_per_m, np.zeros(n),
-            model.radius_head_m, model.radius_tail_m)
-        forces = np.vstack([np.zeros((n, n)), np.diag(1.0 / model.mass_kg)])
-        self.ad, bg = zoh(base.A, np.hstack([base.B.toarray(), forces]), dt)
-        self.bd, self.gf = bg[:, :2], bg[:, 2:]
-        self.out = model.tension_output().toarray()
-
-    def tensions(self, z: np.ndarray) -> np.ndarray:
-        """Link tensions (N), tension-only if ``slack``."""
-        t = self.out @ z
-        return np.maximum(t, 0.0) if self.slack else t
-
-    def step(self, z: np.ndarray, u: np.ndarray, v_ref: float | None) -> np.ndarray:
-        n = self.n
-        force = np.zeros(n)
-        if self.slack:
-            comp = np.maximum(-(self.out @ z), 0.0)
-            force += comp - np.roll(comp, 1)  # +c on element i, -c on element i + 1
-        if self.friction == "coulomb":
-            v = z[n:]
-            force -= self.fc * np.tanh(v / V_EPS_M_S)
-            if v_ref is not None:
-                force -= self.f * (self.w @ v - v_ref)
-        return self.ad @ z + self.bd @ u + self.gf @ force
+    def forces(self, z: np.ndarray, speed_m_s: float,
+               tensions: np.ndarray | None = None) -> np.ndarray:
+        t = self.tensions(z) if tensions is None else tensions
+        slack = np.maximum(-t, 0.0)
+        return super().forces(z, speed_m_s, t) - slack + np.roll(slack, 1)
 
 
-def _run(update: TimeUpdate, u: np.ndarray, z0: np.ndarray, setup: ObserverSetup | None = None,
-         y: np.ndarray | None = None, v_ref: np.ndarray | None = None) -> np.ndarray:
-    """(T, n) tensions: open loop (no ``setup``) or filter form with ``setup``'s steady gain."""
+def _open_loop(model: ChainModel, update: CoulombUpdate | None, u: np.ndarray, z0: np.ndarray,
+               speed: np.ndarray, dt: float) -> np.ndarray:
+    """(T, n) tensions of ``update`` (None: the linear model, ZOH) driven by ``u`` alone."""
+    ad, bd = zoh(model.A, model.B, dt)
     z = z0.copy()
-    out = np.empty((u.shape[0], update.n))
+    out = np.empty((u.shape[0], model.n))
     for k in range(u.shape[0]):
-        if setup is not None:
-            z = z + setup.observer.gain @ (y[k] - setup.observer.h @ z)
-        out[k] = update.tensions(z)
-        z = update.step(z, u[k], None if v_ref is None else v_ref[k])
+        if update is None:
+            out[k] = model.tensions(z)
+            z = ad @ z + bd @ u[k]
+        else:
+            out[k] = np.maximum(update.tensions(z), 0.0)
+            z = update.step(z, u[k], float(speed[k]))
     return out
 
 
@@ -152,7 +118,8 @@ def _slack_spans(rec: Recording) -> dict[int, list[tuple[float, float]]]:
 
 
 def _score(z: np.ndarray, t: np.ndarray) -> dict[str, float]:
-    return {"after_ramp_0.6s": float(z[(t >= 1.0) & (t < 1.6)].max()),
+    return {"ramp_0.2_1.0": float(z[(t >= 0.2) & (t < 1.0)].max()),
+            "after_ramp_0.6s": float(z[(t >= 1.0) & (t < 1.6)].max()),
             "from_1.6": float(z[t >= 1.6].max()), "from_2": float(z[t >= 2.0].max()),
             "mean_from_2": float(z[t >= 2.0].mean())}
 
@@ -169,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     workdir = args.workdir
     conv = load_conveyor(DATASHEET)
-    v0, r = conv.chain_speed_m_s, conv.pitch_radius_m
+    v0 = conv.chain_speed_m_s
     faces: list[int | None] = [None] + [int(s) for s in args.seeds.split(",")]
     results: dict = {"slack": {}, "windows": {}, "error_kN": {}, "open_loop": {}, "closed": {}}
 
@@ -207,25 +174,30 @@ def main(argv: list[str] | None = None) -> int:
             for w, row in results["error_kN"][key].items():
                 print(f"     RMS error {w} s (kN): "
                       + ", ".join(f"{g} {v:.1f}" for g, v in row.items()))
-            updates = {name: TimeUpdate(setup.model, v0, 1.0 / rec.rate_hz, fr, sl)
-                       for name, fr, sl in (("linear", "linear", False),
-                                            ("coulomb", "coulomb", False),
-                                            ("coulomb+slack", "coulomb", True))}
+            dt = 1.0 / rec.rate_hz
+            v_meas = measured_chain_speed(rec, conv)
+            fs = conv.spec.estimator.friction_speed_m_s
+            updates = {"linear": None,
+                       "coulomb": _LinksPush.from_model(setup.model, v0, dt, fs),
+                       "coulomb+slack": CoulombUpdate.from_model(setup.model, v0, dt, fs)}
             if s is None and q == "15":
                 results["open_loop"] = {
-                    name: _windows(zeta_f(_run(upd, u[:2000], z0), true[:2000]), t[:2000], 2.0)
+                    name: _windows(zeta_f(_open_loop(setup.model, upd, u[:2000], z0, v_meas, dt),
+                                          true[:2000]), t[:2000], 2.0)
                     for name, upd in updates.items()}
                 print("3. open loop from rest (datasheet plant, recorded torques only), zeta_F max "
                       "per 0.1 s from 0 to 2 s:")
                 for name, row in results["open_loop"].items():
                     print(f"     {name:14s} " + " ".join(f"{x:.3f}" for x in row))
-            v_meas = 0.5 * (rec.drive["speed_head"] + rec.drive["speed_tail"]) * r
             closed = {"today": _score(z_today, t)}
-            for name in ("coulomb", "coulomb+slack"):
-                est = _run(updates[name], u, z0, setup, y, v_meas)
-                closed[name] = _score(zeta_f(est, true), t)
+            coul = estimate_recording(conv.replace(estimator={"time_update": "coulomb"}), rec,
+                                      cache=None)
+            closed["coulomb+slack"] = _score(zeta_f(coul.tensions["left"], true), t)
+            pushing = estimate_coulomb(setup.observer, updates["coulomb"], y, u, v_meas, z0=z0)
+            closed["coulomb"] = _score(zeta_f(pushing.tensions, true), t)
             results["closed"][key] = closed
-            print(f"4. {key}: max zeta_F [1.0,1.6) s / t >= 1.6 / t >= 2 / mean t >= 2")
+            print(f"4. {key}: max zeta_F [0.2,1.0) s (ramp) / [1.0,1.6) s / t >= 1.6 / t >= 2"
+                  " / mean t >= 2")
             for name, sc in closed.items():
                 print(f"     {name:14s} " + " / ".join(f"{v:.4f}" for v in sc.values()), flush=True)
     if args.json:

@@ -132,6 +132,8 @@ NO_EFFECT = {
     "name": "a label: written to the recording's metadata, no physics",
     "description": "free text: no physics",
     "sources": "where the values come from: no physics",
+    "estimator.time_update": "how chainwatch's estimator predicts: not the face's physics",
+    "estimator.friction_speed_m_s": "a setting of that prediction: not the face's physics",
 }
 
 
@@ -513,12 +515,13 @@ def check_quantum(**changes) -> Callable[[], None]:
 
 
 def check_labels(field: str) -> Callable[[], None]:
-    """A label changes nothing the prototype computes."""
+    """A label (or an estimator setting) changes nothing the prototype computes."""
 
     def run() -> None:
         value = {"name": "renamed", "description": "other text",
-                 "sources": {"chain": "somewhere else"}}[field]
-        d = _changed(BASE, **{field: value})
+                 "sources": {"chain": "somewhere else"}, "estimator.time_update": "coulomb",
+                 "estimator.friction_speed_m_s": 0.05}[field]
+        d = _changed(BASE, **{field.replace(".", "__"): value})
         a = _run(d, 0.4, seed=3)
         b = _run(BASE, 0.4, seed=3)
         assert np.array_equal(a.true_tensions("left"), b.true_tensions("left"))
@@ -567,6 +570,8 @@ CHECKS: dict[str, Callable[[], None]] = {
     "name": check_labels("name"),
     "description": check_labels("description"),
     "sources": check_labels("sources"),
+    "estimator.time_update": check_labels("estimator.time_update"),
+    "estimator.friction_speed_m_s": check_labels("estimator.friction_speed_m_s"),
     "n_elements": check_n_elements,
     "num_chains": check_num_chains,
     "chain.wire_diameter_m": check_quantum(chain__wire_diameter_m=0.030),

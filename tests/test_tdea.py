@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -11,6 +12,7 @@ from click.testing import CliRunner
 
 from chainwatch.cli import cli
 from chainwatch.conveyor import load_conveyor
+from chainwatch.coulomb_update import CoulombUpdate
 from chainwatch.errors import ConfigError
 from chainwatch.metrics import zeta_f
 from chainwatch.prototype import simulate
@@ -110,3 +112,71 @@ def test_estimate_cli_round_trip(tmp_path, field_run):
     assert bad.exit_code == 2 and "tension_left_12" in bad.output
     assert "Traceback" not in bad.output
     assert read_recording(path).n == 146
+
+
+# --------------------------------------------------------------------- the coulomb time update
+def test_coulomb_update_holds_the_steady_state():
+    """A ring running uniformly at v0 under the steady torques stays so under the update: each
+    element's Coulomb force F_j tanh(v0 / v_eps) is the linear model's f_j v0."""
+    conv = load_conveyor("field_300m")
+    model = observer_model(conv)
+    v0 = conv.chain_speed_m_s
+    u = model.steady_torques(v0, conv.torque_shares)
+    z = model.steady_state(u, conv.spec.tension.pretension_n)
+    assert model.tensions(z).min() > 0
+    nxt = CoulombUpdate.from_model(model, v0, 1e-3, 0.01).step(z, u, v0)
+    scale = np.abs(model.tensions(z)).max()
+    np.testing.assert_allclose(model.tensions(nxt), model.tensions(z), rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(nxt[model.n:], v0, rtol=1e-9)
+
+
+def test_coulomb_update_links_carry_no_compression():
+    """The update's forces turn the linear tensions' forces into those of max(T, 0): a
+    compressed link pushes neither of its elements, and the other elements feel nothing."""
+    conv = load_conveyor("field_300m")
+    model = observer_model(conv)
+    k = model.stiffness_n_per_m
+    z = model.rest_state(conv.spec.tension.pretension_n)
+    z[[2, 39]] = -0.5 * conv.spec.tension.pretension_n / k[[2, 39]]  # links 3 and 40 compressed
+    t_lin = model.tensions(z)
+    assert np.sum(t_lin < 0) == 2
+    force = CoulombUpdate.from_model(model, conv.chain_speed_m_s, 1e-3, 0.01).forces(z, 0.0)
+    d = model.D
+    np.testing.assert_allclose(-(d.T @ t_lin) + force, -(d.T @ np.maximum(t_lin, 0.0)),
+                               rtol=0, atol=1e-9 * np.abs(t_lin).max())
+    assert set(np.flatnonzero(force)) == {2, 3, 39, 40}
+
+
+def test_coulomb_time_update_on_the_prototype(field_run):
+    """chainwatch's prototype (smoothed Coulomb friction per body, tension-only links) is
+    estimated better by the ``coulomb`` update through the start-up and after it, where the
+    linear update misses (its carrying strand goes slack at the tail after the ramp)."""
+    conv, rec = field_run
+    truth = rec.true_tensions("left")
+    t = rec.time - rec.time[0]
+    assert (truth[:, 0] <= 1.0).any()  # the slack the linear model cannot follow
+    z = {}
+    for mode in ("linear", "coulomb"):
+        est = estimate_recording(conv.replace(estimator={"time_update": mode}), rec,
+                                 {"left": [10, 30, 50, 70]})
+        assert est.metadata["time_update"] == mode
+        z[mode] = zeta_f(est.tensions["left"], truth)
+    ramp, after = (t >= 0.2) & (t < 0.9), t >= 1.5
+    assert est.tensions["left"].min() >= 0.0  # the coulomb update's links carry no compression
+    assert z["coulomb"][ramp].max() < 0.04 < z["linear"][ramp].max()
+    assert z["coulomb"][after].max() < 0.045 < z["linear"][after].max()
+
+
+def test_coulomb_time_update_refusals(field_run):
+    """The ``coulomb`` update runs the full observer only and needs the drive speeds."""
+    conv, rec = field_run
+    cc = conv.replace(estimator={"time_update": "coulomb"})
+    with pytest.raises(ConfigError, match="full observer only"):
+        estimate_recording(cc, rec, {"left": [10, 30, 50, 70]}, i0=2)
+    drive = dict(rec.drive)
+    drive["speed_tail"] = drive["speed_tail"].copy()
+    drive["speed_tail"][5] = np.nan
+    with pytest.raises(ConfigError, match="not finite at row 5"):
+        estimate_recording(cc, dataclasses.replace(rec, drive=drive), {"left": [10, 30, 50, 70]})
+    with pytest.raises(ConfigError, match="time_update"):
+        conv.replace(estimator={"time_update": "coulomb-ish"})

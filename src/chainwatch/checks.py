@@ -233,16 +233,16 @@ def check_running_tension(conveyor: Conveyor) -> None:
 
 
 # --------------------------------------------------------------------- recording vs conveyor
-_IGNORED = ("name", "description", "sources")
+_IGNORED = ("name", "description", "sources", "estimator")
 
 
 def _canonical(data: Mapping[str, Any]) -> dict[str, Any]:
     """Flat ``{dotted.field: value}`` of a description, with the derived values filled in.
 
-    The name, free text and sources are left out, as is the sensor layout (a recording
-    carries its own sensor points); alternative fields (loop or element length, the element
-    lengths, default stiffness, breaking force, pitch radius and per-strand friction) are
-    compared by their derived values.
+    The name, free text, sources and estimator settings are left out, as is the sensor
+    layout (a recording carries its own sensor points); alternative fields (loop or element
+    length, the element lengths, default stiffness, breaking force, pitch radius and
+    per-strand friction) are compared by their derived values.
     """
     try:
         conv = Conveyor.from_dict(dict(data))

@@ -53,6 +53,9 @@ A description looks like this (every table and field is documented on its model 
     noise_n = 2000.0
     sample_rate_hz = 1000.0
 
+    [estimator]                    # optional: how the estimator predicts (see Estimator)
+    time_update = "coulomb"        # default "linear"
+
     [[element]]                    # per-element overrides (wear, faults, lengths)
     index = 37
     stiffness_n_per_m = 2.0e7
@@ -380,6 +383,33 @@ class Sensors(_Strict):
         default_factory=dict)
 
 
+class Estimator(_Strict):
+    """How chainwatch's estimator predicts the ring between two samples (a choice of the
+    estimator, not a property of the face: a recording made with another choice is the same
+    face).
+
+    Attributes
+    ----------
+    time_update : ``"linear"`` (default): the linear model of eq (5), whose resistance is the
+        Coulomb friction linearised at the steady speed (a viscous f_j v_j); every observer,
+        full or lumped, runs it compiled.  ``"coulomb"``: the full observer predicts with each
+        element's own smoothed Coulomb force F_j tanh(v_j / ``friction_speed_m_s``)
+        (F_j = f_j v0, the description's Coulomb force) and tension-only links (a link
+        carries no compression), the ring's mass-weighted mean speed held to the measured
+        chain speed by f_j (vbar - v_meas); its gain is the linear design's
+        (:mod:`chainwatch.coulomb_update`).  Full observer only (``i0 = 1``), with the
+        measured drive speeds; a plain loop, about 0.1-0.2 ms per sample.  It chooses the
+        prediction of :func:`chainwatch.tdea.estimate_recording` (``chainwatch estimate``):
+        fault detection, ``validate``, ``fit`` and ``reproduce`` run their observers with the
+        linear update whatever it says.
+    friction_speed_m_s : speed scale v_eps (m/s) of the smoothed Coulomb law
+        tanh(v / v_eps) of ``time_update = "coulomb"``.
+    """
+
+    time_update: Literal["linear", "coulomb"] = "linear"
+    friction_speed_m_s: Positive = 0.01
+
+
 class ElementOverride(_Strict):
     """Per-element values that replace the uniform ones for element ``index`` (1..n).
 
@@ -418,6 +448,7 @@ class ConveyorSpec(_Strict):
     tension: Tension
     sensors: Sensors = Field(default_factory=Sensors)
     element: list[ElementOverride] = Field(default_factory=list)
+    estimator: Estimator = Field(default_factory=Estimator)
     sources: dict[str, str] = Field(default_factory=dict)
 
     @field_validator("n_elements")

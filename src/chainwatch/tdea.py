@@ -11,6 +11,11 @@ the number of chains (the two chains of a double-chain conveyor share each sproc
 equally in the model); Y = the measured tensions (N) at the chosen sensor points.  The observer
 runs at the recording's sample interval with exact ZOH matrices.
 
+Prediction between samples: the linear model of eq (5) (default), or with
+``[estimator] time_update = "coulomb"`` in the description each element's own smoothed
+Coulomb friction and tension-only links (:mod:`chainwatch.coulomb_update`, full observer only;
+it uses the measured drive speeds as well).
+
 Initial state: a recording that starts at standstill (head speed below 1 % of the set-point)
 starts from the rest state at the configured pretension; otherwise from the steady state at the
 first sample's chain speed and the configured pretension.  Either way the observer converges
@@ -23,6 +28,7 @@ metadata (key ``chainwatch``; sidecar ``<file>.json`` for CSV).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +37,7 @@ import numpy as np
 
 from chainwatch.cache import DesignCache, default_cache
 from chainwatch.conveyor import Conveyor
+from chainwatch.coulomb_update import CoulombUpdate, estimate_coulomb
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
 from chainwatch.model import ChainModel
@@ -46,6 +53,7 @@ __all__ = [
     "default_noise",
     "drive_inputs",
     "estimate_recording",
+    "measured_chain_speed",
     "observer_model",
     "outlier_gate_n",
     "write_estimates",
@@ -173,6 +181,39 @@ def drive_inputs(recording: Recording, num_chains: int) -> np.ndarray:
     return np.column_stack([d["torque_head"], d["torque_tail"]]) / num_chains
 
 
+def measured_chain_speed(recording: Recording, conveyor: Conveyor) -> np.ndarray:
+    """(T,) the measured chain speed (m/s): the mean of the head and tail sprocket speeds
+    times the pitch radius."""
+    d = recording.drive
+    return 0.5 * (np.asarray(d["speed_head"]) + np.asarray(d["speed_tail"])) \
+        * conveyor.pitch_radius_m
+
+
+def _time_update(conveyor: Conveyor, recording: Recording, i0: int,
+                 dt: float) -> Callable[[ChainModel], CoulombUpdate] | None:
+    """None for the linear time update; for ``estimator.time_update = "coulomb"`` the maker of
+    the :class:`CoulombUpdate` of an observer's model (full observer only, measured drive
+    speeds needed)."""
+    est = conveyor.spec.estimator
+    if est.time_update == "linear":
+        return None
+    if i0 != 1:
+        raise ConfigError(f"estimator.time_update = 'coulomb' runs the full observer only (i0 = "
+                          f"1, got i0 = {i0}); use time_update = 'linear' for a lumped one")
+    speed = measured_chain_speed(recording, conveyor)
+    bad = np.flatnonzero(~np.isfinite(speed))
+    if bad.size:
+        raise ConfigError(f"recording: speed_head / speed_tail not finite at row {int(bad[0])}: "
+                          "estimator.time_update = 'coulomb' needs the measured drive speeds at "
+                          "every sample")
+
+    def make(model: ChainModel) -> CoulombUpdate:
+        return CoulombUpdate.from_model(model, conveyor.chain_speed_m_s, dt,
+                                        est.friction_speed_m_s)
+
+    return make
+
+
 def _start_state(setup: ObserverSetup, conveyor: Conveyor, recording: Recording,
                  u: np.ndarray) -> np.ndarray:
     model = setup.model
@@ -250,7 +291,10 @@ def estimate_recording(
     A reading that is not finite (NaN, inf) is a missing sample; a reading whose innovation
     exceeds :func:`outlier_gate_n` is refused as implausible and treated as missing too.  A
     sensor that delivered no sample at all is left out of its side's observer with a warning;
-    a side none of whose sensors delivered one is an error.
+    a side none of whose sensors delivered one is an error.  The description's
+    ``estimator.time_update`` chooses the prediction between samples: the linear model's
+    (default) or ``"coulomb"`` (each element's own Coulomb friction and tension-only links,
+    :mod:`chainwatch.coulomb_update`; full observer only, with the measured drive speeds).
 
     Parameters
     ----------
@@ -263,18 +307,19 @@ def estimate_recording(
     Returns
     -------
     Estimates
-        Its metadata holds ``gate_n`` (N), ``warnings`` (one line each: a sensor left out, or
-        readings refused or not finite, and what to do) and per side ``sensors`` (the points
-        used), ``sensors_without_data`` (points left out: no sample), ``samples`` (T) and,
-        per sensor used (``tension_<side>_<i>``), ``missing_samples`` (NaN),
-        ``non_finite_samples`` (inf) and ``gated_samples`` (refused by the gate), with the
-        observer's design summary.
+        Its metadata holds ``time_update``, ``gate_n`` (N), ``warnings`` (one line each: a
+        sensor left out, or readings refused or not finite, and what to do) and per side
+        ``sensors`` (the points used), ``sensors_without_data`` (points left out: no
+        sample), ``samples`` (T) and, per sensor used (``tension_<side>_<i>``),
+        ``missing_samples`` (NaN), ``non_finite_samples`` (inf) and ``gated_samples``
+        (refused by the gate), with the observer's design summary.
 
     Raises
     ------
     ConfigError
-        For a recording of another conveyor, a sensor without its column, or a side whose
-        sensors all delivered no sample (nothing to estimate from).
+        For a recording of another conveyor, a sensor without its column, a side whose
+        sensors all delivered no sample (nothing to estimate from), or the ``coulomb`` time
+        update asked of a lumped observer (i0 > 1) or without finite drive speeds.
     """
     if recording.n != conveyor.n:
         raise ConfigError(
@@ -314,9 +359,11 @@ def estimate_recording(
                         y[:, alive])
     dt = 1.0 / recording.rate_hz
     u = drive_inputs(recording, conveyor.spec.num_chains)
+    update = _time_update(conveyor, recording, i0, dt)
     out: dict[str, np.ndarray] = {}
     setups: dict[str, ObserverSetup] = {}
     meta: dict[str, Any] = {"format": "chainwatch-estimates", "conveyor_name": conveyor.name,
+                            "time_update": conveyor.spec.estimator.time_update,
                             "i0": i0, "stiffness_factor": stiffness_factor,
                             "mass_factor": mass_factor, "gate_n": gate, "sides": {},
                             "warnings": warnings}
@@ -328,7 +375,12 @@ def estimate_recording(
         setup = build_observer(conveyor, points, dt, i0=i0, stiffness_factor=stiffness_factor,
                                mass_factor=mass_factor, noise=noise, cache=cache)
         z0 = _start_state(setup, conveyor, recording, u)
-        res = estimate(setup.observer, y, u, z0=z0, gate_n=gate)
+        if update is None:
+            res = estimate(setup.observer, y, u, z0=z0, gate_n=gate)
+        else:
+            res = estimate_coulomb(setup.observer, update(setup.model), y, u,
+                                   measured_chain_speed(recording, conveyor), z0=z0,
+                                   gate_n=gate)
         out[side] = res.tensions
         setups[side] = setup
         names = [f"tension_{side}_{p}" for p in points]
