@@ -41,7 +41,7 @@ def test_calibrate_settings_are_parsed_by_their_field_type():
     assert parse_settings(["arm_time_s=4.5"]).arm_time_s == 4.5
     for bad, msg in ((["innov_ar_order"], "is not NAME=VALUE"),
                      (["nope=1"], "unknown setting 'nope'"),
-                     (["arm_time_s=nan"], "settings.arm_time_s: must be a number"),
+                     (["arm_time_s=nan"], "settings.arm_time_s: must be a finite number"),
                      (["innov_ar_order=4.5"], "innov_ar_order: '4.5' is not an integer"),
                      (["adapt_scale=maybe"], "adapt_scale: 'maybe' is not true or false"),
                      (["innov_ar_order=-3"], "innov_ar_order: must be an integer")):

@@ -21,7 +21,8 @@ from chainwatch.detection.calibration import (
     nominal_recordings,
 )
 from chainwatch.detection.campaign import _ring_dist, layout, poisson_upper
-from chainwatch.detection.detector import Detector, DetectorSettings, arc_centre
+from chainwatch.detection.detector import Detector, arc_centre
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 
@@ -64,7 +65,6 @@ def test_nominal_paths_are_the_paths_the_calibration_fitted(det):
 
 def test_range_widen_widens_the_point_range_and_keeps_the_point(det):
     # range_widen adds points to both ends of the range; the point and the type stay
-    import dataclasses
 
     rec = simulate(det.conveyor, 2.35, 1000.0, 21, sensors=det.sensors,
                    faults=["breakage:right:60@2.0"])
@@ -72,7 +72,7 @@ def test_range_widen_widens_the_point_range_and_keeps_the_point(det):
     try:
         got = {}
         for widen in (0, 2):
-            det.settings = dataclasses.replace(keep, range_widen=widen)
+            det.settings = keep.replace(range_widen=widen)
             got[widen] = det.run(rec).alarms[0]
     finally:
         det.settings = keep
@@ -80,7 +80,7 @@ def test_range_widen_widens_the_point_range_and_keeps_the_point(det):
     assert (a.type, a.side, a.point) == (b.type, b.side, b.point)
     assert (b.point_low, b.point_high) == (a.point_low - 2, a.point_high + 2)
     with pytest.raises(ConfigError, match="range_widen"):
-        dataclasses.replace(keep, range_widen=-1)
+        keep.replace(range_widen=-1)
 
 
 def test_breakage_between_scrapers_with_no_sensor_is_a_chain_fault(det):
@@ -376,16 +376,15 @@ def test_breakage_far_from_three_sensors_is_caught_by_the_drive_channels(det3):
 
 
 def test_chain_alarm_waits_for_its_side_to_settle_but_no_longer_than_side_defer_s(det3):
-    import dataclasses
 
     onset = det3.arm_time_s + 0.25
     rec = simulate(det3.conveyor, onset + 0.3, 1000.0, 3, sensors=det3.sensors,
                    faults=[f"breakage:right:143@{onset:.3f}"])
     base = det3.settings
     try:
-        det3.settings = dataclasses.replace(base, side_confidence=1e-9)  # always settled
+        det3.settings = base.replace(side_confidence=1e-9)  # always settled
         a0 = det3.run(rec).alarms[0]
-        det3.settings = dataclasses.replace(base, side_confidence=1.0)  # never settled
+        det3.settings = base.replace(side_confidence=1.0)  # never settled
         a1 = det3.run(rec).alarms[0]
     finally:
         det3.settings = base
@@ -555,18 +554,17 @@ def test_jam_statistic_is_the_best_jam_glr_of_the_window(det):
     # the rank kept holds 99.5 % of all jam signature energy, >= ~80 % of each one's
     assert 0.8 * exact[k] <= j[k] <= 1.05 * exact[k]
     assert np.all(j >= 0) and np.abs(j - exact).max() <= 0.2 * exact.max()
-    assert t[k] - win + 1 == pytest.approx(100, abs=det.settings.jam_stride)
+    assert t[k] - win + 1 == pytest.approx(100, abs=det.windows.jam_stride)
 
 
 def _with_settings(d: Detector, **changes) -> Detector:
     """A copy of ``d`` (same observers, calibration and bank) with ``changes`` to its
     settings (and its own matched-filter cache)."""
     import copy
-    import dataclasses
 
     out = copy.copy(d)
     out.__dict__["_filter_cache"] = {}
-    out.settings = dataclasses.replace(d.settings, **changes)
+    out.settings = d.settings.replace(**changes)
     return out
 
 
@@ -597,7 +595,7 @@ def test_long_jam_statistic_is_the_best_glr_of_its_span_with_the_baseline_remove
     w[tau0:tau0 + span] += np.sqrt(300.0 / float((tpl * tpl).sum())) * tpl  # a GLR of ~300
     k_floor, n_base = 100, round(d.settings.jam_baseline_s / d.dt)
     t, j = d.jam_statistic(w, 900, None, k_floor)
-    assert t[0] == 900 + span - 1 and np.all(np.diff(t) == d.settings.jam_stride)
+    assert t[0] == 900 + span - 1 and np.all(np.diff(t) == d.windows.jam_stride)
     den = np.einsum("hkc,hkc->h", s, s) + (span - win) * np.einsum("hc,hc->h", level, level)
     exact = []
     for end in t:
@@ -609,7 +607,7 @@ def test_long_jam_statistic_is_the_best_glr_of_its_span_with_the_baseline_remove
     exact = np.array(exact)
     k = int(np.argmax(j))
     assert exact.max() > 150 and exact[k] == pytest.approx(exact.max())
-    assert t[k] - span + 1 == pytest.approx(tau0, abs=d.settings.jam_stride)
+    assert t[k] - span + 1 == pytest.approx(tau0, abs=d.windows.jam_stride)
     # the low-rank filter keeps 99.5 % of the jam signatures' energy (>= ~80 % of each one's)
     assert 0.8 * exact[k] <= j[k] <= 1.05 * exact[k]
     assert np.all(j >= 0) and np.abs(j - exact).max() <= 0.2 * exact.max()
@@ -1222,7 +1220,7 @@ def test_innovation_time_whitening_is_the_same_in_calibration_and_detection():
     # the detector then filters its innovations, its bank (not the saved raw bank) and its
     # statistics alike, so on the calibration's own runs the paths reach exactly the maxima
     # the thresholds were fitted on; a breakage is still typed and sided
-    from chainwatch.detection.detector import DetectorSettings
+    from chainwatch.detection.settings import DetectorSettings
 
     d, cal, runs = _small_calibrated(DetectorSettings(innov_ar_order=4))
     conv = d.conveyor
@@ -1245,12 +1243,12 @@ def test_innovation_nuisance_directions_are_fitted_and_projected_out_alike():
     # (before the time-whitening filters): exact on the calibration's own runs, and a breakage
     # is still typed and sided
     from chainwatch.detection.calibration import nuisance_projection
-    from chainwatch.detection.detector import DetectorSettings
+    from chainwatch.detection.settings import DetectorSettings
 
-    with pytest.raises(ConfigError, match="innov_nuisance_window"):
-        DetectorSettings(innov_nuisance_window=1)
+    with pytest.raises(ConfigError, match="innov_nuisance_window_s"):
+        DetectorSettings(innov_nuisance_window_s=0.0)
     d, cal, runs = _small_calibrated(DetectorSettings(
-        innov_nuisance_rank=1, innov_nuisance_window=50, innov_ar_order=4))
+        innov_nuisance_rank=1, innov_nuisance_window_s=0.05, innov_ar_order=4))
     conv = d.conveyor
     for side in ("left", "right"):
         u = np.asarray(cal.norm["innov_nuisance"][side])
@@ -1284,20 +1282,19 @@ def test_innovation_nuisance_directions_are_fitted_and_projected_out_alike():
 
 def test_fault_tests_are_the_best_glr_of_their_kind_and_are_calibrated_with_the_others(
         det3, tmp_path):
-    # settings.break_window / stuck_window: two more tests, the matched filters of the bank's
+    # settings.break_window_s / stuck_window_s: two more tests, the matched filters of the bank's
     # breakage and stuck hypotheses over their first samples (every sample), calibrated on the
     # same nominal runs with their shares of the false-alarm budget; the other tests'
     # thresholds rise with the budget shared two ways more, and nothing else about them changes
-    import dataclasses
 
-    from chainwatch.detection.detector import DetectorSettings
+    from chainwatch.detection.settings import DetectorSettings
 
-    for name in ("break_window", "stuck_window"):
+    for name in ("break_window_s", "stuck_window_s"):
         with pytest.raises(ConfigError, match=name):
             DetectorSettings(**{name: -1})
     conv = det3.conveyor
     d = Detector(conv, det3.sensors, 1e-3,
-                 settings=DetectorSettings(break_window=15, stuck_window=40))
+                 settings=DetectorSettings(break_window_s=0.015, stuck_window_s=0.040))
 
     def runs():
         return nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0))
@@ -1329,7 +1326,7 @@ def test_fault_tests_are_the_best_glr_of_their_kind_and_are_calibrated_with_the_
     assert set(checks) == set(paths[0]) >= {"energy", "channel", "breakage", "stuck"}
     assert ("jam" in checks) == (cal.jam is not None)
     for name, c in checks.items():
-        step = 1e-3 * (d.settings.jam_stride if name == "jam" else 1)
+        step = 1e-3 * (d.windows.jam_stride if name == "jam" else 1)
         assert c is not None, name  # 4 runs of 20 s: two folds of two runs each
         assert c == split_check([excursion_maxima(p[name]) for p in paths],
                                 [p[name].size * step for p in paths], base_quantile=0.9), name
@@ -1364,10 +1361,10 @@ def test_fault_tests_are_the_best_glr_of_their_kind_and_are_calibrated_with_the_
     assert 0.8 * ex[k] <= b[k] <= 1.05 * ex[k]
     assert np.all(b >= 0) and np.abs(b - ex).max() <= 0.2 * ex.max()
     # spans so short that some hypotheses have not reached any sensor yet: no GLR, not 0 / 0
-    d.settings = dataclasses.replace(d.settings, break_window=4)
+    d.settings = d.settings.replace(break_window_s=0.004)
     assert d.fault_spans("breakage") == (1, 2, 3, 4)
     assert np.all(np.isfinite(d.fault_statistic("breakage", w)[1]))
-    d.settings = dataclasses.replace(d.settings, break_window=15)
+    d.settings = d.settings.replace(break_window_s=0.015)
     # a breakage is still typed and sided; a window longer than the bank's is refused
     res = d.run(simulate(conv, 2.35, 1000.0, 21, sensors=d.sensors,
                          faults=["breakage:right:60@2.0"]))
@@ -1375,6 +1372,6 @@ def test_fault_tests_are_the_best_glr_of_their_kind_and_are_calibrated_with_the_
     res = d.run(simulate(conv, 2.35, 1000.0, 22, sensors=d.sensors,
                          faults=["stuck:left:30@2.0:50kN"]))
     assert res.alarms and res.alarms[0].type == "stuck"
-    d.settings = dataclasses.replace(d.settings, stuck_window=det3.raw_bank.window + 1)
-    with pytest.raises(ConfigError, match="stuck_window"):
+    d.settings = d.settings.replace(stuck_window_s=(det3.raw_bank.window + 1) * 1e-3)
+    with pytest.raises(ConfigError, match="stuck_window_s"):
         calibrate(d, runs(), bank=lambda _: det3.raw_bank)

@@ -38,7 +38,7 @@ from chainwatch.detection.calibration import (
     load_calibration,
 )
 from chainwatch.detection.cli import load_calibration_and_bank, mtbfa_support_lines
-from chainwatch.detection.detector import DetectorSettings
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.fileio import OutputError
 from chainwatch.recording import (

@@ -17,7 +17,8 @@ from chainwatch.conveyor import load_conveyor
 from chainwatch.detection.bank import TrainingConfig, build_bank
 from chainwatch.detection.calibration import calibrate, nominal_recordings
 from chainwatch.detection.campaign import layout
-from chainwatch.detection.detector import Detector, DetectorSettings, iso_time
+from chainwatch.detection.detector import Detector, iso_time
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 from chainwatch.recording import Recording

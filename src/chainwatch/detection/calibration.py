@@ -24,7 +24,7 @@ The JSON file holds: ``format``, ``conveyor`` (name) and ``conveyor_hash``, ``se
 instant itself is ``settings.arm_time_s``), ``energy`` / ``channel`` / ``jam`` (threshold,
 drift and the tail fit; ``jam`` is null without a bank at calibration, and its threshold is on
 the jam statistic minus ``norm.jam_base``; ``breakage`` and ``stuck`` likewise, null unless
-``settings.break_window`` / ``stuck_window`` > 0), ``baselines``, ``bank_file`` (the hypothesis
+``settings.break_window_s`` / ``stuck_window_s`` > 0), ``baselines``, ``bank_file`` (the hypothesis
 bank, ``.npz`` next to it) and ``bank_sha256`` (the SHA-256 of that bank file as it was
 written with the calibration: a bank from another calibration is refused), and ``extra``
 (notes of the calibration; ``extra.supported_mtbfa_s``: the mean time between false alarms
@@ -50,7 +50,12 @@ import numpy as np
 
 from chainwatch.conveyor import Conveyor
 from chainwatch.detection.baselines import baseline_paths, calibrate_baselines
-from chainwatch.detection.detector import FAULT_TEST_WINDOWS, Detector, DetectorSettings
+from chainwatch.detection.detector import FAULT_TEST_WINDOWS, Detector
+from chainwatch.detection.settings import (
+    LEGACY_SAMPLE_SETTINGS,
+    RETIRED_SETTINGS,
+    DetectorSettings,
+)
 from chainwatch.errors import ConfigError
 from chainwatch.recording import DRIVE_COLUMNS, Recording
 from chainwatch.sequential import (
@@ -487,11 +492,14 @@ class _Check:
             out[side] = [int(pt) for pt in pts]
         return out
 
-    def settings(self, v: Any) -> dict[str, Any]:
+    def settings(self, v: Any, dt: float) -> dict[str, Any]:
+        """The stored settings (those an older calibration stored in samples converted with
+        its interval ``dt``, s), each checked by its type, then by :class:`DetectorSettings`."""
         d = dict(self.obj(v, "settings"))
         # made before settings.jam_defer_s: it has no deferred kappa and decides at once
         d.setdefault("jam_defer_s", 0.0)
-        kinds = {f.name: str(f.type) for f in dataclasses.fields(DetectorSettings)}
+        kinds = {**DetectorSettings.settable(), **dict.fromkeys(LEGACY_SAMPLE_SETTINGS, "float"),
+                 **dict.fromkeys(RETIRED_SETTINGS, "float")}
         for key, val in d.items():
             name = f"settings.{key}"
             kind = kinds.get(key)
@@ -506,14 +514,13 @@ class _Check:
             elif kind == "int":
                 if not (isinstance(val, int) and not isinstance(val, bool)):
                     self.fail(name, f"{_show(val)} must be an integer")
-            elif kind.startswith("float") and not (val is None and "None" in kind):
+            else:
                 self.number(val, name)
         self.get(d, "arm_time_s", "settings.arm_time_s")
         try:
-            DetectorSettings(**d)
+            return DetectorSettings.from_stored(d, dt).as_json()
         except ConfigError as exc:
             raise ConfigError(f"{self.where}: {exc}") from None
-        return d
 
     def norm(self, v: Any, sensors: dict[str, list[int]]) -> dict[str, Any]:
         d = self.obj(v, "norm")
@@ -606,7 +613,7 @@ def load_calibration(path: str | Path) -> Calibration:
     obs = c.obj(c.get(d, "observer", "observer"), "observer")
     factors = [c.number(c.get(obs, k, f"observer.{k}"), f"observer.{k}", low=0.0, strict=True)
                for k in ("stiffness_factor", "mass_factor")]
-    settings = c.settings(c.get(d, "settings", "settings"))
+    settings = c.settings(c.get(d, "settings", "settings"), dt_s)
     target = c.number(c.get(d, "target_mtbfa_s", "target_mtbfa_s"), "target_mtbfa_s", low=0.0,
                       strict=True, what=" (s)")
     nominal = c.number(c.get(d, "nominal_s", "nominal_s"), "nominal_s", low=0.0, what=" (s)")
@@ -1126,7 +1133,7 @@ def fit_innov_nuisance(streams: list[np.ndarray], channels: list[tuple[str, int]
             raise ConfigError(f"calibrate (settings.{setting}): {m.shape[0]} blocks "
                               f"of {window} samples on the {side} side, need at least "
                               f"{4 * len(cols)}: record longer nominal runs or shorten "
-                              "settings.innov_nuisance_window")
+                              "settings.innov_nuisance_window_s")
         ev, vec = np.linalg.eigh(m.T @ m / m.shape[0])
         order = np.argsort(ev)[::-1]
         basis = vec[:, order[:rank]]
@@ -1276,7 +1283,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                               " s); lower arm_delay_s too to arm that early")
         arming["given_s"] = float(given)  # the thresholds are fitted from it on
     arming["arm_time_s"] = float(given if given is not None else arming["arm_time_s"])
-    detector.settings = dataclasses.replace(detector.settings, arm_time_s=arming["arm_time_s"])
+    detector.settings = detector.settings.replace(arm_time_s=arming["arm_time_s"])
     st: DetectorSettings = detector.settings
     for number, (t_run, *_) in enumerate(runs, 1):  # before the fits and the bank
         n_armed = t_run.size - detector.arm_index(t_run)
@@ -1297,7 +1304,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # time-whitening filters' fit included (Detector.innov_proj)
         nuisance = fit_innov_nuisance(armed_innovations(runs),
                                       detector.channels, st.innov_nuisance_rank,
-                                      st.innov_nuisance_window)
+                                      detector.windows.innov_nuisance_window)
         detector.innov_proj = nuisance_projection(nuisance[0], detector.channels)
         runs = [(t, detector.time_whiten(w), mon, rec) for t, w, mon, rec in runs]
     innov_ar = None
@@ -1317,7 +1324,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         detector.innov_ar = innov_ar
     if bank is not None:
         detector.bank = bank(detector)
-    jam_on = (detector.bank is not None and st.jam_stride > 0
+    jam_on = (detector.bank is not None and detector.windows.jam_stride > 0
               and bool(np.any(detector.bank.kind == "jam")))
 
     def project_jam_nuisance(rank: int, armed: list[np.ndarray], min_var: float = 0.0
@@ -1328,7 +1335,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # the sides whose first direction's variance reaches min_var are kept (None if no
         # side does); returned with every side's variances
         bases, var = fit_innov_nuisance(armed, detector.channels, rank,
-                                        st.innov_nuisance_window, "jam_nuisance_rank")
+                                        detector.windows.innov_nuisance_window, "jam_nuisance_rank")
         keep = [sd for sd in bases if var[sd][0] >= min_var]
         if not keep:
             return None, var
@@ -1339,7 +1346,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     jam_nuisance = None  # (detector.jam_proj is None: the calibration was cleared above)
     if jam_on and st.jam_nuisance_rank > 0:
         jam_nuisance = project_jam_nuisance(st.jam_nuisance_rank, armed_innovations(runs))[0]
-    jam_note = "off: no jam hypotheses in the bank, or jam_stride 0"
+    jam_note = "off: no jam hypotheses in the bank, or jam_stride_s 0"
     from chainwatch.detection.bank import jam_detectability
 
     def seen_over(n: int, factor: float = JAM_TEST_FACTOR) -> float:
@@ -1380,12 +1387,12 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                        f"on the {' and '.join(strong)} side")
             else:
                 how = ("with no slow direction to project out (the slowest's variance in "
-                       f"{st.innov_nuisance_window}-sample means "
+                       f"{st.innov_nuisance_window_s:g} s means "
                        + ", ".join(f"{sd} {v[0]:.1f}" for sd, v in nvar.items())
                        + f" x white noise's, under {JAM_NUISANCE_MIN_VAR:g})")
             if seen_auto >= JAM_TEST_MIN_SHARE:
-                st = dataclasses.replace(st, jam_span_s=JAM_LONG_SPAN_S,
-                                         jam_nuisance_rank=1 if strong else 0)
+                st = st.replace(jam_span_s=JAM_LONG_SPAN_S,
+                                jam_nuisance_rank=1 if strong else 0)
                 detector.settings = st
                 jam_on = True
                 jam_note = (f"on (settings.jam_auto_span): a x{JAM_TEST_FACTOR} jam is "
@@ -1415,7 +1422,7 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
             var = ", ".join(f"{sd} {v[0]:.1f}" for sd, v in jam_nuisance[1].items())
             jam_note += (f"; {st.jam_nuisance_rank} slow direction(s) a side projected out of "
                          f"it (settings.jam_nuisance_rank; the first's variance in "
-                         f"{st.innov_nuisance_window}-sample means {var} x white noise's)")
+                         f"{st.innov_nuisance_window_s:g} s means {var} x white noise's)")
     # the long jam test (settings.jam_long_span_s) beside the jam test, where the layout can
     # see the paper's faintest jam over its span
     long_on = False
@@ -1429,15 +1436,15 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
                      f"(settings.jam_long_span_s; it runs from "
                      f"{JAM_TEST_MIN_SHARE * 100:.0f} %)")
     if not long_on and st.jam_long_span_s > 0:  # stored as it runs: off
-        st = dataclasses.replace(st, jam_long_span_s=0.0)
+        st = st.replace(jam_long_span_s=0.0)
         detector.settings = st
-    # the matched-filter fault tests (settings.break_window, stuck_window), opt-in
+    # the matched-filter fault tests (settings.break_window_s, stuck_window_s), opt-in
     fault_on = []
     for kind, name in FAULT_TEST_WINDOWS.items():
-        win = getattr(st, name)
+        win = getattr(detector.windows, name)
         if win > 0 and detector.bank is not None and win > detector.bank.window:
-            raise ConfigError(f"settings.{name}: {win} samples is longer than the bank's "
-                              f"window ({detector.bank.window})")
+            raise ConfigError(f"settings.{name}_s: {win * detector.dt:g} s is longer than the "
+                              f"bank's window ({detector.bank.window * detector.dt:g} s)")
         if win > 0 and detector.bank is not None and np.any(detector.bank.kind == kind):
             fault_on.append(kind)
     n_tests = 2 + int(jam_on) + int(long_on) + len(fault_on)

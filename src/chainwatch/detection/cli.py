@@ -3,7 +3,6 @@ faults."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 from pathlib import Path
@@ -331,8 +330,8 @@ def register(group: click.Group) -> None:
             from chainwatch.detection.model_bank import build_model_bank, model_settings
 
             given = {item.partition("=")[0].strip() for item in settings}
-            chosen = dataclasses.replace(chosen, **{k: v for k, v in model_settings(
-                conv, sens).items() if k not in given})
+            chosen = chosen.replace(**{k: v for k, v in model_settings(conv, sens).items()
+                                       if k not in given})
         det = Detector(conv, sens, 1.0 / recs[0].rate_hz, settings=chosen)
         workers = min(2, os.cpu_count() or 1)  # training runs at once (same bank for any)
         if source == "model":

@@ -4,8 +4,8 @@ Pipeline on a recording (both chain sides observed, q sensors each):
 
 1. **Residuals** (:mod:`.residuals`): one Kalman observer per side; innovations whitened with
    their steady-state covariance, stacked [left; right] into C = q_left + q_right channels.
-2. **Sensor health** (rule, per channel): a reading that repeats exactly for ``flat_samples``
-   samples (a live sensor with noise never does) is ``sensor-stuck``; ``dropout_samples``
+2. **Sensor health** (rule, per channel): a reading that repeats exactly for ``flat_s``
+   samples (a live sensor with noise never does) is ``sensor-stuck``; ``dropout_s``
    missing samples in a row (NaN, inf, or beyond the observers' outlier gate
    :func:`~chainwatch.tdea.outlier_gate_n`: no usable reading) are ``sensor-dropout``, every
    sensor failing at one sample alarmed.  The channel is then dropped (treated as missing,
@@ -25,7 +25,7 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    slow nuisance directions of the innovations projected out of it alone
    (``settings.jam_nuisance_rank``, :attr:`Detector.jam_bank`), for the slow
    few-kN changes of a stiffer link that the CUSUMs miss; and (d), opt-in
-   (``settings.break_window``, ``settings.stuck_window``), the **breakage and stuck-scraper
+   (``settings.break_window_s``, ``settings.stuck_window_s``), the **breakage and stuck-scraper
    tests**, the same over the breakage (stuck) hypotheses' first milliseconds
    (:meth:`Detector.fault_statistic`).  Each stream's nominal sd is
    scaled with its slow level (runs noisier than the calibration average would alarm
@@ -80,6 +80,7 @@ from chainwatch.detection.residuals import (
     build_side_observer,
     side_residuals,
 )
+from chainwatch.detection.settings import DetectorSettings, SampleWindows
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
 from chainwatch.recording import Recording
@@ -111,391 +112,6 @@ def iso_time(epoch_s: float) -> str:
     ``2024-05-01T04:00:03.010+00:00``."""
     return (_EPOCH + timedelta(milliseconds=round(float(epoch_s) * 1000.0))).isoformat(
         timespec="milliseconds")
-
-
-@dataclass(frozen=True)
-class DetectorSettings:
-    """Tunable settings of the detector (stored in a calibration).
-
-    Attributes
-    ----------
-    arm_delay_s : shortest arming delay after the end of the start-up ramp (s); the floor of
-        the measured arming time.
-    arm_time_s : arming instant (s from the start of the recording), measured by the
-        calibration as the time after which the start-up transient has settled on the nominal
-        runs, in the tension innovations and in the drive residuals, plus a margin for runs
-        not seen (see :func:`chainwatch.detection.calibration.measure_arming` and
-        :func:`~chainwatch.detection.calibration.measure_drive_arming`); ``None`` before
-        calibration (then the floor, ramp + ``arm_delay_s``).  A value given by hand
-        (``--setting arm_time_s=X``, not before the floor) is used instead, the measurement
-        stored beside it; the thresholds are fitted on the running from it on.
-    arm_block_s : block length of the arming measurement (s).
-    arm_time_constants : with a value > 0 the arming instant is also never before the
-        conveyor's own estimate of the settling time, ramp + this many damping time
-        constants 1 / (zeta_1 omega_1) of the slowest elastic mode (default 0: the
-        measurement decides; the estimate is used only where it cannot be made).  The
-        field_300m campaigns set 3: at heavy coal the innovation energy there is still
-        decaying (9 -> 5 x its light-load level) where the pooled measurement calls it
-        nominal.  The model estimate ignores the damping the drives and the coal add (on
-        the oracle plant's 400 m loop it is 25.7 s, the measured settling 2.75 s).
-    energy_drift, channel_drift : CUSUM reference values k (standard deviations).
-    classify_s : data after the estimated onset used to classify (s); the alarm is raised at
-        max(detection, onset + classify_s).
-    search_s : how far before the detection the onset is searched (s).
-    cusum_search_s : a CUSUM alarm's onset is searched from the earlier of 5 samples before
-        the CUSUM's last zero and this long (at least ``search_s``) before the detection
-        (s), at most twice that long before it.  The last zero dates
-        a sharp change (a breakage) to the sample, a slowly rising one late: a stuck
-        scraper's force grows over ~0.1 s and the CUSUM leaves zero only once the change
-        outgrows its drift, 10-18 ms after the onset, so a search that began 5 samples
-        before it missed the onset and fitted a shifted template, mislocating the scraper
-        (paper_lab q = 15, 60 stuck scrapers: 54 within +-3 points with the search from
-        the last zero, 56 with 40 ms; breakages 57 of 60 either way).
-    flat_samples : identical consecutive readings that make a sensor ``stuck``.
-    dropout_samples : consecutive missing readings that make a sensor ``dropout``.
-    min_energy : signature energy below which a hypothesis is undetectable in the window.
-    range_lambda : GLR drop (lambda units) that bounds the reported point range (at least).
-    range_rel : relative GLR drop (share of the best lambda) that bounds the point range: the
-        signatures are measured on a training prototype unlike the plant, so the misfit of the
-        true hypothesis grows with the signal (on paper_lab breakages the true point's lambda
-        fell up to ~0.3 % short of the best); the range is all points within
-        max(range_lambda, range_rel x lambda) of the best, widened by half the bank's point
-        spacing (the truth may lie between bank points) plus ``range_widen``, as an arc of
-        the ring.
-    range_widen : contact points the range is widened by beyond half the bank's spacing, each
-        way: noise and the model error put the best hypothesis a point or two beside the
-        truth's nearest (paper_lab, the 60 + 60 breakages and stuck scrapers of
-        ``paper_lab_locate`` at q = 15: the range without it held the truth in 82 % and 88 %,
-        every miss 1-2 points outside; with 1 point, 95 % and 100 %).
-    single_channel_fraction : share of the excess innovation energy in one channel above which
-        the change is a sensor fault.
-    adapt_s : time constant of the slow level removed from the test streams (s; 0 = frozen
-        nominal level).
-    adapt_scale : scale the nominal sd of each stream with its slow level (see
-        :meth:`statistics`).
-    both_sides_z : standardised excess innovation energy the *other* chain side must show
-        before a chain-fault hypothesis is accepted (a sensor fault never shows there).
-    drive_z, drive_margin : a shift of a drive torque or speed above max(drive_z, drive_margin x
-        the largest nominal shift) (nominal sd units) is also chain-fault evidence: a sensor
-        fault cannot move the drives.
-    chain_lambda_ratio, chain_lambda_margin : the third chain-fault evidence, the bank itself: a
-        chain hypothesis whose GLR exceeds the best sensor hypothesis's by this factor and this
-        margin explains a pattern no sensor fault makes (a sensor fault's signature is exact,
-        the observers' linear response, so it explains its own fault best; a breakage between
-        two scrapers with no sensor in between moves several channels a little and the other
-        side and the drives hardly at all).
-    max_defer_s : how long past the first classification time the alarm may be held back
-        waiting for the other side (then a one-side change is a sensor fault).
-    defer_step : samples added per deferral step.
-    side_confidence, side_defer_s : a chain alarm whose chain side is not yet settled (the
-        likelihood share of the best side among the hypotheses of the best fault type below
-        ``side_confidence``) is held back, up to ``side_defer_s`` after the fitted onset,
-        for the side to settle: with three sensors a chain, a breakage far from them is seen
-        by the shared drives first and both chains look alike for ~10 ms (paper_lab q = 3:
-        the side was right in 11 of 15 breakages at 10 ms, 14-15 of 15 at 16-20 ms).
-    place_confidence, place_defer_s, place_radius : a chain alarm whose type and place are
-        not yet settled (the likelihood share of the hypotheses of the best one's fault type
-        within ``place_radius`` contact points of it, among all chain hypotheses of its side,
-        weighed as for ``range_rel``, below ``place_confidence``) is held back, up to
-        ``place_defer_s`` after it could first be classified (0 = never), to settle: with few
-        sensors on a long loop a fault is seen by one sensor first, whose first milliseconds
-        fit places on either side of it, and a breakage on one side and a stuck scraper on
-        the other, alike
-        (the oracle plant, 3 sensors on a 400 m loop: a breakage 7 points from a sensor was
-        placed 7 points beyond it at 16 ms and at its point from 30 ms on).
-    drive_glr_weight : weight a of the drive residual channels in the bank's GLR (their noise
-        taken as nominal sd / a): the drives' response to a fault depends on the sprocket
-        contact, which the training prototype deliberately gets wrong (tooth stiffness x1.25),
-        so at full weight (1) the drive channels' misfit moved the location of a q = 15
-        breakage by 10 points; 0 fits the tension channels only (the drive channels still
-        trigger the channel test and witness a chain fault).
-    drive_ar_order : order p of the autoregressive filters that whiten the drive residual
-        channels in time before they are tested and fitted (fitted on the calibration's
-        nominal runs, :func:`~chainwatch.detection.calibration.fit_channel_ar`; 0 = not
-        whitened).  The drive residuals are coloured (paper_lab speed residuals: lag-1
-        autocorrelation 0.59), which makes the channel CUSUM's nominal excursions on them
-        several times those of a white channel.  Off by default: on paper_lab_speed_cal
-        (q = 3) AR(4) gave the drive channels the tension channels' weight and a slightly
-        lighter held-out tail, but stuck scrapers came 7-10 ms later (their slow torque rise
-        is what the filter takes out).
-    innov_ar_order : order p of the autoregressive filters that whiten each channel's whitened
-        innovations in time (fitted on the calibration's nominal runs; 0 = not).  Every test,
-        the bank's signatures and the sensor impulse responses see the same filter, so a
-        fault's signature stays exact.  Where the observer's model misfits nominal running the
-        innovations carry a slow common part (field_300m: 50 ms means 3.5 x as variable as
-        white noise's), which a matched filter of a fault's signature mistakes for the fault.
-        Off by default: AR(50) on field_300m brings the breakage matched filter's nominal
-        maxima to white noise's, but the CUSUM tests found no more breakages with it
-        (field_300m_quick, docs/fault-detection.md); a matched-filter breakage test would use it.
-    innov_nuisance_rank : per chain side, the number of slow directions of the whitened
-        innovations (across that side's channels) projected out of every test, the bank's
-        signatures and the sensor responses (0 = none), before the time-whitening filters
-        (``innov_ar_order``).  The directions are the principal axes of the innovations'
-        ``innov_nuisance_window``-sample means on the calibration's nominal runs
-        (:func:`~chainwatch.detection.calibration.fit_innov_nuisance`): where the observer's
-        model misfits a slow change of nominal running, such as the coal load it does not
-        carry, the innovations follow it in a few fixed directions (field_300m, q = 15: two
-        axes of 125-137 and 31-32 x white noise's variance in 100 ms means on 10 and 40
-        nominal runs, the same on both chains, the rest below 0.7; docs/fault-detection.md).
-        A fault whose signature lies in them is lost with them: the bank's limits are
-        computed on the projected signatures.
-    innov_nuisance_window : samples of the means the nuisance directions are fitted on.
-    low_tension_fraction : the detector notes where the estimated tension at any contact
-        point falls below this share of the pretension while armed (0 = never;
-        :func:`low_tension_spans`, ``DetectionResult.info["low_tension"]``, printed by
-        `chainwatch detect`): the chain may be slack there, outside the linear model (its
-        links carry compression), and the tests' false-alarm rate is not calibrated for it.
-        A note, not an alarm: nothing else changes.  field_300m at heavy coal loads goes
-        slack beside the tail sprocket, where the observer's estimate falls to 2.5-12.7 kN
-        (docs/fault-detection.md).
-    break_window : samples of the breakage test's matched filter (0 = no breakage test;
-        :meth:`Detector.fault_statistic`): the GLR of the bank's best breakage hypothesis
-        over its first samples (up to ``break_window``; onset 1/4, 1/2, 3/4 or all of the
-        window before the current sample), evaluated every sample, with its own
-        calibrated threshold (the tests share the false-alarm budget).  Where the CUSUMs see a
-        break at once (paper_lab) it adds nothing; on a long loop a break's first ms spread
-        over many small changes that a matched filter sums.  Meant with ``innov_ar_order``
-        where nominal innovations are coloured (a matched filter on coloured innovations
-        mistakes their slow part for the fault).
-    stuck_window : the same for a stuck scraper (0 = no stuck-scraper test): the GLR of the
-        bank's best stuck hypothesis over its first samples, up to ``stuck_window``.  A stuck
-        scraper's force rises over ~0.1 s: where that is lost in the nominal innovations'
-        energy (field_300m), a matched filter of its rise finds it tens of ms after the CUSUMs
-        could not.
-    jam_stride : samples between evaluations of the jam test (:meth:`Detector.jam_statistic`,
-        a matched filter over the bank's jam hypotheses; 0 = no jam test).  A jam's signature
-        spreads over tens of ms and a few kN: the CUSUMs, made for sharp changes, miss the
-        stiffer jams an ideal detector of their signature would see.
-    jam_span_s : span the jam test integrates a jam's change over (s; 0 = the bank's window,
-        60 ms).  Longer, the signatures go on as their lasting tails
-        (:func:`~chainwatch.detection.bank.signature_tail`) and the innovations' level over the
-        ``jam_baseline_s`` before the span is removed (:meth:`Detector.jam_statistic`): a jam's
-        evidence grows with the span while the nominal statistic stays near that of white
-        noise as long as the span is short against the coal-load swings.  Where a jam is
-        invisible over 60 ms it can be seen over 0.25 s (paper_lab q = 3: a x2.0 jam at 2 %
-        of the positions over 60 ms, 24 % over 0.25 s; 6 nominal minutes' largest statistic
-        23 over 60 ms, 26 over 0.25 s, 65 over 0.5 s, 289 over 1 s).  Alone, over 0.25 s
-        its far tail is heavier than the calibration's fit on paper_lab q = 3 (the coal-load
-        ramps; ``paper_lab_q3_jam_span`` in docs/fault-detection.md), unless
-        ``jam_nuisance_rank`` takes their direction out of it (``paper_lab_q3_jam_nuisance``);
-        ``jam_auto_span`` sets both where the 60 ms test would be off.
-    jam_auto_span : where the jam test over the bank's window is off (a x2.0 jam detectable
-        at under 10 % of the positions) and ``jam_span_s`` and ``jam_nuisance_rank`` are
-        both 0, the calibration tries the test over 0.25 s with the slowest direction of
-        each side's innovations projected out (``jam_nuisance_rank = 1``; two sensors a
-        side at least; only on a side where that direction is a nuisance, its variance in
-        ``innov_nuisance_window``-sample means at least
-        :data:`~chainwatch.detection.calibration.JAM_NUISANCE_MIN_VAR` x white noise's) and
-        runs it so when that sees the jam at 10 % of the positions, storing the two
-        settings with the calibration (``extra["jam_test"]`` says so); else the test stays
-        off.  paper_lab q = 3 with coal swings: on (x2.0 at 20 %; jams x2.0 22 % detected,
-        the held-out tail as fitted); field_300m q = 3: off (2 %).
-    jam_nuisance_rank : per chain side, the number of slow directions of the whitened
-        innovations projected out of the jam test alone (0 = none): its statistic and the
-        jam detectability it is judged by (:attr:`Detector.jam_proj`, fitted at calibration
-        as ``innov_nuisance_rank``'s directions are, on ``innov_nuisance_window``-sample
-        means; ``norm["jam_nuisance"]``).  Every other test, the classification and the
-        location see the innovations whole.  Over 0.25 s (``jam_span_s``) the coal-load
-        ramps the observer does not carry dominate the jam test's nominal tail, and they
-        show in one direction of each side's channels (paper_lab q = 3: 31 x white noise's
-        variance in 0.1 s means, the next 0.3; the sensor beside the head sprocket against
-        the other two); projected out, a jam near the other sensors stands out, one near
-        that sensor is lost with it (x2.0 seen at 20 % of the positions over 0.25 s, 24 %
-        without), and the test's tail is pinned (split check passed, 2.2 h held out as
-        fitted; docs/fault-detection.md, ``paper_lab_q3_jam_nuisance``).
-        ``innov_nuisance_rank`` instead takes the directions out of every test, and with them
-        breakages' positions and slow sensor drifts.
-    jam_long_span_s : span of a second, long jam test (s; 0 = none, the default): the same
-        GLR as the jam test's over a longer span (:meth:`Detector.jam_long_statistic`), with
-        its own calibrated threshold, share of the false-alarm budget and one-side kappa
-        (``norm["jam_long_side_kappa"]``), for the faint jams whose lasting change the jam
-        test's span is too short to see.  The calibration runs it only where the jam test
-        runs and the bank's bound sees a x1.1 jam at 10 % of the positions over that span
-        (paper_lab q = 15 over 1 s: 10-12 %; q = 3: 0 %, stored 0); it must be longer than
-        the jam test's span.  Opt-in because it finds faint jams it cannot yet name: on
-        paper_lab q = 15 (1 s; ``docs/fault-detection.md``, the long jam test) it found 2 of
-        5 x1.1 jams, 2-2.1 s after their onset, and typed both sensor faults (the chain
-        hypothesis fitted better, but the other chain's evidence stayed under its threshold),
-        while its held-out tail was as fitted and no false alarm came in 0.76 h.  With its
-        jams fitted as travelling ones and judged against that template's kappa
-        (:meth:`_jam_fit`) a probe on 16 x 60 s calibrations typed 16 of its 20 x1.1 alarms
-        jams, all on the right side, and 4 sensor faults.
-    jam_classify_s : data after the fitted onset a jam-test alarm is classified on (s; the
-        alarm is raised then, or at the end of the recording).  A jam's lasting change is
-        weak (paper_lab x1.5 next to a sensor: +-0.5 kN, half the sensor noise, as a step up on
-        that chain and down on the other at the same point), so its evidence grows with the
-        span; the signatures go on as their tails past the bank's window
-        (:func:`~chainwatch.detection.bank.glr_fit_long`).
-    jam_baseline_s : the innovations' level over this long before the onset (ending
-        ``JAM_BASELINE_GAP`` samples before the earliest onset searched) is removed before a
-        jam-test alarm is classified: coal-load swings and the model error leave slow offsets
-        in the innovations that a lasting template over a long span would otherwise fit (on
-        paper_lab q = 15 they made the best one-side jam GLR of nominal data 36-41 (median)
-        instead of ~6).
-    jam_other_alpha : a jam-test alarm is a jam only if the chain side *not* holding the best
-        sensor hypothesis (with the drive channels) shows the jam by itself: a failed sensor
-        moves its own side's observer only.  On that side the GLR of the best jam hypothesis
-        (chosen on all channels, so by the side with the failed sensor, if one failed) must
-        exceed the level one hypothesis passes with probability ``jam_other_alpha`` on
-        nominal data: kappa chi2_(2 alpha)(1), kappa measured at calibration
-        (``norm.jam_side_kappa``; the fit is one-sided).
-    jam_defer_s : a jam-test alarm whose best jam hypothesis fits better than every sensor
-        template but whose other chain's evidence is still under that level is decided once
-        more on this much more data (s; 0 = never), against kappa measured over the longer
-        span (``norm.jam_side_kappa_deferred``, ``norm.jam_long_side_kappa_deferred``): a
-        jam's evidence on the other chain grows with the span, a failed sensor's does not.
-        Without it a weak jam whose other chain shows too little within
-        ``jam_classify_s`` became a sensor alarm on a healthy sensor (paper_lab q = 15, 16
-        x 60 s calibrations: 3 of 24 x1.5 / x2.0 jams, the other chain's GLR 6.5-17.2
-        against 19.9; ``docs/fault-detection.md``).  Up to the recording's end.
-    """
-
-    arm_delay_s: float = 0.7
-    arm_time_s: float | None = None
-    arm_block_s: float = 0.25
-    arm_time_constants: float = 0.0
-    energy_drift: float = 2.0
-    channel_drift: float = 1.0
-    classify_s: float = 0.010
-    search_s: float = 0.020
-    cusum_search_s: float = 0.040
-    flat_samples: int = 20
-    dropout_samples: int = 3
-    min_energy: float = 9.0
-    range_lambda: float = 6.0
-    range_rel: float = 0.003
-    range_widen: int = 1
-    single_channel_fraction: float = 0.8
-    adapt_s: float = 2.0
-    adapt_scale: bool = True
-    both_sides_z: float = 6.0
-    drive_z: float = 6.0
-    drive_margin: float = 1.2
-    chain_lambda_ratio: float = 1.5
-    chain_lambda_margin: float = 50.0
-    max_defer_s: float = 0.060
-    defer_step: int = 2
-    side_confidence: float = 0.9
-    side_defer_s: float = 0.018
-    place_confidence: float = 0.9
-    place_defer_s: float = 0.0
-    place_radius: int = 3
-    drive_glr_weight: float = 0.5
-    drive_ar_order: int = 0
-    innov_ar_order: int = 0
-    innov_nuisance_rank: int = 0
-    innov_nuisance_window: int = 100
-    low_tension_fraction: float = 0.05
-    break_window: int = 0
-    stuck_window: int = 0
-    jam_stride: int = 4
-    jam_span_s: float = 0.0
-    jam_nuisance_rank: int = 0
-    jam_auto_span: bool = True
-    jam_long_span_s: float = 0.0
-    jam_classify_s: float = 0.25
-    jam_baseline_s: float = 0.5
-    jam_other_alpha: float = 1e-3
-    jam_defer_s: float = 0.5
-
-    def __post_init__(self) -> None:
-        t = self.arm_time_s
-        if t is not None and not (isinstance(t, (int, float)) and np.isfinite(t) and t >= 0):
-            raise ConfigError(f"settings.arm_time_s: must be a number of seconds >= 0 from the "
-                              f"recording's start (got {t!r})")
-        v = self.arm_time_constants
-        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 100):
-            raise ConfigError(f"settings.arm_time_constants: must be a number in [0, 100] "
-                              f"(0 = the measurement decides; got {v!r})")
-        a = self.drive_glr_weight
-        if not (isinstance(a, (int, float)) and np.isfinite(a) and a >= 0):
-            raise ConfigError(f"settings.drive_glr_weight: must be a number >= 0 (got {a!r})")
-        if not (isinstance(self.range_widen, int) and self.range_widen >= 0):
-            raise ConfigError(f"settings.range_widen: must be an integer >= 0 (points; got "
-                              f"{self.range_widen!r})")
-        for name in ("drive_ar_order", "innov_ar_order"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and 0 <= v <= 200):
-                raise ConfigError(f"settings.{name}: must be an integer 0..200 (got {v!r})")
-        v = self.innov_nuisance_rank
-        if not (isinstance(v, int) and 0 <= v <= 50):
-            raise ConfigError(f"settings.innov_nuisance_rank: must be an integer 0..50 "
-                              f"(directions per chain side; got {v!r})")
-        v = self.jam_nuisance_rank
-        if not (isinstance(v, int) and 0 <= v <= 50):
-            raise ConfigError(f"settings.jam_nuisance_rank: must be an integer 0..50 "
-                              f"(directions per chain side; got {v!r})")
-        if not isinstance(self.jam_auto_span, bool):
-            raise ConfigError(f"settings.jam_auto_span: must be true or false (got "
-                              f"{self.jam_auto_span!r})")
-        v = self.low_tension_fraction
-        if not (isinstance(v, (int, float)) and 0 <= v < 1):
-            raise ConfigError(f"settings.low_tension_fraction: must be a number in [0, 1) "
-                              f"(a share of the pretension; got {v!r})")
-        v = self.innov_nuisance_window
-        if not (isinstance(v, int) and 2 <= v <= 100_000):
-            raise ConfigError(f"settings.innov_nuisance_window: must be an integer "
-                              f"2..100000 (samples; got {v!r})")
-        for name in FAULT_TEST_WINDOWS.values():
-            v = getattr(self, name)
-            if not (isinstance(v, int) and 0 <= v <= 1000):
-                raise ConfigError(f"settings.{name}: must be an integer 0..1000 (samples; got "
-                                  f"{v!r})")
-        if not (isinstance(self.jam_stride, int) and self.jam_stride >= 0):
-            raise ConfigError(f"settings.jam_stride: must be an integer >= 0 (got "
-                              f"{self.jam_stride!r})")
-        v = self.jam_span_s
-        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 10):
-            raise ConfigError(f"settings.jam_span_s: must be a number of seconds in [0, 10] "
-                              f"(0 = the bank's window; got {v!r})")
-        v = self.jam_long_span_s
-        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 10):
-            raise ConfigError(f"settings.jam_long_span_s: must be a number of seconds in "
-                              f"[0, 10] (0 = no long jam test; got {v!r})")
-        v = self.cusum_search_s
-        if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-            raise ConfigError(f"settings.cusum_search_s: must be a number of seconds >= 0 (got "
-                              f"{v!r})")
-        if not (isinstance(self.jam_classify_s, (int, float)) and self.jam_classify_s >= 0):
-            raise ConfigError(f"settings.jam_classify_s: must be a number of seconds >= 0 (got "
-                              f"{self.jam_classify_s!r})")
-        if not (isinstance(self.side_confidence, (int, float)) and 0 < self.side_confidence <= 1):
-            raise ConfigError(f"settings.side_confidence: must be in (0, 1] (got "
-                              f"{self.side_confidence!r})")
-        if not (isinstance(self.place_confidence, (int, float))
-                and 0 < self.place_confidence <= 1):
-            raise ConfigError(f"settings.place_confidence: must be in (0, 1] (got "
-                              f"{self.place_confidence!r})")
-        v = self.place_defer_s
-        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 1):
-            raise ConfigError(f"settings.place_defer_s: must be a number of seconds in [0, 1] "
-                              f"(0 = never; got {v!r})")
-        if not (isinstance(self.place_radius, int) and self.place_radius >= 0):
-            raise ConfigError(f"settings.place_radius: must be an integer >= 0 (contact "
-                              f"points; got {self.place_radius!r})")
-        if not (isinstance(self.side_defer_s, (int, float)) and self.side_defer_s >= 0):
-            raise ConfigError(f"settings.side_defer_s: must be a number of seconds >= 0 (got "
-                              f"{self.side_defer_s!r})")
-        if not (isinstance(self.jam_baseline_s, (int, float)) and self.jam_baseline_s > 0):
-            raise ConfigError(f"settings.jam_baseline_s: must be a number of seconds > 0 (got "
-                              f"{self.jam_baseline_s!r})")
-        if not (isinstance(self.jam_other_alpha, (int, float)) and 0 < self.jam_other_alpha < 1):
-            raise ConfigError(f"settings.jam_other_alpha: must be a probability in (0, 1) (got "
-                              f"{self.jam_other_alpha!r})")
-        v = self.jam_defer_s
-        if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 10):
-            raise ConfigError(f"settings.jam_defer_s: must be a number of seconds in [0, 10] "
-                              f"(0 = decide at once; got {v!r})")
-
-    def as_json(self) -> dict[str, Any]:
-        return dict(self.__dict__)
-
-    @classmethod
-    def settable(cls, arming: bool = True) -> dict[str, str]:
-        """The settings a user may give, name -> type name; without ``arming`` not the arming
-        instant ``arm_time_s`` (a campaign measures it on its own calibration runs)."""
-        return {f.name: str(f.type) for f in dataclasses.fields(cls)
-                if arming or f.name != "arm_time_s"}
 
 
 @dataclass
@@ -698,6 +314,16 @@ class Detector:
         """Estimated tension (N) below which the detector notes the chain may be slack:
         ``settings.low_tension_fraction`` x the conveyor's pretension."""
         return self.settings.low_tension_fraction * self.conveyor.spec.tension.pretension_n
+
+    @property
+    def windows(self) -> SampleWindows:
+        """The settings' windows in samples of this detector's interval (converted once per
+        settings object)."""
+        cache = self.__dict__.get("_windows")
+        if cache is None or cache[0] is not self.settings:
+            cache = (self.settings, self.settings.in_samples(self.dt))
+            self.__dict__["_windows"] = cache
+        return cache[1]
 
     def arm_index(self, time: np.ndarray) -> int:
         """First armed sample of a recording with sample times ``time`` (s from start-up)."""
@@ -926,7 +552,7 @@ class Detector:
         """Samples the long jam test integrates over (``settings.jam_long_span_s``; 0 when it
         is off, or without a bank).  A span not longer than the jam test's is refused."""
         if self.bank is None or self.settings.jam_long_span_s <= 0 \
-                or self.settings.jam_stride <= 0:
+                or self.windows.jam_stride <= 0:
             return 0
         span = round(self.settings.jam_long_span_s / self.dt)
         if span <= self.jam_span():
@@ -957,7 +583,7 @@ class Detector:
 
         with the signatures in the low-rank form of
         :func:`~chainwatch.detection.bank.matched_filter`, at t = k0 + W - 1,
-        k0 + W - 1 + stride, ... (``settings.jam_stride``), on w divided by the square root of
+        k0 + W - 1 + stride, ... (``settings.jam_stride_s``), on w divided by the square root of
         ``scale`` (T, C; :meth:`statistics` with ``with_scale``) if given.  Over a longer span
         (``settings.jam_span_s``) the signature goes on as its lasting level l_h
         (:func:`~chainwatch.detection.bank.signature_tail`) and the innovations' mean b over
@@ -970,9 +596,9 @@ class Detector:
         (later if the baseline is not yet there).  Returns ``(t, J)``; empty when the test is
         off or the recording too short.
         """
-        if self.bank is None or self.settings.jam_stride <= 0 or self.jam_span() == \
+        if self.bank is None or self.windows.jam_stride <= 0 or self.jam_span() == \
                 self.bank.window:
-            return self._filter_statistic("jam", None, self.settings.jam_stride, w, k0, scale,
+            return self._filter_statistic("jam", None, self.windows.jam_stride, w, k0, scale,
                                           bank=self.jam_bank)
         return self._long_jam_statistic(w, k0, scale, k_floor, self.jam_span())
 
@@ -983,7 +609,7 @@ class Detector:
 
         from chainwatch.detection.bank import matched_filter, signature_tail
 
-        bank, stride = self.jam_bank, self.settings.jam_stride
+        bank, stride = self.jam_bank, self.windows.jam_stride
         if not np.any(bank.kind == "jam"):
             return np.zeros(0, dtype=np.int64), np.zeros(0)
         caches = self.__dict__.setdefault("_filter_cache", {})
@@ -1025,14 +651,14 @@ class Detector:
     def fault_spans(self, kind: str) -> tuple[int, ...]:
         """The spans (samples) the ``kind`` test (``breakage`` or ``stuck``) fits a fault's
         first samples over: a quarter, half, three quarters and all of its window
-        (``settings.break_window``, ``settings.stuck_window``; empty when it is 0)."""
-        w = getattr(self.settings, FAULT_TEST_WINDOWS[kind])
+        (``settings.break_window_s``, ``settings.stuck_window_s``; empty when it is 0)."""
+        w = getattr(self.windows, FAULT_TEST_WINDOWS[kind])
         return tuple(sorted({max(1, round(w * i / 4)) for i in range(1, 5)})) if w > 0 else ()
 
     def fault_statistic(self, kind: str, w: np.ndarray, k0: int = 0,
                         scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The breakage (``kind="breakage"``, ``settings.break_window`` > 0) or stuck-scraper
-        (``"stuck"``, ``settings.stuck_window``) test's statistic, every sample t: the GLR of
+        """The breakage (``kind="breakage"``, ``settings.break_window_s`` > 0) or stuck-scraper
+        (``"stuck"``, ``settings.stuck_window_s``) test's statistic, every sample t: the GLR of
         the bank's best hypothesis of that kind whose onset is d - 1 samples before t, its
         signature's first d samples fitted to w[t-d+1 .. t], the best over the spans d of
         :meth:`fault_spans` (as :meth:`jam_statistic`, with one low-rank filter a span),
@@ -1173,15 +799,15 @@ class Detector:
 
     def path_step_s(self, name: str) -> float:
         """Sample interval (s) of test ``name``'s path (:meth:`nominal_paths`): the jam
-        tests are evaluated every ``settings.jam_stride`` samples, the others every sample."""
-        return self.dt * (self.settings.jam_stride if name in ("jam", "jam_long") else 1)
+        tests are evaluated every ``settings.jam_stride_s`` samples, the others every sample."""
+        return self.dt * (self.windows.jam_stride if name in ("jam", "jam_long") else 1)
 
     def nominal_paths(self, rec: Recording, norm: dict[str, Any] | None = None
                       ) -> dict[str, np.ndarray]:
         """Armed paths of the tests' statistics on a recording, as the calibration fits their
         false-alarm tails: ``energy`` and ``channel`` (the CUSUMs, the latter the weighted
         max over channels) and, when the calibration has the jam test, ``jam`` (its GLR minus
-        the nominal median, clipped at 0, every ``settings.jam_stride`` samples), likewise
+        the nominal median, clipped at 0, every ``settings.jam_stride_s`` samples), likewise
         ``jam_long`` for the long jam test and the fault tests by their names.  ``norm``
         defaults to the calibration's.  On held-out nominal running they check the tail fits
         (:meth:`chainwatch.sequential.CusumCalibration.expected_excursions`)."""
@@ -1201,7 +827,7 @@ class Detector:
         out = {"energy": cusum_path(e[k_arm:], self.settings.energy_drift, "up"),
                "channel": (cusum_path(ch[k_arm:], self.settings.channel_drift, "up")
                            * self.channel_weight(norm)).max(axis=1)}
-        if cal is not None and cal.jam is not None and self.settings.jam_stride > 0:
+        if cal is not None and cal.jam is not None and self.windows.jam_stride > 0:
             out["jam"] = np.maximum(self.jam_statistic(w, k_arm, scale,
                                                        self.init_window(rec.time)[0])[1]
                                     - norm["jam_base"], 0.0)
@@ -1272,7 +898,7 @@ class Detector:
             hit_e = np.flatnonzero(ge >= thr_e)
             hit_c = np.flatnonzero(gc >= thr_c)
             cands = []
-            if cal.jam is not None and self.settings.jam_stride > 0:
+            if cal.jam is not None and self.windows.jam_stride > 0:
                 floor = self.baseline_floor(time, masked)
                 t_j, jstat = self.jam_statistic(self._masked(w, masked), k_from, scale, floor)
                 # after a dropped sensor the test restarts: its spans (and the baseline its
@@ -1312,7 +938,7 @@ class Detector:
                        and (h["side"], h["point"]) not in masked]
             first_h = (min((health[i] for i in pending), key=lambda h: h["index"])
                        if pending else None)
-            first_c = first_trigger(cands, self.settings.jam_stride)
+            first_c = first_trigger(cands, self.windows.jam_stride)
             if first_h is not None and (first_c is None or first_h["index"] <= first_c[0]):
                 # every sensor failing at that sample is alarmed and dropped (several
                 # sensors can drop out at once)
@@ -1374,7 +1000,6 @@ class Detector:
     def _health_events(self, rec: Recording, k_arm: int) -> list[dict[str, Any]]:
         from chainwatch.tdea import outlier_gate_n
 
-        st = self.settings
         gate = outlier_gate_n(self.conveyor)
         events = []
         for s in self.sides:
@@ -1384,8 +1009,8 @@ class Detector:
                 nan = ~(np.abs(y) <= gate)  # no usable reading: NaN, inf or implausible
                 same = np.zeros(y.size, dtype=bool)
                 same[1:] = (y[1:] == y[:-1]) & ~nan[1:]
-                for mask, need, kind in ((nan, st.dropout_samples, "sensor-dropout"),
-                                         (same, st.flat_samples - 1, "sensor-stuck")):
+                for mask, need, kind in ((nan, self.windows.dropout, "sensor-dropout"),
+                                         (same, self.windows.flat - 1, "sensor-stuck")):
                     run = _run_lengths(mask)
                     hit = np.flatnonzero((run >= need) & (np.arange(y.size) >= k_arm))
                     if hit.size:
@@ -1401,9 +1026,9 @@ class Detector:
                      severity=None, severity_unit=None, confidence=1.0,
                      statistic={"name": ev["kind"],
                                 "value": float(ev["run"] + (ev["kind"] == "sensor-stuck")),
-                                "threshold": float(self.settings.flat_samples
+                                "threshold": float(self.windows.flat
                                                    if ev["kind"] == "sensor-stuck"
-                                                   else self.settings.dropout_samples)},
+                                                   else self.windows.dropout)},
                      onset=float(time[ev["onset_index"]]), subtype=ev["kind"])
 
     def _classify(self, w: np.ndarray, time: np.ndarray, k_det: int, k_issue: int, onset: int,
@@ -1473,6 +1098,7 @@ class Detector:
         jam_info: dict[str, Any] = {}
         k_side = min(tau + round(st.side_defer_s / self.dt), t_len - 1)
         k_place = min(k_issue + n_place, t_len - 1)
+        step = self.windows.defer_step
         while True:
             if jam_trigger:
                 # the jam test's own evidence: its matched filter found a jam signature; a
@@ -1510,18 +1136,18 @@ class Detector:
             both = ((len(z) >= 2 and min(z.values()) >= st.both_sides_z)
                     or dz >= drive_thr or glr_chain)
             if both and k_issue < k_side and _side_share(bank, lam, is_chain) < st.side_confidence:
-                k_issue = min(k_issue + st.defer_step, k_side)  # wait for the side to settle
+                k_issue = min(k_issue + step, k_side)  # wait for the side to settle
                 fit, lam = fit_at(k_issue)
                 continue
             if (both and k_issue < k_place and _place_share(bank, lam, is_chain, self.conveyor.n,
                                                              st.place_radius, st.range_rel)
                     < st.place_confidence):
-                k_issue = min(k_issue + st.defer_step, k_place)  # wait for the place to settle
+                k_issue = min(k_issue + step, k_place)  # wait for the place to settle
                 fit, lam = fit_at(k_issue)
                 continue
             if both or k_issue >= k_limit:
                 break
-            k_issue = min(k_issue + st.defer_step, k_limit)
+            k_issue = min(k_issue + step, k_limit)
             fit, lam = fit_at(k_issue)
         lam_chain, lam_sensor = lc, ls  # of the last fit (the loop leaves before refitting)
         if jam_trigger or len(z) >= 2 or dz >= drive_thr or glr_chain:
@@ -1709,7 +1335,7 @@ class Detector:
             k_end = min(max(k_det, k_issue) + defer, t_len - 1)
             lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search + span)
             starts = np.arange(lo_start, max(lo_start, k_det - bank.window) + 1,
-                               max(1, st.jam_stride))
+                               max(1, self.windows.jam_stride))
         else:
             tau0 = int(fit.start[int(np.argmax(np.where(is_slow, lam, -np.inf)))])
             k_end = min(max(tau0 + round(st.jam_classify_s / self.dt), k_issue) + defer,
