@@ -26,8 +26,9 @@ from chainwatch.detection.calibration import (
     measure_arming,
     settling_estimate_s,
 )
-from chainwatch.detection.detector import Detector, DetectorSettings
+from chainwatch.detection.detector import Detector
 from chainwatch.detection.model_bank import model_settings
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 from chainwatch.recording import Recording, read_recording, write_recording

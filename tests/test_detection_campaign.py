@@ -15,7 +15,7 @@ from _shared import install_campaign_tasks
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection import campaign as cp
 from chainwatch.detection.calibration import measure_arming, settling_estimate_s
-from chainwatch.detection.detector import DetectorSettings
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.errors import ConfigError
 
 

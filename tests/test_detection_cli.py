@@ -33,7 +33,7 @@ def test_detect_refuses_bad_calibration_file(tmp_path):
 
 
 def test_calibrate_settings_are_parsed_by_their_field_type():
-    from chainwatch.detection.cli import parse_settings
+    from chainwatch.detection.service import parse_settings
 
     st = parse_settings(["innov_ar_order=50", "adapt_scale=false", "channel_drift=1.5"])
     assert (st.innov_ar_order, st.adapt_scale, st.channel_drift) == (50, False, 1.5)
@@ -57,7 +57,7 @@ def test_split_check_lines_warn_only_for_tails_the_runs_do_not_pin():
     from types import SimpleNamespace
 
     from chainwatch.detection.calibration import SPLIT_CHECK_ALPHA
-    from chainwatch.detection.cli import split_check_lines
+    from chainwatch.detection.notes import split_check_lines
 
     ok = {"counts": [10.0, 3.0, 1.0], "expected": [[10.0, 3.0, 1.0]] * 2,
           "observed": [[9, 4, 1], [11, 2, 0]], "p_value": 1.0}

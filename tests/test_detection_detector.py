@@ -21,7 +21,8 @@ from chainwatch.detection.calibration import (
     nominal_recordings,
 )
 from chainwatch.detection.campaign import _ring_dist, layout, poisson_upper
-from chainwatch.detection.detector import Detector, DetectorSettings, arc_centre
+from chainwatch.detection.detector import Detector, arc_centre
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 
@@ -117,8 +118,8 @@ def test_no_alarm_on_nominal_recording(det):
 def test_low_tension_spans_are_the_armed_stretches_below_the_level():
     # two sides of 4 contact points; the right side dips twice 0.2 s apart (one stretch) and
     # once more later, the left side only before arming
-    from chainwatch.detection.cli import low_tension_lines
     from chainwatch.detection.detector import low_tension_spans
+    from chainwatch.detection.notes import low_tension_lines
 
     time = np.arange(0.0, 5.0, 0.01)
     left = np.full((time.size, 4), 50e3)
@@ -169,7 +170,7 @@ def test_an_alarm_after_low_estimated_tension_carries_the_stretch():
 
 def test_calibration_counts_its_runs_of_low_estimated_tension(det):
     from chainwatch.detection.calibration import low_tension_summary
-    from chainwatch.detection.cli import calibration_low_tension_lines
+    from chainwatch.detection.notes import calibration_low_tension_lines
 
     lt = det.calibration.extra["low_tension"]  # paper_lab's nominal chain stays taut
     assert lt["runs"] == 0 and lt["of"] == det.calibration.n_recordings
@@ -1222,7 +1223,7 @@ def test_innovation_time_whitening_is_the_same_in_calibration_and_detection():
     # the detector then filters its innovations, its bank (not the saved raw bank) and its
     # statistics alike, so on the calibration's own runs the paths reach exactly the maxima
     # the thresholds were fitted on; a breakage is still typed and sided
-    from chainwatch.detection.detector import DetectorSettings
+    from chainwatch.detection.settings import DetectorSettings
 
     d, cal, runs = _small_calibrated(DetectorSettings(innov_ar_order=4))
     conv = d.conveyor
@@ -1245,7 +1246,7 @@ def test_innovation_nuisance_directions_are_fitted_and_projected_out_alike():
     # (before the time-whitening filters): exact on the calibration's own runs, and a breakage
     # is still typed and sided
     from chainwatch.detection.calibration import nuisance_projection
-    from chainwatch.detection.detector import DetectorSettings
+    from chainwatch.detection.settings import DetectorSettings
 
     with pytest.raises(ConfigError, match="innov_nuisance_window"):
         DetectorSettings(innov_nuisance_window=1)
@@ -1290,7 +1291,7 @@ def test_fault_tests_are_the_best_glr_of_their_kind_and_are_calibrated_with_the_
     # thresholds rise with the budget shared two ways more, and nothing else about them changes
     import dataclasses
 
-    from chainwatch.detection.detector import DetectorSettings
+    from chainwatch.detection.settings import DetectorSettings
 
     for name in ("break_window", "stuck_window"):
         with pytest.raises(ConfigError, match=name):

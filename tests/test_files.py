@@ -37,8 +37,9 @@ from chainwatch.detection.calibration import (
     load_calibrated_bank,
     load_calibration,
 )
-from chainwatch.detection.cli import load_calibration_and_bank, mtbfa_support_lines
-from chainwatch.detection.detector import DetectorSettings
+from chainwatch.detection.notes import mtbfa_support_lines
+from chainwatch.detection.service import load_calibration_and_bank
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.fileio import OutputError
 from chainwatch.recording import (

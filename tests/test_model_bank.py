@@ -13,7 +13,7 @@ import pytest
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection.bank import Bank
 from chainwatch.detection.calibration import calibrate
-from chainwatch.detection.detector import Detector, DetectorSettings, _place_share
+from chainwatch.detection.detector import Detector, _place_share
 from chainwatch.detection.model_bank import (
     MODEL_CLASSIFY_SAMPLES,
     blind_time_s,
@@ -21,6 +21,7 @@ from chainwatch.detection.model_bank import (
     model_settings,
     model_window,
 )
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 from chainwatch.tdea import observer_model

@@ -8,7 +8,7 @@ from click.testing import CliRunner
 
 from _shared import TINY_TOML
 from chainwatch.errors import ChainwatchError
-from chainwatch.prototype.cli import register
+from chainwatch.prototype.cli import simulate_command
 from chainwatch.recording import read_recording
 
 
@@ -17,7 +17,7 @@ def main() -> None:
     """Stand-in for the main CLI group (errors as the real one: 'error: ...', exit 2)."""
 
 
-register(main)
+main.add_command(simulate_command)
 
 
 def _run(*args):

@@ -14,10 +14,12 @@ import numpy as np
 import pytest
 
 from chainwatch.conveyor import load_conveyor
+from chainwatch.detection.alarms import iso_time
 from chainwatch.detection.bank import TrainingConfig, build_bank
 from chainwatch.detection.calibration import calibrate, nominal_recordings
 from chainwatch.detection.campaign import layout
-from chainwatch.detection.detector import Detector, DetectorSettings, iso_time
+from chainwatch.detection.detector import Detector
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 from chainwatch.recording import Recording
@@ -146,7 +148,7 @@ def test_an_ordinary_recording_gets_no_iso_fields(det, broken):
     (1700, 0.0, "1.7 s long (1700 samples)")])
 def test_a_recording_that_ends_before_arming_is_refused_in_one_line(det, broken, rows, offset,
                                                                     text):
-    from chainwatch.detection.cli import detect_recording
+    from chainwatch.detection.service import detect_recording
 
     rec = _copy(broken, offset=offset, rows=rows)
     msg = (f"recording: {text}, ends before the detector arms at 1.70 s after its start: "
@@ -158,7 +160,7 @@ def test_a_recording_that_ends_before_arming_is_refused_in_one_line(det, broken,
 
 
 def test_a_recording_armed_for_a_few_samples_runs_with_its_baselines(det, broken):
-    from chainwatch.detection.cli import detect_recording
+    from chainwatch.detection.service import detect_recording
 
     for rows in (1701, 1705, 1800):  # shorter than the trend baseline's 0.2 s reference
         res, base = detect_recording(det, _copy(broken, rows=rows, offset=-10.0))

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import scipy.signal as ss
 
+from chainwatch.discretise import zoh
 from chainwatch.model import INPUT_NAMES, ChainModel
 from chainwatch.points import to_points
 
@@ -35,7 +36,6 @@ def to_scipy(
     d = np.zeros((c.shape[0], b.shape[1]))
     if dt is None:
         return ss.StateSpace(a, b, c, d)
-    from chainwatch.discretise import zoh
 
     ad, bd = zoh(a, b, dt)
     return ss.StateSpace(ad, bd, c, d, dt=dt)

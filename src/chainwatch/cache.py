@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from chainwatch.errors import CacheWarning, ChainwatchError
+from chainwatch.fileio import atomic_path, strict_json
 
 __all__ = ["CACHE_ENV", "DesignCache", "cache_dir", "default_cache", "fingerprint"]
 
@@ -235,8 +236,6 @@ class DesignCache:
         """Store ``arrays`` for ``key`` atomically; return the entry file, or None (with a
         :class:`~chainwatch.errors.CacheWarning`) if it cannot be written.  ``about`` is a
         JSON-ready description kept in the manifest for people reading the folder."""
-        from chainwatch.fileio import atomic_path, strict_json
-
         if _MANIFEST in arrays:
             raise ValueError(f"array name {_MANIFEST!r} is reserved")
         clean = {name: _contiguous(a) for name, a in arrays.items()}

@@ -65,8 +65,11 @@ import numpy as np
 
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
+from chainwatch.estimation import estimate
 from chainwatch.model import ChainModel
+from chainwatch.observer import design_observer
 from chainwatch.recording import Recording
+from chainwatch.tdea import default_noise, drive_inputs, outlier_gate_n
 
 __all__ = [
     "DynamicFit",
@@ -555,10 +558,6 @@ def prediction_error(conveyor: Conveyor, recordings: Sequence[Recording],
     ``damping_scale``; the readings have the description's sensor offsets subtracted; it
     starts from the rest state at the description's pretension.
     """
-    from chainwatch.estimation import estimate
-    from chainwatch.observer import design_observer
-    from chainwatch.tdea import default_noise, drive_inputs, outlier_gate_n
-
     model = _scaled_model(conveyor, stiffness_scale, damping_scale)
     noise = default_noise(conveyor)
     total, count = 0.0, 0

@@ -58,7 +58,8 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
 
-from chainwatch.conveyor import Conveyor
+from chainwatch.checks import SAMPLING_TOLERANCE
+from chainwatch.conveyor import Conveyor, _format_validation_error
 from chainwatch.errors import ConfigError
 from chainwatch.points import to_index
 from chainwatch.recording import DRIVE_COLUMNS, FORMAT_NAME, FORMAT_VERSION, Recording
@@ -253,8 +254,6 @@ def load_map(path: str | Path) -> ImportMap:
         One line ``map '<path>': field '<a.b>': <rule> (got <value>)``.
     """
     import tomllib
-
-    from chainwatch.conveyor import _format_validation_error
 
     p = Path(path)
     head = f"map '{p}'"
@@ -524,8 +523,6 @@ def analyse(conveyor: Conveyor, source: str | Path, imap: ImportMap, *,
         column, a time without a zone, a drive sample that is not a number, a power-derived
         torque at standstill, a sensor place outside the conveyor, two sensors at one place.
     """
-    from chainwatch.checks import SAMPLING_TOLERANCE
-
     tol = SAMPLING_TOLERANCE if tolerance is None else tolerance
     if not (math.isfinite(stuck_s) and stuck_s > 0):
         raise ConfigError(f"--stuck-s: must be a positive number of seconds (got {stuck_s!r})")

@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from chainwatch.fileio import atomic_path, check_suffix
+
 __all__ = ["plot_distribution", "plot_monitored", "plot_steady_tension", "save_figure"]
 
 
@@ -33,8 +35,6 @@ def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
         If the file cannot be written.
     """
     import matplotlib.pyplot as plt
-
-    from chainwatch.fileio import atomic_path, check_suffix
 
     path = Path(path)
     try:

@@ -32,7 +32,7 @@ Measured columns exist only at sensor points (there may be none); a measured val
 (sensor dropout).
 ``speed_setpoint`` is what the drive control asks the head sprocket for (the start-up ramp and
 any speed change; the tail follows the same set point); the detector uses it to tell a commanded
-speed change from a fault (:func:`chainwatch.detection.calibration.drive_columns`).  Any other
+speed change from a fault (:func:`chainwatch.detection.streams.drive_columns`).  Any other
 column name is an error, as is a gap in ``1..n``.
 
 Metadata (a JSON object): Parquet keeps it in the schema metadata under the key ``chainwatch``;
@@ -666,3 +666,12 @@ def read_recording(path: str | Path, *, n: int | None = None,
     return Recording.from_columns(cols, meta, source=f"'{path}'", n_points=n,
                                   num_chains=num_chains)
 
+
+def recording_inputs(*paths: str | Path) -> list[Path]:
+    """The files recordings bring into a command: each file and, for a CSV, its sidecar."""
+    out: list[Path] = []
+    for p in paths:
+        out.append(Path(p))
+        if Path(p).suffix.lower() == ".csv":
+            out.append(sidecar_path(p))
+    return out

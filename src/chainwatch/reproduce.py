@@ -32,6 +32,8 @@ from chainwatch.baseline import paper_baseline
 from chainwatch.conveyor import Conveyor
 from chainwatch.estimation import estimate
 from chainwatch.metrics import delta_f, zeta_f
+from chainwatch.plots import _pyplot, save_figure
+from chainwatch.prototype.scenario import simulate
 from chainwatch.tdea import build_observer, drive_inputs
 
 __all__ = ["PAPER_DELTA_F", "PAPER_TABLE1", "Table1Result", "carrying_layout", "table1"]
@@ -98,8 +100,6 @@ def table1(
     progress: bool = False,
 ) -> Table1Result:
     """Run the Table 1 protocol (module docstring) on ``conveyor`` and the virtual prototype."""
-    from chainwatch.prototype import simulate
-
     n = conveyor.n
     layouts = {(i0, q): carrying_layout(n, q) for i0, q, _ in PAPER_TABLE1}
     every = sorted({p for pts in layouts.values() for p in pts})
@@ -148,8 +148,6 @@ def table1(
 
 def plot_fig9(result: Table1Result, path: str | Path) -> Path:
     """Fig 9: true, estimated (each I0) and ARMA-predicted tension along the carrying strand."""
-    from chainwatch.plots import _pyplot, save_figure
-
     plt = _pyplot()
     n2 = result.arma.size
     pts = np.arange(1, n2 + 1)

@@ -33,10 +33,11 @@ from chainwatch.cache import DesignCache, default_cache
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
+from chainwatch.fileio import atomic_path, strict_json
 from chainwatch.model import ChainModel
 from chainwatch.observer import DesignInfo, NoiseModel, Observer, design_observer
 from chainwatch.points import check_points
-from chainwatch.recording import Recording
+from chainwatch.recording import Recording, arrow_float64, write_csv_pair
 from chainwatch.reduction import LumpedModel, design_lumped_observer
 
 __all__ = [
@@ -379,9 +380,6 @@ def write_estimates(est: Estimates, path: str | Path) -> Path:
         If the file cannot be written (the old file is kept).
     """
     import pyarrow as pa
-
-    from chainwatch.fileio import atomic_path, strict_json
-    from chainwatch.recording import arrow_float64, write_csv_pair
 
     path = Path(path)
     suffix = path.suffix.lower()

@@ -37,8 +37,25 @@ import numpy as np
 
 from chainwatch.checks import steady_running_tension, steady_running_torques
 from chainwatch.conveyor import Conveyor
-from chainwatch.fit import block_median, segments
+from chainwatch.errors import ConfigError
+from chainwatch.estimation import estimate
+from chainwatch.fit import (
+    MAX_REL_SIGMA,
+    N_EXCITATIONS,
+    STIFFNESS_BOUNDS,
+    block_median,
+    bounded_log_search,
+    curvature_sigma,
+    harmonic_misfit,
+    polygon_harmonics,
+    segments,
+)
+from chainwatch.model import ChainModel
+from chainwatch.modes import damped_modes
+from chainwatch.observer import design_observer
+from chainwatch.plots import _pyplot, save_figure
 from chainwatch.recording import Recording
+from chainwatch.tdea import default_noise, drive_inputs, outlier_gate_n
 
 __all__ = ["plot_validation", "validate_recording"]
 
@@ -93,16 +110,6 @@ def _peaks(freq: np.ndarray, psd: np.ndarray, tooth_hz: float, modes_hz: np.ndar
 
 def _harmonic_stiffness(conveyor: Conveyor, rec: Recording) -> dict[str, Any]:
     """The stiffness scale that fits the polygon harmonics best (damping as described)."""
-    from chainwatch.fit import (
-        MAX_REL_SIGMA,
-        N_EXCITATIONS,
-        STIFFNESS_BOUNDS,
-        bounded_log_search,
-        curvature_sigma,
-        harmonic_misfit,
-        polygon_harmonics,
-    )
-
     hs = polygon_harmonics(conveyor, rec)
     used = [{"order": h.order, "frequency_hz": h.frequency_hz, "snr": h.snr} for h in hs]
     n_res = sum(2 * (len(h.points) - N_EXCITATIONS) for h in hs)
@@ -151,13 +158,6 @@ def validate_recording(conveyor: Conveyor, rec: Recording,
         If the recording has too little steady running (:func:`chainwatch.fit.segments`).
     """
     from scipy.signal import welch
-
-    from chainwatch.errors import ConfigError
-    from chainwatch.estimation import estimate
-    from chainwatch.model import ChainModel
-    from chainwatch.modes import damped_modes
-    from chainwatch.observer import design_observer
-    from chainwatch.tdea import default_noise, drive_inputs, outlier_gate_n
 
     seg = segments(conveyor, rec)
     if seg.steady.sum() < 0.5 * rec.rate_hz:
@@ -332,8 +332,6 @@ def validate_recording(conveyor: Conveyor, rec: Recording,
 def plot_validation(rep: dict[str, Any], path: str | Path) -> Path:
     """Four panels: steady profile (model line, measured medians), torques, mean sensor
     spectrum with the tooth-passing harmonics and model modes, innovation autocorrelation."""
-    from chainwatch.plots import _pyplot, save_figure
-
     plt = _pyplot()
     fig, axs = plt.subplots(2, 2, figsize=(12, 8), constrained_layout=True)
     ar = rep["arrays"]

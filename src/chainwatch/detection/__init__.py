@@ -16,7 +16,8 @@ from chainwatch import lazy_exports
 if TYPE_CHECKING:
     from chainwatch.detection.alarms import Alarm, read_alarms, write_alarms
     from chainwatch.detection.calibration import Calibration, calibrate, load_calibration
-    from chainwatch.detection.detector import DetectionResult, Detector, DetectorSettings
+    from chainwatch.detection.detector import DetectionResult, Detector
+    from chainwatch.detection.settings import DetectorSettings
 
 __all__ = ["Alarm", "Calibration", "DetectionResult", "Detector", "DetectorSettings",
            "calibrate", "load_calibration", "read_alarms", "write_alarms"]
@@ -30,7 +31,7 @@ _EXPORTS = {
     "load_calibration": "chainwatch.detection.calibration",
     "DetectionResult": "chainwatch.detection.detector",
     "Detector": "chainwatch.detection.detector",
-    "DetectorSettings": "chainwatch.detection.detector",
+    "DetectorSettings": "chainwatch.detection.settings",
 }
 
 __getattr__ = lazy_exports(__name__, _EXPORTS, globals())

@@ -5,7 +5,7 @@ chain at one contact point, or a ``sensor`` fault (bias step or drift ramp) on o
 signature s_h(k), k = 0..W-1, is the response of *both* observers' whitened innovations (2q
 channels for q sensors per side) to that fault starting at k = 0, and (``drive_signatures``) the
 response of the four drive residual channels
-(:func:`chainwatch.detection.calibration.drive_stream`: torques and speeds of head and tail
+(:func:`chainwatch.detection.streams.drive_stream`: torques and speeds of head and tail
 minus their recent mean, physical units; zero for sensor faults, which cannot move the drives).
 The detector scales the drive part by the calibration's nominal sd and fits both together
 (:meth:`Bank.with_drive`): with few tension sensors a chain fault far from all of them is seen
@@ -45,7 +45,19 @@ from typing import Any
 import numpy as np
 
 from chainwatch.conveyor import Conveyor
+from chainwatch.detection.streams import (
+    DRIVE_GAP,
+    DRIVE_REF,
+    ar_whiten,
+    drive_columns,
+    drive_stream,
+)
 from chainwatch.errors import ConfigError
+from chainwatch.estimation import estimate
+from chainwatch.fileio import atomic_path, strict_json
+from chainwatch.prototype.physics import PhysicsOptions, build_params
+from chainwatch.prototype.scenario import CoalProfile, simulate
+from chainwatch.tdea import drive_inputs
 
 __all__ = ["Bank", "GlrCorrelation", "GlrFit", "TrainingConfig", "build_bank", "detectability",
            "glr_fit", "glr_fit_long", "jam_detectability", "load_bank", "location_resolvability",
@@ -111,7 +123,7 @@ class Bank:
         channels over ``drive_sd`` (4,), the nominal sd of the drive residuals: the layout of
         the detector's combined residuals [whitened innovations | drive residuals].  With
         ``ar`` (4, p), the drive residuals' whitening filters
-        (:func:`~chainwatch.detection.calibration.ar_whiten`), the drive signatures go
+        (:func:`~chainwatch.detection.streams.ar_whiten`), the drive signatures go
         through them first (exact: a signature is zero before its onset)."""
         if self.drive_signatures is None:
             raise ConfigError("bank: has no drive signatures (rebuild it)")
@@ -121,8 +133,6 @@ class Bank:
                               f" positive values (got {sd.tolist()})")
         ds = self.drive_signatures
         if ar is not None and len(ar):
-            from chainwatch.detection.calibration import ar_whiten
-
             ds = ar_whiten(ds, ar, axis=1)
         sig = np.concatenate([self.signatures, ds / sd], axis=2)
         return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
@@ -146,8 +156,6 @@ class Bank:
         time-whitening filters ``ar`` (C, p) over their sd ``sd`` (C,)
         (:attr:`chainwatch.detection.detector.Detector.innov_ar`; exact: a signature is zero
         before its onset); the drive signatures as they are."""
-        from chainwatch.detection.calibration import ar_whiten
-
         sig = ar_whiten(self.signatures, ar, axis=1) / np.asarray(sd, dtype=float)
         return Bank(self.kind, self.side, self.point, self.channel, sig, self.scale, self.dt,
                     {**self.meta, "innov_ar_order": int(np.asarray(ar).shape[1])}, self.phase,
@@ -176,8 +184,6 @@ class Bank:
         """Write the bank to ``path`` (a compressed ``.npz``; its meta as strict JSON), beside
         the target and renamed into place when complete (:mod:`chainwatch.fileio`): an
         interrupted or failed write leaves the old file as it was.  Returns the path."""
-        from chainwatch.fileio import atomic_path
-
         path = Path(path)
         with atomic_path(path) as tmp:
             self.write_npz(tmp)
@@ -187,8 +193,6 @@ class Bank:
         """Write the bank's arrays to ``path`` as it is (not atomic: :meth:`save` and
         :meth:`chainwatch.detection.calibration.Calibration.save_with_bank` write to a
         temporary file with it)."""
-        from chainwatch.fileio import strict_json
-
         with open(path, "wb") as f:  # a file object: numpy would add .npz to a name
             np.savez_compressed(f, kind=self.kind, side=self.side, point=self.point,
                                 channel=self.channel, signatures=self.signatures,
@@ -329,8 +333,6 @@ class TrainingConfig:
 
     def physics(self, conveyor: Conveyor) -> Any:
         """The :class:`~chainwatch.prototype.physics.PhysicsOptions` of the training runs."""
-        from chainwatch.prototype.physics import PhysicsOptions
-
         ref = PhysicsOptions()
         k_default = conveyor.spec.chain.ea_n / (2 * conveyor.spec.chain.pitch_m)
         return PhysicsOptions(
@@ -369,9 +371,6 @@ def _difference_inputs(detector: Any, faulty: Any, nominal: Any, k0: int,
     """Per side the measured-tension difference, the drive-input difference, and the drive
     residuals' response (window, 4) over samples k0 - _PRE .. k0 + window - 1 (faulty minus
     nominal run, same noise seed)."""
-    from chainwatch.detection.calibration import DRIVE_GAP, DRIVE_REF, drive_columns, drive_stream
-    from chainwatch.tdea import drive_inputs
-
     sl = slice(k0 - _PRE, k0 + window)
     dy = {}
     for s in detector.sides:
@@ -403,8 +402,6 @@ def _linear_responses(detector: Any, dy: list[dict[str, np.ndarray]],
     nominal run equals the observers' response, from a zero state difference, to the
     differences of their inputs; the zero-input response (an affine part, if any) is removed.
     """
-    from chainwatch.estimation import estimate
-
     b = len(du)
     if b == 0:
         return np.zeros((0, 0, detector.n_channels))
@@ -441,8 +438,6 @@ def training_cost_body_s(conveyor: Conveyor, sensors: dict[str, list[int]], rate
     from start-up to the last onset + ``window``; the right chain's are mirrored from the
     left's where the layout allows (as :func:`build_bank` does).
     """
-    from chainwatch.prototype.physics import build_params
-
     tr = training or TrainingConfig()
     k0s = training_onsets(conveyor, rate_hz, onset_s, tr)
     duration = (max(k0s) + window + 1) / rate_hz
@@ -539,8 +534,6 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         Training runs simulated at once, in threads (the prototype's integrator runs without
         the interpreter lock); the bank is the same for any number.
     """
-    from chainwatch.prototype import CoalProfile, simulate
-
     tr = training or TrainingConfig()
     if seed is not None:
         tr = TrainingConfig(**{**tr.as_json(), "seed": int(seed)})

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from chainwatch.detection.alarms import Alarm
+from chainwatch.detection.alarms import Alarm, iso_time
 from chainwatch.errors import ConfigError
 from chainwatch.recording import Recording
 from chainwatch.sequential import calibrate_threshold, cusum_path
@@ -149,8 +149,6 @@ def run_baselines(rec: Recording, monitored: dict[str, np.ndarray], k_arm: int, 
                                      detector="overload"))
     start = rec.start_epoch_s
     if start is not None:
-        from chainwatch.detection.detector import iso_time
-
         for alarms in out.values():
             for a in alarms:
                 a.time_iso = iso_time(start + rec.time_offset_s + a.time)

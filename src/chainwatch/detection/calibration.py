@@ -44,24 +44,43 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from chainwatch.conveyor import Conveyor
+from chainwatch.detection.bank import glr_fit_long, jam_detectability, load_bank
 from chainwatch.detection.baselines import baseline_paths, calibrate_baselines
-from chainwatch.detection.detector import FAULT_TEST_WINDOWS, Detector, DetectorSettings
+from chainwatch.detection.settings import FAULT_TEST_WINDOWS, DetectorSettings
+from chainwatch.detection.streams import (
+    DRIVE_GAP,
+    DRIVE_REF,
+    SIDE_WINDOW,
+    ar_whiten,
+    drive_columns,
+    drive_shift,
+    drive_stream,
+    nuisance_projection,
+)
 from chainwatch.errors import ConfigError
+from chainwatch.fileio import atomic_paths, sha256_file, strict_json, write_text
+from chainwatch.prototype.drives import DriveOptions
+from chainwatch.prototype.scenario import CoalProfile, simulate
+from chainwatch.prototype.sensors import SensorModel
 from chainwatch.recording import DRIVE_COLUMNS, Recording
 from chainwatch.sequential import (
     CusumCalibration,
     calibrate_threshold,
+    cusum_path,
     excursion_maxima,
     split_check,
 )
 
+if TYPE_CHECKING:
+    from chainwatch.detection.detector import Detector
+
 __all__ = ["Calibration", "bank_path_for", "calibrate", "calibration_files", "conveyor_hash",
-           "drive_stream", "load_calibrated_bank", "load_calibration", "measure_arming",
+           "load_calibrated_bank", "load_calibration", "measure_arming",
            "measure_drive_arming", "nominal_recordings", "settling_estimate_s"]
 
 FORMAT = "chainwatch-calibration"
@@ -70,15 +89,8 @@ FORMAT = "chainwatch-calibration"
 #: than that of the rare large ones (coal-load swings, model error): the extrapolated threshold
 #: was too low and nominal runs alarmed.  The top 10 % fit the tail that matters.
 TAIL_QUANTILE = 0.9
-#: Window (samples) of the nominal per-side excess statistic (see :func:`_side_window_sd`).
-SIDE_WINDOW = 20
 #: Margin over the nominal maximum for a channel whose tail fit does not extrapolate.
 CHANNEL_MARGIN = 1.25
-#: Drive witness (see :func:`drive_shift`): samples averaged now, reference samples before the
-#: onset, and the gap between the reference and the onset.
-DRIVE_RECENT = 10
-DRIVE_REF = 200
-DRIVE_GAP = 5
 DEFAULT_MTBFA_S = 86400.0
 #: The jam test runs only when a jam of this stiffness factor (the paper's stiffest) is
 #: physically detectable (:func:`chainwatch.detection.bank.jam_detectability`) at no less than
@@ -194,7 +206,6 @@ class Calibration:
     def _text(self, bank_file: str | None, bank_sha256: str | None) -> str:
         d = self.as_json()
         d["bank_file"], d["bank_sha256"] = bank_file, bank_sha256
-        from chainwatch.fileio import strict_json
 
         return strict_json(d, indent=1) + "\n"
 
@@ -207,8 +218,6 @@ class Calibration:
         bank to the calibration.  Write the bank first, or use :meth:`save_with_bank`, which
         writes both as one unit.  Returns the path.
         """
-        from chainwatch.fileio import sha256_file, write_text
-
         path = Path(path)
         digest = self.bank_sha256
         if self.bank_file:
@@ -224,8 +233,6 @@ class Calibration:
         unit: both complete before either replaces an old file, the bank's SHA-256 recorded
         in the calibration.  Afterwards ``bank_file`` is the bank's path and ``bank_sha256``
         its hash.  Returns (calibration path, bank path)."""
-        from chainwatch.fileio import atomic_paths, sha256_file
-
         path = Path(path)
         bank_path = bank_path_for(path)
         with atomic_paths([bank_path, path]) as (tmp_bank, tmp_cal):
@@ -321,8 +328,6 @@ def _jam_side_kappa(detector: Any, full: list, drive_x: list, norm: dict[str, An
     which the jam tests' alarms may be decided on; its level changes as the link passes
     the sensors, so less of the slow offsets projects on it over long spans (paper_lab,
     1.5 s: 4.1 against the static template's 6.3; 0.25 s: 2.2 against 2.1)."""
-    from chainwatch.detection.bank import glr_fit_long
-
     bank = detector.glr_bank(norm)
     st = detector.settings
     jam = np.flatnonzero(bank.kind == "jam")
@@ -667,9 +672,6 @@ def load_calibrated_bank(cal: Calibration, source: str | Path,
         If the calibration names no bank or the bank is missing, not a bank file, of another
         bank version, or not the calibration's (its hash differs).
     """
-    from chainwatch.detection.bank import load_bank
-    from chainwatch.fileio import sha256_file
-
     if not cal.bank_file:
         raise ConfigError(f"calibration '{source}': bank_file: none named (recalibrate with "
                           "`chainwatch calibrate`, which writes the bank beside it)")
@@ -711,9 +713,6 @@ def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count:
     (:class:`chainwatch.prototype.drives.DriveOptions`; default the steady speed throughout),
     or a function of the run's index 0..count-1 giving them.
     """
-    from chainwatch.prototype import CoalProfile, SensorModel, simulate
-    from chainwatch.prototype.drives import DriveOptions
-
     if not (swing_period_s > 0 and swing_ramp_s > 0):
         raise ConfigError("coal swing: swing_period_s and swing_ramp_s must be > 0 (s)")
     rate = rate_hz or conveyor.spec.sensors.sample_rate_hz
@@ -952,20 +951,6 @@ def _side_window_sd(detector: Detector, whitened: list[np.ndarray],
     return out
 
 
-def drive_columns(rec: Recording) -> np.ndarray:
-    """(T, 4) recorded drive signals (torques and speeds of head and tail) as the detector
-    takes them: with the recording's speed set point (``speed_setpoint``) the two speeds are
-    taken relative to it (measured minus set point, rad/s), so that a commanded speed change
-    is not a change of the drive residuals (:func:`drive_stream` removes a constant level, so
-    at a constant set point nothing changes).  Without it the speeds as measured: a speed
-    change then moves the speed residuals like a fault (paper_lab: a false alarm 0.2 s into a
-    2 s change to 70 % of the speed)."""
-    cols = np.column_stack([np.asarray(rec.drive[c], dtype=float) for c in DRIVE_COLUMNS])
-    sp = getattr(rec, "speed_setpoint", None)
-    if sp is not None:
-        cols[:, 2] -= sp
-        cols[:, 3] -= sp
-    return cols
 
 
 def unreferenced_speed_range(rec: Recording, omega0: float, k_arm: int,
@@ -1001,52 +986,8 @@ def uncalibrated_speed_range(rec: Recording, norm: dict[str, Any], omega0: float
     return (lo, hi) if (lo < c_lo - tolerance or hi > c_hi + tolerance) else None
 
 
-def drive_shift(drive: np.ndarray, k0: np.ndarray | int, k1: np.ndarray | int) -> np.ndarray:
-    """Shift of each drive signal: mean of the DRIVE_RECENT samples ending at k1 minus the mean
-    of the DRIVE_REF samples ending DRIVE_GAP before k0 (arrays of k0, k1 broadcast)."""
-    c = np.vstack([np.zeros((1, drive.shape[1])), np.cumsum(drive, axis=0)])
-    k0 = np.atleast_1d(np.asarray(k0, dtype=np.int64))
-    k1 = np.atleast_1d(np.asarray(k1, dtype=np.int64))
-    r1 = np.clip(k0 - DRIVE_GAP, 1, drive.shape[0])
-    r0 = np.clip(r1 - DRIVE_REF, 0, None)
-    a1 = np.clip(k1 + 1, 1, drive.shape[0])
-    a0 = np.clip(a1 - DRIVE_RECENT, 0, None)
-    now = (c[a1] - c[a0]) / (a1 - a0)[:, None]
-    ref = (c[r1] - c[r0]) / np.maximum(r1 - r0, 1)[:, None]
-    return now - ref
 
 
-def drive_stream(drive: np.ndarray) -> np.ndarray:
-    """Drive residual stream (T, 4): each drive signal minus its mean over the DRIVE_REF
-    samples ending DRIVE_GAP samples before (fewer at the start of a recording; 0 at sample 0).
-
-    Physical units (N m, rad/s).  A linear operator of the signals, so a fault's contribution
-    to it is the same operator applied to the fault's change of the drive signals (the bank
-    measures that on its training prototype, :func:`chainwatch.detection.bank.build_bank`);
-    :meth:`Detector.drive_residuals` divides it by its nominal standard deviation.  A missing
-    (non-finite) sample has residual 0 (no evidence) and is held at the signal's last finite
-    value inside the later references.
-    """
-    d = np.array(drive, dtype=float)
-    bad = ~np.isfinite(d)
-    if bad.any():
-        for j in np.flatnonzero(bad.any(axis=0)):
-            ok = np.flatnonzero(~bad[:, j])
-            if ok.size == 0:
-                d[:, j] = 0.0
-                continue
-            # index of the last finite sample at or before each sample (the first one before it)
-            last = np.maximum.accumulate(np.where(bad[:, j], -1, np.arange(d.shape[0])))
-            d[:, j] = d[np.where(last < 0, ok[0], last), j]
-    c = np.vstack([np.zeros((1, d.shape[1])), np.cumsum(d, axis=0)])
-    k = np.arange(d.shape[0])
-    r1 = np.clip(k - DRIVE_GAP + 1, 0, None)
-    r0 = np.clip(r1 - DRIVE_REF, 0, None)
-    cnt = (r1 - r0)[:, None]
-    ref = np.divide(c[r1] - c[r0], cnt, out=d.copy(), where=cnt > 0)
-    out = d - ref
-    out[bad] = 0.0
-    return out
 
 
 def setpoint_ratio(rec: Any, omega0: float) -> np.ndarray | None:
@@ -1136,44 +1077,10 @@ def fit_innov_nuisance(streams: list[np.ndarray], channels: list[tuple[str, int]
     return bases, var
 
 
-def nuisance_projection(bases: dict[str, Any], channels: list[tuple[str, int]]) -> np.ndarray:
-    """(C, C) projection I - U U^T, block-diagonal over the chain sides, of the nuisance
-    directions ``bases`` ({side: (q, r)} from :func:`fit_innov_nuisance`) for the detector's
-    ``channels``."""
-    c = len(channels)
-    proj = np.eye(c)
-    for side, basis in bases.items():
-        cols = [i for i, (s, _) in enumerate(channels) if s == side]
-        u = np.asarray(basis, dtype=float)
-        if u.ndim != 2 or u.shape[0] != len(cols):
-            raise ConfigError(f"calibration norm.innov_nuisance: {side} basis of shape "
-                              f"{u.shape}, the detector has {len(cols)} {side} channels")
-        proj[np.ix_(cols, cols)] -= u @ u.T
-    return proj
 
 
-def jam_test_bank(bank: Any, norm: dict[str, Any]) -> Any:
-    """``bank`` as the jam test of a calibration with ``norm`` sees it: its tension signatures
-    with the test's own nuisance directions (``norm["jam_nuisance"]``) projected out, or
-    ``bank`` itself where there are none (as :attr:`Detector.jam_bank` for a detector)."""
-    if not norm.get("jam_nuisance"):
-        return bank
-    return bank.projected(nuisance_projection(norm["jam_nuisance"], bank.channels))
 
 
-def ar_whiten(x: np.ndarray, ar: Any, axis: int = 0) -> np.ndarray:
-    """Streams ``x`` (time along ``axis``, the D channels last: drive residuals, innovations,
-    or signatures of either) through the whitening filters e_k = x_k - sum_i a_i x_(k-i)
-    (``ar`` (D, p) from :func:`fit_channel_ar`), from a zero history.  Linear and causal: a
-    fault's signature (zero before its onset) goes through the same filter exactly."""
-    from scipy.signal import lfilter
-
-    ar = np.asarray(ar, dtype=float)
-    out = np.empty_like(np.asarray(x, dtype=float))
-    for j in range(ar.shape[0]):
-        sl = (Ellipsis, j)
-        out[sl] = lfilter(np.r_[1.0, -ar[j]], [1.0], x[sl], axis=axis if axis >= 0 else axis + 1)
-    return out
 
 
 def _drive_norm(drives: list[tuple[np.ndarray, int]]) -> dict[str, Any]:
@@ -1340,7 +1247,6 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
     if jam_on and st.jam_nuisance_rank > 0:
         jam_nuisance = project_jam_nuisance(st.jam_nuisance_rank, armed_innovations(runs))[0]
     jam_note = "off: no jam hypotheses in the bank, or jam_stride 0"
-    from chainwatch.detection.bank import jam_detectability
 
     def seen_over(n: int, factor: float = JAM_TEST_FACTOR) -> float:
         # share of the positions a x factor jam is detectable at over n samples, on the bank
@@ -1505,7 +1411,6 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         norm["drive_ar"] = drive_ar.tolist()
     norm["side_window_sd"] = _side_window_sd(detector, whitened, norm)
     norm.update(_drive_norm(drives))
-    from chainwatch.sequential import cusum_path
 
     pe, pcm, pj, pjl = [], [], [], []
     pf: dict[str, list[np.ndarray]] = {kind: [] for kind in fault_on}

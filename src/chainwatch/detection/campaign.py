@@ -103,10 +103,30 @@ from pydantic import (
 )
 
 from chainwatch import fileio
-from chainwatch.conveyor import _format_validation_error, _Strict
+from chainwatch.conveyor import _format_validation_error, _Strict, load_conveyor
 from chainwatch.detection.alarms import is_located, range_covers
+from chainwatch.detection.bank import build_bank, jam_detectability, load_bank
+from chainwatch.detection.calibration import (
+    ARM_WINDOW_S,
+    SPLIT_CHECK_ALPHA,
+    calibrate,
+    load_calibration,
+    nominal_recordings,
+    settling_estimate_s,
+)
+from chainwatch.detection.detector import Detector
+from chainwatch.detection.limits import calibrated_limits, limits_markdown
+from chainwatch.detection.service import detect_recording
+from chainwatch.detection.settings import DetectorSettings
+from chainwatch.detection.streams import jam_test_bank
 from chainwatch.errors import ChainwatchError, ConfigError
+from chainwatch.plots import _pyplot
 from chainwatch.points import point_after_travel
+from chainwatch.prototype.drives import DriveOptions
+from chainwatch.prototype.integrator import speed_reference_series
+from chainwatch.prototype.scenario import CoalProfile, simulate
+from chainwatch.prototype.sensors import SensorModel
+from chainwatch.sequential import CusumCalibration, _survival, excursion_maxima, gpd_fit
 
 __all__ = ["CampaignConfig", "check_workers", "load_config", "run_campaign", "summarise",
            "validate_config"]
@@ -275,8 +295,6 @@ class CampaignConfig(_Strict):
     @field_validator("conveyor")
     @classmethod
     def _conveyor_loads(cls, v: str) -> str:
-        from chainwatch.conveyor import load_conveyor
-
         try:
             load_conveyor(v)
         except (ValueError, OSError) as exc:  # ConfigError, undecodable file, unreadable
@@ -309,9 +327,6 @@ class CampaignConfig(_Strict):
 
     @model_validator(mode="after")
     def _cross_checks(self) -> CampaignConfig:
-        from chainwatch.conveyor import load_conveyor
-        from chainwatch.detection.calibration import ARM_WINDOW_S, settling_estimate_s
-
         if self.onset_s is not None and self.onset_after_arm_s is not None:
             raise ValueError("field 'onset_s': give onset_s (absolute) or onset_after_arm_s "
                              "(after the measured arming), not both")
@@ -483,11 +498,9 @@ def load_config(path: str | Path) -> dict[str, Any]:
 
 
 def _detector_settings(values: Any):
-    """:class:`~chainwatch.detection.detector.DetectorSettings` of a campaign's
+    """:class:`~chainwatch.detection.settings.DetectorSettings` of a campaign's
     ``detector_settings`` table (its fields over their defaults; the arming instant is
     measured, not given); a ValueError (a :class:`ConfigError`) names a bad one."""
-    from chainwatch.detection.detector import DetectorSettings
-
     if not isinstance(values, dict):
         raise ConfigError("must be a table of detector settings")
     known = DetectorSettings.settable(arming=False)
@@ -502,7 +515,7 @@ def _detector_settings(values: Any):
 
 def _settings(cfg: dict[str, Any]):
     """The detector settings of a campaign's setups (``detector_settings``, a table of
-    :class:`~chainwatch.detection.detector.DetectorSettings` fields over its defaults; the
+    :class:`~chainwatch.detection.settings.DetectorSettings` fields over its defaults; the
     arming instant is measured, not given), validated."""
     try:
         return _detector_settings(cfg.get("detector_settings", {}))
@@ -601,11 +614,6 @@ _CACHE: dict[str, Any] = {}
 
 
 def _detector(cfg: dict[str, Any], q: int, me: float, sdir: str):
-    from chainwatch.conveyor import load_conveyor
-    from chainwatch.detection.bank import load_bank
-    from chainwatch.detection.calibration import load_calibration
-    from chainwatch.detection.detector import Detector, DetectorSettings
-
     key = sdir
     cal_path = Path(sdir) / "calibration.json"
     if key in _CACHE and (_CACHE[key].calibration is not None or not cal_path.is_file()):
@@ -626,9 +634,6 @@ def _detector(cfg: dict[str, Any], q: int, me: float, sdir: str):
 def setup_task(cfg: dict[str, Any], q: int, me: float, sdir: str) -> dict[str, Any]:
     """Calibrate a setup on its nominal runs and measure its hypothesis bank."""
     from threadpoolctl import threadpool_limits
-
-    from chainwatch.detection.bank import build_bank
-    from chainwatch.detection.calibration import calibrate, nominal_recordings
 
     with threadpool_limits(1):
         det = _detector(cfg, q, me, sdir)
@@ -711,12 +716,7 @@ def _draw(cfg: dict[str, Any], kind: str, rng: np.random.Generator, n: int,
 
 
 def _run_all(det, rec) -> dict[str, Any]:
-    from chainwatch.detection.baselines import run_baselines
-
-    res = det.run(rec)
-    omega0 = det.conveyor.spec.drives.head.speed_rad_s
-    base = run_baselines(rec, res.monitored, res.arm_index, det.dt, omega0,
-                         det.calibration.baselines, det.monitored_point)
+    res, base = detect_recording(det, rec)
     out = {"chainwatch": [a.as_json() for a in res.alarms]}
     for k, v in base.items():
         out[k] = [a.as_json() for a in v]
@@ -727,9 +727,6 @@ def fault_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str,
                kind: str, index: int, out_path: str) -> str:
     """Simulate one faulty run, run every detector on it, write the result JSON."""
     from threadpoolctl import threadpool_limits
-
-    from chainwatch.prototype import CoalProfile, SensorModel, simulate
-    from chainwatch.prototype.drives import DriveOptions
 
     with threadpool_limits(1):
         det = _detector(cfg, q, me, sdir)
@@ -766,8 +763,6 @@ def nominal_task(cfg: dict[str, Any], q: int, me: float, sdir: str, task_id: str
                  out_path: str) -> str:
     """One held-out nominal run with coal swings: every alarm is a false alarm."""
     from threadpoolctl import threadpool_limits
-
-    from chainwatch.detection.calibration import nominal_recordings
 
     with threadpool_limits(1):
         det = _detector(cfg, q, me, sdir)
@@ -816,8 +811,6 @@ def _slack_record(time: np.ndarray, lowest: np.ndarray, arm_time_s: float,
 def _tail_record(det, rec) -> dict[str, Any]:
     """Per test of ``det``'s calibration, the seconds of a held-out nominal run's armed path
     and its excursion maxima above the tail fit's base level (for :func:`_tail_check`)."""
-    from chainwatch.sequential import excursion_maxima
-
     cal = det.calibration
     out = {}
     for name, path in det.nominal_paths(rec).items():
@@ -856,8 +849,6 @@ def _held_out_mtbfa(noms: list[dict], cals: dict[str, dict], q: int,
     calibration's base level, its rate at the threshold, summed over the tests.  An estimate
     independent of the calibration runs; a setup with a test of fewer than ``min_excess``
     held-out excesses is left out."""
-    from chainwatch.sequential import CusumCalibration, gpd_fit
-
     out: dict[str, float] = {}
     for sid, c, tests in _held_out_tails(noms, cals, q):
         rate, ok = 0.0, True
@@ -891,8 +882,6 @@ def _held_out_mtbfa_pooled(noms: list[dict], cals: dict[str, dict], q: int,
     held-out second, summed over the tests.  More excesses than a setup's own
     (:func:`_held_out_mtbfa`), so a steadier estimate of the layout's rate; ``None`` when a
     test has fewer than ``min_excess`` excesses or some run lacks its record."""
-    from chainwatch.sequential import _survival, gpd_fit
-
     pooled: dict[str, tuple[float, list[np.ndarray]]] = {}
     for _sid, c, tests in _held_out_tails(noms, cals, q):
         for name, data in tests.items():
@@ -924,8 +913,6 @@ def _tail_check(noms: list[dict], cals: dict[str, dict], q: int,
     each setup of layout ``q`` the levels its fit expects to be exceeded ``counts`` times in
     that setup's held-out seconds, and at its threshold; expected and observed excursions
     summed over the setups (a tail fitted too light shows more than expected)."""
-    from chainwatch.sequential import CusumCalibration
-
     rows: dict[tuple[str, str], list[float]] = {}
     for _sid, c, tests in _held_out_tails(noms, cals, q):
         for name, data in tests.items():
@@ -1176,8 +1163,6 @@ def _truth_point(t: dict[str, Any], a: dict[str, Any], n: int, geometry: tuple[f
     if not t.get("speed_changes"):
         dist = speed * (when - float(t["onset"]))
     else:
-        from chainwatch.prototype.integrator import speed_reference_series
-
         ch = np.array(t["speed_changes"], dtype=float).reshape(-1, 3)
         lo, hi = sorted((float(t["onset"]), when))
         grid = np.linspace(lo, hi, max(2, round((hi - lo) / 1e-3) + 1))
@@ -1258,8 +1243,6 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
     calibration's measured arming instant, thresholds and extrapolated mean time between false
     alarms.
     """
-    from chainwatch.conveyor import load_conveyor
-
     out = Path(out_dir)
     conv = load_conveyor(cfg["conveyor"])
     n = conv.n
@@ -1301,7 +1284,6 @@ def summarise(out_dir: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
             }
             # the calibration's split check of each test's tail (sequential.split_check):
             # the tests whose runs do not pin it (absent in calibrations made before it)
-            from chainwatch.detection.calibration import SPLIT_CHECK_ALPHA
 
             checks = c["extra"].get("split_check")
             grp["setups"][sid]["split_check_failed"] = None if checks is None else sorted(
@@ -1419,10 +1401,6 @@ def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any]
     """:func:`chainwatch.detection.bank.jam_detectability` of the layout's setup without model
     error (else the first), on the tension channels the jam test uses (with the jam test's
     nuisance directions projected out, ``settings.jam_nuisance_rank``, if it has them)."""
-    from chainwatch.detection.bank import jam_detectability, load_bank
-    from chainwatch.detection.calibration import jam_test_bank, load_calibration
-    from chainwatch.detection.detector import DetectorSettings
-
     sdir = _reference_setup(out, q)
     if sdir is None:
         return None
@@ -1444,10 +1422,6 @@ def _jam_detectability(out: Path, q: int, cfg: dict[str, Any]) -> dict[str, Any]
 def _physical_limits(out: Path, q: int, cfg: dict[str, Any], n: int) -> dict[str, Any] | None:
     """:func:`~chainwatch.detection.limits.calibrated_limits` of the layout's setup without model
     error (else the first): its bank with the drive channels at their nominal sd."""
-    from chainwatch.detection.bank import load_bank
-    from chainwatch.detection.calibration import load_calibration
-    from chainwatch.detection.limits import calibrated_limits
-
     sdir = _reference_setup(out, q)
     if sdir is None:
         return None
@@ -1659,8 +1633,6 @@ def summary_markdown(summary: dict[str, Any]) -> str:
                              f"signature continued by its tail): {shares}.")
         pl = grp.get("physical_limits")
         if pl and pl["rows"]:
-            from chainwatch.detection.limits import limits_markdown
-
             lines += ["", *limits_markdown(pl, pl["setup"])]
         lines.append("")
     return "\n".join(lines) + "\n"
@@ -1668,8 +1640,6 @@ def summary_markdown(summary: dict[str, Any]) -> str:
 
 def _save_png(fig: Any, path: Path) -> None:
     """Save ``fig`` as a PNG at ``path`` atomically (:mod:`chainwatch.fileio`) and close it."""
-    from chainwatch.plots import _pyplot
-
     try:
         with fileio.atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=110, format="png")
@@ -1679,8 +1649,6 @@ def _save_png(fig: Any, path: Path) -> None:
 
 def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
            width: int, geometry: tuple[float, float]) -> None:
-    from chainwatch.plots import _pyplot
-
     plt = _pyplot()
     dets = grp["detectors"]
     kinds = list(dets["chainwatch"]["by_type"])

@@ -26,9 +26,24 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import chainwatch
 from chainwatch.cache import CACHE_ENV
+from chainwatch.cache import cache_dir as cache_root
 from chainwatch.conveyor import Conveyor
-from chainwatch.errors import ChainwatchError
+from chainwatch.detection.bank import BANK_VERSION, bank_step_within, build_bank
+from chainwatch.detection.calibration import (
+    ARM_WINDOW_S,
+    FALLBACK_TIME_CONSTANTS,
+    calibrate,
+    load_calibrated_bank,
+    load_calibration,
+    nominal_recordings,
+    settling_estimate_s,
+)
+from chainwatch.detection.detector import Detector
+from chainwatch.detection.model_bank import build_model_bank, model_settings
+from chainwatch.detection.settings import DetectorSettings
+from chainwatch.errors import ChainwatchError, ConfigError
 
 __all__ = ["CACHE_ENV", "DefaultPlan", "cache_dir", "cache_key", "default_detector",
            "default_plan", "start_notice"]
@@ -80,12 +95,6 @@ def default_plan(conveyor: Conveyor, workers: int | None = None) -> DefaultPlan:
     leaves out the damping of the drives and the coal, so it is late, and a run twice as long
     has its measured settling well inside its first half.
     """
-    from chainwatch.detection.calibration import (
-        ARM_WINDOW_S,
-        FALLBACK_TIME_CONSTANTS,
-        settling_estimate_s,
-    )
-
     est = settling_estimate_s(conveyor, FALLBACK_TIME_CONSTANTS)
     run_s = min(MAX_RUN_S, max(MIN_RUN_S, math.ceil(2.0 * (est + 2.0 * ARM_WINDOW_S))))
     if workers is None:
@@ -98,17 +107,13 @@ def default_plan(conveyor: Conveyor, workers: int | None = None) -> DefaultPlan:
 def cache_dir() -> Path | None:
     """The folder of cached simulation-based starts: ``default-calibrations`` in the cache
     folder of :func:`chainwatch.cache.cache_dir`; None when the cache is off."""
-    from chainwatch.cache import cache_dir as root
-
-    base = root()
+    base = cache_root()
     return None if base is None else base / "default-calibrations"
 
 
 def code_digest() -> str:
     """SHA-256 (hex) of the package's Python sources: a cached start made by other code is
     another entry, whatever the version number says."""
-    import chainwatch
-
     h = hashlib.sha256()
     root = Path(chainwatch.__file__).parent
     for f in sorted(root.rglob("*.py")):
@@ -122,9 +127,6 @@ def cache_key(conveyor: Conveyor, sensors: dict[str, list[int]], dt: float, sett
     """SHA-256 (hex) of everything the simulation-based start depends on: the full
     description, the sensor layout, the sample interval, the detector settings, the plan, the
     package version and sources (:func:`code_digest`), the bank and cache format versions."""
-    import chainwatch
-    from chainwatch.detection.bank import BANK_VERSION
-
     text = json.dumps({
         "format": CACHE_FORMAT, "chainwatch": chainwatch.__version__, "bank": BANK_VERSION,
         "code": code_digest(),
@@ -153,9 +155,6 @@ def start_notice(conveyor: Conveyor, plan: DefaultPlan) -> str:
 def _load_cached(path: Path, key: str, conveyor: Conveyor, sensors: dict[str, list[int]],
                  dt: float):
     """The cached calibration and bank at ``path``, checked; ``None`` when absent."""
-    from chainwatch.detection.calibration import load_calibrated_bank, load_calibration
-    from chainwatch.errors import ConfigError
-
     if not path.is_file():
         return None
     cal = load_calibration(path)
@@ -175,11 +174,6 @@ def default_detector(conveyor: Conveyor, sensors: dict[str, list[int]], dt: floa
     calibration, where the cache is, a cached file that was not usable).  Returns the
     :class:`~chainwatch.detection.detector.Detector`, its calibration and bank set.
     """
-    from chainwatch.detection.bank import bank_step_within, build_bank
-    from chainwatch.detection.calibration import calibrate, nominal_recordings
-    from chainwatch.detection.detector import Detector, DetectorSettings
-    from chainwatch.detection.model_bank import build_model_bank, model_settings
-
     plan = default_plan(conveyor, workers)
     # a single chain's fault signatures come from its model (as `chainwatch calibrate`'s
     # --bank-source auto), a twin chain's from the training prototype

@@ -25,6 +25,7 @@ from chainwatch.detection.bank import (
     severity_key,
     side_resolvability,
 )
+from chainwatch.detection.streams import jam_test_bank, nuisance_projection
 
 __all__ = ["LIMIT_SPANS", "calibrated_limits", "limits_markdown", "physical_limits"]
 
@@ -96,8 +97,6 @@ def calibrated_limits(bank: Bank, n: int, norm: dict[str, Any], **kw: Any) -> di
     their filters (``norm["drive_ar"]``, if any).  The jam rows are of the bank as the jam
     test sees it: with its own nuisance directions (``norm["jam_nuisance"]``, if any)
     projected out as well."""
-    from chainwatch.detection.calibration import jam_test_bank, nuisance_projection
-
     if norm.get("innov_nuisance"):
         bank = bank.projected(nuisance_projection(norm["innov_nuisance"], bank.channels))
     if norm.get("innov_ar"):

@@ -41,7 +41,7 @@ then misplace a breakage near a sprocket.
 Each signature is the observers' whitened innovation response to the runs' sensor-tension
 and torque differences (:func:`~chainwatch.detection.bank._linear_responses`, as for the
 prototype's bank), and the drive residual channels' response
-(:func:`~chainwatch.detection.calibration.drive_stream`).  The runs are of the model's n
+(:func:`~chainwatch.detection.streams.drive_stream`).  The runs are of the model's n
 elements, all hypotheses at once, and take seconds, so every contact point gets its
 hypotheses (``step`` 1) and the window can be as long as the conveyor needs
 (:func:`model_window`).  The sensor hypotheses are the same exact ones as the prototype bank's.
@@ -68,7 +68,10 @@ from chainwatch.detection.bank import (
     _linear_responses,
     sensor_hypotheses,
 )
+from chainwatch.detection.settings import DetectorSettings
+from chainwatch.detection.streams import DRIVE_GAP, DRIVE_REF, drive_stream
 from chainwatch.errors import ConfigError
+from chainwatch.tdea import observer_model
 
 __all__ = ["BREAKAGE_MAGNITUDE", "DRIVE_HOLD_FACTOR", "MODEL_CLASSIFY_SAMPLES",
            "MODEL_PLACE_DEFER_S", "MODEL_SEARCH_MARGIN_S", "STUCK_FORCE_MAX", "blind_time_s",
@@ -95,8 +98,6 @@ def blind_time_s(conveyor: Any, sensors: dict[str, list[int]], *,
     """Longest time (s) a chain fault can stay unseen: over the contact points, the wave
     travel time to the nearest witness, a tension sensor or a sprocket (the drives), along
     the ring either way, at the model's wave speed (link i takes sqrt(m_i / k_i) s)."""
-    from chainwatch.tdea import observer_model
-
     model = observer_model(conveyor, stiffness_factor=stiffness_factor, mass_factor=mass_factor)
     n = model.n
     k = model.stiffness_n_per_m
@@ -186,8 +187,6 @@ def model_settings(conveyor: Any, sensors: dict[str, list[int]], **factors: floa
 
     Chosen on the oracle plant's tuning runs (scatter seeds 321-323), see docs/decisions.md.
     """
-    from chainwatch.detection.detector import DetectorSettings
-
     search = blind_time_s(conveyor, sensors, **factors) + MODEL_SEARCH_MARGIN_S
     return {"place_defer_s": MODEL_PLACE_DEFER_S,
             "cusum_search_s": round(max(DetectorSettings().cusum_search_s, search), 3)}
@@ -218,8 +217,6 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
         For a twin-chain conveyor, a window under 10 samples, a step under 1 or a negative
         rise time.
     """
-    from chainwatch.detection.calibration import DRIVE_GAP, DRIVE_REF, drive_stream
-
     conv = detector.conveyor
     if conv.spec.num_chains != 1:
         raise ConfigError("model bank: the linear model is one chain loop, without the scrapers "

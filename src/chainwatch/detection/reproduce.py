@@ -15,6 +15,11 @@ from typing import Any
 import numpy as np
 
 from chainwatch.conveyor import Conveyor
+from chainwatch.detection.alarms import write_alarms
+from chainwatch.detection.calibration import conveyor_hash
+from chainwatch.detection.service import detect_recording, prepare_detector
+from chainwatch.plots import _pyplot, save_figure
+from chainwatch.prototype.scenario import simulate
 
 __all__ = ["OUTPUT_FILES", "reproduce_faults"]
 
@@ -28,12 +33,6 @@ T_FAULT = 3.01
 
 def reproduce_faults(conv: Conveyor, out: Path, *, seed: int = 1, echo=print) -> dict[str, Any]:
     """Run the Figs 10-12 cases; write figures and alarms to ``out``; return the results."""
-    from chainwatch.detection.alarms import write_alarms
-    from chainwatch.detection.calibration import conveyor_hash
-    from chainwatch.detection.cli import detect_recording, prepare_detector
-    from chainwatch.plots import _pyplot, save_figure
-    from chainwatch.prototype import simulate
-
     out.mkdir(parents=True, exist_ok=True)
     pts = list(conv.spec.sensors.left)
     sensors = {"left": pts, "right": pts}
