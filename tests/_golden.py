@@ -57,10 +57,10 @@ def paper_lab_detector(q: int):
     """paper_lab detector with q sensors a chain, calibrated on 4 x 20 s nominal runs (coal
     0-150 kg/m) with a coarse hypothesis bank (step 4, window 40, two scraper phases)."""
     from chainwatch.conveyor import load_conveyor
-    from chainwatch.detection.bank import TrainingConfig, build_bank
-    from chainwatch.detection.calibration import calibrate, nominal_recordings
+    from chainwatch.detection.calibration import calibrate
     from chainwatch.detection.campaign import layout
     from chainwatch.detection.detector import Detector
+    from chainwatch.detection.training import TrainingConfig, build_bank, nominal_recordings
 
     conv = load_conveyor("paper_lab")
     pts = layout(conv.n, q)

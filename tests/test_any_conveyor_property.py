@@ -71,9 +71,9 @@ from hypothesis import strategies as st
 from chainwatch.checks import steady_running_tension
 from chainwatch.cli import cli
 from chainwatch.conveyor import Conveyor
-from chainwatch.detection.bank import bank_step_within
 from chainwatch.detection.calibration import ARM_WINDOW_S, settling_estimate_s
 from chainwatch.detection.default_calibration import TRAINING_BUDGET_BODY_S
+from chainwatch.detection.training import bank_step_within
 
 SCALE = max(1, int(os.environ.get("CHAINWATCH_PROPERTY_SCALE", "1")))
 N_MAX = min(400, 40 * SCALE)

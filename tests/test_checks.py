@@ -244,7 +244,7 @@ def field_run(field):
 @pytest.fixture(scope="module")
 def swings():
     """Short nominal runs of both presets with the lightest and heaviest coal loads."""
-    from chainwatch.detection.calibration import nominal_recordings
+    from chainwatch.detection.training import nominal_recordings
 
     out = []
     for name in ("paper_lab", "field_300m"):

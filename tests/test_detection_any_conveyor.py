@@ -19,7 +19,6 @@ from click.testing import CliRunner
 from chainwatch.cli import cli
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection import default_calibration as dc
-from chainwatch.detection.bank import bank_step_within, build_bank, training_cost_body_s
 from chainwatch.detection.calibration import (
     ARM_WINDOW_S,
     calibrate,
@@ -29,6 +28,7 @@ from chainwatch.detection.calibration import (
 from chainwatch.detection.detector import Detector
 from chainwatch.detection.model_bank import model_settings
 from chainwatch.detection.settings import DetectorSettings
+from chainwatch.detection.training import bank_step_within, build_bank, training_cost_body_s
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 from chainwatch.recording import Recording, read_recording, write_recording

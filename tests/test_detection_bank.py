@@ -12,10 +12,6 @@ from chainwatch.detection.bank import (
     BANK_VERSION,
     Bank,
     GlrCorrelation,
-    TrainingConfig,
-    _difference_inputs,
-    _linear_responses,
-    build_bank,
     glr_fit,
     glr_fit_long,
     glr_fit_travelling_jam,
@@ -23,9 +19,15 @@ from chainwatch.detection.bank import (
     load_bank,
     signature_tail,
 )
-from chainwatch.detection.calibration import drive_columns, drive_stream
 from chainwatch.detection.campaign import layout
 from chainwatch.detection.detector import Detector, arc_centre, ring_arc
+from chainwatch.detection.streams import drive_columns, drive_stream
+from chainwatch.detection.training import (
+    TrainingConfig,
+    _difference_inputs,
+    _linear_responses,
+    build_bank,
+)
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import CoalProfile, simulate
 from chainwatch.prototype.physics import PhysicsOptions
@@ -500,7 +502,8 @@ def test_drive_ar_fit_recovers_an_ar_process_and_whitens_it():
     # coefficients back, and the whitening filter returns the driving white noise
     from scipy.signal import lfilter
 
-    from chainwatch.detection.calibration import ar_whiten, fit_channel_ar
+    from chainwatch.detection.calibration import fit_channel_ar
+    from chainwatch.detection.streams import ar_whiten
 
     rng = np.random.default_rng(11)
     true = np.array([[0.5, 0.2], [1.2, -0.5], [0.0, 0.0], [-0.3, 0.1]])
@@ -524,7 +527,7 @@ def test_drive_ar_fit_recovers_an_ar_process_and_whitens_it():
 def test_whitened_drive_signatures_are_the_whitened_fault_response(tiny_bank):
     # a signature is zero before its onset, so filtering it alone (with_drive's ar) equals
     # filtering the whole stream in which the fault's response follows a zero history
-    from chainwatch.detection.calibration import ar_whiten
+    from chainwatch.detection.streams import ar_whiten
 
     assert tiny_bank.drive_signatures is not None
     ar = np.array([[0.3, 0.1], [0.2, 0.0], [0.6, -0.1], [0.5, 0.05]])
@@ -543,7 +546,7 @@ def test_whitened_drive_signatures_are_the_whitened_fault_response(tiny_bank):
 def test_time_whitened_bank_filters_the_tension_signatures_exactly(tiny_bank):
     # the innovations' time-whitening filter applied to a signature alone equals the filter
     # over a stream in which the signature follows a zero history; drive signatures untouched
-    from chainwatch.detection.calibration import ar_whiten
+    from chainwatch.detection.streams import ar_whiten
 
     c = tiny_bank.signatures.shape[2]
     rng = np.random.default_rng(2)
@@ -563,7 +566,8 @@ def test_nuisance_directions_of_a_slow_common_component_are_found_and_removed(ti
     # direction per side: the fitted axis is that direction, its variance in 100-sample means
     # far above white noise's and the next ones at white noise's; the projected bank keeps
     # the part of each signature orthogonal to it and the drive signatures as they are
-    from chainwatch.detection.calibration import fit_innov_nuisance, nuisance_projection
+    from chainwatch.detection.calibration import fit_innov_nuisance
+    from chainwatch.detection.streams import nuisance_projection
 
     rng = np.random.default_rng(8)
     q = 5

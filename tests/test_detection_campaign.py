@@ -76,8 +76,8 @@ def test_arming_on_field_300m_is_after_the_startup_transient():
     """Arming measured on two nominal runs of the 602 m loop: on a held-out heavy-load run the
     innovation energy is within the nominal envelope from the arming instant on, and is not
     before it (the start-up transient was real and is excluded)."""
-    from chainwatch.detection.calibration import nominal_recordings
     from chainwatch.detection.detector import Detector
+    from chainwatch.detection.training import nominal_recordings
     from chainwatch.prototype import CoalProfile, SensorModel, simulate
 
     conv = load_conveyor("field_300m")
@@ -496,7 +496,7 @@ def test_speeds_outside_the_calibrated_range_are_flagged():
 
 
 def test_calibration_runs_change_speed_when_asked(tmp_path):
-    from chainwatch.detection.calibration import nominal_recordings
+    from chainwatch.detection.training import nominal_recordings
 
     conv = load_conveyor("paper_lab")
     w0 = conv.spec.drives.head.speed_rad_s

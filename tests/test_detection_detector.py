@@ -14,15 +14,12 @@ import numpy as np
 import pytest
 
 from chainwatch.conveyor import load_conveyor
-from chainwatch.detection.bank import Bank, TrainingConfig, build_bank
-from chainwatch.detection.calibration import (
-    calibrate,
-    load_calibration,
-    nominal_recordings,
-)
+from chainwatch.detection.bank import Bank
+from chainwatch.detection.calibration import calibrate, load_calibration
 from chainwatch.detection.campaign import _ring_dist, layout, poisson_upper
 from chainwatch.detection.detector import Detector, arc_centre
 from chainwatch.detection.settings import DetectorSettings
+from chainwatch.detection.training import TrainingConfig, build_bank, nominal_recordings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 
@@ -324,7 +321,7 @@ def test_side_excess_z_is_confined_to_the_disturbed_side(det):
 
 
 def test_drive_shift_sees_a_step_and_not_its_absence():
-    from chainwatch.detection.calibration import DRIVE_REF, drive_shift
+    from chainwatch.detection.streams import DRIVE_REF, drive_shift
 
     rng = np.random.default_rng(3)
     d = rng.standard_normal((1000, 4)) * 0.1
@@ -415,7 +412,7 @@ def test_side_share_is_the_likelihood_weight_of_the_best_side():
 
 
 def test_drive_stream_is_the_signal_minus_its_recent_mean_and_skips_missing_samples():
-    from chainwatch.detection.calibration import DRIVE_GAP, DRIVE_REF, drive_stream
+    from chainwatch.detection.streams import DRIVE_GAP, DRIVE_REF, drive_stream
 
     rng = np.random.default_rng(8)
     d = rng.standard_normal((600, 4))
@@ -1052,7 +1049,7 @@ def test_jam_test_alarm_on_a_held_scraper_is_a_stuck_scraper(det):
     # thresholds for 250 ms in a campaign run and the jam test found it; a jam-test alarm is a
     # jam, a stuck scraper or a sensor fault, decided on the jam test's evidence: given that
     # alarm (the jam test's window ending 60 ms after the onset) it must be a stuck scraper
-    from chainwatch.detection.calibration import drive_columns
+    from chainwatch.detection.streams import drive_columns
 
     on = det.arm_time_s + 0.3
     rec = simulate(det.conveyor, on + 0.8, 1000.0, 6, sensors=det.sensors,
@@ -1138,8 +1135,8 @@ def test_a_commanded_speed_change_is_no_fault_and_a_breakage_during_it_is(det):
     # residuals stay at their nominal level and nothing alarms; without it the speed residuals
     # (a signal minus its recent mean) follow the ramp's slope far outside their nominal spread,
     # as a fault's would.  A breakage during the change is still found, typed and placed.
-    from chainwatch.detection.calibration import drive_columns
     from chainwatch.detection.detector import _masked_copy
+    from chainwatch.detection.streams import drive_columns
     from chainwatch.prototype import DriveOptions
 
     drives = DriveOptions(speed_changes=((2.2, 0.6, 1.5),))
@@ -1245,8 +1242,8 @@ def test_innovation_nuisance_directions_are_fitted_and_projected_out_alike():
     # calibration and projected out of the innovations, the bank and the statistics alike
     # (before the time-whitening filters): exact on the calibration's own runs, and a breakage
     # is still typed and sided
-    from chainwatch.detection.calibration import nuisance_projection
     from chainwatch.detection.settings import DetectorSettings
+    from chainwatch.detection.streams import nuisance_projection
 
     with pytest.raises(ConfigError, match="innov_nuisance_window"):
         DetectorSettings(innov_nuisance_window=1)

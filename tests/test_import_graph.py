@@ -25,6 +25,24 @@ PACKAGE = "chainwatch"
 #: reason.  The core install has every dependency the package imports today, so none.
 OPTIONAL_EXTRA_LOADERS: dict[tuple[str, str], str] = {}
 
+#: The layers of the detection package, lowest first: a module imports only modules of its own
+#: layer or below (``chainwatch.detection`` itself, the package's lazy names, is left out).
+DETECTION_LAYERS = {
+    # residual streams, and the plain data every layer passes on (settings, alarms)
+    "residuals": 0, "streams": 0, "settings": 0, "alarms": 0,
+    # test statistics: the hypothesis bank's GLR fits, the baselines' rules
+    "bank": 1, "baselines": 1,
+    # calibration: thresholds, the prototype runs it needs, the model's bank, the limits of a
+    # calibrated bank (classification and sensor health are inside the detector, layer 3)
+    "calibration": 2, "training": 2, "model_bank": 2, "limits": 2,
+    "detector": 3,
+    # services: a calibrated detector prepared and run; the user's lines on it
+    "service": 4, "default_calibration": 4, "notes": 4,
+    "campaign": 5, "reproduce": 5,
+    # command line
+    "commands": 6, "cli": 6,
+}
+
 LAZY_TARGET = re.compile(rf"^({PACKAGE}(?:\.\w+)*):\w+$")
 
 
@@ -149,6 +167,18 @@ def graph():
 def test_no_import_cycle(graph):
     edges, _ = graph
     assert _cycles(edges) == []
+
+
+def test_detection_arrows_point_down(graph):
+    edges, _ = graph
+    pkg = f"{PACKAGE}.detection."
+    mods = {m[len(pkg):] for m in edges if m.startswith(pkg)}
+    assert mods == set(DETECTION_LAYERS), "place every detection module in a layer"
+    up = [f"{m} (layer {DETECTION_LAYERS[m]}) imports {t} (layer {DETECTION_LAYERS[t]})"
+          for m in sorted(mods) for t in sorted(x[len(pkg):] for x in edges[pkg + m]
+                                                if x.startswith(pkg))
+          if DETECTION_LAYERS[t] > DETECTION_LAYERS[m]]
+    assert up == []
 
 
 def test_no_function_local_package_import(graph):

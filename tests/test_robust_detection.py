@@ -15,11 +15,11 @@ import pytest
 
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection.alarms import iso_time
-from chainwatch.detection.bank import TrainingConfig, build_bank
-from chainwatch.detection.calibration import calibrate, nominal_recordings
+from chainwatch.detection.calibration import calibrate
 from chainwatch.detection.campaign import layout
 from chainwatch.detection.detector import Detector
 from chainwatch.detection.settings import DetectorSettings
+from chainwatch.detection.training import TrainingConfig, build_bank, nominal_recordings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 from chainwatch.recording import Recording

@@ -1,10 +1,15 @@
-"""Chain-fault detection, classification and location (GitHub issue 5).
+"""Chain-fault detection, classification and location.
 
-:mod:`.residuals` (whitened innovations), :mod:`.bank` (hypothesis signatures, windowed GLR),
-:mod:`.detector` (sequential tests and classification), :mod:`.calibration` (thresholds for a
-target mean time between false alarms), :mod:`.alarms` (JSON-lines events), :mod:`.baselines`
-(the paper's trend rule, zero-speed switch, overload trip), :mod:`.campaign` (Monte Carlo on
-Dask) and :mod:`.cli`.  The names below are imported on first use.
+In layers, each importing only its own or lower ones: residual streams and plain data
+(:mod:`.residuals` whitened innovations, :mod:`.streams` drive residuals and whitening,
+:mod:`.settings`, :mod:`.alarms`); test statistics (:mod:`.bank` hypothesis signatures and
+windowed GLR, :mod:`.baselines` the paper's trend rule, zero-speed switch, overload trip);
+calibration (:mod:`.calibration` thresholds for a target mean time between false alarms,
+:mod:`.training` the prototype runs it needs, :mod:`.model_bank`, :mod:`.limits`); the
+detector (:mod:`.detector`: sequential tests and classification); the services
+(:mod:`.service`, :mod:`.default_calibration`, :mod:`.notes`); :mod:`.campaign` (Monte Carlo
+on Dask) and :mod:`.reproduce`; the command line (:mod:`.cli`, :mod:`.commands`).  The names
+below are imported on first use.
 """
 
 from __future__ import annotations

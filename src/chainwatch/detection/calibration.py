@@ -64,9 +64,6 @@ from chainwatch.detection.streams import (
 )
 from chainwatch.errors import ConfigError
 from chainwatch.fileio import atomic_paths, sha256_file, strict_json, write_text
-from chainwatch.prototype.drives import DriveOptions
-from chainwatch.prototype.scenario import CoalProfile, simulate
-from chainwatch.prototype.sensors import SensorModel
 from chainwatch.recording import DRIVE_COLUMNS, Recording
 from chainwatch.sequential import (
     CusumCalibration,
@@ -81,7 +78,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Calibration", "bank_path_for", "calibrate", "calibration_files", "conveyor_hash",
            "load_calibrated_bank", "load_calibration", "measure_arming",
-           "measure_drive_arming", "nominal_recordings", "settling_estimate_s"]
+           "measure_drive_arming", "settling_estimate_s"]
 
 FORMAT = "chainwatch-calibration"
 #: Quantile of the nominal excursion maxima above which the tail is fitted.  The
@@ -695,49 +692,6 @@ def load_calibrated_bank(cal: Calibration, source: str | Path,
     return load_bank(bank)
 
 
-def nominal_recordings(conveyor: Conveyor, sensors: dict[str, list[int]], count: int,
-                       duration_s: float, *, seed: int = 1000, rate_hz: float | None = None,
-                       coal_kg_per_m: tuple[float, float] | None = None,
-                       swing_period_s: float = 4.0, swing_ramp_s: float = 1.0,
-                       noise_n: tuple[float, float] | None = None,
-                       speed_changes: Any = ()):
-    """Yield ``count`` fault-free prototype recordings with coal-load swings.
-
-    The coal load (whole conveyor, kg/m) changes every ``swing_period_s`` to a value drawn
-    uniformly from ``coal_kg_per_m`` (default the description's value +-50 %), ramping over
-    ``swing_ramp_s`` (at most half the period).
-    The start-up loads of ``count`` > 1 runs are spread evenly over the range, both ends
-    included, so that the arming measurement sees the lightest and the heaviest start-up.
-    ``noise_n`` (low, high), if given, draws each run's tension-sensor noise (N) uniformly.
-    ``speed_changes``: the drives' speed changes of every run
-    (:class:`chainwatch.prototype.drives.DriveOptions`; default the steady speed throughout),
-    or a function of the run's index 0..count-1 giving them.
-    """
-    if not (swing_period_s > 0 and swing_ramp_s > 0):
-        raise ConfigError("coal swing: swing_period_s and swing_ramp_s must be > 0 (s)")
-    rate = rate_hz or conveyor.spec.sensors.sample_rate_hz
-    base = conveyor.spec.load.coal_kg_per_m
-    lo, hi = coal_kg_per_m if coal_kg_per_m is not None else (0.5 * base, 1.5 * base)
-    for i in range(count):
-        rng = np.random.default_rng(seed + i)
-        times = np.arange(0.0, duration_s + swing_period_s, swing_period_s)
-        levels = rng.uniform(lo, hi, times.size)
-        if count > 1:
-            levels[0] = lo + (hi - lo) * i / (count - 1)
-        ramp = min(swing_ramp_s, 0.5 * swing_period_s)
-        t_pts, v_pts = [0.0], [levels[0]]
-        for j in range(1, times.size):
-            t_pts += [times[j] - ramp, times[j]]
-            v_pts += [levels[j - 1], levels[j]]
-        coal = None
-        if hi > 0:
-            coal = CoalProfile((0.0,), tuple((float(v),) for v in v_pts),
-                               tuple(float(t) for t in t_pts))
-        model = SensorModel(noise_n=float(rng.uniform(*noise_n))) if noise_n else None
-        yield simulate(conveyor, duration_s, rate, seed + i, sensors=sensors, coal=coal,
-                       sensor_model=model,
-                       drives=DriveOptions(speed_changes=(speed_changes(i) if callable(
-                           speed_changes) else speed_changes)))
 
 
 def low_tension_summary(runs: list[tuple[np.ndarray, np.ndarray]], detector: Detector

@@ -105,13 +105,12 @@ from pydantic import (
 from chainwatch import fileio
 from chainwatch.conveyor import _format_validation_error, _Strict, load_conveyor
 from chainwatch.detection.alarms import is_located, range_covers
-from chainwatch.detection.bank import build_bank, jam_detectability, load_bank
+from chainwatch.detection.bank import jam_detectability, load_bank
 from chainwatch.detection.calibration import (
     ARM_WINDOW_S,
     SPLIT_CHECK_ALPHA,
     calibrate,
     load_calibration,
-    nominal_recordings,
     settling_estimate_s,
 )
 from chainwatch.detection.detector import Detector
@@ -119,6 +118,7 @@ from chainwatch.detection.limits import calibrated_limits, limits_markdown
 from chainwatch.detection.service import detect_recording
 from chainwatch.detection.settings import DetectorSettings
 from chainwatch.detection.streams import jam_test_bank
+from chainwatch.detection.training import build_bank, nominal_recordings
 from chainwatch.errors import ChainwatchError, ConfigError
 from chainwatch.plots import _pyplot
 from chainwatch.points import point_after_travel

@@ -8,7 +8,7 @@ stationary second half), at least ``MIN_RUN_S``, at most ``MAX_RUN_S``. A single
 hypothesis bank comes from its model (:mod:`chainwatch.detection.model_bank`, with its settings
 :func:`~chainwatch.detection.model_bank.model_settings`); a twin chain's from the training
 prototype, its positions spaced so that its training runs stay within ``TRAINING_BUDGET_BODY_S``
-(:func:`~chainwatch.detection.bank.bank_step_within`). The result is cached on disk
+(:func:`~chainwatch.detection.training.bank_step_within`). The result is cached on disk
 (:func:`cache_dir`), keyed by the description, the layout, the sample rate, the settings, the
 plan, the package version and sources and the bank version; written atomically and checked when
 read (values, the bank's SHA-256, the key), and recomputed when a cached file is not usable.
@@ -30,19 +30,19 @@ import chainwatch
 from chainwatch.cache import CACHE_ENV
 from chainwatch.cache import cache_dir as cache_root
 from chainwatch.conveyor import Conveyor
-from chainwatch.detection.bank import BANK_VERSION, bank_step_within, build_bank
+from chainwatch.detection.bank import BANK_VERSION
 from chainwatch.detection.calibration import (
     ARM_WINDOW_S,
     FALLBACK_TIME_CONSTANTS,
     calibrate,
     load_calibrated_bank,
     load_calibration,
-    nominal_recordings,
     settling_estimate_s,
 )
 from chainwatch.detection.detector import Detector
 from chainwatch.detection.model_bank import build_model_bank, model_settings
 from chainwatch.detection.settings import DetectorSettings
+from chainwatch.detection.training import bank_step_within, build_bank, nominal_recordings
 from chainwatch.errors import ChainwatchError, ConfigError
 
 __all__ = ["CACHE_ENV", "DefaultPlan", "cache_dir", "cache_key", "default_detector",

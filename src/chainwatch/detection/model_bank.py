@@ -1,6 +1,6 @@
 """Hypothesis bank from the conveyor's model: fault signatures without the prototype.
 
-:func:`~chainwatch.detection.bank.build_bank` measures the chain-fault signatures on the virtual
+:func:`~chainwatch.detection.training.build_bank` measures the chain-fault signatures on the virtual
 prototype, so they carry the prototype's own physics (its scrapers, teeth, drives and faults'
 shapes).  :func:`build_model_bank` derives them from the observer's own model of the
 description (:mod:`chainwatch.model`, eqs 1-4: its elements' masses, links and resistance)
@@ -39,7 +39,7 @@ drives' speeds swing several times what a speed-controlled drive shows, and the 
 then misplace a breakage near a sprocket.
 
 Each signature is the observers' whitened innovation response to the runs' sensor-tension
-and torque differences (:func:`~chainwatch.detection.bank._linear_responses`, as for the
+and torque differences (:func:`~chainwatch.detection.training._linear_responses`, as for the
 prototype's bank), and the drive residual channels' response
 (:func:`~chainwatch.detection.streams.drive_stream`).  The runs are of the model's n
 elements, all hypotheses at once, and take seconds, so every contact point gets its
@@ -58,18 +58,16 @@ from typing import Any
 import numpy as np
 
 from chainwatch.detection.bank import (
-    _PRE,
     BANK_VERSION,
     TEMPLATE_JAM_FACTOR,
     TEMPLATE_STUCK_N,
     TEMPLATE_STUCK_RISE_S,
     Bank,
-    TrainingConfig,
-    _linear_responses,
     sensor_hypotheses,
 )
 from chainwatch.detection.settings import DetectorSettings
 from chainwatch.detection.streams import DRIVE_GAP, DRIVE_REF, drive_stream
+from chainwatch.detection.training import _PRE, TrainingConfig, _linear_responses
 from chainwatch.errors import ConfigError
 from chainwatch.tdea import observer_model
 

@@ -16,7 +16,6 @@ from typing import Any
 
 import click
 
-from chainwatch.detection.bank import build_bank
 from chainwatch.detection.baselines import run_baselines
 from chainwatch.detection.calibration import (
     calibrate,
@@ -33,6 +32,7 @@ from chainwatch.detection.notes import (
     split_check_lines,
 )
 from chainwatch.detection.settings import DetectorSettings
+from chainwatch.detection.training import build_bank
 from chainwatch.errors import ConfigError
 
 __all__ = ["calibrate_detector", "calibration_inputs", "detect_recording",
@@ -136,7 +136,7 @@ def calibrate_detector(conv, recordings: list, sensors: dict[str, list[int]], *,
     (:func:`~.model_bank.build_model_bank`, fault positions every ``bank_step`` points, 1 by
     default) and takes the model bank's settings (:func:`~.model_bank.model_settings`) over
     ``settings`` except the ``given`` names; "prototype" simulates the virtual prototype
-    (:func:`~.bank.build_bank`, every 3 points by default); "auto" picks the model for a
+    (:func:`~.training.build_bank`, every 3 points by default); "auto" picks the model for a
     single-chain conveyor.  Returns (detector, calibration); the detector holds both.
     """
     source = bank_source

@@ -68,7 +68,7 @@ def drive_stream(drive: np.ndarray) -> np.ndarray:
 
     Physical units (N m, rad/s).  A linear operator of the signals, so a fault's contribution
     to it is the same operator applied to the fault's change of the drive signals (the bank
-    measures that on its training prototype, :func:`chainwatch.detection.bank.build_bank`);
+    measures that on its training prototype, :func:`chainwatch.detection.training.build_bank`);
     :meth:`~chainwatch.detection.detector.Detector.drive_residuals` divides it by its nominal
     standard deviation.  A missing (non-finite) sample has residual 0 (no evidence) and is held
     at the signal's last finite value inside the later references.
