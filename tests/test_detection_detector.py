@@ -115,7 +115,7 @@ def test_no_alarm_on_nominal_recording(det):
 def test_low_tension_spans_are_the_armed_stretches_below_the_level():
     # two sides of 4 contact points; the right side dips twice 0.2 s apart (one stretch) and
     # once more later, the left side only before arming
-    from chainwatch.detection.detector import low_tension_spans
+    from chainwatch.detection.classify import low_tension_spans
     from chainwatch.detection.notes import low_tension_lines
 
     time = np.arange(0.0, 5.0, 0.01)
@@ -145,7 +145,7 @@ def test_low_tension_spans_are_the_armed_stretches_below_the_level():
 
 def test_an_alarm_after_low_estimated_tension_carries_the_stretch():
     from chainwatch.detection.alarms import Alarm
-    from chainwatch.detection.detector import LOW_TENSION_HOLD_S, slack_before
+    from chainwatch.detection.classify import LOW_TENSION_HOLD_S, slack_before
 
     spans = [{"side": "left", "start_s": 10.0, "end_s": 12.0, "point": 1, "min_n": 3e3},
              {"side": "right", "start_s": 11.0, "end_s": 11.5, "point": 2, "min_n": 1e3},
@@ -398,7 +398,7 @@ def test_chain_alarm_waits_for_its_side_to_settle_but_no_longer_than_side_defer_
 
 
 def test_side_share_is_the_likelihood_weight_of_the_best_side():
-    from chainwatch.detection.detector import _side_share
+    from chainwatch.detection.classify import _side_share
 
     bank = Bank(np.array(["breakage", "breakage", "breakage", "stuck", "sensor-bias"]),
                 np.array(["left", "right", "right", "left", "left"]), np.array([1, 2, 3, 4, 5]),
@@ -1093,7 +1093,7 @@ def test_a_cusum_hit_at_the_jam_tests_instant_starts_the_alarm():
     # the jam test runs every jam_stride samples: a CUSUM hit within one stride of its hit is
     # the same instant and is classified on the CUSUMs' path; a jam hit a stride or more
     # before the CUSUMs' is first
-    from chainwatch.detection.detector import first_trigger
+    from chainwatch.detection.classify import first_trigger
 
     jam, energy, chan = (100, "jam", 31.0, 30.0), (100, "energy", None, 4.7), (103, "channel",
                                                                               None, 45.0)

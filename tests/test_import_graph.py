@@ -32,15 +32,17 @@ DETECTION_LAYERS = {
     "residuals": 0, "streams": 0, "settings": 0, "alarms": 0,
     # test statistics: the hypothesis bank's GLR fits, the baselines' rules
     "bank": 1, "baselines": 1,
+    # classification and sensor health (the helpers; the decisions are the detector's)
+    "classify": 2,
     # calibration: thresholds, the prototype runs it needs, the model's bank, the limits of a
-    # calibrated bank (classification and sensor health are inside the detector, layer 3)
-    "calibration": 2, "training": 2, "model_bank": 2, "limits": 2,
-    "detector": 3,
+    # calibrated bank
+    "calibration": 3, "training": 3, "model_bank": 3, "limits": 3,
+    "detector": 4,
     # services: a calibrated detector prepared and run; the user's lines on it
-    "service": 4, "default_calibration": 4, "notes": 4,
-    "campaign": 5, "reproduce": 5,
+    "service": 5, "default_calibration": 5, "notes": 5,
+    "campaign": 6, "reproduce": 6,
     # command line
-    "commands": 6, "cli": 6,
+    "commands": 7, "cli": 7,
 }
 
 LAZY_TARGET = re.compile(rf"^({PACKAGE}(?:\.\w+)*):\w+$")

@@ -13,7 +13,8 @@ import pytest
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection.bank import Bank
 from chainwatch.detection.calibration import calibrate
-from chainwatch.detection.detector import Detector, _place_share
+from chainwatch.detection.classify import _place_share
+from chainwatch.detection.detector import Detector
 from chainwatch.detection.model_bank import (
     MODEL_CLASSIFY_SAMPLES,
     blind_time_s,

@@ -123,7 +123,7 @@ def calibration_low_tension_lines(cal) -> list[str]:
 
 def low_tension_lines(spans: list[dict[str, Any]], det, show: int = 3) -> list[str]:
     """`chainwatch detect`'s note lines on the stretches of low estimated tension
-    (:func:`chainwatch.detection.detector.low_tension_spans`): the first ``show`` of them and
+    (:func:`chainwatch.detection.classify.low_tension_spans`): the first ``show`` of them and
     how many more."""
     if not spans:
         return []

@@ -147,9 +147,10 @@ class DetectorSettings:
     innov_nuisance_window : samples of the means the nuisance directions are fitted on.
     low_tension_fraction : the detector notes where the estimated tension at any contact
         point falls below this share of the pretension while armed (0 = never;
-        :func:`low_tension_spans`, ``DetectionResult.info["low_tension"]``, printed by
-        `chainwatch detect`): the chain may be slack there, outside the linear model (its
-        links carry compression), and the tests' false-alarm rate is not calibrated for it.
+        :func:`~chainwatch.detection.classify.low_tension_spans`,
+        ``DetectionResult.info["low_tension"]``, printed by `chainwatch detect`): the chain
+        may be slack there, outside the linear model (its links carry compression), and the
+        tests' false-alarm rate is not calibrated for it.
         A note, not an alarm: nothing else changes.  field_300m at heavy coal loads goes
         slack beside the tail sprocket, where the observer's estimate falls to 2.5-12.7 kN
         (docs/fault-detection.md).
