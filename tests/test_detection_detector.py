@@ -14,15 +14,12 @@ import numpy as np
 import pytest
 
 from chainwatch.conveyor import load_conveyor
-from chainwatch.detection.bank import Bank, TrainingConfig, build_bank
-from chainwatch.detection.calibration import (
-    calibrate,
-    load_calibration,
-    nominal_recordings,
-)
+from chainwatch.detection.bank import Bank
+from chainwatch.detection.calibration import calibrate, load_calibration
 from chainwatch.detection.campaign import _ring_dist, layout, poisson_upper
 from chainwatch.detection.detector import Detector, arc_centre
 from chainwatch.detection.settings import DetectorSettings
+from chainwatch.detection.training import TrainingConfig, build_bank, nominal_recordings
 from chainwatch.errors import ConfigError
 from chainwatch.prototype import simulate
 
@@ -117,8 +114,8 @@ def test_no_alarm_on_nominal_recording(det):
 def test_low_tension_spans_are_the_armed_stretches_below_the_level():
     # two sides of 4 contact points; the right side dips twice 0.2 s apart (one stretch) and
     # once more later, the left side only before arming
-    from chainwatch.detection.cli import low_tension_lines
-    from chainwatch.detection.detector import low_tension_spans
+    from chainwatch.detection.classify import low_tension_spans
+    from chainwatch.detection.notes import low_tension_lines
 
     time = np.arange(0.0, 5.0, 0.01)
     left = np.full((time.size, 4), 50e3)
@@ -147,7 +144,7 @@ def test_low_tension_spans_are_the_armed_stretches_below_the_level():
 
 def test_an_alarm_after_low_estimated_tension_carries_the_stretch():
     from chainwatch.detection.alarms import Alarm
-    from chainwatch.detection.detector import LOW_TENSION_HOLD_S, slack_before
+    from chainwatch.detection.classify import LOW_TENSION_HOLD_S, slack_before
 
     spans = [{"side": "left", "start_s": 10.0, "end_s": 12.0, "point": 1, "min_n": 3e3},
              {"side": "right", "start_s": 11.0, "end_s": 11.5, "point": 2, "min_n": 1e3},
@@ -169,7 +166,7 @@ def test_an_alarm_after_low_estimated_tension_carries_the_stretch():
 
 def test_calibration_counts_its_runs_of_low_estimated_tension(det):
     from chainwatch.detection.calibration import low_tension_summary
-    from chainwatch.detection.cli import calibration_low_tension_lines
+    from chainwatch.detection.notes import calibration_low_tension_lines
 
     lt = det.calibration.extra["low_tension"]  # paper_lab's nominal chain stays taut
     assert lt["runs"] == 0 and lt["of"] == det.calibration.n_recordings
@@ -323,7 +320,7 @@ def test_side_excess_z_is_confined_to_the_disturbed_side(det):
 
 
 def test_drive_shift_sees_a_step_and_not_its_absence():
-    from chainwatch.detection.calibration import DRIVE_REF, drive_shift
+    from chainwatch.detection.streams import DRIVE_REF, drive_shift
 
     rng = np.random.default_rng(3)
     d = rng.standard_normal((1000, 4)) * 0.1
@@ -399,7 +396,7 @@ def test_chain_alarm_waits_for_its_side_to_settle_but_no_longer_than_side_defer_
 
 
 def test_side_share_is_the_likelihood_weight_of_the_best_side():
-    from chainwatch.detection.detector import _side_share
+    from chainwatch.detection.classify import _side_share
 
     bank = Bank(np.array(["breakage", "breakage", "breakage", "stuck", "sensor-bias"]),
                 np.array(["left", "right", "right", "left", "left"]), np.array([1, 2, 3, 4, 5]),
@@ -413,7 +410,7 @@ def test_side_share_is_the_likelihood_weight_of_the_best_side():
 
 
 def test_drive_stream_is_the_signal_minus_its_recent_mean_and_skips_missing_samples():
-    from chainwatch.detection.calibration import DRIVE_GAP, DRIVE_REF, drive_stream
+    from chainwatch.detection.streams import DRIVE_GAP, DRIVE_REF, drive_stream
 
     rng = np.random.default_rng(8)
     d = rng.standard_normal((600, 4))
@@ -1049,7 +1046,7 @@ def test_jam_test_alarm_on_a_held_scraper_is_a_stuck_scraper(det):
     # thresholds for 250 ms in a campaign run and the jam test found it; a jam-test alarm is a
     # jam, a stuck scraper or a sensor fault, decided on the jam test's evidence: given that
     # alarm (the jam test's window ending 60 ms after the onset) it must be a stuck scraper
-    from chainwatch.detection.calibration import drive_columns
+    from chainwatch.detection.streams import drive_columns
 
     on = det.arm_time_s + 0.3
     rec = simulate(det.conveyor, on + 0.8, 1000.0, 6, sensors=det.sensors,
@@ -1093,7 +1090,7 @@ def test_a_cusum_hit_at_the_jam_tests_instant_starts_the_alarm():
     # the jam test runs every jam_stride samples: a CUSUM hit within one stride of its hit is
     # the same instant and is classified on the CUSUMs' path; a jam hit a stride or more
     # before the CUSUMs' is first
-    from chainwatch.detection.detector import first_trigger
+    from chainwatch.detection.classify import first_trigger
 
     jam, energy, chan = (100, "jam", 31.0, 30.0), (100, "energy", None, 4.7), (103, "channel",
                                                                               None, 45.0)
@@ -1135,8 +1132,8 @@ def test_a_commanded_speed_change_is_no_fault_and_a_breakage_during_it_is(det):
     # residuals stay at their nominal level and nothing alarms; without it the speed residuals
     # (a signal minus its recent mean) follow the ramp's slope far outside their nominal spread,
     # as a fault's would.  A breakage during the change is still found, typed and placed.
-    from chainwatch.detection.calibration import drive_columns
     from chainwatch.detection.detector import _masked_copy
+    from chainwatch.detection.streams import drive_columns
     from chainwatch.prototype import DriveOptions
 
     drives = DriveOptions(speed_changes=((2.2, 0.6, 1.5),))
@@ -1242,8 +1239,8 @@ def test_innovation_nuisance_directions_are_fitted_and_projected_out_alike():
     # calibration and projected out of the innovations, the bank and the statistics alike
     # (before the time-whitening filters): exact on the calibration's own runs, and a breakage
     # is still typed and sided
-    from chainwatch.detection.calibration import nuisance_projection
     from chainwatch.detection.settings import DetectorSettings
+    from chainwatch.detection.streams import nuisance_projection
 
     with pytest.raises(ConfigError, match="innov_nuisance_window_s"):
         DetectorSettings(innov_nuisance_window_s=0.0)

@@ -59,34 +59,61 @@ Time: arming, onsets and every window are measured from the recording's first sa
 from the run's start, or real timestamps); alarms are reported in the recording's own time
 axis and, where the recording has an absolute start
 (:attr:`~chainwatch.recording.Recording.start_epoch_s`), in ISO-8601 too
-(:func:`iso_time`).
+(:func:`~chainwatch.detection.alarms.iso_time`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
 
 from chainwatch.conveyor import Conveyor
-from chainwatch.detection.alarms import Alarm
-from chainwatch.detection.bank import CHAIN_TYPES, Bank, GlrCorrelation, GlrFit, glr_fit
+from chainwatch.detection.alarms import Alarm, iso_time
+from chainwatch.detection.bank import (
+    CHAIN_TYPES,
+    Bank,
+    GlrCorrelation,
+    GlrFit,
+    glr_fit,
+    glr_fit_long,
+    glr_fit_travelling_jam,
+    matched_filter,
+    signature_tail,
+)
+from chainwatch.detection.classify import (
+    JAM_TESTS,
+    _place_share,
+    _run_lengths,
+    _side_share,
+    first_trigger,
+    low_tension_spans,
+    slack_before,
+)
 from chainwatch.detection.residuals import (
     SideObserver,
     _whiten,
     build_side_observer,
     side_residuals,
 )
-from chainwatch.detection.settings import DetectorSettings, SampleWindows
+from chainwatch.detection.settings import FAULT_TEST_WINDOWS, DetectorSettings, SampleWindows
+from chainwatch.detection.streams import (
+    SIDE_WINDOW,
+    ar_whiten,
+    drive_columns,
+    drive_shift,
+    drive_stream,
+    nuisance_projection,
+)
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
 from chainwatch.recording import Recording
 from chainwatch.sequential import cusum_path
+from chainwatch.tdea import outlier_gate_n
 
-__all__ = ["DetectionResult", "Detector", "DetectorSettings", "iso_time"]
+__all__ = ["DetectionResult", "Detector"]
 
 #: Length (s) of the fault-free stretch before arming that starts the slow levels.
 INIT_WINDOW_S = 1.5
@@ -100,18 +127,8 @@ TRAVEL_ANCHOR_STEP = 20
 #: 25 kN one stayed below the CUSUMs' thresholds and the jam test found it first (paper_lab
 #: q = 15), so a jam-test alarm is a jam, a stuck scraper or a sensor fault.
 SLOW_CHAIN_TYPES = ("jam", "stuck")
-#: The matched-filter fault tests (opt-in) and the setting that gives each its window.
-FAULT_TEST_WINDOWS = {"breakage": "break_window", "stuck": "stuck_window"}
-#: the jam tests' names in the run loop: over the jam span, and the long one
-JAM_TESTS = ("jam", "jam-long")
-_EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 
 
-def iso_time(epoch_s: float) -> str:
-    """A Unix time (s) as ISO-8601 UTC with milliseconds (rounded), e.g.
-    ``2024-05-01T04:00:03.010+00:00``."""
-    return (_EPOCH + timedelta(milliseconds=round(float(epoch_s) * 1000.0))).isoformat(
-        timespec="milliseconds")
 
 
 @dataclass
@@ -127,7 +144,8 @@ class DetectionResult:
     monitored_point : 1-based.
     arm_index : first armed sample.
     info : ``masked`` ("side:point" -> first sample treated missing, of each dropped
-        sensor), ``low_tension`` (:func:`low_tension_spans`, in the recording's own time).
+        sensor), ``low_tension`` (:func:`~.classify.low_tension_spans`, in the recording's own
+        time).
     """
 
     alarms: list[Alarm]
@@ -199,8 +217,6 @@ class Detector:
 
     @calibration.setter
     def calibration(self, cal: Any) -> None:
-        from chainwatch.detection.calibration import nuisance_projection
-
         self._calibration = cal
         norm = getattr(cal, "norm", None) or {}
         self.innov_ar = ((np.asarray(norm["innov_ar"], dtype=float),
@@ -267,7 +283,6 @@ class Detector:
         without either."""
         if not self._transformed():
             return x
-        from chainwatch.detection.calibration import ar_whiten
 
         if self.innov_proj is not None:
             p = self.innov_proj if cols is None else self.innov_proj[np.ix_(cols, cols)]
@@ -447,7 +462,6 @@ class Detector:
         norm = self.calibration.norm
         if drive is None or "drive_sd" not in norm:
             return 0.0
-        from chainwatch.detection.calibration import drive_shift
 
         return float(np.max(np.abs(drive_shift(drive, k0, k1)[0]
                                    / np.asarray(norm["drive_sd"]))))
@@ -458,7 +472,6 @@ class Detector:
         sdw = norm.get("side_window_sd")
         if not sdw:
             return {}
-        from chainwatch.detection.calibration import SIDE_WINDOW
 
         mu = np.asarray(norm["channel_mean"])[:self.n_channels]  # tension channels
         seg = np.nan_to_num(w[k0:k1 + 1])
@@ -491,9 +504,9 @@ class Detector:
 
     def drive_residuals(self, drive: np.ndarray, norm: dict[str, Any] | None = None
                         ) -> np.ndarray | None:
-        """(T, 4) drive residual channels: :func:`~chainwatch.detection.calibration.drive_stream`
+        """(T, 4) drive residual channels: :func:`~chainwatch.detection.streams.drive_stream`
         of the recorded drive signals (T, 4), whitened in time when the calibration has the
-        filters (``norm["drive_ar"]``, :func:`~chainwatch.detection.calibration.ar_whiten`),
+        filters (``norm["drive_ar"]``, :func:`~chainwatch.detection.streams.ar_whiten`),
         over its nominal sd (``norm["drive_stream_sd"]``); ``None`` without a calibration that
         has them.
 
@@ -501,8 +514,6 @@ class Detector:
         milliseconds (paper_lab breakage: 8-11 nominal sd over 5 samples, where three tension
         sensors per chain see nothing).
         """
-        from chainwatch.detection.calibration import ar_whiten, drive_stream
-
         norm = norm if norm is not None else getattr(self.calibration, "norm", None)
         if not norm or "drive_stream_sd" not in norm or drive is None:
             return None
@@ -607,8 +618,6 @@ class Detector:
         """:meth:`jam_statistic` over ``span`` samples, longer than the bank's window."""
         from numpy.lib.stride_tricks import sliding_window_view
 
-        from chainwatch.detection.bank import matched_filter, signature_tail
-
         bank, stride = self.jam_bank, self.windows.jam_stride
         if not np.any(bank.kind == "jam"):
             return np.zeros(0, dtype=np.int64), np.zeros(0)
@@ -685,8 +694,6 @@ class Detector:
         max(0, s_h . w-window)^2 / |s_h|^2 every ``stride`` samples (see
         :meth:`jam_statistic`); empty if stride is 0."""
         from numpy.lib.stride_tricks import sliding_window_view
-
-        from chainwatch.detection.bank import matched_filter
 
         caches = self.__dict__.setdefault("_filter_cache", {})
         bank = self.bank if bank is None else bank
@@ -811,8 +818,6 @@ class Detector:
         ``jam_long`` for the long jam test and the fault tests by their names.  ``norm``
         defaults to the calibration's.  On held-out nominal running they check the tail fits
         (:meth:`chainwatch.sequential.CusumCalibration.expected_excursions`)."""
-        from chainwatch.detection.calibration import drive_columns
-
         cal = self.calibration
         if norm is None and cal is None:
             raise ConfigError("detector: no calibration (run `chainwatch calibrate` first)")
@@ -881,7 +886,6 @@ class Detector:
         monitored = {s: res[s].tensions[:, self.monitored_point - 1] for s in self.sides}
         low = low_tension_spans({s: res[s].tensions for s in self.sides}, time, k_arm,
                                 self.low_tension_level_n)
-        from chainwatch.detection.calibration import drive_columns
 
         drive = drive_columns(rec)
         drive_x = self.drive_residuals(drive)
@@ -998,8 +1002,6 @@ class Detector:
         return _in_own_time(res, own, start)
 
     def _health_events(self, rec: Recording, k_arm: int) -> list[dict[str, Any]]:
-        from chainwatch.tdea import outlier_gate_n
-
         gate = outlier_gate_n(self.conveyor)
         events = []
         for s in self.sides:
@@ -1318,8 +1320,6 @@ class Detector:
         """
         from scipy.stats import chi2
 
-        from chainwatch.detection.bank import glr_fit_long
-
         st = self.settings
         t_len = wg.shape[0]
         is_slow = np.isin(bank.kind, SLOW_CHAIN_TYPES)
@@ -1421,8 +1421,6 @@ class Detector:
         before ``s0``, :meth:`jam_baselined`), fitted over [s0, k_end]; by default anchored
         every ``TRAVEL_ANCHOR_STEP`` samples over the time the link takes to cross from one
         bank position to the next, from ``s0`` on.  ``signed`` and ``cache`` as there."""
-        from chainwatch.detection.bank import glr_fit_travelling_jam
-
         travel = self.jam_travel()
         if anchors is None:
             cross = round(int(bank.meta.get("step", 1)) / travel[0])
@@ -1433,54 +1431,10 @@ class Detector:
                                       signed=signed, cache=cache)
 
 
-def first_trigger(cands: list[tuple], jam_stride: int) -> tuple | None:
-    """The test hit that starts an alarm: the earliest of ``cands`` ((sample, test name, ...)),
-    where a CUSUM hit (``energy``, ``channel``, ``drive``) within ``jam_stride`` - 1 samples
-    after the jam test's counts as first.
-
-    The jam test is evaluated every ``jam_stride`` samples, the CUSUMs every sample, so a
-    CUSUM hit within one stride of the jam test's is the same instant, and the sharp change it
-    stands for is classified on the CUSUMs' path (every hypothesis; the jam path weighs only
-    the slow chain faults against the sensor ones).  A breakage next to a sensor moves both at
-    the same sample: given to the jam test it was reported a jam, 0.25 s late.
-    """
-    if not cands:
-        return None
-    stride = max(1, int(jam_stride))
-    return min(cands, key=lambda c: c[0] + (stride if c[1] in JAM_TESTS else 0))
 
 
-def _side_share(bank: Bank, lam: np.ndarray, is_chain: np.ndarray) -> float:
-    """Likelihood share of the best chain side among the chain hypotheses of the best chain
-    fault type (weights exp(lambda / 2), as the alarm's confidence)."""
-    lc = np.where(is_chain & np.isfinite(lam), lam, -np.inf)
-    if not np.isfinite(lc).any():
-        return 1.0
-    h = int(np.argmax(lc))
-    group = is_chain & (bank.kind == bank.kind[h]) & np.isfinite(lam)
-    wts = np.where(group, np.exp(0.5 * (np.where(group, lam, lc[h]) - lc[h])), 0.0)
-    return float(wts[bank.side == bank.side[h]].sum() / wts.sum())
 
 
-def _place_share(bank: Bank, lam: np.ndarray, is_chain: np.ndarray, n: int,
-                 radius: int, rel: float = 0.0) -> float:
-    """Likelihood share of the chain hypotheses of the best one's fault type within
-    ``radius`` contact points (on the ring of ``n``) of it, among all chain hypotheses of its
-    side (weights exp(lambda / 2), as the alarm's confidence): low while another place *or*
-    another fault type fits about as well (a breakage on one side of a sensor and a stuck
-    scraper on the other send it the same first wave).  With ``rel`` > 0 the differences of
-    lambda count in units of max(1, ``rel`` x the best lambda): the signatures are a model's, so
-    the true hypothesis' misfit grows with the signal (``DetectorSettings.range_rel``)."""
-    lc = np.where(is_chain & np.isfinite(lam), lam, -np.inf)
-    if not np.isfinite(lc).any():
-        return 1.0
-    h = int(np.argmax(lc))
-    group = is_chain & (bank.side == bank.side[h]) & np.isfinite(lam)
-    unit = max(1.0, rel * float(lc[h]))
-    wts = np.where(group, np.exp(0.5 * (np.where(group, lam, lc[h]) - lc[h]) / unit), 0.0)
-    d = np.abs(bank.point - bank.point[h]) % n
-    near = (np.minimum(d, n - d) <= radius) & (bank.kind == bank.kind[h])
-    return float(wts[near].sum() / wts.sum())
 
 
 def ring_arc(points: np.ndarray, n: int, widen: int = 0) -> tuple[int, int]:
@@ -1523,70 +1477,12 @@ def arc_centre(low: int, high: int, n: int) -> int:
     return (low - 1 + (width - 1) // 2) % n + 1
 
 
-def low_tension_spans(tensions: dict[str, np.ndarray], time: np.ndarray, k_arm: int,
-                      level_n: float, *, merge_s: float = 0.5) -> list[dict[str, Any]]:
-    """Armed stretches where an estimated tension falls below ``level_n`` (N), per side.
-
-    ``tensions`` maps a side to its (T, n) estimated tensions (N, contact points 1..n at
-    indices 0..n-1).  Samples at or after ``k_arm`` whose smallest tension over the ring is
-    below the level form the stretches; stretches less than ``merge_s`` apart are one.  Each
-    is ``{"side", "start_s", "end_s", "point", "min_n"}``: its first and last sample's times
-    (s), the contact point (1-based) and value (N) of its smallest tension.  Empty when
-    ``level_n`` <= 0.
-    """
-    from chainwatch.points import to_point
-
-    out: list[dict[str, Any]] = []
-    if not level_n > 0:
-        return out
-    for side, t in tensions.items():
-        lo = t[k_arm:].min(axis=1)
-        hit = np.flatnonzero(lo < level_n) + k_arm
-        if hit.size == 0:
-            continue
-        gap = np.flatnonzero(np.diff(time[hit]) > merge_s)
-        for a, b in zip(np.r_[0, gap + 1], np.r_[gap, hit.size - 1], strict=True):
-            ks = hit[a:b + 1]
-            j = ks[int(np.argmin(t[ks].min(axis=1)))]
-            p = int(np.argmin(t[j]))
-            out.append({"side": side, "start_s": float(time[ks[0]]),
-                        "end_s": float(time[ks[-1]]), "point": to_point(p),
-                        "min_n": float(t[j, p])})
-    return sorted(out, key=lambda e: e["start_s"])
 
 
-#: An alarm whose onset comes in a stretch of low estimated tension begun before it, or at
-#: most this long (s) after such a stretch ended, carries the stretch (``extra["low_tension"]``).
-LOW_TENSION_HOLD_S = 1.0
 
 
-def slack_before(spans: list[dict[str, Any]], onset_s: float,
-                 hold_s: float = LOW_TENSION_HOLD_S) -> dict[str, Any] | None:
-    """The low-tension stretch (:func:`low_tension_spans`) an alarm with onset ``onset_s`` (s)
-    comes in or at most ``hold_s`` after, begun before the onset; None if there is none.
-
-    The estimated tension was low before the alarm's onset: the chain may have been slack,
-    outside the linear model, so the alarm may be the slack's and not a fault's.  A fault's
-    own fall in tension (a breakage) begins at its onset and does not count.  Of several, the
-    one with the lowest tension.
-    """
-    hits = [e for e in spans if e["start_s"] < onset_s and e["end_s"] >= onset_s - hold_s]
-    return min(hits, key=lambda e: e["min_n"]) if hits else None
 
 
-def _run_lengths(mask: np.ndarray) -> np.ndarray:
-    """Length of the run of True ending at each sample (0 where False)."""
-    out = np.zeros(mask.size, dtype=np.int64)
-    run = 0
-    idx = np.flatnonzero(mask)
-    if idx.size == 0:
-        return out
-    prev = -2
-    for i in idx:
-        run = run + 1 if i == prev + 1 else 1
-        out[i] = run
-        prev = i
-    return out
 
 
 def _in_own_time(res: DetectionResult, own: Recording, start: float | None

@@ -17,8 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from chainwatch.errors import ConfigError
 
-__all__ = ["LEGACY_SAMPLE_SETTINGS", "RETIRED_SETTINGS", "DetectorSettings", "SampleWindows",
-           "samples"]
+__all__ = ["FAULT_TEST_WINDOWS", "LEGACY_SAMPLE_SETTINGS", "RETIRED_SETTINGS", "DetectorSettings",
+           "SampleWindows", "samples"]
 
 #: Settings older calibrations stored in samples: old name -> the setting in seconds.
 LEGACY_SAMPLE_SETTINGS = {
@@ -26,6 +26,8 @@ LEGACY_SAMPLE_SETTINGS = {
     "innov_nuisance_window": "innov_nuisance_window_s", "break_window": "break_window_s",
     "stuck_window": "stuck_window_s", "jam_stride": "jam_stride_s",
 }
+#: The matched-filter fault tests (opt-in) and the window (in :class:`SampleWindows`) of each.
+FAULT_TEST_WINDOWS = {"breakage": "break_window", "stuck": "stuck_window"}
 #: Settings older calibrations stored that no longer exist (never read).
 RETIRED_SETTINGS = ("single_channel_fraction",)
 
