@@ -40,13 +40,23 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
 from chainwatch.fileio import sanitize_json, strict_json, write_text
 
-__all__ = ["LOCATED_MAX_WIDTH", "Alarm", "is_located", "range_covers", "range_width",
-           "read_alarms", "write_alarms"]
+__all__ = ["LOCATED_MAX_WIDTH", "Alarm", "is_located", "iso_time", "range_covers",
+           "range_width", "read_alarms", "write_alarms"]
+
+_EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+
+
+def iso_time(epoch_s: float) -> str:
+    """A Unix time (s) as ISO-8601 UTC with milliseconds (rounded), e.g.
+    ``2024-05-01T04:00:03.010+00:00``."""
+    return (_EPOCH + timedelta(milliseconds=round(float(epoch_s) * 1000.0))).isoformat(
+        timespec="milliseconds")
 
 ALARM_TYPES = ("breakage", "jam", "stuck", "sensor")
 #: Widest point range (point_high - point_low round the ring, so at most 14 contact points) of an

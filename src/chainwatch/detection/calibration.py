@@ -51,6 +51,7 @@ import numpy as np
 from chainwatch.conveyor import Conveyor
 from chainwatch.detection.baselines import baseline_paths, calibrate_baselines
 from chainwatch.detection.detector import FAULT_TEST_WINDOWS, Detector, DetectorSettings
+from chainwatch.detection.residuals import DRIVE_GAP, DRIVE_REF
 from chainwatch.errors import ConfigError
 from chainwatch.recording import DRIVE_COLUMNS, Recording
 from chainwatch.sequential import (
@@ -77,8 +78,6 @@ CHANNEL_MARGIN = 1.25
 #: Drive witness (see :func:`drive_shift`): samples averaged now, reference samples before the
 #: onset, and the gap between the reference and the onset.
 DRIVE_RECENT = 10
-DRIVE_REF = 200
-DRIVE_GAP = 5
 DEFAULT_MTBFA_S = 86400.0
 #: The jam test runs only when a jam of this stiffness factor (the paper's stiffest) is
 #: physically detectable (:func:`chainwatch.detection.bank.jam_detectability`) at no less than

@@ -66,13 +66,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
 
 from chainwatch.conveyor import Conveyor
-from chainwatch.detection.alarms import Alarm
+from chainwatch.detection.alarms import Alarm, iso_time
 from chainwatch.detection.bank import CHAIN_TYPES, Bank, GlrCorrelation, GlrFit, glr_fit
 from chainwatch.detection.residuals import (
     SideObserver,
@@ -80,6 +79,7 @@ from chainwatch.detection.residuals import (
     build_side_observer,
     side_residuals,
 )
+from chainwatch.detection.stream import JAM_TESTS, DetectorStream, Horizon
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
 from chainwatch.recording import Recording
@@ -101,16 +101,6 @@ TRAVEL_ANCHOR_STEP = 20
 SLOW_CHAIN_TYPES = ("jam", "stuck")
 #: The matched-filter fault tests (opt-in) and the setting that gives each its window.
 FAULT_TEST_WINDOWS = {"breakage": "break_window", "stuck": "stuck_window"}
-#: the jam tests' names in the run loop: over the jam span, and the long one
-JAM_TESTS = ("jam", "jam-long")
-_EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
-
-
-def iso_time(epoch_s: float) -> str:
-    """A Unix time (s) as ISO-8601 UTC with milliseconds (rounded), e.g.
-    ``2024-05-01T04:00:03.010+00:00``."""
-    return (_EPOCH + timedelta(milliseconds=round(float(epoch_s) * 1000.0))).isoformat(
-        timespec="milliseconds")
 
 
 @dataclass(frozen=True)
@@ -1215,6 +1205,14 @@ class Detector:
         return out
 
     # ------------------------------------------------------------------ running
+    def stream(self, *, start_epoch_s: float | None = None) -> DetectorStream:
+        """The detector on samples as they arrive: a
+        :class:`~chainwatch.detection.stream.DetectorStream`, whose ``push`` takes any number
+        of samples and returns the alarms they decide (those :meth:`run` finds on the
+        recording they make up).  ``start_epoch_s``: absolute time (Unix s) of the pushed
+        time axis' 0, for ISO times."""
+        return DetectorStream(self, start_epoch_s=start_epoch_s)
+
     def run(self, rec: Recording) -> DetectionResult:
         """Run the detector over a recording (needs a calibration and a bank).
 
@@ -1411,10 +1409,12 @@ class Detector:
                   masked: dict[tuple[str, int], int],
                   drive: np.ndarray | None = None,
                   drive_x: np.ndarray | None = None, jam_trigger: bool = False,
-                  jam_span: int = 0, cusum: bool = False) -> Alarm:
+                  jam_span: int = 0, cusum: bool = False, k_floor: int | None = None,
+                  horizon: Horizon | None = None) -> Alarm:
         bank = self.glr_bank()
         st = self.settings
-        k_floor = self.baseline_floor(time, masked)
+        if k_floor is None:
+            k_floor = self.baseline_floor(time, masked)
         # a CUSUM alarm: from the earlier of its last zero and n_search before the detection
         # (settings.cusum_search_s: a slowly rising change leaves zero late), at most twice
         # that far back (a long excursion would make the correlations of every start); the
@@ -1426,7 +1426,8 @@ class Detector:
         n_class = max(1, round(st.classify_s / self.dt))
         n_defer = max(0, round(st.max_defer_s / self.dt))
         n_place = max(0, round(st.place_defer_s / self.dt))
-        t_len = w.shape[0]
+        hz = horizon or Horizon(w.shape[0])
+        t_len = hz.t_len
 
         # the GLR fits the tension channels and, when the bank has them, the drive residuals
         wg = wm
@@ -1451,7 +1452,7 @@ class Detector:
 
         fit, lam = fit_at(k_issue)
         tau = int(fit.start[int(np.argmax(lam))])
-        if k_issue < tau + n_class and tau + n_class < t_len:
+        if k_issue < tau + n_class and hz.within(tau + n_class):
             # classify on at least classify_s of data after the fitted onset
             k_issue = tau + n_class
             fit, lam = fit_at(k_issue)
@@ -1467,12 +1468,12 @@ class Detector:
         is_chain = np.isin(bank.kind, SLOW_CHAIN_TYPES) if jam_trigger else ~is_sens
         masked_idx = {self.channels.index(k) for k in masked}
         l_any = float("nan")
-        k_limit = min(k_issue + n_defer, t_len - 1)
+        k_limit = k_issue + n_defer
         drive_thr = max(st.drive_z, st.drive_margin
                         * float(self.calibration.norm.get("drive_z_max", 0.0)))
         jam_info: dict[str, Any] = {}
-        k_side = min(tau + round(st.side_defer_s / self.dt), t_len - 1)
-        k_place = min(k_issue + n_place, t_len - 1)
+        k_side = tau + round(st.side_defer_s / self.dt)
+        k_place = k_issue + n_place
         while True:
             if jam_trigger:
                 # the jam test's own evidence: its matched filter found a jam signature; a
@@ -1480,13 +1481,15 @@ class Detector:
                 # on jam_defer_s more data if the jam fits better but the other chain does
                 # not show it yet
                 args = (bank, wg, fit, lam, k_issue, n_search, masked_idx, k_floor)
-                fit, lam, k_issue, jam_info = self._jam_fit(*args, span=jam_span, k_det=k_det)
+                fit, lam, k_issue, jam_info = self._jam_fit(*args, span=jam_span, k_det=k_det,
+                                                            horizon=hz)
                 n_jd = round(st.jam_defer_s / self.dt)
                 if (not jam_info["chain"] and jam_info["jam_fits_better"] and n_jd > 0
-                        and k_issue < t_len - 1):
+                        and hz.within(k_issue + 1)):
                     first = jam_info
                     fit, lam, k_issue, jam_info = self._jam_fit(*args, span=jam_span,
-                                                                k_det=k_det, defer=n_jd)
+                                                                k_det=k_det, defer=n_jd,
+                                                                horizon=hz)
                     jam_info["jam_first_decision"] = {
                         k: first[k] for k in ("lambda_jam_other_side",
                                               "jam_other_side_threshold", "jam_span_s")}
@@ -1509,19 +1512,20 @@ class Detector:
             # (glr_chain) are the witnesses, waited for up to max_defer_s like the other side
             both = ((len(z) >= 2 and min(z.values()) >= st.both_sides_z)
                     or dz >= drive_thr or glr_chain)
-            if both and k_issue < k_side and _side_share(bank, lam, is_chain) < st.side_confidence:
-                k_issue = min(k_issue + st.defer_step, k_side)  # wait for the side to settle
+            if (both and k_issue < k_side and _side_share(bank, lam, is_chain)
+                    < st.side_confidence and hz.within(k_issue + 1)):
+                k_issue = hz.cap(min(k_issue + st.defer_step, k_side))  # the side to settle
                 fit, lam = fit_at(k_issue)
                 continue
             if (both and k_issue < k_place and _place_share(bank, lam, is_chain, self.conveyor.n,
                                                              st.place_radius, st.range_rel)
-                    < st.place_confidence):
-                k_issue = min(k_issue + st.defer_step, k_place)  # wait for the place to settle
+                    < st.place_confidence and hz.within(k_issue + 1)):
+                k_issue = hz.cap(min(k_issue + st.defer_step, k_place))  # the place to settle
                 fit, lam = fit_at(k_issue)
                 continue
-            if both or k_issue >= k_limit:
+            if both or k_issue >= k_limit or not hz.within(k_issue + 1):
                 break
-            k_issue = min(k_issue + st.defer_step, k_limit)
+            k_issue = hz.cap(min(k_issue + st.defer_step, k_limit))
             fit, lam = fit_at(k_issue)
         lam_chain, lam_sensor = lc, ls  # of the last fit (the loop leaves before refitting)
         if jam_trigger or len(z) >= 2 or dz >= drive_thr or glr_chain:
@@ -1645,7 +1649,8 @@ class Detector:
 
     def _jam_fit(self, bank: Bank, wg: np.ndarray, fit: Any, lam: np.ndarray, k_issue: int,
                  n_search: int, masked_idx: set[int], k_floor: int, span: int = 0,
-                 k_det: int = 0, defer: int = 0, travel: bool | None = None
+                 k_det: int = 0, defer: int = 0, travel: bool | None = None,
+                 horizon: Horizon | None = None
                  ) -> tuple[Any, np.ndarray, int, dict[str, Any]]:
         """Jam (or slowly held scraper) or sensor fault, for an alarm of the jam test: the
         slow chain hypotheses (``SLOW_CHAIN_TYPES``: jam and stuck scraper) and the
@@ -1695,7 +1700,7 @@ class Detector:
         from chainwatch.detection.bank import glr_fit_long
 
         st = self.settings
-        t_len = wg.shape[0]
+        hz = horizon or Horizon(wg.shape[0])
         is_slow = np.isin(bank.kind, SLOW_CHAIN_TYPES)
         is_tpl = (np.char.startswith(bank.kind.astype(str), "sensor")
                   & ~np.isin(bank.channel, sorted(masked_idx)))
@@ -1706,14 +1711,13 @@ class Detector:
             # start has reached the onset), which the bank-window fit cannot date for a faint
             # jam, so every jam_stride-th start in the span is tried
             tau0 = k_det - span + 1
-            k_end = min(max(k_det, k_issue) + defer, t_len - 1)
+            k_end = hz.cap(max(k_det, k_issue) + defer)
             lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search + span)
             starts = np.arange(lo_start, max(lo_start, k_det - bank.window) + 1,
                                max(1, st.jam_stride))
         else:
             tau0 = int(fit.start[int(np.argmax(np.where(is_slow, lam, -np.inf)))])
-            k_end = min(max(tau0 + round(st.jam_classify_s / self.dt), k_issue) + defer,
-                        t_len - 1)
+            k_end = hz.cap(max(tau0 + round(st.jam_classify_s / self.dt), k_issue) + defer)
             lo_start = max(k_floor + self.jam_baseline_need(), tau0 - n_search)
             starts = np.arange(min(lo_start, tau0), min(tau0 + n_search, k_end) + 1)
         s0 = int(starts[0])
