@@ -79,7 +79,7 @@ from chainwatch.detection.residuals import (
     build_side_observer,
     side_residuals,
 )
-from chainwatch.detection.stream import JAM_TESTS, DetectorStream, Horizon
+from chainwatch.detection.stream import JAM_TESTS, DetectorStream, Horizon, recording_chunks
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
 from chainwatch.recording import Recording
@@ -1214,7 +1214,10 @@ class Detector:
         return DetectorStream(self, start_epoch_s=start_epoch_s)
 
     def run(self, rec: Recording) -> DetectionResult:
-        """Run the detector over a recording (needs a calibration and a bank).
+        """Run the detector over a recording (needs a calibration and a bank): its stream
+        (:meth:`stream`) pushed the whole recording, or, with the settings the stream does not
+        take yet (the matched-filter fault tests, the time-whitening filters), the whole-array
+        run :meth:`run_batch` (the same alarms).
 
         Arming, onsets and windows are measured from the recording's first sample; the
         alarms and the result are in the recording's own time axis, the alarms with
@@ -1226,11 +1229,51 @@ class Detector:
             Without a calibration or a bank; for a recording that ends before the detector
             arms (:meth:`check_armed`), before any work.
         """
-        cal = self.calibration
-        if cal is None:
+        self._check_runnable()
+        if not DetectorStream.takes(self):
+            return self.run_batch(rec)
+        own = rec
+        start = own.start_epoch_s
+        rec = rec.rebased()
+        self.check_armed(rec)
+        self._check_recording(rec)
+        time = rec.time
+        k_arm = self.arm_index(time)
+        stream = DetectorStream(self, record=True)
+        for chunk in recording_chunks(rec, self.sensors, time.size):
+            stream.push(*chunk)
+        stream.close()
+        paths = stream.result_arrays(time.size)
+        tensions = paths["tensions"]
+        if stream.masked:  # the estimates reported are those of the observers with every sensor
+            tensions = {s: r.tensions for s, r in self.residuals(rec).items()}
+        low = low_tension_spans(tensions, time, k_arm, self.low_tension_level_n)
+        alarms = list(stream.alarms)
+        for a in alarms:
+            before = slack_before(low, a.time if a.onset is None else a.onset)
+            if before is not None:
+                a.extra["low_tension"] = dict(before)
+        alarms.sort(key=lambda a: a.time)
+        res = DetectionResult(alarms, time, paths["energy_stat"], paths["channel_stat"],
+                              {s: tensions[s][:, self.monitored_point - 1] for s in self.sides},
+                              self.monitored_point, k_arm,
+                              {"masked": {f"{s}:{p}": int(k) for (s, p), k in
+                                          stream.masked.items()},
+                               "low_tension": low})
+        return _in_own_time(res, own, start)
+
+    def _check_runnable(self) -> None:
+        if self.calibration is None:
             raise ConfigError("detector: no calibration (run `chainwatch calibrate` first)")
         if self.bank is None:
             raise ConfigError("detector: no hypothesis bank")
+
+    def run_batch(self, rec: Recording) -> DetectionResult:
+        """:meth:`run` on whole arrays: every statistic over the recording at once, the tests
+        run again from a dropped sensor on (the reference the stream is checked against; the
+        only run of the matched-filter fault tests and the time-whitening filters)."""
+        self._check_runnable()
+        cal = self.calibration
         own = rec
         start = own.start_epoch_s
         rec = rec.rebased()

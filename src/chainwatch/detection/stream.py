@@ -40,7 +40,7 @@ from scipy.signal import lfilter
 from chainwatch.detection.alarms import Alarm, iso_time
 from chainwatch.detection.residuals import DRIVE_GAP, DRIVE_REF, _whiten
 from chainwatch.errors import ConfigError
-from chainwatch.estimation import estimate
+from chainwatch.estimation import Estimator, estimate
 from chainwatch.recording import DRIVE_COLUMNS, Recording
 from chainwatch.tdea import outlier_gate_n
 
@@ -48,6 +48,8 @@ __all__ = ["JAM_TESTS", "DetectorStream", "Horizon", "recording_chunks"]
 
 #: Samples between the observer snapshots a dropped sensor's re-run starts from.
 SNAPSHOT_EVERY = 64
+#: At most this many new samples go through the observers one by one (more: as a series).
+STEP_MAX = 32
 #: Samples of room beyond the history before the buffers are shifted.
 ROOM = 1024
 #: The jam tests' names: over the jam span, and the long one.
@@ -80,6 +82,11 @@ def recording_chunks(rec: Recording, sensors: dict[str, list[int]], size: int):
     yields ``(time, tensions, drive, speed_setpoint)`` slices (``tensions`` per side in the
     order of ``sensors``)."""
     have = {s: rec.measured(s) for s in sensors}
+    for s, pts in sensors.items():
+        missing = [p for p in pts if p not in have[s][0]]
+        if missing:
+            raise ConfigError(f"recording: no column 'tension_{s}_{missing[0]}' (sensors "
+                              f"recorded on the {s} chain: {have[s][0] or 'none'})")
     cols = {s: have[s][1][:, [have[s][0].index(p) for p in sensors[s]]] for s in sensors}
     sp = rec.speed_setpoint
     size = max(1, int(size))
@@ -187,20 +194,14 @@ class DetectorStream:
     def __init__(self, detector: Any, *, start_epoch_s: float | None = None,
                  record: bool = False) -> None:
         det = detector
-        if det.calibration is None:
-            raise ConfigError("detector: no calibration (run `chainwatch calibrate` first)")
-        if det.bank is None:
-            raise ConfigError("detector: no hypothesis bank")
+        det._check_runnable()
         st = det.settings
         norm = det.calibration.norm
-        if det.fault_spans("breakage") or det.fault_spans("stuck"):
+        if not self.takes(det):
             raise ConfigError("stream: the matched-filter fault tests (settings.break_window, "
-                              "stuck_window) are not streamed yet; run the detector on the "
-                              "recording")
-        if det.innov_ar is not None or norm.get("drive_ar"):
-            raise ConfigError("stream: the time-whitening filters (settings.innov_ar_order, "
-                              "drive_ar_order) are not streamed yet; run the detector on the "
-                              "recording")
+                              "stuck_window) and the time-whitening filters "
+                              "(settings.innov_ar_order, drive_ar_order) are not streamed "
+                              "yet; run the detector on the recording (Detector.run)")
         self.det = det
         self.start_epoch_s = start_epoch_s
         self.record = record
@@ -229,6 +230,7 @@ class DetectorStream:
         self.armed = False
         self.l0: tuple[float, np.ndarray] = (0.0, np.zeros(self.n_streams))
         self.snaps: dict[str, dict[int, np.ndarray]] = {s: {} for s in det.sides}
+        self.est: dict[str, tuple[Estimator, int]] = {}  # a stepper and the sample it is at
         self.offsets = {s: det.conveyor.sensor_offsets_n(s, det.observers[s].points)
                         for s in det.sides}
         self.dlast = np.full(4, np.nan)  # last finite drive value per signal
@@ -247,6 +249,14 @@ class DetectorStream:
         self._reset_tests(0)
         self.ge_all, self.gc_all = _Grow(), _Grow()
         self.tensions = {s: _Grow() for s in det.sides}
+
+    @staticmethod
+    def takes(detector: Any) -> bool:
+        """Whether the stream runs ``detector``'s settings (not yet: the matched-filter fault
+        tests, the time-whitening filters)."""
+        det = detector
+        return not (det.fault_spans("breakage") or det.fault_spans("stuck")
+                    or det.innov_ar is not None or det.calibration.norm.get("drive_ar"))
 
     # ------------------------------------------------------------------ sizes
     def lookback(self) -> int:
@@ -365,42 +375,75 @@ class DetectorStream:
             self.k_arm = a + k_arm
 
     def _observe(self, side: str, k0: int) -> None:
-        """Run ``side``'s observer from its last snapshot at or before sample ``k0`` to the
-        end, the dropped sensors missing from their onsets; whiten its innovations."""
+        """Run ``side``'s observer from sample ``k0`` to the end, the dropped sensors missing
+        from their onsets, and whiten its innovations: a few new samples stepped one by one
+        (:class:`~chainwatch.estimation.Estimator`), else from the last snapshot at or before
+        ``k0`` through :func:`~chainwatch.estimation.estimate` (the same numbers)."""
         det, buf = self.det, self.buf
         obs = det.observers[side]
         snaps = self.snaps[side]
-        before = [k for k in snaps if k <= k0]
-        if not before:
-            raise ConfigError(f"stream: sample {k0} is no longer held; the stream's history "
-                              "is too short")
-        start = max(before)
-        z = snaps[start]
+        est = self.est.get(side)
+        stepping = est is not None and est[1] == k0 and buf.end - k0 <= STEP_MAX
+        if stepping:
+            start = k0
+        else:
+            before = [k for k in snaps if k <= k0]
+            if not before:
+                raise ConfigError(f"stream: sample {k0} is no longer held; the stream's "
+                                  "history is too short")
+            start = max(before)
         y_all = buf(f"y_{side}", start, buf.end) - self.offsets[side]
         for (sd, p), onset in self.masked.items():
             if sd == side:
                 y_all[max(onset - start, 0):, det.sensors[side].index(p)] = np.nan
         u_all = buf(f"u_{side}", start, buf.end)
-        cols = self.cols[side]
-        k = start
-        while k < buf.end:
-            nxt = min(buf.end, (k // SNAPSHOT_EVERY + 1) * SNAPSHOT_EVERY)
-            res = estimate(obs.compiled, y_all[k - start:nxt - start],
-                           u_all[k - start:nxt - start], z0=z, gate_n=self.gate)
-            z = res.final_state
-            w, _ = _whiten(res.innovations, obs.s, obs.s_inv_sqrt)
-            if det.innov_proj is not None:
-                w = w @ det.innov_proj[np.ix_(cols, cols)]
-            buf("w", k, nxt)[:, cols] = w
-            if self.record:
-                self.tensions[side].put(k, res.tensions)
-            if nxt % SNAPSHOT_EVERY == 0 or nxt == buf.end:
-                snaps[nxt] = z
-            k = nxt
-        last = max(k for k in snaps if k <= buf.off) if any(k <= buf.off for k in snaps) else 0
-        for key in list(snaps):
-            if (key < last) or (key % SNAPSHOT_EVERY and key != buf.end):
+        if stepping:
+            stepper = est[0]
+            n = buf.end - k0
+            innov = np.empty((n, y_all.shape[1]))
+            tens = np.empty((n, obs.setup.observer.n_outputs)) if self.record else None
+            out = np.empty(obs.setup.observer.n_outputs)
+            for i in range(n):
+                stepper.step(y_all[i], u_all[i], out)
+                innov[i] = stepper._r
+                if tens is not None:
+                    tens[i] = out
+                if (k0 + i + 1) % SNAPSHOT_EVERY == 0:
+                    snaps[k0 + i + 1] = stepper.state
+            self._whitened(side, k0, innov, tens)
+        else:
+            k = start
+            z = snaps[start]
+            while k < buf.end:
+                nxt = min(buf.end, (k // SNAPSHOT_EVERY + 1) * SNAPSHOT_EVERY)
+                res = estimate(obs.compiled, y_all[k - start:nxt - start],
+                               u_all[k - start:nxt - start], z0=z, gate_n=self.gate)
+                z = res.final_state
+                self._whitened(side, k, res.innovations, res.tensions)
+                if nxt % SNAPSHOT_EVERY == 0:
+                    snaps[nxt] = z
+                k = nxt
+            if est is None:
+                est = (Estimator(obs.compiled, z0=z, gate_n=self.gate), 0)
+            else:
+                est[0].reset(z)
+        self.est[side] = (est[0], buf.end)
+        if buf.off > 0:
+            last = max((k for k in snaps if k <= buf.off), default=None)
+            for key in [key for key in snaps if last is not None and key < last]:
                 del snaps[key]
+
+    def _whitened(self, side: str, k: int, innovations: np.ndarray,
+                  tensions: np.ndarray | None) -> None:
+        det = self.det
+        obs = det.observers[side]
+        cols = self.cols[side]
+        w, _ = _whiten(innovations, obs.s, obs.s_inv_sqrt)
+        if det.innov_proj is not None:
+            w = w @ det.innov_proj[np.ix_(cols, cols)]
+        self.buf("w", k, k + w.shape[0])[:, cols] = w
+        if self.record and k >= self.tensions[side].n:
+            self.tensions[side].put(k, tensions)
 
     def _drive(self, a: int, b: int) -> None:
         """Drive residuals of samples [a, b) (as
@@ -650,6 +693,8 @@ class DetectorStream:
         if first > bound:
             return False
         det, buf = self.det, self.buf
+        if self.record:
+            self._record_until(max(self.k_from, first + 1))
         onsets = []
         for i in pend:
             ev = self.health[i]
@@ -793,10 +838,10 @@ class DetectorStream:
         self._emit(alarm)
         k_alarm = s + int(np.searchsorted(buf("time", s, end), alarm.time))
         if alarm.type == "sensor":
-            self.masked[det.channels[alarm.extra["channel"]]] = tr.onset
-            self._mask_from(tr.onset)
             if self.record:  # the batch run's CUSUM paths go on until the tests restart
                 self._record_until(k_alarm + 1)
+            self.masked[det.channels[alarm.extra["channel"]]] = tr.onset
+            self._mask_from(tr.onset)
             self._reset_tests(k_alarm + 1)
         else:
             self.latched = True
@@ -804,19 +849,19 @@ class DetectorStream:
 
     def _record_until(self, k_end: int) -> None:
         """The CUSUMs recorded on, no test, up to sample ``k_end`` (exclusive)."""
-        latched, self.latched = self.latched, True
+        if k_end <= self.p:
+            return
+        latched, closed, self.latched, self.closed = self.latched, self.closed, True, False
         end = self.buf.end
         self.buf.end = min(end, k_end)
         self._scan()
         self.buf.end = end
-        self.latched = latched
+        self.latched, self.closed = latched, closed
 
     # ------------------------------------------------------------------ a whole recording
     def result_arrays(self, t_len: int) -> dict[str, Any]:
         """What was recorded (``record``): the CUSUM paths (t_len,) and per side the estimated
         tensions (t_len, n)."""
-        return {"energy_stat": self.ge_all.array(t_len)[:, 0] if self.ge_all.a is not None
-                else np.zeros(t_len),
-                "channel_stat": self.gc_all.array(t_len)[:, 0] if self.gc_all.a is not None
-                else np.zeros(t_len),
+        return {"energy_stat": self.ge_all.array(t_len),
+                "channel_stat": self.gc_all.array(t_len),
                 "tensions": {s: g.array(t_len) for s, g in self.tensions.items()}}
