@@ -59,17 +59,20 @@ JAM_TESTS = ("jam", "jam-long")
 class Horizon:
     """The samples a classification may read, 0..``t_len`` - 1, and whether it wanted more:
     ``short`` is set when one of its windows was cut at ``t_len`` (a recording's end, or in a
-    stream the data not yet arrived)."""
+    stream the data not yet arrived), ``need`` is the first sample it wanted and did not
+    have (before that one arrives, trying again gives the same)."""
 
     def __init__(self, t_len: int) -> None:
         self.t_len = int(t_len)
         self.short = False
+        self.need: int | None = None
 
     def within(self, k: int) -> bool:
         """Whether sample ``k`` is there (noting when it is not)."""
         if k < self.t_len:
             return True
         self.short = True
+        self.need = k if self.need is None else min(self.need, int(k))
         return False
 
     def cap(self, k: int) -> int:
@@ -108,6 +111,7 @@ class _Trigger:
     search: int
     stat: dict[str, Any]
     win: int
+    need: int = 0  # the classification is tried again once this sample is there
 
 
 class _Grow:
@@ -155,7 +159,7 @@ class _Store:
         cap = next(iter(self.arrays.values())).shape[0]
         if used + n > cap:
             drop = max(0, used - self.keep)
-            new_cap = max(cap, used - drop + n + ROOM)
+            new_cap = cap if used - drop + n <= cap else used - drop + n + ROOM
             for k, a in self.arrays.items():
                 b = np.full((new_cap, *a.shape[1:]), np.nan) if new_cap != cap else a
                 b[:used - drop] = a[drop:used]
@@ -817,13 +821,15 @@ class DetectorStream:
         tr = self.trigger
         end = buf.end
         k_issue = tr.k_issue
-        if k_issue > end - 1:
-            if not self.closed:
-                return False
-            k_issue = end - 1
+        if not self.closed and max(k_issue, tr.need) > end - 1:
+            return False
+        k_issue = min(k_issue, end - 1)
         back = (2 * tr.search + 2 * self.n_search + det.jam_baseline_need() + self.jam_gap
                 + DRIVE_REF + DRIVE_GAP + 10)
-        s = max(buf.off, min(tr.onset, tr.k_det - 2 * tr.search) - back)
+        s = max(0, min(tr.onset, tr.k_det - 2 * tr.search) - back)
+        if s < buf.off:
+            raise ConfigError(f"stream: the classification of sample {tr.k_det} reads from "
+                              f"sample {s}, held from {buf.off}; the history is too short")
         hz = Horizon(end - s)
         jam = tr.name in JAM_TESTS
         alarm = det._classify(
@@ -833,6 +839,7 @@ class DetectorStream:
             jam_span=tr.win if tr.name == "jam-long" else 0, cusum=not jam,
             k_floor=self._floor() - s, horizon=hz)
         if hz.short and not self.closed:
+            tr.need = s + hz.need
             return False
         self.trigger = None
         self._emit(alarm)
