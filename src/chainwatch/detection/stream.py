@@ -595,26 +595,27 @@ class DetectorStream:
         """Sensor health events of samples [a, b) (as the batch run finds them: the first
         armed sample of each channel's run of missing or repeated readings long enough)."""
         det, buf, st = self.det, self.buf, self.det.settings
-        ys = np.concatenate([buf(f"y_{s}", a, b) for s in det.sides], axis=1)
+        y = np.concatenate([buf(f"y_{s}", a, b) for s in det.sides], axis=1)
+        nan = ~(np.abs(y) <= self.gate)
+        same = np.vstack([self.h_prev[None], y[:-1]]) == y
+        same &= ~nan
+        self.h_prev = y[-1].copy()
         need = (st.dropout_samples, st.flat_samples - 1)
         kinds = ("sensor-dropout", "sensor-stuck")
-        for i in range(b - a):
-            k = a + i
-            y = ys[i]
-            nan = ~(np.abs(y) <= self.gate)
-            same = (y == self.h_prev) & ~nan
-            self.h_run[0] = np.where(nan, self.h_run[0] + 1, 0)
-            self.h_run[1] = np.where(same, self.h_run[1] + 1, 0)
-            self.h_prev = y
-            if self.k_arm is None or k < self.k_arm:
+        k_first = max(a, self.k_arm) if self.k_arm is not None else b
+        for j, mask in enumerate((nan, same)):
+            run = _run_lengths(mask, self.h_run[j])
+            self.h_run[j] = run[-1]
+            if k_first >= b:
                 continue
-            for j in (0, 1):
-                for ch in np.flatnonzero((self.h_run[j] >= need[j]) & ~self.h_found[j]):
-                    self.h_found[j, ch] = True
-                    r = int(self.h_run[j, ch])
-                    s, p = det.channels[ch]
-                    self.health.append({"index": k, "onset_index": max(k - r + (j == 0), 0),
-                                        "side": s, "point": p, "kind": kinds[j], "run": r})
+            hit = (run[k_first - a:] >= need[j]) & ~self.h_found[j]
+            for ch in np.flatnonzero(hit.any(axis=0)):
+                i = int(np.argmax(hit[:, ch])) + k_first - a
+                self.h_found[j, ch] = True
+                r = int(run[i, ch])
+                s, p = det.channels[ch]
+                self.health.append({"index": a + i, "onset_index": max(a + i - r + (j == 0), 0),
+                                    "side": s, "point": p, "kind": kinds[j], "run": r})
         # the batch run's order: by sample, then channel, then missing before repeated
         self.health.sort(key=lambda h: (h["index"], det.channels.index((h["side"], h["point"])),
                                         kinds.index(h["kind"])))
@@ -733,7 +734,6 @@ class DetectorStream:
         end = buf.end
         if self._health_wins(self.p - 1):
             return True
-        stride = max(1, st.jam_stride)
         jam = []
         if not self.latched and cal.jam is not None and st.jam_stride > 0:
             jam.append(("jam", 0, self._jam_values("jam", self.p, end),
@@ -741,11 +741,22 @@ class DetectorStream:
             if cal.jam_long is not None and det.jam_long_span() > 0:
                 jam.append(("jam-long", 1, self._jam_values("jam-long", self.p, end),
                             cal.jam_long.threshold + cal.norm["jam_long_base"]))
-        thr_e, thr_c = cal.energy.threshold, cal.channel.threshold
-        wts = det.channel_weight(cal.norm)
-        se = buf("se", self.p, end)
-        sc = buf("sc", self.p, end)
         p0 = self.p
+        rec_g = np.zeros((end - p0, 2))
+        decided = self._scan_samples(p0, end, buf("se", p0, end), buf("sc", p0, end), jam,
+                                     det.channel_weight(cal.norm), rec_g)
+        if self.record and self.p > p0:
+            self.ge_all.put(p0, rec_g[:self.p - p0, 0])
+            self.gc_all.put(p0, rec_g[:self.p - p0, 1])
+        return decided
+
+    def _scan_samples(self, p0: int, end: int, se: np.ndarray, sc: np.ndarray, jam: list,
+                      wts: np.ndarray, rec_g: np.ndarray) -> bool:
+        """:meth:`_scan`'s loop over samples [p0, end) (``rec_g``: the CUSUMs recorded)."""
+        det, st = self.det, self.det.settings
+        cal = det.calibration
+        thr_e, thr_c = cal.energy.threshold, cal.channel.threshold
+        stride = max(1, st.jam_stride)
         for i in range(end - p0):
             k = p0 + i
             step = se[i] - st.energy_drift
@@ -761,8 +772,7 @@ class DetectorStream:
                 self.zero_c = k
             self.p = k + 1
             if self.record:
-                self.ge_all.put(k, [self.g_e])
-                self.gc_all.put(k, [gc])
+                rec_g[i] = (self.g_e, gc)
             if self.latched:
                 continue
             cands = []
@@ -872,3 +882,11 @@ class DetectorStream:
         return {"energy_stat": self.ge_all.array(t_len),
                 "channel_stat": self.gc_all.array(t_len),
                 "tensions": {s: g.array(t_len) for s, g in self.tensions.items()}}
+
+
+def _run_lengths(mask: np.ndarray, before: np.ndarray) -> np.ndarray:
+    """(n, C) length of the run of True ending at each sample of ``mask`` (n, C), the runs
+    ``before`` (C,) carried in from the samples before."""
+    i = np.arange(mask.shape[0])[:, None]
+    last = np.maximum.accumulate(np.where(mask, -1, i), axis=0)  # last False so far
+    return np.where(last >= 0, i - last, i + 1 + before)
