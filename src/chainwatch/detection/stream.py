@@ -338,14 +338,23 @@ class DetectorStream:
         return self._decide()
 
     def own_time(self, alarm: Alarm) -> Alarm:
-        """A copy of ``alarm`` (times from the first sample pushed) in the pushed time axis,
-        with ISO times when the stream has an absolute start."""
-        t0 = self.t0 or 0.0
+        """A copy of ``alarm`` (times from the first sample pushed) in the pushed time axis
+        (a sample's own time exactly), with ISO times when the stream has an absolute
+        start."""
+        buf = self.buf
+        held = buf("time", buf.off, buf.end)
+        own = buf("own", buf.off, buf.end)
+
+        def own_t(t: float | None) -> float | None:
+            if t is None:
+                return None
+            k = int(np.searchsorted(held, t))
+            return float(own[k]) if k < held.size and held[k] == t else t + (self.t0 or 0.0)
+
         out = dataclasses.replace(alarm, extra=dict(alarm.extra))
-        out.time = alarm.time + t0
-        out.onset = None if alarm.onset is None else alarm.onset + t0
+        out.time, out.onset = own_t(alarm.time), own_t(alarm.onset)
         if "detected_at" in out.extra:
-            out.extra["detected_at"] = out.extra["detected_at"] + t0
+            out.extra["detected_at"] = own_t(out.extra["detected_at"])
         if self.start_epoch_s is not None:
             out.time_iso = iso_time(self.start_epoch_s + out.time)
             out.onset_iso = None if out.onset is None else iso_time(self.start_epoch_s
