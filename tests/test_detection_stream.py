@@ -69,11 +69,13 @@ def test_the_stream_one_sample_at_a_time_gives_the_golden_alarms(name, paper_lab
     _check(name, det, recording(GOLD[name]["spec"], det), (1,))
 
 
-def test_after_a_dropped_sensor_the_stream_runs_on_as_the_batch_run(paper_lab_det3):
-    """A bias on a q = 3 sensor: the stream in chunks of 7 drops it and runs on; its CUSUM
-    paths and estimates (record mode) are those of the whole-array run, before and after."""
-    det = paper_lab_det3
-    name = "q3_f10"
+@pytest.mark.parametrize("name", ["q3_f10", "q15_f12"])
+def test_after_a_dropped_sensor_the_stream_runs_on_as_the_batch_run(name, paper_lab_det15,
+                                                                     paper_lab_det3):
+    """A bias on a q = 3 sensor (classified), a frozen q = 15 sensor (the health rule): the
+    stream in chunks of 7 drops it and runs on; its CUSUM paths and estimates (record mode)
+    are those of the whole-array run, before and after."""
+    det = _detector(name, paper_lab_det15, paper_lab_det3)
     rec = recording(GOLD[name]["spec"], det)
     ref = det.run_batch(rec)
     assert ref.info["masked"]
@@ -133,3 +135,23 @@ def test_stream_alarms_carry_iso_times_from_the_start_given(paper_lab_det15):
         got += stream.push(*chunk)
     assert [a.time for a in got] == [a["time"] for a in GOLD["q15_f0"]["alarms"]]
     assert got[0].time_iso == "2023-11-14T22:13:23.021+00:00"  # 1.7e9 s + 3.021 s
+
+
+@pytest.mark.parametrize("change", [{"adapt_scale": False}, {"adapt_s": 0.0}])
+def test_the_stream_is_the_batch_run_without_the_slow_levels_scaling(change, paper_lab_det3):
+    """The levels' other forms (no scaling of the sd; no slow level at all) streamed in chunks
+    of 7 give the whole-array run's alarms and CUSUM paths (a q = 3 sensor bias, dropped and
+    run on)."""
+    det = copy.copy(paper_lab_det3)
+    det.settings = dataclasses.replace(det.settings, **change)
+    rec = recording(GOLD["q3_f10"]["spec"], det)
+    ref = det.run_batch(rec)
+    stream = DetectorStream(det, record=True)
+    got = []
+    for chunk in recording_chunks(rec, det.sensors, 7):
+        got += stream.push(*chunk)
+    got += stream.close()
+    assert got and differences(alarm_fields(got), alarm_fields(ref.alarms)) == []
+    paths = stream.result_arrays(rec.time.size)
+    np.testing.assert_allclose(paths["energy_stat"], ref.energy_stat, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(paths["channel_stat"], ref.channel_stat, rtol=1e-9, atol=1e-9)

@@ -115,13 +115,14 @@ class _Trigger:
 
 
 class _Grow:
-    """A growing (T, ...) array written at any sample (later samples dropped)."""
+    """A growing (T, ...) array written at any sample (0 where never written)."""
 
     def __init__(self) -> None:
         self.a: np.ndarray | None = None
         self.n = 0
 
     def put(self, k: int, x: np.ndarray) -> None:
+        """Write ``x`` (n, ...) at samples k..k + n - 1."""
         x = np.asarray(x, dtype=float)
         if self.a is None:
             self.a = np.zeros((max(4096, 2 * x.shape[0]), *x.shape[1:]))
@@ -132,7 +133,7 @@ class _Grow:
         if k > self.n:
             self.a[self.n:k] = 0.0
         self.a[k:k + x.shape[0]] = x
-        self.n = k + x.shape[0]
+        self.n = max(self.n, k + x.shape[0])
 
     def array(self, t_len: int) -> np.ndarray:
         out = np.zeros((t_len, *(() if self.a is None else self.a.shape[1:])))
@@ -580,7 +581,7 @@ class DetectorStream:
         else:
             buf("se", k_std, end)[:] = (e - lvl_e) / sd_e
             buf("sc", k_std, end)[:] = (ch - lvl_c) / sd_c
-            self.no_scale = True
+            buf("scale", k_std, end)[:] = 1.0  # the jam test's innovations as they are
 
     def _filter(self, k0: int, end: int, mu_e: float, mu_c: np.ndarray,
                 lim: tuple[float, np.ndarray], a: float) -> None:
@@ -752,16 +753,17 @@ class DetectorStream:
                             cal.jam_long.threshold + cal.norm["jam_long_base"]))
         p0 = self.p
         rec_g = np.zeros((end - p0, 2))
-        decided = self._scan_samples(p0, end, buf("se", p0, end), buf("sc", p0, end), jam,
-                                     det.channel_weight(cal.norm), rec_g)
-        if self.record and self.p > p0:
-            self.ge_all.put(p0, rec_g[:self.p - p0, 0])
-            self.gc_all.put(p0, rec_g[:self.p - p0, 1])
+        decided, n = self._scan_samples(p0, end, buf("se", p0, end), buf("sc", p0, end), jam,
+                                        det.channel_weight(cal.norm), rec_g)
+        if self.record and n:
+            self.ge_all.put(p0, rec_g[:n, 0])
+            self.gc_all.put(p0, rec_g[:n, 1])
         return decided
 
     def _scan_samples(self, p0: int, end: int, se: np.ndarray, sc: np.ndarray, jam: list,
-                      wts: np.ndarray, rec_g: np.ndarray) -> bool:
-        """:meth:`_scan`'s loop over samples [p0, end) (``rec_g``: the CUSUMs recorded)."""
+                      wts: np.ndarray, rec_g: np.ndarray) -> tuple[bool, int]:
+        """:meth:`_scan`'s loop over samples [p0, end): whether something was decided, and
+        how many samples it looked at (``rec_g``: their CUSUMs)."""
         det, st = self.det, self.det.settings
         cal = det.calibration
         thr_e, thr_c = cal.energy.threshold, cal.channel.threshold
@@ -801,18 +803,19 @@ class DetectorStream:
                 if self.best is None or cand[:2] < self.best[:2]:
                     self.best = cand
             if self._health_wins(k):
-                return True
+                return True, i + 1
             b = self.best
             if b is not None and b[0] <= k + (1 if b[3] in JAM_TESTS else 0):
                 self._set_trigger()
-                return True
+                return True, i + 1
+        n = end - p0
         if self.closed and not self.latched:
             if self._health_wins(end - 1):
-                return True
+                return True, n
             if self.best is not None:
                 self._set_trigger()
-                return True
-        return False
+                return True, n
+        return False, n
 
     def _set_trigger(self) -> None:
         """The earliest test hit becomes the trigger to classify (as the batch run sets its
