@@ -55,19 +55,28 @@ def specs() -> list[dict[str, Any]]:
 
 def paper_lab_detector(q: int):
     """paper_lab detector with q sensors a chain, calibrated on 4 x 20 s nominal runs (coal
-    0-150 kg/m) with a coarse hypothesis bank (step 4, window 40, two scraper phases)."""
+    0-150 kg/m) with a coarse hypothesis bank (:func:`bank_kw`); the runs and the bank are
+    those of the test process (:func:`_shared.nominal_runs`, :func:`_shared.shared_bank`)."""
+    from _shared import nominal_runs, shared_bank
     from chainwatch.conveyor import load_conveyor
-    from chainwatch.detection.bank import TrainingConfig, build_bank
-    from chainwatch.detection.calibration import calibrate, nominal_recordings
+    from chainwatch.detection.calibration import calibrate
     from chainwatch.detection.campaign import layout
     from chainwatch.detection.detector import Detector
 
     conv = load_conveyor("paper_lab")
     pts = layout(conv.n, q)
     d = Detector(conv, {"left": pts, "right": pts}, 1e-3)
-    calibrate(d, nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
-              bank=lambda d: build_bank(d, step=4, window=40, training=TrainingConfig(phases=2)))
+    calibrate(d, nominal_runs(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
+              bank=lambda d: shared_bank(d, **bank_kw()))
     return d
+
+
+def bank_kw() -> dict[str, Any]:
+    """The golden detectors' bank: :func:`chainwatch.detection.bank.build_bank` keywords (every
+    4th position, 40 samples, two scraper phases)."""
+    from chainwatch.detection.bank import TrainingConfig
+
+    return {"step": 4, "window": 40, "training": TrainingConfig(phases=2)}
 
 
 def _plant(conv, plant: str):

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 
 def _oracle_dir() -> Path:
@@ -66,3 +68,52 @@ def install_campaign_tasks(monkeypatch, cp, setup_task: Callable, fault_task: Ca
     monkeypatch.setattr(cp, "fault_task", fault_task)
     monkeypatch.setattr(cp, "nominal_task", nominal_task)
     monkeypatch.setattr(cp, "summarise", lambda out, cfg: {"groups": {}})
+
+
+# Simulations and banks that several tests of one process use alike, made once a process.
+_RUNS: dict[tuple, list] = {}
+_BANKS: dict[tuple, Any] = {}
+
+
+def _frozen(rec):
+    """``rec`` with every array read-only, so that no user of a shared recording changes it
+    for the next (a write raises instead)."""
+    arrays = [rec.time, *rec.drive.values(), *rec.measured_tension.values(),
+              *rec.true_tension.values(), *(rec.true_drive or {}).values()]
+    if rec.speed_setpoint is not None:
+        arrays.append(rec.speed_setpoint)
+    for a in arrays:
+        a.flags.writeable = False
+    return rec
+
+
+def nominal_runs(conveyor, sensors: dict[str, list[int]], count: int, duration_s: float,
+                 **kw: Any) -> Iterator:
+    """:func:`chainwatch.detection.calibration.nominal_recordings` of these arguments as an
+    iterator, the recordings simulated on the first call of the test process and the same
+    (read-only) objects yielded on every later call with equal arguments (the description, the
+    layout, ``count``, ``duration_s`` (s) and the keywords, which must have a faithful repr)."""
+    from chainwatch.detection.calibration import conveyor_hash, nominal_recordings
+
+    key = (conveyor_hash(conveyor), json.dumps(sensors, sort_keys=True), int(count),
+           float(duration_s), repr(sorted(kw.items())))
+    if key not in _RUNS:
+        _RUNS[key] = [_frozen(r)
+                      for r in nominal_recordings(conveyor, sensors, count, duration_s, **kw)]
+    return iter(_RUNS[key])
+
+
+def shared_bank(detector, **kw: Any):
+    """:func:`chainwatch.detection.bank.build_bank` of ``detector`` with keywords ``kw`` (a
+    faithful repr), built on the first call of the test process and the same object returned
+    for every detector with the same inputs of the bank: description, layout, sample interval,
+    observer model factors and arming instant (the training onset)."""
+    from chainwatch.detection.bank import build_bank
+    from chainwatch.detection.calibration import conveyor_hash
+
+    d = detector
+    key = (conveyor_hash(d.conveyor), json.dumps(d.sensors, sort_keys=True), d.dt,
+           d.stiffness_factor, d.mass_factor, d.arm_time_s, repr(sorted(kw.items())))
+    if key not in _BANKS:
+        _BANKS[key] = build_bank(d, **kw)
+    return _BANKS[key]

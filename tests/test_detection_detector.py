@@ -13,8 +13,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from _golden import bank_kw
+from _shared import nominal_runs, shared_bank
 from chainwatch.conveyor import load_conveyor
-from chainwatch.detection.bank import Bank, TrainingConfig, build_bank
+from chainwatch.detection.bank import Bank
 from chainwatch.detection.calibration import (
     calibrate,
     load_calibration,
@@ -53,7 +55,7 @@ def test_breakage_alarm_has_type_side_and_point_range(det):
 def test_nominal_paths_are_the_paths_the_calibration_fitted(det):
     # on the calibration's own runs the paths' maxima are the calibration's nominal maxima:
     # the held-out tail check (campaign summary) measures the statistics the thresholds are for
-    recs = nominal_recordings(det.conveyor, det.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0))
+    recs = nominal_runs(det.conveyor, det.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0))
     paths = [det.nominal_paths(r) for r in recs]
     cal = det.calibration
     assert set(paths[0]) == {"energy", "channel", "jam"}
@@ -323,7 +325,7 @@ def test_side_excess_z_is_confined_to_the_disturbed_side(det):
 
 
 def test_drive_shift_sees_a_step_and_not_its_absence():
-    from chainwatch.detection.calibration import DRIVE_REF, drive_shift
+    from chainwatch.detection.calibration import DRIVE_GAP, DRIVE_REF, drive_shift
 
     rng = np.random.default_rng(3)
     d = rng.standard_normal((1000, 4)) * 0.1
@@ -331,7 +333,15 @@ def test_drive_shift_sees_a_step_and_not_its_absence():
     s = drive_shift(d, np.array([600, 300]), np.array([640, 340]))
     assert s[0, 1] == pytest.approx(5.0, abs=0.2)
     assert np.all(np.abs(s[1]) < 0.2) and np.all(np.abs(s[0, [0, 2, 3]]) < 0.2)
-    assert DRIVE_REF > 0
+    # the reference is the mean of the DRIVE_REF samples ending DRIVE_GAP before the onset: a
+    # level over exactly those samples is all of it, one over the samples before them none
+    z = np.zeros((1000, 4))
+    k0 = 700
+    z[k0 - DRIVE_GAP - DRIVE_REF:k0 - DRIVE_GAP, 0] = 1.0
+    z[k0 - DRIVE_GAP - 2 * DRIVE_REF:k0 - DRIVE_GAP - DRIVE_REF, 1] = 1.0
+    z[k0 - DRIVE_GAP:k0, 2] = 1.0  # the gap itself counts for neither
+    s = drive_shift(z, k0, k0 + 40)
+    assert s[0] == pytest.approx([-1.0, 0.0, 0.0, 0.0], abs=1e-12)
 
 
 def test_held_out_nominal_run_with_other_noise_and_coal_has_no_alarm(det):
@@ -632,7 +642,7 @@ def det_long(det):
     d = Detector(det.conveyor, det.sensors, det.dt,
                  settings=DetectorSettings(jam_long_span_s=1.0))
     bank = det.raw_bank
-    calibrate(d, nominal_recordings(d.conveyor, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
+    calibrate(d, nominal_runs(d.conveyor, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
               bank=lambda _: bank)
     return d
 
@@ -673,8 +683,7 @@ def test_the_long_jam_test_is_the_jam_glr_over_its_span_with_its_own_threshold(d
     # samples, the long one's begin a span after arming)
     from chainwatch.detection.campaign import _tail_record
 
-    recs = list(nominal_recordings(det.conveyor, det.sensors, 4, 20.0,
-                                   coal_kg_per_m=(0.0, 150.0)))
+    recs = list(nominal_runs(det.conveyor, det.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)))
     top = max(float(det.nominal_paths(r)["jam_long"].max()) for r in recs)
     assert top == pytest.approx(cal.jam_long.max_nominal, rel=1e-9)
     rec = recs[0]
@@ -812,8 +821,7 @@ def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sens
     # without the rule the test is off and the calibration says how to run it
     off = Detector(conv, d.sensors, d.dt, settings=DetectorSettings(jam_auto_span=False))
     bank = d.raw_bank
-    cal_off = calibrate(off, nominal_recordings(conv, d.sensors, 4, 20.0,
-                                                coal_kg_per_m=(0.0, 150.0)),
+    cal_off = calibrate(off, nominal_runs(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
                         bank=lambda _: bank)
     note = cal_off.extra["jam_test"]
     assert cal_off.jam is None and note.startswith("off"), note
@@ -1190,17 +1198,18 @@ def test_detect_cli_says_when_the_speed_leaves_the_calibrated_range(det, tmp_pat
 
 
 def _small_calibrated(settings):
-    """paper_lab q = 3 with ``settings``, calibrated on 4 x 12 s with a small bank; returns
+    """paper_lab q = 3 with ``settings``, calibrated on 4 x 12 s with the golden detectors' bank
+    (:func:`_shared.shared_bank`: built once a process for an arming instant; the tests that
+    call this ask for ``paper_lab_det3`` so that they run where that bank is built); returns
     (detector, calibration, a function yielding the calibration's runs again)."""
     conv = load_conveyor("paper_lab")
     pts = layout(conv.n, 3)
     d = Detector(conv, {"left": pts, "right": pts}, 1e-3, settings=settings)
 
     def runs():
-        return nominal_recordings(conv, d.sensors, 4, 12.0, coal_kg_per_m=(0.0, 150.0))
+        return nominal_runs(conv, d.sensors, 4, 12.0, coal_kg_per_m=(0.0, 150.0))
 
-    cal = calibrate(d, runs(), bank=lambda d: build_bank(d, step=4, window=40,
-                                                         training=TrainingConfig(phases=2)))
+    cal = calibrate(d, runs(), bank=lambda d: shared_bank(d, **bank_kw()))
     return d, cal, runs
 
 
@@ -1217,7 +1226,7 @@ def _transform_is_exact(d, cal, runs):
     return raw
 
 
-def test_innovation_time_whitening_is_the_same_in_calibration_and_detection():
+def test_innovation_time_whitening_is_the_same_in_calibration_and_detection(paper_lab_det3):
     # settings.innov_ar_order: the calibration fits the filters on its nominal innovations;
     # the detector then filters its innovations, its bank (not the saved raw bank) and its
     # statistics alike, so on the calibration's own runs the paths reach exactly the maxima
@@ -1239,7 +1248,7 @@ def test_innovation_time_whitening_is_the_same_in_calibration_and_detection():
     assert res.alarms and (res.alarms[0].type, res.alarms[0].side) == ("breakage", "right")
 
 
-def test_innovation_nuisance_directions_are_fitted_and_projected_out_alike():
+def test_innovation_nuisance_directions_are_fitted_and_projected_out_alike(paper_lab_det3):
     # settings.innov_nuisance_rank: slow directions of each side's innovations fitted at
     # calibration and projected out of the innovations, the bank and the statistics alike
     # (before the time-whitening filters): exact on the calibration's own runs, and a breakage
@@ -1300,7 +1309,7 @@ def test_fault_tests_are_the_best_glr_of_their_kind_and_are_calibrated_with_the_
                  settings=DetectorSettings(break_window=15, stuck_window=40))
 
     def runs():
-        return nominal_recordings(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0))
+        return nominal_runs(conv, d.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0))
 
     cal = calibrate(d, runs(), bank=lambda _: det3.raw_bank)
     ref = det3.calibration

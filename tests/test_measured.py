@@ -5,7 +5,6 @@ their truth; only a score against the truth needs the truth, and says so."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -15,13 +14,12 @@ import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
 
-from _shared import TINY_TOML
+from _shared import ORACLE, TINY_TOML
 from chainwatch.cli import cli
 from chainwatch.errors import ConfigError
 from chainwatch.recording import Recording, read_recording, sidecar_path, write_recording
 
 HERE = Path(__file__).parent
-ORACLE = Path(os.environ.get("CHAINWATCH_ORACLE", HERE.parents[1] / "shared" / "plants" / "oracle"))
 DATASHEET = HERE / "plants" / "oracle_datasheet.toml"
 
 pytestmark = pytest.mark.xdist_group("measured")
