@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 TSTAMP := $(VENV)/.installed-test
 OUT    ?= out
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test test-all bench lint clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -23,7 +23,14 @@ $(TSTAMP): $(PY) pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/chainwatch demo --out $(OUT)
 
+# the everyday suite (and the doctests of src/): everything but the campaign-scale slow lane
 test: $(TSTAMP)
+	$(PY) -m ruff check src tests benchmarks
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
+		$(PY) -m pytest -q -n auto --dist loadgroup -m "not slow"
+
+# everything, the slow lane (tests marked slow: campaign-scale runs) included
+test-all: $(TSTAMP)
 	$(PY) -m ruff check src tests benchmarks
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
 		$(PY) -m pytest -q -n auto --dist loadgroup

@@ -48,7 +48,8 @@ Each example then checks, in one scratch folder:
   breakages are still typed stuck or sensor faults at times (docs/decisions.md).
 
 The examples are derandomized (the same in every run); ``CHAINWATCH_PROPERTY_SCALE=S`` runs
-``6 S`` examples with n up to ``min(400, 40 S)``.
+``6 S`` examples with n up to ``min(400, 40 S)``; the slow lane (``make test-all``) runs the
+property once more at scale ``SLOW_SCALE`` besides.
 """
 
 from __future__ import annotations
@@ -76,7 +77,23 @@ from chainwatch.detection.calibration import ARM_WINDOW_S, settling_estimate_s
 from chainwatch.detection.default_calibration import TRAINING_BUDGET_BODY_S
 
 SCALE = max(1, int(os.environ.get("CHAINWATCH_PROPERTY_SCALE", "1")))
-N_MAX = min(400, 40 * SCALE)
+#: the scale of the slow lane's run (``pytest -m slow``, ``make test-all``)
+SLOW_SCALE = 5
+
+
+def n_max(scale: int) -> int:
+    """Largest drawn ``n_elements`` at ``scale``."""
+    return min(400, 40 * scale)
+
+
+def budget_body_s(scale: int) -> float:
+    """The bank's training budget at ``scale`` (s): a tenth of the simulation-based start's
+    below scale 4 (so that an example stays within ~40 s of one core), the start's own from
+    scale 4."""
+    return TRAINING_BUDGET_BODY_S * (0.1 if scale < 4 else 1.0)
+
+
+N_MAX = n_max(SCALE)
 EXAMPLES = 6 * SCALE
 #: assert the breakage's type, side and place too (not yet met on every description: the
 #: measured shares are in docs/decisions.md); by default they are reported as events
@@ -88,9 +105,6 @@ MIN_RUNNING_N, MAX_RUNNING_N = 30.0e3, 100.0e3
 #: a sprocket wrap's element (m): one to a few pitches round a 0.39 m pitch-radius sprocket
 #: (the paper's is one 0.152 m link, a multibody loop's 1.67 m)
 SPROCKET_M = (PITCH_M, 3.0)
-#: the training budget of the bank at the default scale (a tenth of the simulation-based
-#: start's, so that an example stays within ~40 s of one core); the start's own from scale 4
-BUDGET_BODY_S = TRAINING_BUDGET_BODY_S * (0.1 if SCALE < 4 else 1.0)
 
 
 def _toml_value(v) -> str:
@@ -131,10 +145,10 @@ def _base() -> dict:
 
 
 @st.composite
-def descriptions(draw) -> dict:
+def descriptions(draw, largest_n: int = N_MAX) -> dict:
     d = _base()
     d["name"] = "property"
-    n = 2 * draw(st.integers(8, N_MAX // 2))
+    n = 2 * draw(st.integers(8, largest_n // 2))
     d["n_elements"] = n
     chains = draw(st.sampled_from([1, 2]))
     d["num_chains"] = chains
@@ -217,11 +231,31 @@ def test_any_conveyor_runs_the_whole_pipeline(d, data, tmp_path_factory):
     check_pipeline(d, side, point, after, tmp_path_factory.mktemp("prop"))
 
 
-def check_pipeline(d: dict, side: str, point: int, after_arm_s: float, work: Path) -> None:
+@pytest.mark.slow
+@settings(max_examples=6 * SLOW_SCALE, deadline=None, derandomize=True, database=None,
+          suppress_health_check=list(HealthCheck), phases=[Phase.explicit, Phase.generate])
+@given(d=descriptions(n_max(SLOW_SCALE)), data=st.data())
+def test_any_conveyor_runs_the_whole_pipeline_at_campaign_scale(d, data, tmp_path_factory):
+    # the slow lane: the property at scale SLOW_SCALE (30 examples, n up to 200, the
+    # simulation-based start's training budget), about an hour of one core.  (The default
+    # test's source is left as it was: hypothesis derives its derandomized examples from it.)
+    chain = data.draw(st.sampled_from(sorted(s for s in ("left", "right") if d["sensors"][s])),
+                      label="side")
+    broken = data.draw(st.integers(1, d["n_elements"]), label="point")
+    late = data.draw(st.floats(0.5, 2.5), label="after arming s")
+    note(dump_toml(d))
+    check_pipeline(d, chain, broken, late, tmp_path_factory.mktemp("prop"),
+                   budget_body_s(SLOW_SCALE))
+
+
+def check_pipeline(d: dict, side: str, point: int, after_arm_s: float, work: Path,
+                   budget_s: float | None = None) -> None:
     """simulate -> estimate -> calibrate -> detect on description ``d`` in folder ``work``,
     with a breakage of chain ``side`` at contact ``point``, ``after_arm_s`` after the arming
-    (the checks listed in the module docstring).  Shrinking is off: an example costs 20-60 s;
-    a failing one is re-run by calling this with the description the report prints."""
+    (the checks listed in the module docstring); the bank's positions spaced for the training
+    budget ``budget_s`` (s; default that of this run's scale).  Shrinking is off: an example
+    costs 20-60 s; a failing one is re-run by calling this with the description the report
+    prints."""
     conv_path = work / "conveyor.toml"
     conv_path.write_text(dump_toml(d))
     conv = Conveyor.from_dict(d)
@@ -229,7 +263,8 @@ def check_pipeline(d: dict, side: str, point: int, after_arm_s: float, work: Pat
     sensors = {s: v for s, v in d["sensors"].items() if s in ("left", "right") and v}
     est = settling_estimate_s(conv)
     run_s = float(min(60.0, max(20.0, math.ceil(2.0 * (est + 2.0 * ARM_WINDOW_S)))))
-    step = bank_step_within(conv, sensors, rate, 0.5, BUDGET_BODY_S)
+    step = bank_step_within(conv, sensors, rate, 0.5,
+                            budget_body_s(SCALE) if budget_s is None else budget_s)
     event(f"n {n // 40 * 40}-{n // 40 * 40 + 39}, {conv.spec.num_chains} chain(s)")
     runner = CliRunner()
     c = str(conv_path)
