@@ -15,6 +15,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -573,8 +574,18 @@ def test_a_bad_calibration_value_is_a_one_line_error_naming_the_field(tmp_path, 
     assert needle in msg, msg
 
 
-def test_max_threshold_is_what_the_bound_says():
-    assert MAX_THRESHOLD == 1e6
+def test_max_threshold_is_what_the_bound_says(tmp_path):
+    # a threshold at the bound loads; the next float above it is refused, naming the bound
+    d = _cal_dict()
+    path = tmp_path / "cal.json"
+    d["energy"]["threshold"] = MAX_THRESHOLD
+    path.write_text(json.dumps(d))
+    assert load_calibration(path).energy.threshold == MAX_THRESHOLD
+    d["energy"]["threshold"] = math.nextafter(MAX_THRESHOLD, math.inf)
+    path.write_text(json.dumps(d))
+    with pytest.raises(ConfigError, match=r"energy\.threshold: .* <= "
+                       + re.escape(f"{MAX_THRESHOLD:g} ")):
+        load_calibration(path)
 
 
 @pytest.mark.parametrize(("content", "needle"), [
