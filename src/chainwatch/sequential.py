@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.special import gammaincinv
 
 from chainwatch.errors import ConfigError
@@ -103,14 +104,25 @@ def cusum_path(x: np.ndarray, drift: float, mode: str = "up") -> np.ndarray:
     _check(drift, 1.0, mode)
     arr = np.asarray(x, dtype=float)
     sign = 1.0 if mode == "up" else -1.0
-    flat = arr.reshape(arr.shape[0], -1)
+    flat = np.ascontiguousarray(arr.reshape(arr.shape[0], -1))
     out = np.empty_like(flat)
+    _cusum_columns(flat, sign, float(drift), out)
+    return out.reshape(arr.shape)
+
+
+@njit(cache=True)
+def _cusum_columns(flat: np.ndarray, sign: float, drift: float, out: np.ndarray) -> None:
+    """``out[k, c]``: the CUSUM of column c after sample k, g <- max(0, g + sign x - drift)
+    from g = 0, a NaN sample leaving g as it was (a NaN g + step, from infinite samples, kept
+    as NaN, as ``np.maximum`` does)."""
     g = np.zeros(flat.shape[1])
     for k in range(flat.shape[0]):
-        step = sign * flat[k] - drift
-        g = np.where(np.isnan(step), g, np.maximum(0.0, g + step))
-        out[k] = g
-    return out.reshape(arr.shape)
+        for c in range(flat.shape[1]):
+            step = sign * flat[k, c] - drift
+            if not np.isnan(step):
+                v = g[c] + step
+                g[c] = v if (v > 0.0 or np.isnan(v)) else 0.0
+            out[k, c] = g[c]
 
 
 def siegmund_arl(drift: float, threshold: float, shift: float = 0.0) -> float:
