@@ -37,6 +37,24 @@ def test_stepping_equals_batch_and_stays_nonnegative(xs, drift, mode):
     assert np.all(batch >= 0)
 
 
+def test_batch_skips_missing_samples_column_by_column_as_stepping_does():
+    rng = np.random.default_rng(4)
+    x = rng.normal(0.3, 1.0, (500, 3))
+    gone = rng.random(x.shape) < 0.1
+    x[gone] = np.nan
+    for mode in ("up", "down"):
+        batch = cusum_path(x, 0.2, mode)
+        for c in range(x.shape[1]):
+            step = Cusum(0.2, 1e9, mode)
+            col = []
+            for v in x[:, c]:
+                step.update(v)
+                col.append(step.statistic)
+            np.testing.assert_allclose(batch[:, c], col, rtol=1e-12, atol=1e-12)
+        k = np.flatnonzero(gone[1:, 0])[0] + 1
+        assert batch[k, 0] == batch[k - 1, 0]  # a missing sample leaves the statistic as it was
+
+
 def test_siegmund_matches_textbook_and_simulation():
     # one-sided k = 0.5, h = 4: ARL0 ~ 336 samples (two-sided table value 168 = half)
     assert siegmund_arl(0.5, 4.0) == pytest.approx(336, rel=0.02)
