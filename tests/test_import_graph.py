@@ -37,7 +37,8 @@ DETECTION_LAYERS = {
     # calibration: thresholds, the prototype runs it needs, the model's bank, the limits of a
     # calibrated bank
     "calibration": 3, "training": 3, "model_bank": 3, "limits": 3,
-    "detector": 4,
+    # the detector's streaming run (its state and buffers), and the detector
+    "stream": 3, "detector": 4,
     # services: a calibrated detector prepared and run; the user's lines on it
     "service": 5, "default_calibration": 5, "notes": 5,
     "campaign": 6, "reproduce": 6,
