@@ -174,12 +174,16 @@ def test_no_import_cycle(graph):
 def test_detection_arrows_point_down(graph):
     edges, _ = graph
     pkg = f"{PACKAGE}.detection."
-    mods = {m[len(pkg):] for m in edges if m.startswith(pkg)}
-    assert mods == set(DETECTION_LAYERS), "place every detection module in a layer"
-    up = [f"{m} (layer {DETECTION_LAYERS[m]}) imports {t} (layer {DETECTION_LAYERS[t]})"
-          for m in sorted(mods) for t in sorted(x[len(pkg):] for x in edges[pkg + m]
-                                                if x.startswith(pkg))
-          if DETECTION_LAYERS[t] > DETECTION_LAYERS[m]]
+
+    def layer(m: str) -> int:  # a subpackage's modules are in its layer
+        return DETECTION_LAYERS[m[len(pkg):].split(".")[0]]
+
+    mods = sorted(m for m in edges if m.startswith(pkg))
+    assert {m[len(pkg):].split(".")[0] for m in mods} == set(DETECTION_LAYERS), \
+        "place every detection module in a layer"
+    up = [f"{m} (layer {layer(m)}) imports {t} (layer {layer(t)})"
+          for m in mods for t in sorted(x for x in edges[m] if x.startswith(pkg))
+          if layer(t) > layer(m)]
     assert up == []
 
 
@@ -218,5 +222,5 @@ def test_the_reader_finds_hidden_edges(tmp_path):
 def test_the_graph_holds_the_lazy_command_line(graph):
     edges, _ = graph
     assert "chainwatch.detection.cli" in edges["chainwatch.cli"]
-    assert "chainwatch.detection.commands" in edges["chainwatch.detection.cli"]
-    assert "chainwatch.detection.service" in edges["chainwatch.detection.commands"]
+    assert "chainwatch.detection.commands.detect" in edges["chainwatch.detection.cli"]
+    assert "chainwatch.detection.service" in edges["chainwatch.detection.commands.detect"]

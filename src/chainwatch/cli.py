@@ -88,19 +88,19 @@ def cli() -> None:
     """
 
 
-@cli.command("presets", cls=LazyCommand, target="chainwatch.commands:cmd_presets")
+@cli.command("presets", cls=LazyCommand, target="chainwatch.commands.presets:cmd_presets")
 def presets(**params: Any) -> None:
     """List the shipped conveyor presets."""
 
 
-@cli.command("info", cls=LazyCommand, target="chainwatch.commands:cmd_info")
+@cli.command("info", cls=LazyCommand, target="chainwatch.commands.info:cmd_info")
 @click.argument("conveyor")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
 def info(**params: Any) -> None:
     """Summarise CONVEYOR: elements, natural frequencies, steady tension, strength."""
 
 
-@cli.command("demo", cls=LazyCommand, target="chainwatch.commands:cmd_demo")
+@cli.command("demo", cls=LazyCommand, target="chainwatch.commands.demo:cmd_demo")
 @click.option("--conveyor", default=DEFAULT_CONVEYOR, show_default=True, help="Preset or TOML.")
 @click.option("--out", "out_dir", default="out", show_default=True, type=click.Path(),
               help="Folder for plots and files.")
@@ -108,7 +108,7 @@ def demo(**params: Any) -> None:
     """Run the main pipeline on the shipped default conveyor and write its plots to OUT."""
 
 
-@cli.command("estimate", cls=LazyCommand, target="chainwatch.commands:cmd_estimate")
+@cli.command("estimate", cls=LazyCommand, target="chainwatch.commands.estimate:cmd_estimate")
 @click.argument("conveyor")
 @click.argument("recording", type=click.Path(dir_okay=False))
 @click.option("--sensors", "sensors", multiple=True, metavar="SPEC",
@@ -134,7 +134,7 @@ def reproduce() -> None:
     """Reproduce the paper's results on the virtual prototype."""
 
 
-@reproduce.command("table1", cls=LazyCommand, target="chainwatch.commands:cmd_table1")
+@reproduce.command("table1", cls=LazyCommand, target="chainwatch.commands.table1:cmd_table1")
 @click.option("--conveyor", default=DEFAULT_CONVEYOR, show_default=True, help="Preset or TOML.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.option("--seed", type=int, default=1, show_default=True, help="Prototype noise seed.")

@@ -12,7 +12,7 @@ from chainwatch.lazycli import LazyCommand
 __all__ = ["fit_cmd", "validate_cmd"]
 
 
-@click.command("validate", cls=LazyCommand, target="chainwatch.commands:cmd_validate")
+@click.command("validate", cls=LazyCommand, target="chainwatch.commands.fit:cmd_validate")
 @click.argument("conveyor")
 @click.argument("recording", type=click.Path(dir_okay=False))
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
@@ -24,7 +24,7 @@ def validate_cmd(**params: Any) -> None:
     """Compare CONVEYOR's model with the nominal running in RECORDING; a verdict per group."""
 
 
-@click.command("fit", cls=LazyCommand, target="chainwatch.commands:cmd_fit")
+@click.command("fit", cls=LazyCommand, target="chainwatch.commands.fit:cmd_fit")
 @click.argument("conveyor")
 @click.argument("recordings", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--out", "out", type=click.Path(dir_okay=False), required=True,

@@ -12,7 +12,7 @@ from chainwatch.lazycli import LazyCommand
 __all__ = ["import_cmd"]
 
 
-@click.command("import", cls=LazyCommand, target="chainwatch.commands:cmd_import")
+@click.command("import", cls=LazyCommand, target="chainwatch.commands.ingest:cmd_import")
 @click.argument("conveyor")
 @click.argument("source", type=click.Path(dir_okay=False))
 @click.option("--map", "map_path", required=True, type=click.Path(dir_okay=False),

@@ -15,7 +15,7 @@ __all__ = ["calibrate_cmd", "campaign_cmd", "detect_cmd", "limits_cmd", "reprodu
 
 
 @click.command("calibrate", cls=LazyCommand,
-               target="chainwatch.detection.commands:cmd_calibrate")
+               target="chainwatch.detection.commands.calibrate:cmd_calibrate")
 @click.argument("conveyor")
 @click.argument("nominal", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--sensors", multiple=True, metavar="SPEC",
@@ -44,7 +44,7 @@ def calibrate_cmd(**params: Any) -> None:
     """Calibrate the detector of CONVEYOR on fault-free NOMINAL recordings."""
 
 
-@click.command("detect", cls=LazyCommand, target="chainwatch.detection.commands:cmd_detect")
+@click.command("detect", cls=LazyCommand, target="chainwatch.detection.commands.detect:cmd_detect")
 @click.argument("conveyor")
 @click.argument("recording", type=click.Path(dir_okay=False))
 @click.option("--calibration", default=None, type=click.Path(dir_okay=False),
@@ -65,7 +65,7 @@ def detect_cmd(**params: Any) -> None:
     """Detect, classify and locate chain faults in RECORDING."""
 
 
-@click.command("limits", cls=LazyCommand, target="chainwatch.detection.commands:cmd_limits")
+@click.command("limits", cls=LazyCommand, target="chainwatch.detection.commands.limits:cmd_limits")
 @click.argument("conveyor")
 @click.option("--calibration", required=True, type=click.Path(dir_okay=False),
               help="Calibration JSON from `chainwatch calibrate` (its bank next to it).")
@@ -78,7 +78,8 @@ def limits_cmd(**params: Any) -> None:
     """What the calibrated sensor layout can see and place at best (physical limits)."""
 
 
-@click.command("campaign", cls=LazyCommand, target="chainwatch.detection.commands:cmd_campaign")
+@click.command("campaign", cls=LazyCommand,
+               target="chainwatch.detection.commands.campaign:cmd_campaign")
 @click.argument("config", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False),
               help="Output folder (results survive an interrupted run; rerun to resume).")
@@ -90,7 +91,7 @@ def campaign_cmd(**params: Any) -> None:
     """Run the evaluation campaign of CONFIG (Monte Carlo of faults + nominal runs)."""
 
 
-@click.command("faults", cls=LazyCommand, target="chainwatch.detection.commands:cmd_faults")
+@click.command("faults", cls=LazyCommand, target="chainwatch.detection.commands.faults:cmd_faults")
 @click.option("--conveyor", default="paper_lab", show_default=True, help="Preset or TOML.")
 @click.option("--out", "out_dir", default="out", show_default=True, type=click.Path(),
               help="Folder for the figures and alarms.")

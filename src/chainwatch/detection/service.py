@@ -40,6 +40,7 @@ __all__ = ["calibrate_detector", "calibration_inputs", "detect_recording",
 
 
 def _note(text: str) -> None:
+    """Print ``text`` as one line on stderr."""
     click.echo(text, err=True)
 
 
@@ -126,7 +127,7 @@ def detect_recording(det, rec) -> tuple[Any, dict[str, list]]:
 
 
 def calibrate_detector(conv, recordings: list, sensors: dict[str, list[int]], *,
-                       settings: DetectorSettings, given: set[str] = frozenset(),
+                       settings: DetectorSettings, given: frozenset[str] | set[str] = frozenset(),
                        target_mtbfa_s: float, bank_step: int | None = None,
                        bank_source: str = "auto", progress: bool = True):
     """A detector of ``conv`` for ``sensors``, calibrated on the fault-free ``recordings`` (all

@@ -12,7 +12,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter
 
 from chainwatch.errors import ConfigError
 from chainwatch.recording import DRIVE_COLUMNS, Recording
@@ -128,6 +127,8 @@ def ar_whiten(x: np.ndarray, ar: Any, axis: int = 0) -> np.ndarray:
     (``ar`` (D, p) from :func:`~chainwatch.detection.calibration.fit_channel_ar`), from a zero
     history.  Linear and causal: a fault's signature (zero before its onset) goes through the
     same filter exactly."""
+    from scipy.signal import lfilter  # scipy.signal takes ~1 s to import: only when used
+
     ar = np.asarray(ar, dtype=float)
     out = np.empty_like(np.asarray(x, dtype=float))
     for j in range(ar.shape[0]):

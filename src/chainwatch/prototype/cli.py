@@ -13,7 +13,7 @@ from chainwatch.lazycli import LazyCommand
 __all__ = ["simulate_command"]
 
 
-@click.command("simulate", cls=LazyCommand, target="chainwatch.commands:cmd_simulate")
+@click.command("simulate", cls=LazyCommand, target="chainwatch.commands.simulate:cmd_simulate")
 @click.argument("conveyor")
 @click.option("--duration", "duration_s", type=float, default=4.1, show_default=True,
               help="Simulated time (s).")
