@@ -1,5 +1,5 @@
 """The ``chainwatch validate`` and ``chainwatch fit`` commands (see :mod:`chainwatch.validate`
-and :mod:`chainwatch.fit`), declared here and run by :mod:`chainwatch.commands`."""
+and :mod:`chainwatch.fit`), declared here and run by :mod:`chainwatch.commands.fit`."""
 
 from __future__ import annotations
 

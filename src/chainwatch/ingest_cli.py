@@ -1,5 +1,5 @@
 """``chainwatch import``: the command line of :mod:`chainwatch.ingest` (declared here, run by
-:func:`chainwatch.commands.cmd_import`)."""
+:func:`chainwatch.commands.ingest.cmd_import`)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """``chainwatch simulate``: run the virtual prototype and write a recording (declared here,
-run by :func:`chainwatch.commands.cmd_simulate`)."""
+run by :func:`chainwatch.commands.simulate.cmd_simulate`)."""
 
 from __future__ import annotations
 
