@@ -1,5 +1,5 @@
 """``chainwatch import``: the command line of :mod:`chainwatch.ingest` (declared here, run by
-:func:`chainwatch.commands.cmd_import`)."""
+:func:`chainwatch.commands.ingest.cmd_import`)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from chainwatch.lazycli import LazyCommand
 __all__ = ["import_cmd"]
 
 
-@click.command("import", cls=LazyCommand, target="chainwatch.commands:cmd_import")
+@click.command("import", cls=LazyCommand, target="chainwatch.commands.ingest:cmd_import")
 @click.argument("conveyor")
 @click.argument("source", type=click.Path(dir_okay=False))
 @click.option("--map", "map_path", required=True, type=click.Path(dir_okay=False),
