@@ -54,6 +54,10 @@ Pipeline on a recording (both chain sides observed, q sensors each):
    and monitoring continues; a chain alarm latches (one alarm per fault; the conveyor is
    stopped).
 
+:meth:`Detector.run` is the detector's stream (:meth:`Detector.stream`,
+:mod:`.stream`) pushed the whole recording: the same steps on samples as they arrive, each
+alarm out as soon as the data deciding it is there.
+
 Time: arming, onsets and every window are measured from the recording's first sample
 (:meth:`~chainwatch.recording.Recording.rebased`), whatever its time column holds (seconds
 from the run's start, or real timestamps); alarms are reported in the recording's own time
