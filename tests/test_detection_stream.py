@@ -155,3 +155,13 @@ def test_the_stream_is_the_batch_run_without_the_slow_levels_scaling(change, pap
     paths = stream.result_arrays(rec.time.size)
     np.testing.assert_allclose(paths["energy_stat"], ref.energy_stat, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(paths["channel_stat"], ref.channel_stat, rtol=1e-9, atol=1e-9)
+
+
+def test_a_push_of_the_wrong_shape_is_refused(paper_lab_det15):
+    det = paper_lab_det15
+    drive = {c: np.zeros(2) for c in ("torque_head", "torque_tail", "speed_head", "speed_tail")}
+    tensions = {s: np.zeros((2, len(p))) for s, p in det.sensors.items()}
+    with pytest.raises(ConfigError, match="tensions"):
+        det.stream().push(np.zeros(2), {"left": tensions["left"]}, drive)
+    with pytest.raises(ConfigError, match="speed_tail"):
+        det.stream().push(np.zeros(2), tensions, {**drive, "speed_tail": np.zeros(3)})

@@ -303,6 +303,15 @@ class DetectorStream:
         if n == 0:
             return []
         det, buf = self.det, self.buf
+        for s in det.sides:
+            shape, q = np.shape(tensions.get(s)), len(det.sensors[s])
+            if shape != (n, q) and not (n == 1 and shape == (q,)):
+                raise ConfigError(f"stream: tensions[{s!r}] must be ({n}, {q}) readings (got "
+                                  f"shape {shape})")
+        for c in DRIVE_COLUMNS:
+            if np.shape(drive.get(c)) != (n,):
+                raise ConfigError(f"stream: drive[{c!r}] must be ({n},) values (got shape "
+                                  f"{np.shape(drive.get(c))})")
         a = buf.end
         if self.t0 is None:
             self.t0 = float(time[0])
