@@ -82,3 +82,15 @@ def test_replace_validates_and_settings_are_frozen():
     with pytest.raises(Exception, match="frozen"):
         s.range_widen = 3
     assert DetectorSettings(**s.as_json()) == s
+
+
+def test_the_conveyor_hash_is_of_the_face_not_of_the_estimator_choice(field_dict):
+    from chainwatch.conveyor import Conveyor
+    from chainwatch.detection.calibration import conveyor_hash
+
+    base = Conveyor.from_dict(field_dict)
+    other = Conveyor.from_dict({**field_dict, "estimator": {"time_update": "coulomb"}})
+    assert other.spec.estimator.time_update == "coulomb"
+    assert conveyor_hash(other) == conveyor_hash(base)  # a calibration stays valid
+    field_dict["tension"]["pretension_n"] *= 1.01
+    assert conveyor_hash(Conveyor.from_dict(field_dict)) != conveyor_hash(base)

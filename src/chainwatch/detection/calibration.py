@@ -154,8 +154,11 @@ POISSON_NONE_95 = -math.log(0.05)
 
 
 def conveyor_hash(conveyor: Conveyor) -> str:
-    """Short hash of a conveyor description (detects a calibration made for another one)."""
-    text = json.dumps(conveyor.spec.model_dump(mode="json"), sort_keys=True, default=str)
+    """Short hash of a conveyor description (detects a calibration made for another one): of
+    the face's description, not of ``[estimator]`` (how ``estimate`` predicts; detection
+    does not use it)."""
+    text = json.dumps(conveyor.spec.model_dump(mode="json", exclude={"estimator"}),
+                      sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
