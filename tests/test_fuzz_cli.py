@@ -684,13 +684,13 @@ def monkeypatch_session():
     """The campaign verb with its Monte Carlo replaced by a stub that writes the summary:
     the fuzz checks the config's validation and the command's edges, not the campaign."""
     mp = pytest.MonkeyPatch()
-    import chainwatch.detection.campaign as campaign
+    import chainwatch.detection.commands.campaign as command
 
     def stub(cfg, out, **kw):
         Path(out).mkdir(parents=True, exist_ok=True)
         (Path(out) / "summary.md").write_text("stub\n")
         return {"groups": []}
 
-    mp.setattr(campaign, "run_campaign", stub)
+    mp.setattr(command, "run_campaign", stub)  # the name the campaign command calls
     yield
     mp.undo()
