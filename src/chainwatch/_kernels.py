@@ -7,94 +7,20 @@ cyclic diagonal form ``block[i, (i + o0 + k) mod n]``, k = 0..w-1, and the produ
 wrap-padded copies xe, xv of the two halves of the state, so that no index wraps in a loop.
 
 States are padded: element i's stretch at index i, its velocity at npad + i, npad = n rounded
-up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same band are used:
+up to 8 doubles (one cache line; the padding stays 0).  Two layouts of the same band:
 
-* single series (figures below at ``band_tol`` 1e-15; at the default 1e-12 of
-  :func:`chainwatch.estimation.compiled_observer`, field_300m's band has 33 diagonals and 10
-  runs and takes 1.89-1.95 us per sample on the quiet machine),
-  ``band[run, k, b, l]`` (runs, w, 4, 8), 64-byte aligned: the
-  coefficients of row 8 blk + l of the blocks of eight rows ``blk`` whose run it is, one
-  contiguous run per distinct block (:func:`share_blocks`, :func:`band_layouts`).  The ring's
-  elements are uniform along each strand, so inside a strand the cyclic-diagonal rows of Ad
-  agree to expm's round-off (~1e-16 of the block's norm); a block of eight rows whose every
-  coefficient is within ``band_tol`` times its Ad block's inf-norm of an earlier block's is
-  snapped to it (``dia`` is overwritten before both layouts are built, so the lockstep
-  kernel multiplies by the same numbers and stays bit-identical), and the two share one run.
-  field_300m (w = 37): 12 distinct runs of the 19 blocks (two strands' interiors, rows
-  16-55 and 96-127; the 18 or so elements next to a sprocket or strand end differ), Ad
-  changed by at most 1.3e-15 of a block's inf-norm (each entry by <= 1e-15), the band
-  streamed per sample 114 kB instead of 180; paper_lab (uniform ring, w = 123): 2 runs (the
-  last block holds the zero padding rows), 1.0e-14 (each entry <= 1e-15).  The measurement
-  update writes z[k|k] straight into a wrap-padded work array ``xw`` (stretches then
-  velocities, element i at position i - o0, the cyclic ghost copies filled from it), so no
-  separate posterior array is copied each sample.  Everything runs on
-  :data:`~chainwatch._simd.f64x8` vectors of eight rows: a block's two band sums (``ze`` and
-  ``zv``: Bd u, then ``+ (ee[k] xe[i+k:] + ev[k] xv[i+k:])`` for k = 0..w-1) stay in
-  registers over all w diagonals.  The band product runs in passes (``sched``): four (or
-  two) consecutive blocks of one run, each coefficient vector loaded once for all of them
-  (4 coefficient and 8 state loads for 16 multiplies and 16 adds per diagonal: at the
-  floating-point bound, where one block alone is bound by its 6 loads, ~8 cycles per
-  diagonal), and two consecutive blocks of different runs with block b + 1's diagonal k - 8
-  beside block b's diagonal k, which read the same states (8 + 2 loads per diagonal instead
-  of 12); the gain's rank-one updates take two blocks of both halves per pass (four
-  independent sums); the ghost copies and the tension map (ELL, every entry of every row at
-  a fixed offset in ``xw`` for the ring: point n reads element 1's ghost copy; else gathered
-  scalar code) are vector copies and sums of eight outputs.  The step is bound by the L2
-  cache: the band's distinct runs (114 kB for field_300m) and L^T (37 kB) do not fit the
-  32 kB L1 and are streamed from L2 each sample, and one core streams at most ~118 GB/s from
-  L2 (measured: 32 bytes per cycle), i.e. >= 1.3 us per sample for field_300m whatever the
-  arithmetic (>= 1.9 us before the runs were shared).  Measured on the 2-core Zen 4 (load
-  average 5-8, best of repeats, old and new kernels interleaved in one process): field_300m
-  2.04-2.06 us per sample at T = 4000-20000 with :func:`run_batch` prefetching (for writing)
-  the output and innovation rows 16 samples ahead (2.09-2.10 without, the same process: the
-  output stream, 1.2 kB per sample, 23 MB at T = 20000, waited on its write-allocate misses;
-  2.01 at T = 250, where it stays in L2); before that 2.10-2.13 (the previous kernel, one
-  pass per block, every block its own run: 2.42-2.50), of which the band product 1.37-1.40
-  (1.72-1.75 before, the same inputs); the lumped observers of :mod:`chainwatch.tdea`
-  unchanged (I0 = 2: 9 runs of 10 blocks, 1.50 us; I0 = 3: no shared run, 1.16 against 1.15);
-  the new kernel without sharing (every block its own run, the passes of two blocks of
-  different runs) 2.53-2.56, one block per pass 2.64 (the pass schedule's indirection costs
-  ~0.1 us against the old fixed loop over blocks), sharing with one block per pass 2.18;
-  paper_lab 3.96 us (was 6.66).  Before the sharing: 2.40-2.50 us per sample, the scalar
-  kernel before that (LLVM-vectorised loops, accumulators in memory, two diagonals per pass)
-  3.0-3.2; the band product alone 1.78 us (1.55 with the band resident in L1: bound there by
-  the load
-  ports, an unaligned 512-bit state load splits a cache line), the gain update 0.44, the
-  rest 0.21; compiled for AVX2 only (``NUMBA_CPU_NAME=znver2`` and every ``avx512*`` feature
-  off): 2.43-2.45 us.  Tried and not kept before the sharing: four blocks of different runs
-  per pass (spills, slower); software prefetch of the band (no faster); L^T in one
-  contiguous run per block pair (0.02 us); the outer 14 of the 37 diagonals stored as
-  float32 (exactly widened; would change Ad by rounding entries below ~1e-8 of each block's
-  norm, and the lockstep kernel would have to use the same values): 34 kB fewer bytes, only
-  0.13 us faster.  Tried and not kept after it: the gain update pipelined with the band
-  product (the blocks the ghost copies read first, then before each pass the blocks it is
-  the first to read: 0.1-0.14 us slower); software prefetch of the first lines of each row
-  of the next sample's L^T (no faster);
-* B series in lockstep, ``rows[i, k, b]`` (n, w, 4), one contiguous block of coefficients per
-  output row.  The series are taken eight at a time, one ``<8 x double>`` vector per state of
-  the eight (:mod:`chainwatch._simd`: one AVX-512 register, two AVX2 ones), each chunk of
-  eight over all T samples.  A chunk's work rows are ``[e_i of its 8 series | v_i of its 8]``
-  (the prior ``zc``, and z[k|k] wrap-padded in ``xw`` as in the single-series step).  Every
-  coefficient is broadcast once per sample for the eight series, and an output row's sum over
-  all w diagonals stays in two vector registers: 4 vector multiplies and 4 adds per diagonal,
-  two vector loads, the coefficients as broadcast memory operands, no accumulator traffic.
-  The band loop then runs at the floating-point bound (measured 0.80 us per sample per
-  series; 0.74 at one 512-bit multiply and one add per cycle and 3.7 GHz, FMA not allowed).
-  The gain update takes two elements per pass (four independent sums; one element's two sums
-  were bound by the 3-cycle add latency) and outputs, innovations and states leave through
-  8 x 8 register transposes (unit-stride rows per series).  Measured on the 2-core AMD EPYC
-  (Zen 4, AVX-512; load average 1.1-1.6, best of repeats, old and new in one process, the
-  kernel alone): 1.22-1.25 us per sample per series for every B >= 8, against
-  5.8 / 3.4 / 2.4 / 2.1 us at B = 8 / 16 / 32 / 64 for the previous kernel (series-innermost
-  loops over all B with the accumulators in memory, four diagonals per pass: bound by its
-  loads and its per-pass set-up; numba keeps no array element in a register across a loop,
-  as it cannot prove that the arrays do not alias, hence the vector intrinsics).  Compiled
-  for AVX2 only (``NUMBA_CPU_NAME=znver2``, AVX-512 features off) on the same machine:
-  1.42-1.43 us, the previous kernel 5.7 / 3.8 / 2.9 / 2.3.  Tried and slower:
-  two or four chunks per row sharing the broadcast coefficients (4 or 8 accumulators; the
-  band loop took 1.3x and 1.2x as long).  A chunk costs the same with fewer than eight
-  series (idle lanes), so :func:`chainwatch.estimation.estimate` runs a small remainder one
-  series at a time.
+* **single series**, ``band[run, k, b, l]`` (runs, w, 4, 8), 64-byte aligned: the coefficients
+  of row 8 blk + l of each block of eight rows, one contiguous run per *distinct* block
+  (:func:`share_blocks`, :func:`band_layouts`; a block within ``band_tol`` of an earlier one's
+  coefficients is snapped to it and shares its run).  The measurement update writes z[k|k]
+  straight into a wrap-padded work array ``xw``; everything runs on
+  :data:`~chainwatch._simd.f64x8` vectors of eight rows, the band product in passes
+  (``sched``) of consecutive blocks that load each coefficient vector once.
+* **B series in lockstep**, ``rows[i, k, b]`` (n, w, 4), one contiguous block of coefficients
+  per output row; the series are taken eight at a time, one ``<8 x double>`` vector per state
+  of the eight, each coefficient broadcast once per sample for the eight.  A chunk costs the
+  same with fewer than eight series, so :func:`chainwatch.estimation.estimate` runs a small
+  remainder one series at a time.
 
 Both evaluate every sum in the same order (Bd u, then diagonals k = 0..w-1, each adding
 ``(ee * xe + ev * xv)``; the gain's rank-one updates j = 0..q-1; the output entries in the
@@ -102,7 +28,8 @@ order of :func:`chainwatch.estimation.compiled_observer`'s rows), and no fastmat
 so LLVM may vectorise but not reassociate or contract: the lockstep kernel gives results
 bit-identical to the single-series one, and both are deterministic.  H is CSR; the tension
 output is ELL in the single-series step and CSR in the lockstep one (the extra ELL zeros add
-exact zeros).
+exact zeros).  How the layouts were chosen and what each costs: ``docs/results.md``, "the
+observer's compiled kernels".
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The virtual prototype: an independent nonlinear double-chain simulator (GitHub issue 3).
+"""The virtual prototype: an independent nonlinear double-chain simulator.
 
 Built from the conveyor description only (:mod:`chainwatch.conveyor`), never from the observer's
 linear model, so accuracy figures are measured against physics the observer does not share.
