@@ -20,7 +20,7 @@ from chainwatch.detection.bank import (
     signature_tail,
 )
 from chainwatch.detection.campaign import layout
-from chainwatch.detection.detector import Detector, arc_centre, ring_arc
+from chainwatch.detection.detector import Detector
 from chainwatch.detection.streams import drive_columns, drive_stream
 from chainwatch.detection.training import (
     TrainingConfig,
@@ -29,6 +29,7 @@ from chainwatch.detection.training import (
     build_bank,
 )
 from chainwatch.errors import ConfigError
+from chainwatch.points import arc_centre, ring_arc
 from chainwatch.prototype import CoalProfile, simulate
 from chainwatch.prototype.physics import PhysicsOptions
 

@@ -18,11 +18,12 @@ from _shared import nominal_runs, shared_bank
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection.bank import Bank
 from chainwatch.detection.calibration import calibrate, load_calibration
-from chainwatch.detection.campaign import _ring_dist, layout, poisson_upper
-from chainwatch.detection.detector import Detector, arc_centre
+from chainwatch.detection.campaign import layout, poisson_upper
+from chainwatch.detection.detector import Detector
 from chainwatch.detection.settings import DetectorSettings
 from chainwatch.detection.training import nominal_recordings
 from chainwatch.errors import ConfigError
+from chainwatch.points import arc_centre, ring_distance
 from chainwatch.prototype import simulate
 
 
@@ -45,7 +46,7 @@ def test_breakage_alarm_has_type_side_and_point_range(det):
     assert a.side == "right"
     assert a.time >= 2.0
     assert a.time - 2.0 < 0.05
-    assert _ring_dist(a.point, 60, det.conveyor.n) <= 3
+    assert ring_distance(a.point, 60, det.conveyor.n) <= 3
     assert a.point_low <= a.point <= a.point_high
     assert a.point_low <= 60 <= a.point_high, "the point range must cover the truth"
 
@@ -216,7 +217,7 @@ def test_a_slowly_rising_stuck_scraper_is_dated_and_placed_from_its_onset(det):
         a = _run(det, [spec], seed=seed, duration=2.3).alarms[0]
         assert (a.type, a.side) == ("stuck", side), (spec, a.line())
         assert abs(a.onset - t0) <= 0.005, (spec, a.line())
-        assert _ring_dist(a.point, p, det.conveyor.n) <= 3, (spec, a.line())
+        assert ring_distance(a.point, p, det.conveyor.n) <= 3, (spec, a.line())
         late.append(_run(near, [spec], seed=seed, duration=2.3).alarms[0].onset - t0)
     assert max(late) > 0.010, late
 
@@ -376,7 +377,7 @@ def test_breakage_far_from_three_sensors_is_caught_by_the_drive_channels(det3):
     assert a.statistic["name"] == "cusum-drive", a
     assert a.type == "breakage", a
     assert a.time - onset <= 0.02
-    assert _ring_dist(a.point, 143, det3.conveyor.n) <= 4
+    assert ring_distance(a.point, 143, det3.conveyor.n) <= 4
     # the tension channels alone had not crossed the energy threshold by then
     k = int(np.searchsorted(res.time, a.extra["detected_at"]))
     assert res.energy_stat[:k + 1].max() < det3.calibration.energy.threshold
@@ -452,7 +453,7 @@ def test_stiffer_jam_is_found_by_the_jam_test_and_named_a_jam(det):
     a = res.alarms[0]
     assert a.statistic["name"] == "glr-jam", a
     assert a.type == "jam" and a.side == "left", a
-    assert _ring_dist(a.point, 111, det.conveyor.n) <= 6
+    assert ring_distance(a.point, 111, det.conveyor.n) <= 6
     assert 1.3 <= a.severity <= 3.0  # the stiffness factor, from the fitted magnitude
     assert det.calibration.jam is not None
 
@@ -729,7 +730,7 @@ def test_a_faint_jam_is_found_by_the_long_jam_test_and_named_a_jam(det_long):
     assert on < a.onset < a.time < on + 1.8, a.line()
     # placed near where the jammed link was at the fitted onset (it moves on with the chain)
     moved = (a.onset - on) * det.conveyor.chain_speed_m_s / det.conveyor.element_length_m
-    assert _ring_dist(a.point, round(99 + moved), det.conveyor.n) <= 6, a.line()
+    assert ring_distance(a.point, round(99 + moved), det.conveyor.n) <= 6, a.line()
     # without it the same recording raises nothing
     assert _with_settings(det, jam_long_span_s=0.0).run(rec).alarms == []
 
@@ -779,7 +780,7 @@ def test_a_jam_the_jam_test_finds_late_is_named_by_the_travelling_fit(det, monke
     assert a.type == "jam" and a.side == "right" and a.extra["jam_travelled"], a.line()
     assert a.extra["lambda_jam_other_side"] >= a.extra["jam_other_side_threshold"], a.extra
     moved = (a.onset - on) * det.conveyor.chain_speed_m_s / det.conveyor.element_length_m
-    assert _ring_dist(a.point, round(37 + moved), det.conveyor.n) <= 6, a.line()
+    assert ring_distance(a.point, round(37 + moved), det.conveyor.n) <= 6, a.line()
     # with the static fits alone: a sensor fault of a healthy sensor
     orig = Detector._jam_fit
     monkeypatch.setattr(Detector, "_jam_fit",
@@ -859,7 +860,7 @@ def test_at_three_sensors_the_jam_test_runs_over_a_quarter_second_and_keeps_sens
     assert res.alarms, "the 0.25 s jam test must fire"
     a = res.alarms[0]
     assert a.statistic["name"] == "glr-jam" and a.type == "jam" and a.side == "left", a.line()
-    assert _ring_dist(a.point, p + 2, conv.n) <= 8 and a.onset >= onset - 0.05
+    assert ring_distance(a.point, p + 2, conv.n) <= 8 and a.onset >= onset - 0.05
     rec = simulate(conv, onset + 0.8, 1000.0, 32, sensors=d.sensors,
                    faults=[f"sensor-bias:right:{p}@{onset:.3f}:1500N"])
     assert all(a.type == "sensor" for a in d.run(rec).alarms)
@@ -1069,7 +1070,7 @@ def test_jam_test_alarm_on_a_held_scraper_is_a_stuck_scraper(det):
                       {"name": "glr-jam", "value": 0.0, "threshold": 0.0}, {}, drive,
                       det.drive_residuals(drive), jam_trigger=True)
     assert a.type == "stuck" and a.side == "right", a
-    assert _ring_dist(a.point, 49, det.conveyor.n) <= 6, a
+    assert ring_distance(a.point, 49, det.conveyor.n) <= 6, a
 
 
 def test_drive_arming_waits_for_a_late_drive_transient_and_not_for_an_early_one(det):
@@ -1126,7 +1127,7 @@ def test_breakage_beside_a_sensor_is_a_breakage_not_a_jam(det):
 
 
 def test_ring_mean_averages_across_the_join():
-    from chainwatch.detection.detector import ring_mean
+    from chainwatch.points import ring_mean
 
     assert ring_mean(np.array([10, 12]), np.array([1.0, 1.0]), 146) == 11
     assert ring_mean(np.array([10, 20]), np.array([3.0, 1.0]), 146) in (12, 13)
@@ -1162,7 +1163,7 @@ def test_a_commanded_speed_change_is_no_fault_and_a_breakage_during_it_is(det):
     a = res.alarms[0]
     assert (a.type, a.side) == ("breakage", "left")
     assert 2.9 <= a.time < 2.95
-    assert _ring_dist(a.point, 30, det.conveyor.n) <= 3
+    assert ring_distance(a.point, 30, det.conveyor.n) <= 3
 
 
 def test_detect_cli_says_when_the_speed_leaves_the_calibrated_range(det, tmp_path):

@@ -495,7 +495,7 @@ def _element_lengths(spec: ConveyorSpec) -> np.ndarray:
         own[[0, n // 2]] = g.sprocket_element_length_m
     for ov in spec.element:
         if ov.length_m is not None:
-            own[ov.index - 1] = ov.length_m
+            own[to_index(ov.index, n, what="element")] = ov.length_m
     free = np.isnan(own)
     if g.element_length_m is not None:
         return np.where(free, g.element_length_m, own)
@@ -795,7 +795,7 @@ class Conveyor:
         )
         f = coulomb / v0
         for ov in self.spec.element:
-            j = ov.index - 1
+            j = to_index(ov.index, self.n, what="element")
             if ov.mass_kg is not None:
                 mass[j] = ov.mass_kg
             if ov.stiffness_n_per_m is not None:

@@ -68,6 +68,7 @@ from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
 from chainwatch.model import ChainModel
 from chainwatch.observer import design_observer
+from chainwatch.points import to_index
 from chainwatch.recording import Recording
 from chainwatch.tdea import default_noise, drive_inputs, outlier_gate_n
 
@@ -360,7 +361,7 @@ def _solve_static(conveyor: Conveyor, obs: list[_Observed], free: list[int]
     rows, rhs, sig, kinds = [], [], [], []
     for o in obs:
         for j, (side, p) in enumerate(o.sensors):
-            i = p - 1
+            i = to_index(p, conveyor.n)
             key = f"tension_{side}_{p}"
             if np.isfinite(o.steady[j]):
                 rows.append(dt[i, free])

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from chainwatch.fileio import atomic_path, check_suffix
+from chainwatch.points import to_index, to_indices
 
 __all__ = ["plot_distribution", "plot_monitored", "plot_steady_tension", "save_figure"]
 
@@ -103,7 +104,7 @@ def plot_distribution(
         if sensors and sensors.get(side):
             sp = np.asarray(sensors[side])
             yv = (np.asarray(measured[side]) / 1e3 if measured and side in measured
-                  else est[sp - 1])
+                  else est[to_indices(sp, len(est))])
             ax.plot(sp, yv, "o", color=c, ms=5, mfc="white", label=f"sensors ({side})")
     if n:
         ax.axvspan(0.5, n / 2 + 0.5, color="tab:orange", alpha=0.1, label="carrying strand")
@@ -135,11 +136,13 @@ def plot_monitored(
     t = recording.time
     colours = {"left": "tab:blue", "right": "tab:green"}
     for side in recording.true_tension:
-        ax.plot(t, recording.true_tensions(side)[:, point - 1] / 1e3, "-", lw=1.8, alpha=0.55,
+        i = to_index(point, recording.n)
+        ax.plot(t, recording.true_tensions(side)[:, i] / 1e3, "-", lw=1.8, alpha=0.55,
                 color=colours.get(side, "k"), label=f"true, {side} chain")
     if estimates is not None:
         for side, arr in estimates.tensions.items():
-            ax.plot(estimates.time, arr[:, point - 1] / 1e3, "-", lw=0.9, color="k",
+            i = to_index(point, arr.shape[1])
+            ax.plot(estimates.time, arr[:, i] / 1e3, "-", lw=0.9, color="k",
                     label=f"estimated, {side} chain")
     if fault_time_s is not None:
         ax.axvline(fault_time_s, color="tab:red", ls="--", lw=1, label="fault")

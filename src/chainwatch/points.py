@@ -11,23 +11,34 @@ Convention, used at every user-facing edge (CLI, files, reports), as in the pape
   to the head sprocket; the return strand is ``n/2 + 1..n``.
 
 Inside the package arrays are 0-based: contact point ``i`` is array index ``i - 1``.  Only the
-functions in this module convert between the two.
+functions in this module convert between the two, and the ring arithmetic (distances, arcs and
+means round the ring) is here too.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from chainwatch.errors import PointError
 
 __all__ = [
+    "arc_centre",
+    "arc_covers",
+    "arc_width",
     "carrying_points",
+    "next_point",
     "parse_layout",
     "parse_points",
     "point_after_travel",
     "return_points",
+    "ring_arc",
+    "ring_distance",
+    "ring_mean",
+    "ring_offset",
     "strand_of",
     "to_index",
     "to_indices",
@@ -81,6 +92,92 @@ def point_after_travel(point: int, distance_m: float, spacing_m: float, n: int) 
         raise PointError(f"spacing_m: must be > 0 (got {spacing_m})")
     to_index(point, n)
     return (int(point) - 1 + round(distance_m / spacing_m)) % n + 1
+
+
+def ring_distance(a: ArrayLike, b: ArrayLike, n: int) -> Any:
+    """Contact points between ``a`` and ``b`` the short way round the ring 1..n (also for
+    0-based indices, or arrays of either, broadcast).
+
+    >>> ring_distance(2, 145, 146), ring_distance(10, 20, 146)
+    (3, 10)
+    """
+    d = np.abs(np.asarray(a) - np.asarray(b)) % n
+    out = np.minimum(d, n - d)
+    return int(out) if out.ndim == 0 else out
+
+
+def ring_offset(a: ArrayLike, b: ArrayLike, n: int) -> Any:
+    """Signed points from ``b`` to ``a`` the short way round the ring of n (in -n/2..n/2;
+    arrays broadcast, also fractional points)."""
+    return (np.asarray(a) - np.asarray(b) + n / 2) % n - n / 2
+
+
+def next_point(point: int, n: int) -> int:
+    """The contact point after ``point`` in the direction of travel (n is followed by 1).
+
+    >>> next_point(1, 146), next_point(146, 146)
+    (2, 1)
+    """
+    to_index(point, n)
+    return int(point) % n + 1
+
+
+def ring_arc(points: ArrayLike, n: int, widen: int = 0) -> tuple[int, int]:
+    """Shortest arc of the ring 1..n covering ``points`` (1-based), widened by ``widen`` points
+    each way: (low, high), inclusive, read upwards from low; low > high when the arc wraps past
+    point n to point 1; (1, n) when it covers the whole ring.
+
+    >>> ring_arc([145, 2, 146], 146), ring_arc([5, 9], 146, widen=1)
+    ((145, 2), (4, 10))
+    """
+    p = np.unique(np.asarray(points, dtype=np.int64))
+    if p.size == 0:
+        raise PointError("ring_arc: no point")
+    if p.size == 1:
+        lo = hi = int(p[0])
+    else:
+        gaps = np.diff(np.concatenate([p, [p[0] + n]]))
+        j = int(np.argmax(gaps))  # the arc starts after the largest gap
+        lo, hi = int(p[(j + 1) % p.size]), int(p[j])
+    span = (hi - lo) % n + 1 + 2 * widen
+    if span >= n:
+        return 1, n
+    lo = (lo - 1 - widen) % n + 1
+    hi = (hi - 1 + widen) % n + 1
+    return lo, hi
+
+
+def ring_mean(points: ArrayLike, weights: ArrayLike, n: int) -> int:
+    """Weighted mean of 1-based contact points on the ring 1..n (the circular mean: a
+    cluster straddling point n and point 1 averages across the join), rounded to a point."""
+    p = np.asarray(points, dtype=float)
+    wt = np.asarray(weights, dtype=float)
+    if p.size == 0 or p.shape != wt.shape or not np.all(wt >= 0) or not wt.sum() > 0:
+        raise PointError("ring_mean: needs points with non-negative weights, not all zero")
+    ang = 2 * np.pi * (p - 1) / n
+    z = (wt * np.exp(1j * ang)).sum()
+    return round(float(np.angle(z)) / (2 * np.pi) * n) % n + 1
+
+
+def arc_centre(low: int, high: int, n: int) -> int:
+    """Middle point of the arc low..high of the ring 1..n (read upwards from low, wrapping
+    past n; the lower of the two middle points of an even arc)."""
+    width = (high - low) % n + 1
+    return (low - 1 + (width - 1) // 2) % n + 1
+
+
+def arc_width(low: int, high: int, n: int) -> int:
+    """Points the arc low..high of the ring 1..n spans beyond its first (0 for one point;
+    n - 1 for the whole ring, (1, n))."""
+    if (int(low), int(high)) == (1, n):
+        return n - 1
+    return (int(high) - int(low)) % n
+
+
+def arc_covers(low: int, high: int, point: int) -> bool:
+    """Whether the arc low..high (read upwards from low, wrapping past n) holds ``point``."""
+    lo, hi = int(low), int(high)
+    return lo <= point <= hi if lo <= hi else (point >= lo or point <= hi)
 
 
 def carrying_points(n: int) -> list[int]:

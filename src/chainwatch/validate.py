@@ -54,6 +54,7 @@ from chainwatch.model import ChainModel
 from chainwatch.modes import damped_modes
 from chainwatch.observer import design_observer
 from chainwatch.plots import _pyplot, save_figure
+from chainwatch.points import to_index
 from chainwatch.recording import Recording
 from chainwatch.tdea import default_noise, drive_inputs, outlier_gate_n
 
@@ -182,8 +183,8 @@ def validate_recording(conveyor: Conveyor, rec: Recording,
         for j, p in enumerate(pts):
             profile.append({"column": f"tension_{side}_{p}", "point": p,
                             "measured_n": float(med[j]), "se_n": float(se[j]),
-                            "model_n": float(model_t[p - 1]),
-                            "difference_n": float(med[j] - model_t[p - 1])})
+                            "model_n": float(model_t[to_index(p, conveyor.n)]),
+                            "difference_n": float(med[j] - model_t[to_index(p, conveyor.n)])})
         if seg.standstill.sum() >= 5:
             smed, _ = block_median(y[seg.standstill])
             still += [{"column": f"tension_{side}_{p}", "measured_n": float(smed[j]),

@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from chainwatch.fileio import sanitize_json, strict_json, write_text
+from chainwatch.points import arc_covers, arc_width
 
 __all__ = [
     "LOCATED_MAX_WIDTH",
@@ -74,21 +75,14 @@ def range_width(alarm: Alarm | dict[str, Any], n: int) -> int | None:
     """Width point_high - point_low of an alarm's point range, read round the ring of n points
     (0 for a single point; None without a range)."""
     lo, hi = _field(alarm, "point_low"), _field(alarm, "point_high")
-    if lo is None or hi is None:
-        return None
-    if (int(lo), int(hi)) == (1, n):
-        return n - 1
-    return (int(hi) - int(lo)) % n
+    return None if lo is None or hi is None else arc_width(lo, hi, n)
 
 
 def range_covers(alarm: Alarm | dict[str, Any], point: int, n: int) -> bool | None:
     """Whether the alarm's point range (an arc of the ring, see the module docstring) holds
     ``point`` (None without a range)."""
     lo, hi = _field(alarm, "point_low"), _field(alarm, "point_high")
-    if lo is None or hi is None:
-        return None
-    lo, hi = int(lo), int(hi)
-    return lo <= point <= hi if lo <= hi else (point >= lo or point <= hi)
+    return None if lo is None or hi is None else arc_covers(lo, hi, point)
 
 
 def is_located(alarm: Alarm | dict[str, Any], n: int,

@@ -49,6 +49,7 @@ from chainwatch.detection.streams import (
 )
 from chainwatch.errors import ConfigError
 from chainwatch.fileio import atomic_path, strict_json
+from chainwatch.points import ring_distance, ring_offset
 
 __all__ = ["Bank", "GlrCorrelation", "GlrFit", "detectability",
            "glr_fit", "glr_fit_long", "jam_detectability", "load_bank", "location_resolvability",
@@ -531,7 +532,7 @@ def jam_path_nodes(bank: Bank, rel: np.ndarray, travel: tuple[float, float], n: 
     for side in np.unique(sd):
         own = np.flatnonzero(sd == side)
         for i in own:
-            dp = (pj[own][None, :] - pj[i] - d[:, None] + n / 2) % n - n / 2
+            dp = ring_offset(pj[own][None, :] - d[:, None], pj[i], n)
             do = ((pj[own] - pj[i]) - (jj[own] - jj[i]) * spacing_pts / nph
                   + spacing_pts / 2) % spacing_pts - spacing_pts / 2
             idx[i] = own[np.argmin(dp * dp + do[None, :] ** 2, axis=1)]
@@ -777,8 +778,7 @@ def location_resolvability(bank: Bank, kind: str, severity: float, *, n: int, sp
     m = _magnitude(kind, severity)
     span = _window_span(bank, span_s, "location_resolvability")
     pts, sides = bank.point[sel].astype(np.int64), bank.side[sel]
-    d = np.abs(pts[:, None] - pts[None, :]) % n
-    dist = np.minimum(d, n - d)
+    dist = ring_distance(pts[:, None], pts[None, :], n)
     rival = (dist > radius) & (sides[:, None] == sides[None, :])
     dd, pw = _rival_bound(bank, sel, m, span, rival)
     worst = _worst_by_point(bank, sel, pw)

@@ -69,6 +69,7 @@ from chainwatch.detection.streams import (
 )
 from chainwatch.errors import ConfigError
 from chainwatch.fileio import atomic_paths, sha256_file, strict_json, write_text
+from chainwatch.points import to_index
 from chainwatch.recording import DRIVE_COLUMNS, Recording
 from chainwatch.sequential import (
     CusumCalibration,
@@ -1121,7 +1122,8 @@ def calibrate(detector: Detector, recordings, *, target_mtbfa_s: float = DEFAULT
         # copies, not views: a column view would keep the (T, n) estimate (and the drive
         # columns the whole recording) alive, ~0.5 GB per 2-minute run - calibration on hours
         # of nominal running must hold only what it uses
-        mon = {s: res[s].tensions[:, detector.monitored_point - 1].copy() for s in detector.sides}
+        mon = {s: res[s].tensions[:, to_index(detector.monitored_point, detector.conveyor.n)].copy()
+               for s in detector.sides}
         lowest.append(np.min([res[s].tensions.min(axis=1) for s in detector.sides], axis=0))
         drive = {k: np.array(v, dtype=float) for k, v in rec.drive.items()}
         sp = None if rec.speed_setpoint is None else rec.speed_setpoint.copy()

@@ -121,7 +121,7 @@ from chainwatch.detection.streams import jam_test_bank
 from chainwatch.detection.training import build_bank, nominal_recordings
 from chainwatch.errors import ChainwatchError, ConfigError
 from chainwatch.plots import _pyplot
-from chainwatch.points import point_after_travel
+from chainwatch.points import next_point, point_after_travel, ring_distance
 from chainwatch.prototype.drives import DriveOptions
 from chainwatch.prototype.integrator import speed_reference_series
 from chainwatch.prototype.scenario import CoalProfile, simulate
@@ -584,7 +584,7 @@ def layout(n: int, q: int) -> list[int]:
     pts = np.round(np.linspace(1, n, q + 1)[:-1] + (n / q) / 2).astype(int)
     pts = [int(min(max(p, 1), n)) for p in pts]
     sprockets = {1, n // 2 + 1}
-    return sorted({p % n + 1 if p in sprockets else p for p in pts})
+    return sorted({next_point(p, n) if p in sprockets else p for p in pts})
 
 
 def _atomic_json(path: Path, data: Any) -> None:
@@ -1133,11 +1133,6 @@ def run_campaign(cfg: dict[str, Any], out_dir: str | Path, *, scheduler: str | N
 
 
 # ---------------------------------------------------------------------- summary
-def _ring_dist(a: int, b: int, n: int) -> int:
-    d = abs(a - b) % n
-    return min(d, n - d)
-
-
 def poisson_upper(k: int, conf: float = 0.95) -> float:
     """One-sided upper confidence bound of a Poisson mean given k events (chi-square)."""
     from scipy.stats import chi2
@@ -1202,7 +1197,7 @@ def _fault_metrics(kind: str, rk: list[dict], det: str, n: int, width: int,
         side_ok += a["side"] == t["side"]
         if a.get("point") is not None and a["type"] == want:
             p_true = _truth_point(t, a, n, geometry)
-            err = _ring_dist(int(a["point"]), p_true, n)
+            err = ring_distance(int(a["point"]), p_true, n)
             loc_err_all.append(err)
             cov = range_covers(a, p_true, n)
             if cov is not None:
@@ -1681,7 +1676,7 @@ def _plots(pdir: Path, q: int, grp: dict[str, Any], faults: list[dict], n: int,
         got = post[0]["type"] if post else "missed"
         cm[true_l.index(want), labels.index(got)] += 1
         if post and got == want and want != "sensor" and is_located(post[0], n, width - 1):
-            errs.append(_ring_dist(int(post[0]["point"]),
+            errs.append(ring_distance(int(post[0]["point"]),
                                    _truth_point(t, post[0], n, geometry), n))
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5), constrained_layout=True)
     a1.imshow(cm, cmap="Blues")

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from chainwatch.detection.bank import Bank
-from chainwatch.points import to_point
+from chainwatch.points import ring_distance, to_point
 
 __all__ = ["JAM_TESTS", "LOW_TENSION_HOLD_S", "first_trigger", "low_tension_spans",
            "slack_before"]
@@ -70,8 +70,7 @@ def _place_share(bank: Bank, lam: np.ndarray, is_chain: np.ndarray, n: int,
     group = is_chain & (bank.side == bank.side[h]) & np.isfinite(lam)
     unit = max(1.0, rel * float(lc[h]))
     wts = np.where(group, np.exp(0.5 * (np.where(group, lam, lc[h]) - lc[h]) / unit), 0.0)
-    d = np.abs(bank.point - bank.point[h]) % n
-    near = (np.minimum(d, n - d) <= radius) & (bank.kind == bank.kind[h])
+    near = (ring_distance(bank.point, bank.point[h], n) <= radius) & (bank.kind == bank.kind[h])
     return float(wts[near].sum() / wts.sum())
 
 

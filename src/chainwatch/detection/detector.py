@@ -114,6 +114,7 @@ from chainwatch.detection.streams import (
 )
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
+from chainwatch.points import arc_centre, ring_arc, ring_mean, to_index
 from chainwatch.recording import Recording
 from chainwatch.sequential import cusum_path
 from chainwatch.tdea import outlier_gate_n
@@ -899,7 +900,8 @@ class Detector:
                 a.extra["low_tension"] = dict(before)
         alarms.sort(key=lambda a: a.time)
         res = DetectionResult(alarms, time, paths["energy_stat"], paths["channel_stat"],
-                              {s: tensions[s][:, self.monitored_point - 1] for s in self.sides},
+                              {s: tensions[s][:, to_index(self.monitored_point, self.conveyor.n)]
+                               for s in self.sides},
                               self.monitored_point, k_arm,
                               {"masked": {f"{s}:{p}": int(k) for (s, p), k in
                                           stream.masked.items()},
@@ -1489,54 +1491,6 @@ class Detector:
         return glr_fit_travelling_jam(bank, wb, (int(lo), int(hi)), s0, k_end + 1, anchors,
                                       travel, self.conveyor.n, channels=channels, hyps=hyps,
                                       signed=signed, cache=cache)
-
-
-
-
-
-
-
-
-def ring_arc(points: np.ndarray, n: int, widen: int = 0) -> tuple[int, int]:
-    """Shortest arc of the ring 1..n covering ``points`` (1-based), widened by ``widen`` points
-    each way: (low, high), inclusive, read upwards from low; low > high when the arc wraps past
-    point n to point 1; (1, n) when it covers the whole ring."""
-    p = np.unique(np.asarray(points, dtype=np.int64))
-    if p.size == 0:
-        raise ConfigError("ring_arc: no point")
-    if p.size == 1:
-        lo = hi = int(p[0])
-    else:
-        gaps = np.diff(np.concatenate([p, [p[0] + n]]))
-        j = int(np.argmax(gaps))  # the arc starts after the largest gap
-        lo, hi = int(p[(j + 1) % p.size]), int(p[j])
-    span = (hi - lo) % n + 1 + 2 * widen
-    if span >= n:
-        return 1, n
-    lo = (lo - 1 - widen) % n + 1
-    hi = (hi - 1 + widen) % n + 1
-    return lo, hi
-
-
-def ring_mean(points: np.ndarray, weights: np.ndarray, n: int) -> int:
-    """Weighted mean of 1-based contact points on the ring 1..n (the circular mean: a
-    cluster straddling point n and point 1 averages across the join), rounded to a point."""
-    p = np.asarray(points, dtype=float)
-    wt = np.asarray(weights, dtype=float)
-    if p.size == 0 or p.shape != wt.shape or not np.all(wt >= 0) or not wt.sum() > 0:
-        raise ConfigError("ring_mean: needs points with non-negative weights, not all zero")
-    ang = 2 * np.pi * (p - 1) / n
-    z = (wt * np.exp(1j * ang)).sum()
-    return round(float(np.angle(z)) / (2 * np.pi) * n) % n + 1
-
-
-def arc_centre(low: int, high: int, n: int) -> int:
-    """Middle point of the arc low..high of the ring 1..n (read upwards from low, wrapping
-    past n; the lower of the two middle points of an even arc)."""
-    width = (high - low) % n + 1
-    return (low - 1 + (width - 1) // 2) % n + 1
-
-
 
 
 

@@ -69,6 +69,7 @@ from chainwatch.detection.settings import DetectorSettings
 from chainwatch.detection.streams import DRIVE_GAP, DRIVE_REF, drive_stream
 from chainwatch.detection.training import _PRE, TrainingConfig, _linear_responses
 from chainwatch.errors import ConfigError
+from chainwatch.points import to_index, to_indices
 from chainwatch.tdea import observer_model
 
 __all__ = ["BREAKAGE_MAGNITUDE", "DRIVE_HOLD_FACTOR", "MODEL_CLASSIFY_SAMPLES",
@@ -104,7 +105,7 @@ def blind_time_s(conveyor: Any, sensors: dict[str, list[int]], *,
                           "link; --bank-source prototype)")
     hop = np.sqrt(model.mass_kg / k)  # across element j (0-based), about one link
     # witnesses as 0-based contact indices: the sensors, and the contacts beside each sprocket
-    wit = {p - 1 for pts in sensors.values() for p in pts}
+    wit = {int(i) for pts in sensors.values() for i in to_indices(pts, n)}
     wit |= {n - 1, 0, model.head_element - 1, model.head_element}
     # cum[i]: time from contact 0 to contact i, across elements 1..i (0-based contact i joins
     # elements i and i + 1)
@@ -254,7 +255,7 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
     t_mid = (np.arange(window) + 0.5) * dt
     specs = []
     for p in pts:
-        i = p - 1
+        i = to_index(p, n)
         specs.append(("breakage", p, 0, float(t_ss[i]), BREAKAGE_MAGNITUDE, 0.0, None))
         specs.append(("jam", p, 0, 1.0 - 1.0 / TEMPLATE_JAM_FACTOR, (0.0, np.inf),
                       TEMPLATE_JAM_FACTOR, None))
@@ -280,7 +281,7 @@ def build_model_bank(detector: Any, *, window: int | None = None, step: int = 1,
             force = np.zeros((len(part), n))
             levels = np.zeros((len(part), window))
             for r, (kind, p, _, _, _, factor, level) in enumerate(part):
-                i = p - 1
+                i = to_index(p, n)
                 if kind == "stuck":
                     force[r, i] -= 0.5 * TEMPLATE_STUCK_N
                     force[r, (i + 1) % n] -= 0.5 * TEMPLATE_STUCK_N

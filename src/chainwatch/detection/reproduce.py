@@ -19,6 +19,7 @@ from chainwatch.detection.alarms import write_alarms
 from chainwatch.detection.calibration import conveyor_hash
 from chainwatch.detection.service import detect_recording, prepare_detector
 from chainwatch.plots import _pyplot, save_figure
+from chainwatch.points import to_index
 from chainwatch.prototype.scenario import simulate
 
 __all__ = ["OUTPUT_FILES", "reproduce_faults"]
@@ -51,10 +52,11 @@ def reproduce_faults(conv: Conveyor, out: Path, *, seed: int = 1, echo=print) ->
     results: dict[str, Any] = {"conveyor": conv.name, "monitored_point": mp, "cases": {}}
     traces = {}
     all_alarms = []
+    i_mp = to_index(mp, conv.n)
     for name, spec in cases:
         rec = simulate(conv, 4.1, 1.0 / dt, seed, sensors=sensors, faults=[spec] if spec else [])
         res, base = detect_recording(det, rec)
-        traces[name] = (rec.time, res.monitored["left"], rec.true_tensions("left")[:, mp - 1],
+        traces[name] = (rec.time, res.monitored["left"], rec.true_tensions("left")[:, i_mp],
                         res.alarms[0].time if res.alarms else None)
         first = res.alarms[0] if res.alarms else None
         trend = base["trend"][0] if base["trend"] else None
@@ -64,8 +66,8 @@ def reproduce_faults(conv: Conveyor, out: Path, *, seed: int = 1, echo=print) ->
             "delay_s": (first.time - T_FAULT) if first and spec else None,
             "trend_rule": trend.as_json() if trend else None,
             "true_change_at_monitored_n": float(
-                rec.true_tensions("left")[(rec.time > 3.2), mp - 1].mean()
-                - rec.true_tensions("left")[(rec.time > 2.0) & (rec.time < 3.0), mp - 1].mean()),
+                rec.true_tensions("left")[(rec.time > 3.2), i_mp].mean()
+                - rec.true_tensions("left")[(rec.time > 2.0) & (rec.time < 3.0), i_mp].mean()),
         }
         all_alarms += res.alarms
         line = first.line() if first else "no alarm"

@@ -30,6 +30,7 @@ from chainwatch.detection.bank import (
 from chainwatch.detection.streams import DRIVE_GAP, DRIVE_REF, drive_columns, drive_stream
 from chainwatch.errors import ConfigError
 from chainwatch.estimation import estimate
+from chainwatch.points import to_index
 from chainwatch.prototype.drives import DriveOptions
 from chainwatch.prototype.physics import PhysicsOptions, build_params
 from chainwatch.prototype.scenario import CoalProfile, simulate
@@ -332,7 +333,7 @@ def build_bank(detector: Any, *, window: int = 60, step: int = 2, onset_s: float
         t0 = k0 / rate
         if kind == "breakage":
             f = f"breakage:{side}:{p}@{t0:.6f}"
-            scale = float(nominal.true_tension[side][k0 - 1, p - 1])
+            scale = float(nominal.true_tension[side][k0 - 1, to_index(p, nominal.n)])
         elif kind == "stuck":
             f = f"stuck:{side}:{p}@{t0:.6f}:{TEMPLATE_STUCK_N:g}N:{TEMPLATE_STUCK_RISE_S:g}s"
             scale = TEMPLATE_STUCK_N

@@ -71,6 +71,7 @@ import numpy as np
 
 from chainwatch.conveyor import GRAVITY, Conveyor
 from chainwatch.errors import ConfigError
+from chainwatch.points import to_index
 
 __all__ = ["PhysicsOptions", "PrototypeParams", "build_params", "contact_point_positions"]
 
@@ -277,7 +278,7 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
     # series then has refine * k_e (and likewise the damping).  Mass is spread evenly.
     coal_on = conveyor.element_coal_kg()
     for k, ov in enumerate(spec.element):
-        j = ov.index - 1
+        j = to_index(ov.index, conveyor.n, what="element")
         sl = slice(j * refine, (j + 1) * refine)
         if ov.stiffness_n_per_m is not None:
             link_k[:, sl] = ov.stiffness_n_per_m * refine
@@ -307,7 +308,7 @@ def build_params(conveyor: Conveyor, options: PhysicsOptions | None = None) -> P
     ell = conveyor.element_lengths_m
     for ov in spec.element:
         if ov.resistance_n_s_per_m is not None:
-            j = ov.index - 1
+            j = to_index(ov.index, conveyor.n, what="element")
             res_per_m[j] = ov.resistance_n_s_per_m * v0 / ell[j]
 
     k_s_one = opts.scraper_stiffness_n_per_m or ea / (2 * pitch)

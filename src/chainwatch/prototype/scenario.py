@@ -11,7 +11,7 @@ import numpy as np
 from chainwatch.checks import check_size
 from chainwatch.conveyor import Conveyor
 from chainwatch.errors import ConfigError
-from chainwatch.points import check_points
+from chainwatch.points import check_points, to_index
 from chainwatch.prototype import integrator
 from chainwatch.prototype.drives import DriveGains, DriveOptions, drive_gains
 from chainwatch.prototype.faults import ChainFault, SensorFault, parse_fault
@@ -288,7 +288,8 @@ def run_scenario(conveyor: Conveyor, sc: Scenario,
     sensor_faults = [f for f in faults if isinstance(f, SensorFault)]
     f_type = np.array([_FAULT_CODES[f.kind] for f in chain_faults], dtype=np.int64)
     f_side = np.array([0 if f.side == "left" else 1 for f in chain_faults], dtype=np.int64)
-    f_pos = np.array([p.point_positions_m[f.point - 1] for f in chain_faults], dtype=float)
+    f_pos = np.array([p.point_positions_m[to_index(f.point, conveyor.n)] for f in chain_faults],
+                     dtype=float)
     f_time = np.array([f.time_s for f in chain_faults], dtype=float)
     f_val = np.array([f.factor if f.kind == "jam" else (f.level_n or 0.0)
                       for f in chain_faults], dtype=float)
