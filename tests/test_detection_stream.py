@@ -17,6 +17,11 @@ import numpy as np
 import pytest
 
 from _golden import GOLDEN, alarm_fields, differences, recording
+from chainwatch.conveyor import load_conveyor
+from chainwatch.detection.bank import TrainingConfig, build_bank
+from chainwatch.detection.calibration import calibrate, drive_columns, nominal_recordings
+from chainwatch.detection.campaign import layout
+from chainwatch.detection.detector import Detector, DetectorSettings
 from chainwatch.detection.stream import ROOM, DetectorStream, recording_chunks
 from chainwatch.errors import ConfigError
 
@@ -165,3 +170,42 @@ def test_a_push_of_the_wrong_shape_is_refused(paper_lab_det15):
         det.stream().push(np.zeros(2), {"left": tensions["left"]}, drive)
     with pytest.raises(ConfigError, match="speed_tail"):
         det.stream().push(np.zeros(2), tensions, {**drive, "speed_tail": np.zeros(3)})
+
+
+@pytest.mark.slow
+def test_the_long_jam_test_streamed_is_the_batch_run():
+    """The long jam test (1 s span; no golden detector runs it): its statistic streamed is
+    batch's on batch's grid, and with its threshold lowered so that it fires (1 % of its
+    values on a jam recording), the stream in chunks of 250 and 7 gives run_batch's alarms,
+    those of the long test among them."""
+    conv = load_conveyor("paper_lab")
+    pts = layout(conv.n, 15)
+    det = Detector(conv, {"left": pts, "right": pts}, 1e-3,
+                   settings=DetectorSettings(jam_long_span_s=1.0))
+    calibrate(det, nominal_recordings(conv, det.sensors, 4, 20.0, coal_kg_per_m=(0.0, 150.0)),
+              bank=lambda d: build_bank(d, step=4, window=40, training=TrainingConfig(phases=2)))
+    cal = det.calibration
+    assert cal.jam_long is not None and det.jam_long_span() == 1000
+    rec = recording(GOLD["q15_f9"]["spec"], det).rebased()
+    stream = DetectorStream(det)
+    for chunk in recording_chunks(rec, det.sensors, 250):
+        stream.push(*chunk)
+    _, _, scale = det.statistics(det.whitened_stack(rec), cal.norm, det.init_window(rec.time),
+                                 det.drive_residuals(drive_columns(rec)), with_scale=True)
+    t_b, v_b = det.jam_long_statistic(det.whitened_stack(rec), stream.k_arm, scale,
+                                      det.init_window(rec.time)[0])
+    got = stream._jam_values("jam-long", stream.k_arm, stream.buf.end)
+    assert sorted(got) == t_b.tolist()
+    np.testing.assert_allclose([got[k] for k in sorted(got)], v_b, rtol=1e-12)
+    low = copy.copy(det)
+    low._calibration = dataclasses.replace(cal, jam_long=dataclasses.replace(
+        cal.jam_long, threshold=float(np.quantile(v_b, 0.01)) - cal.norm["jam_long_base"]))
+    names = set()
+    for name in ("q15_f9", "q15_f8", "q15_nominal0"):
+        rec = recording(GOLD[name]["spec"], low)
+        want = alarm_fields(low.run_batch(rec).alarms)
+        names |= {a.statistic["name"] for a in low.run_batch(rec).alarms}
+        for size in (250, 7):
+            got = [g[0] for g in _streamed(low, rec, size)]
+            assert differences(alarm_fields(got), want) == [], (name, size)
+    assert "glr-jam-long" in names

@@ -855,14 +855,17 @@ class DetectorStream:
         if not self.closed and max(k_issue, tr.need) > end - 1:
             return False
         k_issue = min(k_issue, end - 1)
-        back = (2 * tr.search + 2 * self.n_search + det.jam_baseline_need() + self.jam_gap
-                + DRIVE_REF + DRIVE_GAP + 10)
-        s = max(0, min(tr.onset, tr.k_det - 2 * tr.search) - back)
+        jam = tr.name in JAM_TESTS
+        # what it reads before the detection: the onsets searched (a jam test's: its span and
+        # the search before it; a CUSUM's: twice its search), then the jam baseline or the
+        # drive reference before them
+        back = ((tr.search + tr.win) if jam else 2 * tr.search) + 2 * self.n_search + 10 \
+            + max(det.jam_baseline_need() + self.jam_gap, DRIVE_REF + DRIVE_GAP)
+        s = max(0, tr.k_det - back)
         if s < buf.off:
             raise ConfigError(f"stream: the classification of sample {tr.k_det} reads from "
                               f"sample {s}, held from {buf.off}; the history is too short")
         hz = Horizon(end - s)
-        jam = tr.name in JAM_TESTS
         alarm = det._classify(
             buf("w", s, end), buf("time", s, end), tr.k_det - s, k_issue - s, tr.onset - s,
             tr.search, self.k_arm - s, dict(tr.stat), self.masked, buf("drive", s, end),
