@@ -10,6 +10,7 @@ sample: as soon as the data deciding it has arrived, not later.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 
 import numpy as np
@@ -17,11 +18,13 @@ import pytest
 
 from _golden import GOLDEN, alarm_fields, differences, recording
 from chainwatch.conveyor import load_conveyor
-from chainwatch.detection.bank import TrainingConfig, build_bank
-from chainwatch.detection.calibration import calibrate, drive_columns, nominal_recordings
+from chainwatch.detection.calibration import calibrate
 from chainwatch.detection.campaign import layout
-from chainwatch.detection.detector import Detector, DetectorSettings
+from chainwatch.detection.detector import Detector
+from chainwatch.detection.settings import DetectorSettings
 from chainwatch.detection.stream import ROOM, DetectorStream, recording_chunks
+from chainwatch.detection.streams import drive_columns
+from chainwatch.detection.training import TrainingConfig, build_bank, nominal_recordings
 from chainwatch.errors import ConfigError
 
 GOLD = json.loads(GOLDEN.read_text())
