@@ -31,15 +31,7 @@ from chainwatch.estimation import compiled_observer, estimate
 from chainwatch.recording import Recording
 from chainwatch.tdea import ObserverSetup, build_observer, drive_inputs, outlier_gate_n
 
-__all__ = ["DRIVE_GAP", "DRIVE_REF", "SideResiduals", "build_side_observer", "inv_sqrt",
-           "side_residuals"]
-
-#: Drive residuals (:func:`~chainwatch.detection.calibration.drive_stream`,
-#: :func:`~chainwatch.detection.calibration.drive_shift`): reference samples before a sample,
-#: and the gap between the reference and that sample.
-DRIVE_REF = 200
-DRIVE_GAP = 5
-
+__all__ = ["SideResiduals", "build_side_observer", "inv_sqrt", "side_residuals"]
 
 def inv_sqrt(s: np.ndarray) -> np.ndarray:
     """Symmetric inverse square root S^{-1/2} of a symmetric positive definite matrix."""

@@ -12,7 +12,7 @@ State, all of it bounded:
 - per chain side the observer's prior state (:func:`~chainwatch.estimation.estimate` continued
   from it), with a snapshot every ``SNAPSHOT_EVERY`` samples to run it again from a dropped
   sensor's onset;
-- the drive residuals' running sums (:func:`~chainwatch.detection.calibration.drive_stream`
+- the drive residuals' running sums (:func:`~chainwatch.detection.streams.drive_stream`
   exactly: the same sequential sums);
 - the slow levels' filter outputs (the exponential average of :meth:`Detector.statistics`,
   started at arming from the mean over :meth:`Detector.init_window`, as the batch run starts it);
@@ -24,7 +24,7 @@ State, all of it bounded:
   through the batch run's own functions.
 
 An alarm is decided once its classification no longer needs data not yet arrived
-(:class:`~chainwatch.detection.detector.Horizon`); until then the stream keeps the trigger and
+(:class:`Horizon`); until then the stream keeps the trigger and
 tries again on the next push.
 """
 
@@ -295,7 +295,7 @@ class DetectorStream:
         drive : ``torque_head``, ``torque_tail`` (N m), ``speed_head``, ``speed_tail``
             (rad/s), each (k,).
         speed_setpoint : (k,) rad/s, or None (see
-            :func:`~chainwatch.detection.calibration.drive_columns`).
+            :func:`~chainwatch.detection.streams.drive_columns`).
         """
         if self.closed:
             raise ConfigError("stream: closed, no more samples")
@@ -471,7 +471,7 @@ class DetectorStream:
 
     def _drive(self, a: int, b: int) -> None:
         """Drive residuals of samples [a, b) (as
-        :func:`~chainwatch.detection.calibration.drive_stream`, with the same sequential
+        :func:`~chainwatch.detection.streams.drive_stream`, with the same sequential
         sums): each signal minus its mean over the DRIVE_REF samples ending DRIVE_GAP
         before; a missing sample is 0 and held at the last finite value in the later
         references (before the first finite value, at that value)."""
