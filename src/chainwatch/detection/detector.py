@@ -5,8 +5,8 @@ Pipeline on a recording (both chain sides observed, q sensors each):
 1. **Residuals** (:mod:`.residuals`): one Kalman observer per side; innovations whitened with
    their steady-state covariance, stacked [left; right] into C = q_left + q_right channels.
 2. **Sensor health** (rule, per channel): a reading that repeats exactly for ``flat_s``
-   samples (a live sensor with noise never does) is ``sensor-stuck``; ``dropout_s``
-   missing samples in a row (NaN, inf, or beyond the observers' outlier gate
+   seconds (a live sensor with noise never does) is ``sensor-stuck``; ``dropout_s`` seconds
+   of missing samples in a row (NaN, inf, or beyond the observers' outlier gate
    :func:`~chainwatch.tdea.outlier_gate_n`: no usable reading) are ``sensor-dropout``, every
    sensor failing at one sample alarmed.  The channel is then dropped (treated as missing,
    the observers use the other sensors) and monitoring goes on.
