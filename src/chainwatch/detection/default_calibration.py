@@ -194,10 +194,7 @@ def default_detector(conveyor: Conveyor, sensors: dict[str, list[int]], dt: floa
             got = None
         if got is not None:
             cal, bank = got
-            det = Detector(conveyor, sensors, dt, stiffness_factor=cal.stiffness_factor,
-                           mass_factor=cal.mass_factor, settings=DetectorSettings(**cal.settings))
-            det.calibration = cal
-            det.bank = bank
+            det = Detector.from_calibration(conveyor, sensors, dt, cal, bank)
             note(f"note: simulation-based start read from the cache {path}")
             return det
     det = Detector(conveyor, sensors, dt, settings=settings)

@@ -850,6 +850,18 @@ class Detector:
         return out
 
     # ------------------------------------------------------------------ running
+    @classmethod
+    def from_calibration(cls, conveyor: Conveyor, sensors: dict[str, list[int]], dt: float,
+                         cal: Any, bank: Bank) -> Detector:
+        """The detector of ``sensors`` (side -> 1-based points) at interval ``dt`` (s) with the
+        observer factors and settings of calibration ``cal``, and ``cal`` and its hypothesis
+        ``bank`` set.  ``cal`` is not checked against them here (:meth:`Calibration.check`)."""
+        det = cls(conveyor, sensors, dt, stiffness_factor=cal.stiffness_factor,
+                  mass_factor=cal.mass_factor, settings=DetectorSettings(**cal.settings))
+        det.calibration = cal
+        det.bank = bank
+        return det
+
     def stream(self, *, start_epoch_s: float | None = None) -> DetectorStream:
         """The detector on samples as they arrive: a
         :class:`~chainwatch.detection.stream.DetectorStream`, whose ``push`` takes any number

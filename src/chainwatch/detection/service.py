@@ -98,11 +98,7 @@ def prepare_detector(conv, sensors: dict[str, list[int]], dt: float, *,
     if calibration:
         cal, bank = load_calibration_and_bank(calibration)
         cal.check(conv, sensors, dt)
-        det = Detector(conv, sensors, dt, stiffness_factor=cal.stiffness_factor,
-                       mass_factor=cal.mass_factor, settings=DetectorSettings(**cal.settings))
-        det.calibration = cal
-        det.bank = bank
-        return det
+        return Detector.from_calibration(conv, sensors, dt, cal, bank)
     det = default_detector(conv, sensors, dt, note=_note, progress=progress,
                            use_cache=use_cache)
     echo(arming_line(det.calibration))

@@ -10,8 +10,6 @@ from its model instead (:mod:`chainwatch.detection.model_bank`).
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,16 +37,6 @@ from chainwatch.tdea import drive_inputs
 
 __all__ = ["TrainingConfig", "bank_step_within", "build_bank", "nominal_recordings",
            "training_cost_body_s", "training_onsets"]
-
-
-def bank_key(conveyor: Conveyor, sensors: dict[str, list[int]], dt: float, window: int,
-             step: int, stiffness_factor: float, mass_factor: float,
-             training: TrainingConfig | None = None) -> str:
-    """Hash naming a bank: same description, layout, rate and settings give the same key."""
-    tr = (training or TrainingConfig()).as_json()
-    text = json.dumps([BANK_VERSION, conveyor.spec.model_dump(mode="json"), sensors, dt, window,
-                       step, stiffness_factor, mass_factor, tr], sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
