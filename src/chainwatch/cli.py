@@ -74,6 +74,8 @@ COMMANDS = {
     "import": "chainwatch.ingest_cli:import_cmd",
     "validate": "chainwatch.fit_cli:validate_cmd",
     "fit": "chainwatch.fit_cli:fit_cmd",
+    "monitor": "chainwatch.monitor.cli:monitor_cmd",
+    "replay": "chainwatch.monitor.cli:replay_cmd",
 }
 
 

@@ -372,6 +372,18 @@ class DetectorStream:
                                                                    + out.onset)
         return out
 
+    def tensions_now(self) -> dict[str, np.ndarray] | None:
+        """The estimated tension (N) at every contact point 1..n of each side, predicted for
+        the next sample from all samples pushed so far (None before the first push): for a
+        live view, not for scoring."""
+        if not self.est:
+            return None
+        out = {}
+        for s, (stepper, _) in self.est.items():
+            obs = self.det.observers[s].setup.observer
+            out[s] = np.asarray(obs.output @ stepper.state, dtype=float)
+        return out
+
     # ------------------------------------------------------------------ residual streams
     def _start(self, drive: dict[str, np.ndarray]) -> None:
         """The observers' prior states at the first sample (as

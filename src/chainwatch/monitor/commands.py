@@ -1,0 +1,87 @@
+"""The work of ``chainwatch monitor`` and ``chainwatch replay``."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+import click
+from chainwatch.monitor.store import AlarmStore
+
+from chainwatch.detection.commands import sensors_from
+from chainwatch.errors import ConfigError
+from chainwatch.monitor.config import EMBEDDED_PORT, config_from_dict, load_monitor_config
+from chainwatch.monitor.runner import frame_channels
+from chainwatch.monitor.service import Monitor
+from chainwatch.recording import read_recording
+
+__all__ = ["DEFAULT_CONFIG", "cmd_monitor", "cmd_replay"]
+
+#: The configuration without CONFIG: paper_lab on the embedded broker.
+DEFAULT_CONFIG = {
+    "monitor": {"name": "chainwatch", "store": "alarms.sqlite"},
+    "mqtt": {"url": "embedded"},
+    "conveyor": [{"id": "cw-01", "conveyor": "paper_lab",
+                  "sensors": ["every:10", "right:every:10"]}],
+}
+
+
+def _logging(level: str) -> None:
+    logging.basicConfig(level=getattr(logging, level.upper()), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(message)s")
+
+
+def cmd_monitor(config: str | None, store: str | None, run_s: float | None,
+                log_level: str) -> None:
+    """Watch the conveyors of CONFIG live."""
+    _logging(log_level)
+    cfg = load_monitor_config(config) if config else config_from_dict(
+        DEFAULT_CONFIG, base_dir=Path.cwd(), where="default monitor config")
+    target = store or cfg.path(cfg.monitor.store)
+    click.echo(f"monitor {cfg.monitor.name}: {len(cfg.conveyor)} conveyor(s), store {target}, "
+               f"broker {cfg.mqtt.url}", err=True)
+    with AlarmStore(target) as st:
+        mon = Monitor(cfg, st)
+        signal.signal(signal.SIGTERM, lambda *a: mon.stop())
+        mon.start()
+        try:
+            mon.run(until=None if run_s is None else time.time() + run_s)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            mon.close()
+    counts = {cid: dict(r.counts) for cid, r in mon.runners.items()}
+    click.echo(f"monitor stopped: {mon.stats.samples} samples, {mon.stats.alarms} alarm(s); "
+               f"frames {counts}", err=True)
+
+
+def cmd_replay(recording: str, mqtt_url: str | None, conveyor_id: str, sensors: tuple[str, ...],
+               speed: float, frame_ms: float, fmt: str, prefix: str, protocol: str | None,
+               with_setpoint: bool) -> None:
+    """Publish RECORDING frame by frame on MQTT."""
+    from chainwatch.monitor.replay import replay_to_mqtt  # optional extra (paho-mqtt)
+
+    url = mqtt_url or f"mqtt://127.0.0.1:{EMBEDDED_PORT}"
+    proto = protocol or ("3.1.1" if mqtt_url is None else "5")
+    rec = read_recording(recording)
+    n = rec.n
+    sens = sensors_from(sensors, n, rec.sensor_points)
+    if with_setpoint and rec.speed_setpoint is None:
+        raise ConfigError(f"{recording}: --with-setpoint, but the recording has no "
+                          "speed_setpoint column")
+    channels = frame_channels(sens, with_setpoint)
+    total = max(1, round(rec.time.size / max(1, round(frame_ms / 1000.0 * rec.rate_hz))))
+    click.echo(f"replay {recording}: {rec.time[-1] - rec.time[0]:.1f} s as {total} frames to "
+               f"{url} {prefix}/{conveyor_id}/frames at {speed:g} x", err=True)
+
+    def progress(seq: int) -> None:
+        if seq % max(1, total // 20) == 0:
+            click.echo(f"  frame {seq + 1}/{total}", err=True)
+
+    sent = replay_to_mqtt(rec, url, conveyor_id, sens, channels, prefix=prefix,
+                          speed=speed, frame_s=frame_ms / 1000.0, fmt=fmt, protocol=proto,
+                          progress=progress)
+    click.echo(f"replay done: {sent} frames", err=True)

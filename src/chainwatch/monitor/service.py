@@ -1,0 +1,335 @@
+"""``chainwatch monitor``: the long-running service over a fleet of conveyors.
+
+:class:`Monitor` wires the pieces: one :class:`~chainwatch.monitor.runner.ConveyorRunner` a
+conveyor, the sources (MQTT frames, a recording replayed), the alarm store and its outbox, the
+MQTT outputs and the Prometheus metrics.  One thread does all the detection (the network
+threads only queue what arrives), so the order of a conveyor's frames is the order they are
+processed in.
+
+Every alarm is written to the store first, with an outbox row in the same transaction; the
+outbox is published (QoS 1) while connected and a row is marked sent only when the broker
+acknowledged it, so an alarm survives a broker restart and a monitor killed at any moment.
+A restarted monitor reads the alarms already raised from the store and does not raise them
+again (:data:`~chainwatch.monitor.runner.SAME_ALARM_S`).
+
+Topics (``<p>`` the prefix, ``<id>`` a conveyor):
+
+==================================  ===============================================================
+``<p>/<id>/frames``                 in: frames (:mod:`chainwatch.monitor.frames`)
+``<p>/<id>/alarms``                 out, QoS 1: each alarm (and each change of its life cycle)
+``<p>/<id>/state``                  out, retained: ``waiting`` / ``arming`` / ``running`` /
+                                    ``alarm`` / ``stale``, sensor faults, counts
+``<p>/<id>/tension``                out, QoS 0: estimated tension (N) at points 1..n per side
+``<p>/<id>/layout``                 out, retained: metres of points 1..n, sensors, rate
+``<p>/monitor/<name>/heartbeat``    out: alive, per conveyor lag and counts; ``offline`` (will)
+==================================  ===============================================================
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from chainwatch.conveyor import load_conveyor
+from chainwatch.detection.service import prepare_detector
+from chainwatch.detection.stream import recording_chunks
+from chainwatch.errors import ConfigError
+from chainwatch.fileio import strict_json
+from chainwatch.monitor.config import EMBEDDED, ConveyorFeed, MonitorConfig
+from chainwatch.monitor.frames import Frame
+from chainwatch.monitor.runner import ConveyorRunner
+from chainwatch.points import parse_layout
+from chainwatch.recording import Recording, read_recording
+
+__all__ = ["Monitor", "build_detector", "replay_frames"]
+
+log = logging.getLogger("chainwatch.monitor")
+
+
+def build_detector(cfg: MonitorConfig, feed: ConveyorFeed, *, progress: bool = False):
+    """The calibrated detector of one conveyor of the configuration (its calibration file, or
+    the cached simulation-based start)."""
+    conv = load_conveyor(cfg.path(feed.conveyor))
+    sensors = parse_layout(feed.sensors, conv.n)
+    if not sensors:
+        raise ConfigError(f"monitor: conveyor {feed.id!r}: sensors: no sensor given")
+    cal = cfg.path(feed.calibration) if feed.calibration else None
+    return prepare_detector(conv, sensors, 1.0 / feed.rate_hz, calibration=cal,
+                            echo=lambda line: log.info("%s: %s", feed.id, line),
+                            progress=progress)
+
+
+def replay_frames(path: str | Recording, sensors: dict[str, list[int]],
+                  channels: tuple[str, ...], *, frame_s: float = 0.02,
+                  start_unix: float | None = None):
+    """A recording (or its path) as frames of ``frame_s`` s: yields :class:`Frame` with Unix
+    times from ``start_unix`` (default: the recording's own absolute start, else now)."""
+    rec = path if isinstance(path, Recording) else read_recording(path)
+    t0 = start_unix
+    if t0 is None:
+        t0 = rec.start_epoch_s if rec.metadata.get("start_time") else time.time()
+    k = max(1, round(frame_s * rec.rate_hz))
+    for seq, (t, tens, drive, sp) in enumerate(recording_chunks(rec, sensors, k)):
+        cols = [tens[s][:, i] for s in ("left", "right") if s in tens
+                for i in range(tens[s].shape[1])]
+        cols += [drive[c] for c in channels if c in drive]
+        if "speed_setpoint" in channels:
+            cols.append(sp if sp is not None else np.full(t.size, np.nan))
+        yield Frame(seq, float(t0 + t[0] - rec.time[0]), 1.0 / rec.rate_hz, channels,
+                    np.column_stack(cols))
+
+
+@dataclass
+class _Stats:
+    """Process-wide counts for the heartbeat and the metrics."""
+
+    started: float = field(default_factory=time.time)
+    busy_s: float = 0.0
+    samples: int = 0
+    alarms: int = 0
+    published: int = 0
+    acked: int = 0
+
+
+class Monitor:
+    """The monitor process (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : the configuration.
+    store : an alarm store (:mod:`chainwatch.monitor.store`).
+    detectors : conveyor id -> calibrated detector (default: :func:`build_detector`).
+    """
+
+    def __init__(self, cfg: MonitorConfig, store: Any, detectors: dict[str, Any] | None = None
+                 ) -> None:
+        self.cfg = cfg
+        self.store = store
+        self.prefix = cfg.mqtt.topic_prefix
+        self.inbox: queue.Queue = queue.Queue()
+        self.stats = _Stats()
+        self.stop_event = threading.Event()
+        self.link = None
+        self._inflight: dict[int, list[int]] = {}  # mqtt mid -> outbox row ids
+        self._acked: queue.Queue = queue.Queue()
+        self.runners: dict[str, ConveyorRunner] = {}
+        for feed in cfg.conveyor:
+            det = (detectors or {}).get(feed.id) or build_detector(cfg, feed)
+            known = [a.as_json() for a in store.alarms(conveyor=feed.id)]
+            self.runners[feed.id] = ConveyorRunner(
+                feed.id, det, decimate_hz=cfg.monitor.decimate_hz,
+                reorder_frames=cfg.monitor.reorder_frames, known=known,
+                with_setpoint=feed.with_setpoint,
+                on_alarm=lambda a, k, m, cid=feed.id: self._alarm(cid, a, k, m),
+                on_state=lambda rec, cid=feed.id: self._state(cid, rec),
+                on_tension=lambda rec, cid=feed.id: self._out(cid, "tension", rec, qos=0))
+        self.metrics = None
+        self.broker = None
+
+    # ------------------------------------------------------------------ topics
+    def topic(self, conveyor_id: str, kind: str) -> str:
+        return f"{self.prefix}/{conveyor_id}/{kind}"
+
+    def frame_topics(self) -> list[str]:
+        group = self.cfg.mqtt.shared_group
+        out = []
+        for feed in self.cfg.conveyor:
+            if feed.source != "mqtt":
+                continue
+            t = self.topic(feed.id, "frames")
+            out.append(f"$share/{group}/{t}" if group else t)
+        return out
+
+    # ------------------------------------------------------------------ outputs
+    def _out(self, conveyor_id: str, kind: str, record: dict[str, Any], *, qos: int = 0,
+             retain: bool = False) -> None:
+        if self.link is not None:
+            self.link.publish(self.topic(conveyor_id, kind), strict_json(record).encode(),
+                              qos=qos, retain=retain)
+
+    def _alarm(self, conveyor_id: str, alarm: Any, onset_sample: int,
+               metres: float | None) -> None:
+        ins = self.store.add(conveyor_id, alarm, onset_sample=onset_sample,
+                             tail_distance_m=metres, by=self.cfg.monitor.name)
+        if ins.new:
+            self.stats.alarms += 1
+            log.warning("%s: %s (%s)", conveyor_id, alarm.line(), ins.alarm_id)
+        self._flush_outbox()
+
+    def _state(self, conveyor_id: str, record: dict[str, Any]) -> None:
+        self._out(conveyor_id, "state", {**record, "counts": dict(
+            self.runners[conveyor_id].counts) if conveyor_id in self.runners else {}},
+            qos=1, retain=True)
+
+    def _layout(self, conveyor_id: str) -> None:
+        det = self.runners[conveyor_id].det
+        conv = det.conveyor
+        self._out(conveyor_id, "layout", {
+            "conveyor": conveyor_id, "n": conv.n, "sides": det.sides,
+            "points_m": [float(conv.point_position_m(p)) for p in range(1, conv.n + 1)],
+            "sensors": det.sensors, "rate_hz": 1.0 / det.dt,
+            "channels": list(self.runners[conveyor_id].channels)}, qos=1, retain=True)
+
+    def _flush_outbox(self) -> None:
+        """Publish the outbox rows not yet in flight (QoS 1); acknowledged ones marked sent."""
+        while True:
+            try:
+                mid = self._acked.get_nowait()
+            except queue.Empty:
+                break
+            ids = self._inflight.pop(mid, None)
+            if ids:
+                self.store.mark_sent(ids)
+                self.stats.acked += len(ids)
+        if self.link is None or not self.link.connected.is_set():
+            return
+        flying = {i for ids in self._inflight.values() for i in ids}
+        for row in self.store.pending(limit=500):
+            if row.outbox_id in flying:
+                continue
+            mid = self.link.publish(self.topic(row.conveyor, "alarms"),
+                                    strict_json(row.payload).encode(), qos=1)
+            if mid is None:
+                break
+            self._inflight[mid] = [row.outbox_id]
+            self.stats.published += 1
+
+    # ------------------------------------------------------------------ inputs
+    def _on_message(self, topic: str, payload: bytes, arrival: float) -> None:
+        self.inbox.put((topic, payload, arrival))
+
+    def _conveyor_of(self, topic: str) -> str | None:
+        parts = topic.split("/")
+        if len(parts) >= 3 and parts[-1] == "frames":
+            return parts[-2]
+        return None
+
+    def _replay_thread(self, feed: ConveyorFeed) -> threading.Thread:
+        runner = self.runners[feed.id]
+
+        def go() -> None:
+            t_start = time.time()
+            first = None
+            for f in replay_frames(self.cfg.path(feed.recording or ""), runner.det.sensors,
+                                   runner.channels, start_unix=t_start):
+                if self.stop_event.is_set():
+                    return
+                first = f.t0 if first is None else first
+                wait = t_start + (f.t_end - first) / feed.speed - time.time()
+                if wait > 0:
+                    self.stop_event.wait(wait)
+                self.inbox.put((feed.id, f, time.time()))
+
+        th = threading.Thread(target=go, name=f"replay-{feed.id}", daemon=True)
+        th.start()
+        return th
+
+    # ------------------------------------------------------------------ loop
+    def start(self) -> None:
+        """Connect, publish the layouts, start the replay sources."""
+        cfg = self.cfg
+        if cfg.monitor.metrics_port:
+            from chainwatch.monitor.metrics import MonitorMetrics  # optional extra
+
+            self.metrics = MonitorMetrics(self, cfg.monitor.metrics_host, cfg.monitor.metrics_port)
+        mq = cfg.mqtt
+        if mq.url == EMBEDDED:
+            from chainwatch.monitor.broker import EmbeddedBroker  # optional extra
+
+            self.broker = EmbeddedBroker("127.0.0.1", mq.embedded_port).start()
+            mq = mq.model_copy(update={"url": self.broker.url, "protocol": "3.1.1",
+                                       "shared_group": None})
+        from chainwatch.monitor.mqtt import MqttLink  # optional extra
+
+        will = (f"{self.prefix}/monitor/{cfg.monitor.name}/heartbeat",
+                strict_json({"monitor": cfg.monitor.name, "state": "offline"}).encode())
+        self.link = MqttLink(mq, f"chainwatch-{cfg.monitor.name}", self.frame_topics(),
+                             self._on_message, on_acked=self._acked.put, will=will)
+        self.link.start()
+        for feed in cfg.conveyor:
+            if feed.source == "replay":
+                self._replay_thread(feed)
+
+    def run(self, *, until: float | None = None) -> None:
+        """Process what arrives until :meth:`stop` (or Unix time ``until``)."""
+        cfg = self.cfg.monitor
+        next_beat = 0.0
+        laid_out = False
+        while not self.stop_event.is_set():
+            now = time.time()
+            if until is not None and now >= until:
+                break
+            try:
+                item = self.inbox.get(timeout=0.05)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                self._process(*item)
+            now = time.time()
+            if self.link is not None and self.link.connected.is_set() and not laid_out:
+                for cid in self.runners:
+                    self._layout(cid)
+                    self._state(cid, self.runners[cid].state)
+                laid_out = True
+            if now >= next_beat:
+                next_beat = now + cfg.heartbeat_s
+                for r in self.runners.values():
+                    r.tick(now, cfg.stale_s)
+                self._heartbeat(now)
+                self._flush_outbox()
+            elif item is None or self._acked.qsize():
+                self._flush_outbox()
+
+    def _process(self, key: str, payload: Any, arrival: float) -> None:
+        t = time.perf_counter()
+        if isinstance(payload, Frame):
+            runner = self.runners[key]
+            runner.take_frame(payload, arrival)
+            n = payload.k
+        else:
+            cid = self._conveyor_of(key)
+            runner = self.runners.get(cid) if cid else None
+            if runner is None:
+                log.warning("message on %s: no such conveyor here; ignored", key)
+                return
+            before = runner.counts["samples"]
+            runner.take(payload, arrival)
+            n = runner.counts["samples"] - before
+        self.stats.busy_s += time.perf_counter() - t
+        self.stats.samples += n
+
+    def _heartbeat(self, now: float) -> None:
+        convs = {}
+        for cid, r in self.runners.items():
+            lag = None if r.last_sample_unix is None else now - r.last_sample_unix
+            convs[cid] = {"state": r.state["state"], "lag_s": lag, "counts": dict(r.counts)}
+        rec = {"monitor": self.cfg.monitor.name, "state": "online", "time_unix": now,
+               "uptime_s": now - self.stats.started, "samples": self.stats.samples,
+               "busy_s": self.stats.busy_s, "alarms": self.stats.alarms,
+               "outbox_published": self.stats.published, "outbox_acked": self.stats.acked,
+               "queue": self.inbox.qsize(), "conveyors": convs}
+        if self.link is not None:
+            self.link.publish(f"{self.prefix}/monitor/{self.cfg.monitor.name}/heartbeat",
+                              json.dumps(rec).encode(), qos=0)
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    def close(self) -> None:
+        """Stop the sources and the connection (the conveyors' streams are not closed: live
+        data has no end)."""
+        self.stop_event.set()
+        if self.link is not None:
+            self._flush_outbox()
+            self.link.stop()
+        if self.metrics is not None:
+            self.metrics.close()
+        if self.broker is not None:
+            self.broker.stop()
