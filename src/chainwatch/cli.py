@@ -1,4 +1,4 @@
-"""Command-line interface: ``chainwatch presets | info | demo | ...``.
+"""Command-line interface: ``chainwatch presets | info | demo | alarms | ...``.
 
 The commands are declared here and in the CLI modules of the packages
 (:mod:`chainwatch.prototype.cli`, :mod:`chainwatch.detection.cli`, :mod:`chainwatch.ingest_cli`,
@@ -144,6 +144,65 @@ def reproduce() -> None:
               help="Folder for the Fig 9 plot.")
 def reproduce_table1(**params: Any) -> None:
     """Table 1 (zeta_F per I0 and q, ARMA delta_F) and Fig 9."""
+
+
+_store_option = click.option(
+    "--store", required=True, envvar="CHAINWATCH_STORE", metavar="PATH_OR_URL",
+    help="The monitor's alarm store: a SQLite file or a postgresql:// URL (default: "
+         "$CHAINWATCH_STORE).")
+
+
+@cli.group("alarms")
+def alarms() -> None:
+    """The alarms a monitor stored: list, show, acknowledge, clear.
+
+    An alarm is raised, then acknowledged, then cleared; each change is kept with who made it
+    and when, and published by the monitor.  ID is an alarm's id or its first 4+ digits.
+    """
+
+
+@alarms.command("list", cls=LazyCommand, target="chainwatch.commands.alarms:cmd_list")
+@_store_option
+@click.option("--conveyor", default=None, help="Only this conveyor's alarms.")
+@click.option("--state", default=None, metavar="STATE",
+              help="Only alarms in this state: raised, acknowledged or cleared.")
+@click.option("--since", default=None, metavar="ISO",
+              help="Only alarms at or after this time (ISO-8601; no zone means UTC).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object a line.")
+def alarms_list(**params: Any) -> None:
+    """List the stored alarms, oldest first, one a line."""
+
+
+@alarms.command("show", cls=LazyCommand, target="chainwatch.commands.alarms:cmd_show")
+@click.argument("alarm_id", metavar="ID")
+@_store_option
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def alarms_show(**params: Any) -> None:
+    """Show alarm ID: its fields and its life cycle."""
+
+
+def _change_command(name: str, who: str) -> Any:
+    """The declaration of a life-cycle command: ID, who makes the change, a note, the store."""
+    def declare(f: Any) -> Any:
+        for option in (_store_option,
+                       click.option("--note", default=None, metavar="TEXT",
+                                    help="A note kept with the change."),
+                       click.option("--by", required=True, metavar="NAME", help=who),
+                       click.argument("alarm_id", metavar="ID")):
+            f = option(f)
+        return alarms.command(name, cls=LazyCommand,
+                              target=f"chainwatch.commands.alarms:cmd_{name}")(f)
+    return declare
+
+
+@_change_command("ack", "Who acknowledges it.")
+def alarms_ack(**params: Any) -> None:
+    """Acknowledge raised alarm ID."""
+
+
+@_change_command("clear", "Who clears it.")
+def alarms_clear(**params: Any) -> None:
+    """Clear acknowledged alarm ID."""
 
 
 def _terminate(signum: int, frame: Any) -> None:

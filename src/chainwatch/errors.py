@@ -45,6 +45,21 @@ class NotDetectableError(ObservabilityError):
     """An unobservable mode is not asymptotically stable: no observer can converge."""
 
 
+class StoreError(ChainwatchError, RuntimeError):
+    """The alarm store cannot be opened, read or written (no such file, not a store, a newer
+    schema, an unreachable server, a missing driver); the message names the store."""
+
+
+class UnknownAlarmError(StoreError, LookupError):
+    """No stored alarm has the given id (or an id prefix matches several)."""
+
+
+class TransitionError(StoreError, ValueError):
+    """An alarm's life-cycle change is not allowed from its state (acknowledging a cleared
+    alarm, clearing one not acknowledged); the message names the alarm, its state and who
+    changed it last."""
+
+
 class ConvergenceWarning(UserWarning):
     """An iterative solver or a statistical fit did not converge to its tolerance."""
 
