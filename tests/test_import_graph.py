@@ -23,7 +23,14 @@ PACKAGE = "chainwatch"
 #: Function-local imports of chainwatch modules that load an optional extra (a dependency
 #: outside the core install of pyproject.toml), as (importing module, imported module) ->
 #: reason.  The core install has every dependency the package imports today, so none.
-OPTIONAL_EXTRA_LOADERS: dict[tuple[str, str], str] = {}
+OPTIONAL_EXTRA_LOADERS: dict[tuple[str, str], str] = {
+    ("chainwatch.monitor.service", "chainwatch.monitor.broker"): "amqtt, of the [live] extra",
+    ("chainwatch.monitor.service", "chainwatch.monitor.metrics"):
+        "prometheus-client, of the [live] extra",
+    ("chainwatch.monitor.service", "chainwatch.monitor.mqtt"): "paho-mqtt, of the [live] extra",
+    ("chainwatch.monitor.commands", "chainwatch.monitor.replay"):
+        "paho-mqtt, of the [live] extra",
+}
 
 #: The layers of the detection package, lowest first: a module imports only modules of its own
 #: layer or below (``chainwatch.detection`` itself, the package's lazy names, is left out).

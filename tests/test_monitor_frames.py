@@ -137,5 +137,5 @@ def test_a_clock_jump_is_counted_and_the_samples_kept():
 
 def test_a_frame_at_another_rate_is_refused():
     intake = FrameIntake(0.001)
-    with pytest.raises(FrameError, match="dt 0.002 s is not the conveyor's 0.001 s"):
+    with pytest.raises(FrameError, match=r"dt 0\.002 s is not the conveyor's 0\.001 s"):
         intake.offer(Frame(0, 0.0, 0.002, CHANNELS, np.ones((2, 6))))

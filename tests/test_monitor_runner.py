@@ -5,9 +5,9 @@ among them) are those of `chainwatch detect` on the recording."""
 from __future__ import annotations
 
 import pytest
+
 from _golden import recording, specs
 from _monitor_feed import EPOCH0, compare, frames_of, shuffled
-
 from chainwatch.monitor.frames import encode_binary, encode_json
 from chainwatch.monitor.runner import ConveyorRunner
 

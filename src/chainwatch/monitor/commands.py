@@ -9,13 +9,13 @@ import time
 from pathlib import Path
 
 import click
-from chainwatch.monitor.store import AlarmStore
 
 from chainwatch.detection.commands import sensors_from
 from chainwatch.errors import ConfigError
 from chainwatch.monitor.config import EMBEDDED_PORT, config_from_dict, load_monitor_config
 from chainwatch.monitor.runner import frame_channels
 from chainwatch.monitor.service import Monitor
+from chainwatch.monitor.store import AlarmStore
 from chainwatch.recording import read_recording
 
 __all__ = ["DEFAULT_CONFIG", "cmd_monitor", "cmd_replay"]
@@ -62,8 +62,11 @@ def cmd_replay(recording: str, mqtt_url: str | None, conveyor_id: str, sensors: 
                speed: float, frame_ms: float, fmt: str, prefix: str, protocol: str | None,
                with_setpoint: bool) -> None:
     """Publish RECORDING frame by frame on MQTT."""
-    from chainwatch.monitor.replay import replay_to_mqtt  # optional extra (paho-mqtt)
-
+    try:  # the [live] extra
+        from chainwatch.monitor.replay import replay_to_mqtt
+    except ImportError as exc:
+        raise ConfigError(f"replay needs {exc.name}, not installed: pip install "
+                          "'chainwatch[live]'") from None
     url = mqtt_url or f"mqtt://127.0.0.1:{EMBEDDED_PORT}"
     proto = protocol or ("3.1.1" if mqtt_url is None else "5")
     rec = read_recording(recording)

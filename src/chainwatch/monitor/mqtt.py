@@ -4,7 +4,9 @@
 away (0.1 s doubling to 5 s); subscriptions are made again on every connection.  With MQTT 5 the
 session is kept by the broker (``clean_start`` false, ``session_expiry_s``), so frames published
 while the monitor was away are delivered when it is back (QoS 1).  Messages are handed to
-``on_message(topic, payload, arrival_unix)`` from paho's network thread.  :meth:`MqttLink.publish`
+``on_message(topic, payload, arrival_unix, token)`` from paho's network thread and
+acknowledged to the broker only when :meth:`MqttLink.ack` is called with the token, after
+processing.  :meth:`MqttLink.publish`
 returns the message id; ``on_acked(mid)`` is called when the broker has acknowledged a QoS 1
 message (PUBACK): the alarm outbox marks a row sent only then.
 """
@@ -37,13 +39,14 @@ class MqttLink:
         first and pass its URL).
     client_id : the client id (the broker keeps the session by it).
     topics : topic filters to subscribe to (QoS 1).
-    on_message : called with (topic, payload, arrival Unix time) for each message.
+    on_message : called with (topic, payload, arrival Unix time, token) for each message;
+        :meth:`ack` the token once the message is processed.
     on_acked : called with the message id of each acknowledged QoS 1 publish.
     will : (topic, payload) published by the broker if the connection is lost uncleanly.
     """
 
     def __init__(self, cfg: MqttSection, client_id: str, topics: list[str],
-                 on_message: Callable[[str, bytes, float], None],
+                 on_message: Callable[[str, bytes, float, tuple[int, int]], None],
                  on_acked: Callable[[int], None] | None = None,
                  will: tuple[str, bytes] | None = None) -> None:
         self.cfg = cfg
@@ -57,10 +60,10 @@ class MqttLink:
         self._v5 = v5
         self.client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=client_id,
                                   protocol=mqtt.MQTTv5 if v5 else mqtt.MQTTv311,
-                                  clean_session=None if v5 else False)
+                                  clean_session=None if v5 else False, manual_ack=True)
         self.client.max_inflight_messages_set(1000)
         self.client.max_queued_messages_set(0)
-        self.client.reconnect_delay_set(min_delay=1, max_delay=5)
+        self.client.reconnect_delay_set(min_delay=1, max_delay=2)
         if cfg.username:
             self.client.username_pw_set(cfg.username, cfg.password)
         if will is not None:
@@ -112,7 +115,15 @@ class MqttLink:
         log.warning("mqtt: disconnected (%s); reconnecting with back-off", reason_code)
 
     def _on_message(self, client, userdata, msg) -> None:
-        self.on_message(msg.topic, msg.payload, time.time())
+        self.on_message(msg.topic, msg.payload, time.time(), (msg.mid, msg.qos))
+
+    def ack(self, token: tuple[int, int]) -> None:
+        """Acknowledge a received message (``token`` as handed to ``on_message``) once it is
+        processed: until then the broker keeps it, and gives it again to a monitor
+        restarted after a crash."""
+        mid, qos = token
+        if qos > 0:
+            self.client.ack(mid, qos)
 
     def _on_publish(self, client, userdata, mid, reason_code=None, properties=None) -> None:
         self.on_acked(mid)

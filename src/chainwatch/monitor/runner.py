@@ -85,19 +85,22 @@ class ConveyorRunner:
     conveyor_id : the conveyor's id in topics and the store.
     detector : a calibrated :class:`~chainwatch.detection.detector.Detector`.
     on_alarm : called with each new alarm (:func:`unix_alarm`), the index of its onset sample
-        in Unix time (``round(onset / dt)``) and the metres of its point.
+        in Unix time (``round(onset / dt)``) and the metres of its point; returns the alarm's
+        id (or None).
     on_state : called with the state record when it changes.
     on_tension : called with a decimated estimate record.
     decimate_hz : rate of ``on_tension`` (Hz of the data's own time).
     reorder_frames : see :class:`~chainwatch.monitor.intake.FrameIntake`.
-    known : alarms already raised, as dicts with ``type``, ``subtype``, ``side`` and ``onset``
-        (Unix s; from the store): one of the same kind within :data:`SAME_ALARM_S` of its
-        onset is not raised again (a restarted monitor).
+    known : alarms already raised, as dicts with ``id``, ``type``, ``subtype``, ``side``,
+        ``onset`` (Unix s) and ``state`` (from the store): one of the same kind within
+        :data:`SAME_ALARM_S` of its onset is not raised again (a restarted monitor), and an
+        open chain alarm (not cleared) latches the conveyor: no other chain alarm is raised
+        until :meth:`unlatch`, as the detector itself latches on its first chain alarm.
     with_setpoint : frames carry ``speed_setpoint``.
     """
 
     def __init__(self, conveyor_id: str, detector: Any, *,
-                 on_alarm: Callable[[Alarm, int, float | None], None],
+                 on_alarm: Callable[[Alarm, int, float | None], str | None],
                  on_state: Callable[[dict[str, Any]], None] | None = None,
                  on_tension: Callable[[dict[str, Any]], None] | None = None,
                  decimate_hz: float = 10.0, reorder_frames: int = 4,
@@ -115,6 +118,10 @@ class ConveyorRunner:
         self.intake = FrameIntake(detector.dt, reorder_frames)
         self.segment: _Segment | None = None
         self.known = [dict(r) for r in (known or [])]
+        #: id of the open chain alarm that latched this conveyor (None: not latched)
+        self.latched: str | None = next(
+            (r.get("id") or "?" for r in self.known
+             if r.get("type") != "sensor" and r.get("state", "raised") != "cleared"), None)
         self.state: dict[str, Any] = {"conveyor": conveyor_id, "state": "waiting"}
         self.last_arrival: float | None = None
         self.last_sample_unix: float | None = None
@@ -250,9 +257,16 @@ class ConveyorRunner:
                 log.info("%s: %s alarm at %s raised before (%s); not again", self.id, a.type,
                          a.onset_iso, old.get("id"))
                 return
-        self.known.append(a.as_json())
-        self.on_alarm(a, round(float(a.onset) / self.det.dt), metres)
         chain = a.type != "sensor"
+        if chain and self.latched is not None:
+            log.warning("%s: %s alarm at %s not raised: the conveyor is latched by open alarm "
+                        "%s (clear it once the chain is repaired)", self.id, a.type, a.onset_iso,
+                        self.latched)
+            return
+        self.known.append(a.as_json())
+        key = self.on_alarm(a, round(float(a.onset) / self.det.dt), metres)
+        if chain:
+            self.latched = key if isinstance(key, str) else a.type
         faults = self.state.get("sensor_faults", [])
         if not chain:
             faults = sorted({*faults, f"{a.side}:{a.point}:{a.subtype}"})
@@ -272,6 +286,15 @@ class ConveyorRunner:
             return
         self.on_tension({"conveyor": self.id, "time_unix": t_unix, "time_iso": iso_time(t_unix),
                          "unit": "N", **{s: v.tolist() for s, v in est.items()}})
+
+    def unlatch(self) -> None:
+        """The latching alarm was cleared (the chain repaired): detection starts again, armed
+        anew on the next frames."""
+        if self.latched is not None:
+            log.info("%s: alarm %s cleared; detection restarts", self.id, self.latched)
+            self.latched = None
+            self.segment = None
+            self._set_state("arming", last_alarm=None)
 
     def close(self) -> None:
         """End the current segment (the alarms the end of the data decides are raised)."""

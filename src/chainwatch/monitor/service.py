@@ -40,7 +40,7 @@ import numpy as np
 from chainwatch.conveyor import load_conveyor
 from chainwatch.detection.service import prepare_detector
 from chainwatch.detection.stream import recording_chunks
-from chainwatch.errors import ConfigError
+from chainwatch.errors import ChainwatchError, ConfigError
 from chainwatch.fileio import strict_json
 from chainwatch.monitor.config import EMBEDDED, ConveyorFeed, MonitorConfig
 from chainwatch.monitor.frames import Frame
@@ -118,7 +118,7 @@ class Monitor:
         self.stop_event = threading.Event()
         self.link = None
         self._inflight: dict[int, list[int]] = {}  # mqtt mid -> outbox row ids
-        self._acked: queue.Queue = queue.Queue()
+        self._lock = threading.Lock()
         self.runners: dict[str, ConveyorRunner] = {}
         for feed in cfg.conveyor:
             det = (detectors or {}).get(feed.id) or build_detector(cfg, feed)
@@ -155,13 +155,26 @@ class Monitor:
                               qos=qos, retain=retain)
 
     def _alarm(self, conveyor_id: str, alarm: Any, onset_sample: int,
-               metres: float | None) -> None:
+               metres: float | None) -> str:
         ins = self.store.add(conveyor_id, alarm, onset_sample=onset_sample,
                              tail_distance_m=metres, by=self.cfg.monitor.name)
         if ins.new:
             self.stats.alarms += 1
             log.warning("%s: %s (%s)", conveyor_id, alarm.line(), ins.alarm_id)
         self._flush_outbox()
+        return ins.alarm_id
+
+    def _unlatch_cleared(self) -> None:
+        """Conveyors latched by an alarm since cleared (`chainwatch alarms clear`) watch again."""
+        for r in self.runners.values():
+            if r.latched is None:
+                continue
+            try:
+                state = self.store.get(r.latched).state
+            except ChainwatchError:
+                continue
+            if state == "cleared":
+                r.unlatch()
 
     def _state(self, conveyor_id: str, record: dict[str, Any]) -> None:
         self._out(conveyor_id, "state", {**record, "counts": dict(
@@ -177,33 +190,35 @@ class Monitor:
             "sensors": det.sensors, "rate_hz": 1.0 / det.dt,
             "channels": list(self.runners[conveyor_id].channels)}, qos=1, retain=True)
 
-    def _flush_outbox(self) -> None:
-        """Publish the outbox rows not yet in flight (QoS 1); acknowledged ones marked sent."""
-        while True:
-            try:
-                mid = self._acked.get_nowait()
-            except queue.Empty:
-                break
+    def _on_acked(self, mid: int) -> None:
+        """The broker acknowledged message ``mid`` (paho's thread): its outbox row is sent."""
+        with self._lock:
             ids = self._inflight.pop(mid, None)
-            if ids:
-                self.store.mark_sent(ids)
-                self.stats.acked += len(ids)
+        if ids:
+            self.store.mark_sent(ids)
+            self.stats.acked += len(ids)
+
+    def _flush_outbox(self) -> None:
+        """Publish the outbox rows not yet in flight (QoS 1); each is marked sent when the
+        broker acknowledges it (:meth:`_on_acked`)."""
         if self.link is None or not self.link.connected.is_set():
             return
-        flying = {i for ids in self._inflight.values() for i in ids}
-        for row in self.store.pending(limit=500):
-            if row.outbox_id in flying:
-                continue
-            mid = self.link.publish(self.topic(row.conveyor, "alarms"),
-                                    strict_json(row.payload).encode(), qos=1)
-            if mid is None:
-                break
-            self._inflight[mid] = [row.outbox_id]
-            self.stats.published += 1
+        with self._lock:
+            flying = {i for ids in self._inflight.values() for i in ids}
+            for row in self.store.pending(limit=500):
+                if row.outbox_id in flying:
+                    continue
+                mid = self.link.publish(self.topic(row.conveyor, "alarms"),
+                                        strict_json(row.payload).encode(), qos=1)
+                if mid is None:
+                    break
+                self._inflight[mid] = [row.outbox_id]
+                self.stats.published += 1
 
     # ------------------------------------------------------------------ inputs
-    def _on_message(self, topic: str, payload: bytes, arrival: float) -> None:
-        self.inbox.put((topic, payload, arrival))
+    def _on_message(self, topic: str, payload: bytes, arrival: float,
+                    token: tuple[int, int]) -> None:
+        self.inbox.put((topic, payload, arrival, token))
 
     def _conveyor_of(self, topic: str) -> str | None:
         parts = topic.split("/")
@@ -225,7 +240,7 @@ class Monitor:
                 wait = t_start + (f.t_end - first) / feed.speed - time.time()
                 if wait > 0:
                     self.stop_event.wait(wait)
-                self.inbox.put((feed.id, f, time.time()))
+                self.inbox.put((feed.id, f, time.time(), None))
 
         th = threading.Thread(target=go, name=f"replay-{feed.id}", daemon=True)
         th.start()
@@ -235,23 +250,24 @@ class Monitor:
     def start(self) -> None:
         """Connect, publish the layouts, start the replay sources."""
         cfg = self.cfg
+        try:  # the [live] extra
+            from chainwatch.monitor.broker import EmbeddedBroker
+            from chainwatch.monitor.metrics import MonitorMetrics
+            from chainwatch.monitor.mqtt import MqttLink
+        except ImportError as exc:
+            raise ConfigError(f"the live monitor needs {exc.name}, not installed: pip install "
+                              "'chainwatch[live]'") from None
         if cfg.monitor.metrics_port:
-            from chainwatch.monitor.metrics import MonitorMetrics  # optional extra
-
             self.metrics = MonitorMetrics(self, cfg.monitor.metrics_host, cfg.monitor.metrics_port)
         mq = cfg.mqtt
         if mq.url == EMBEDDED:
-            from chainwatch.monitor.broker import EmbeddedBroker  # optional extra
-
             self.broker = EmbeddedBroker("127.0.0.1", mq.embedded_port).start()
             mq = mq.model_copy(update={"url": self.broker.url, "protocol": "3.1.1",
                                        "shared_group": None})
-        from chainwatch.monitor.mqtt import MqttLink  # optional extra
-
         will = (f"{self.prefix}/monitor/{cfg.monitor.name}/heartbeat",
                 strict_json({"monitor": cfg.monitor.name, "state": "offline"}).encode())
         self.link = MqttLink(mq, f"chainwatch-{cfg.monitor.name}", self.frame_topics(),
-                             self._on_message, on_acked=self._acked.put, will=will)
+                             self._on_message, on_acked=self._on_acked, will=will)
         self.link.start()
         for feed in cfg.conveyor:
             if feed.source == "replay":
@@ -282,13 +298,23 @@ class Monitor:
                 next_beat = now + cfg.heartbeat_s
                 for r in self.runners.values():
                     r.tick(now, cfg.stale_s)
+                self._unlatch_cleared()
                 self._heartbeat(now)
                 self._flush_outbox()
-            elif item is None or self._acked.qsize():
+            elif item is None:
                 self._flush_outbox()
 
-    def _process(self, key: str, payload: Any, arrival: float) -> None:
+    def _process(self, key: str, payload: Any, arrival: float,
+                 token: tuple[int, int] | None) -> None:
         t = time.perf_counter()
+        try:
+            self._take(key, payload, arrival)
+        finally:
+            if token is not None and self.link is not None:
+                self.link.ack(token)
+        self.stats.busy_s += time.perf_counter() - t
+
+    def _take(self, key: str, payload: Any, arrival: float) -> None:
         if isinstance(payload, Frame):
             runner = self.runners[key]
             runner.take_frame(payload, arrival)
@@ -302,7 +328,6 @@ class Monitor:
             before = runner.counts["samples"]
             runner.take(payload, arrival)
             n = runner.counts["samples"] - before
-        self.stats.busy_s += time.perf_counter() - t
         self.stats.samples += n
 
     def _heartbeat(self, now: float) -> None:
