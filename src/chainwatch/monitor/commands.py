@@ -63,18 +63,26 @@ def cmd_replay(recording: str, mqtt_url: str | None, conveyor_id: str, sensors: 
                with_setpoint: bool) -> None:
     """Publish RECORDING frame by frame on MQTT."""
     try:  # the [live] extra
-        from chainwatch.monitor.replay import replay_to_mqtt
+        from chainwatch.monitor.replay import connect, replay_to_mqtt, retained_layout
     except ImportError as exc:
         raise ConfigError(f"replay needs {exc.name}, not installed: pip install "
                           "'chainwatch[live]'") from None
     url = mqtt_url or f"mqtt://127.0.0.1:{EMBEDDED_PORT}"
     proto = protocol or ("3.1.1" if mqtt_url is None else "5")
     rec = read_recording(recording)
-    n = rec.n
-    sens = sensors_from(sensors, n, rec.sensor_points)
+    client = connect(url, proto, f"chainwatch-replay-{conveyor_id}")
+    layout = None if sensors else retained_layout(client, f"{prefix}/{conveyor_id}/layout")
+    if layout is not None:
+        sens = {s: [int(p) for p in v] for s, v in layout["sensors"].items()}
+        with_setpoint = with_setpoint or "speed_setpoint" in layout.get("channels", [])
+        click.echo(f"replay: the monitor's layout of {conveyor_id}: "
+                   + ", ".join(f"{s} {len(v)} sensors" for s, v in sens.items()), err=True)
+    else:
+        sens = sensors_from(sensors, rec.n, rec.sensor_points)
     if with_setpoint and rec.speed_setpoint is None:
-        raise ConfigError(f"{recording}: --with-setpoint, but the recording has no "
-                          "speed_setpoint column")
+        client.disconnect()
+        raise ConfigError(f"{recording}: no speed_setpoint column, but the frames need one "
+                          "(--with-setpoint, or the monitor's layout)")
     channels = frame_channels(sens, with_setpoint)
     total = max(1, round(rec.time.size / max(1, round(frame_ms / 1000.0 * rec.rate_hz))))
     click.echo(f"replay {recording}: {rec.time[-1] - rec.time[0]:.1f} s as {total} frames to "
@@ -84,7 +92,6 @@ def cmd_replay(recording: str, mqtt_url: str | None, conveyor_id: str, sensors: 
         if seq % max(1, total // 20) == 0:
             click.echo(f"  frame {seq + 1}/{total}", err=True)
 
-    sent = replay_to_mqtt(rec, url, conveyor_id, sens, channels, prefix=prefix,
-                          speed=speed, frame_s=frame_ms / 1000.0, fmt=fmt, protocol=proto,
-                          progress=progress)
+    sent = replay_to_mqtt(rec, client, f"{prefix}/{conveyor_id}/frames", sens, channels,
+                          speed=speed, frame_s=frame_ms / 1000.0, fmt=fmt, progress=progress)
     click.echo(f"replay done: {sent} frames", err=True)

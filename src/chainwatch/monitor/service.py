@@ -52,6 +52,9 @@ __all__ = ["Monitor", "build_detector", "replay_frames"]
 
 log = logging.getLogger("chainwatch.monitor")
 
+#: Messages queued for processing, at most (then the network thread waits).
+INBOX_MAX = 2000
+
 
 def build_detector(cfg: MonitorConfig, feed: ConveyorFeed, *, progress: bool = False):
     """The calibrated detector of one conveyor of the configuration (its calibration file, or
@@ -113,7 +116,9 @@ class Monitor:
         self.cfg = cfg
         self.store = store
         self.prefix = cfg.mqtt.topic_prefix
-        self.inbox: queue.Queue = queue.Queue()
+        # bounded: a monitor behind its data holds the network thread back (and so the broker,
+        # which keeps the rest), instead of growing without end
+        self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_MAX)
         self.stats = _Stats()
         self.stop_event = threading.Event()
         self.link = None
