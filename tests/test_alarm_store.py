@@ -236,7 +236,11 @@ def test_a_dict_alarm_is_stored_as_the_alarm_it_describes(tmp_path):
                    severity=2500.0, severity_unit="N")
     with AlarmStore(tmp_path / "a.db") as store:
         one = store.get(store.add("c", a.as_json(), onset_sample=7, tail_distance_m=9.0)[0])
-    assert one.alarm == a.as_json() and one.alarm_id == alarm_id("c", "sensor", "right", 7)
+    assert one.alarm == a.as_json() and one.alarm_id == alarm_id("c", "sensor", "right", 7, 12)
+    # another sensor failing at the same sample is another alarm
+    b = make_alarm(type="sensor", subtype="sensor-bias", side="right", point=22)
+    with AlarmStore(tmp_path / "a.db") as store:
+        assert store.add("c", b, onset_sample=7, tail_distance_m=19.0).new
 
 
 def test_what_is_not_a_store_is_refused(tmp_path):
@@ -366,6 +370,11 @@ OPS = st.lists(st.one_of(
 ), max_size=25)
 
 
+def _id(key) -> str:
+    """The id :func:`_entry`'s alarm of ``key`` gets (its sensor point is make_alarm's)."""
+    return alarm_id(*key, point=37)
+
+
 def _entry(key, confidence=1.0):
     _, type_, side, onset = key
     return NewAlarm(make_alarm(1.0 + onset, type=type_, side=side, confidence=confidence),
@@ -390,12 +399,12 @@ def test_any_sequence_keeps_one_alarm_an_id_and_one_outbox_row_a_change(ops):
                     e = _entry(op[1], op[2])
                     new = store.add(op[1][0], e.alarm, onset_sample=e.onset_sample,
                                     tail_distance_m=e.tail_distance_m).new
-                    assert new == (alarm_id(*op[1]) not in model)
-                    model.setdefault(alarm_id(*op[1]), "raised")
+                    assert new == (_id(op[1]) not in model)
+                    model.setdefault(_id(op[1]), "raised")
                 elif op[0] == "step":
                     for key in op[1]:
                         store.record_step(key[0], [_entry(key)])
-                        model.setdefault(alarm_id(*key), "raised")
+                        model.setdefault(_id(key), "raised")
                 elif op[0] == "send":
                     rows = store.pending(limit=op[1])
                     sent += store.mark_sent([r.outbox_id for r in rows])
@@ -403,7 +412,7 @@ def test_any_sequence_keeps_one_alarm_an_id_and_one_outbox_row_a_change(ops):
                     store.close()
                     store = AlarmStore(path)
                 else:
-                    to, aid = op[0], alarm_id(*op[1])
+                    to, aid = op[0], _id(op[1])
                     change = store.acknowledge if to == "acknowledged" else store.clear
                     if aid not in model:
                         with pytest.raises(UnknownAlarmError):

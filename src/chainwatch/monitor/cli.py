@@ -25,7 +25,7 @@ def monitor_cmd(**params: Any) -> None:
     """Watch the conveyors of CONFIG (TOML) live: frames in over MQTT or replayed, alarms
     into the store and out on MQTT.
 
-    Without CONFIG: paper_lab, 15 sensors a chain, on an embedded broker at
+    Without CONFIG: paper_lab with its description's 15 sensors, on an embedded broker at
     mqtt://127.0.0.1:18830 (try `chainwatch replay REC` in another terminal)."""
 
 

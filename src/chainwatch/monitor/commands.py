@@ -20,12 +20,11 @@ from chainwatch.recording import read_recording
 
 __all__ = ["DEFAULT_CONFIG", "cmd_monitor", "cmd_replay"]
 
-#: The configuration without CONFIG: paper_lab on the embedded broker.
+#: The configuration without CONFIG: paper_lab (its own 15 sensors) on the embedded broker.
 DEFAULT_CONFIG = {
     "monitor": {"name": "chainwatch", "store": "alarms.sqlite"},
     "mqtt": {"url": "embedded"},
-    "conveyor": [{"id": "cw-01", "conveyor": "paper_lab",
-                  "sensors": ["every:10", "right:every:10"]}],
+    "conveyor": [{"id": "cw-01", "conveyor": "paper_lab"}],
 }
 
 

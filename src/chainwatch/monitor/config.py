@@ -23,7 +23,7 @@
     id = "cw-01"
     conveyor = "paper_lab"             # preset or TOML description
     calibration = "cal.json"           # optional; default the simulation-based start
-    sensors = ["1,11,21", "right:1,11,21"]
+    sensors = ["1,11,21", "right:1,11,21"]   # default: the description's [sensors]
     source = "mqtt"                    # or "replay" (recording = ..., speed = ...)
 
 Relative paths are read from the configuration file's folder.  Topics: frames in on
@@ -110,7 +110,7 @@ class ConveyorFeed(BaseModel):
     id: Annotated[str, Field(pattern=_ID)]
     conveyor: str
     calibration: str | None = None
-    sensors: list[str] = Field(min_length=1)
+    sensors: list[str] = []
     rate_hz: Annotated[float, Field(gt=0, le=100_000)] = 1000.0
     source: Literal["mqtt", "replay", "opcua"] = "mqtt"
     recording: str | None = None

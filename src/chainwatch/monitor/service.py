@@ -58,11 +58,14 @@ INBOX_MAX = 2000
 
 def build_detector(cfg: MonitorConfig, feed: ConveyorFeed, *, progress: bool = False):
     """The calibrated detector of one conveyor of the configuration (its calibration file, or
-    the cached simulation-based start)."""
+    the cached simulation-based start), for its ``sensors`` (default: the description's)."""
     conv = load_conveyor(cfg.path(feed.conveyor))
-    sensors = parse_layout(feed.sensors, conv.n)
+    own = {"left": list(conv.spec.sensors.left), "right": list(conv.spec.sensors.right)}
+    sensors = parse_layout(feed.sensors, conv.n) if feed.sensors else {
+        s: p for s, p in own.items() if p}
     if not sensors:
-        raise ConfigError(f"monitor: conveyor {feed.id!r}: sensors: no sensor given")
+        raise ConfigError(f"monitor: conveyor {feed.id!r}: sensors: none given, and its "
+                          "description has no [sensors]")
     cal = cfg.path(feed.calibration) if feed.calibration else None
     return prepare_detector(conv, sensors, 1.0 / feed.rate_hz, calibration=cal,
                             echo=lambda line: log.info("%s: %s", feed.id, line),

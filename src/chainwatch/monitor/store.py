@@ -154,15 +154,22 @@ def _ddl(identity: str) -> list[str]:
 # plain values
 
 
-def alarm_id(conveyor: str, type: str, side: str | None, onset_sample: int) -> str:
+def alarm_id(conveyor: str, type: str, side: str | None, onset_sample: int,
+             point: int | None = None) -> str:
     """The stable id of an alarm: 16 hex digits of the SHA-256 of conveyor, type, side and
-    onset sample (the same alarm raised again gets the same id).
+    onset sample, and for a sensor alarm its sensor's point (two sensors failing at the same
+    sample are two alarms); the same alarm raised again gets the same id.
 
     >>> alarm_id("face-3", "breakage", "left", 1249)
     'dc7b0a0137dad2dd'
+    >>> a, b = (alarm_id("face-3", "sensor", "left", 1249, p) for p in (5, 15))
+    >>> a == b
+    False
     """
-    key = "\x1f".join([conveyor, type, side or "", str(int(onset_sample))])
-    return hashlib.sha256(key.encode()).hexdigest()[:16]
+    parts = [conveyor, type, side or "", str(int(onset_sample))]
+    if type == "sensor":
+        parts.append("" if point is None else str(int(point)))
+    return hashlib.sha256("\x1f".join(parts).encode()).hexdigest()[:16]
 
 
 def is_postgres(target: str | os.PathLike[str]) -> bool:
@@ -378,7 +385,7 @@ def _row(conveyor: str, entry: NewAlarm, when: str, by: str) -> dict[str, Any]:
         row[_RENAMED.get(key, key)] = strict_json(value) if key in _JSON_FIELDS else value
     row["extra"] = strict_json(a.get("extra", {}))
     row.update(
-        alarm_id=alarm_id(conveyor, a["type"], a["side"], entry.onset_sample),
+        alarm_id=alarm_id(conveyor, a["type"], a["side"], entry.onset_sample, a.get("point")),
         conveyor=conveyor, onset_sample=int(entry.onset_sample),
         tail_distance_m=None if entry.tail_distance_m is None else float(entry.tail_distance_m),
         event_utc=parse_utc(a["time_iso"], field="alarm.time_iso") if a.get("time_iso")
