@@ -283,3 +283,55 @@ def test_monitor_killed_and_restarted_raises_nothing_twice(paper_lab_det15, mqtt
         assert [a.alarm["type"] for a in store.alarms()] == ["breakage"]
         assert store.pending(limit=None) == []
     listener.close()
+
+
+def test_two_monitors_share_a_fleet_each_conveyor_watched_once(paper_lab_det15, mqtt, tmp_path):
+    """Two monitor processes of one group (threads here) on one store: each conveyor's frames
+    taken by exactly one of them; when one stops, the other takes its conveyors."""
+    if mqtt.protocol != "5":
+        pytest.skip("shared subscriptions need an MQTT 5 broker (Mosquitto is not installed; "
+                    "the embedded broker speaks 3.1.1)")
+    det = paper_lab_det15
+    names = {"cw-01": "q15_f0", "cw-02": "q15_nominal0", "cw-03": "q15_f1", "cw-04": "q15_f2"}
+    recs = {cid: recording(SPECS[n], det) for cid, n in names.items()}
+    want = {cid: det.run(r).alarms for cid, r in recs.items()}
+    listener = Listener(mqtt.url, mqtt.protocol)
+    store_path = tmp_path / "alarms.sqlite"
+    runs = {}
+    with AlarmStore(store_path) as s1, AlarmStore(store_path) as s2:
+        for name, st in (("m1", s1), ("m2", s2)):
+            cfg = _config(mqtt.url, mqtt.protocol, det, list(names), store_path)
+            cfg = cfg.model_copy(update={
+                "monitor": cfg.monitor.model_copy(update={"name": name}),
+                "mqtt": cfg.mqtt.model_copy(update={"shared_group": "fleet"})})
+            runs[name] = _Running(cfg, st, det)
+        deadline = time.time() + 20
+        while time.time() < deadline:
+            owned = [r.mon.owned for r in runs.values()]
+            if set().union(*owned) == set(names) and not owned[0] & owned[1] and all(owned):
+                break
+            time.sleep(0.1)
+        owned = {n: set(r.mon.owned) for n, r in runs.items()}
+        assert set().union(*owned.values()) == set(names) and not owned["m1"] & owned["m2"]
+        assert all(owned.values()), owned  # four conveyors spread over both
+        time.sleep(0.5)  # the shared subscriptions in place
+        epoch0 = float(np.floor(time.time()))
+        pub = Publisher(mqtt.url, mqtt.protocol)
+        _play(pub, {cid: frames_of(r, det.sensors, epoch0=epoch0) for cid, r in recs.items()},
+              speed=3.0, epoch0=epoch0)
+        pub.close()
+        for name, run in runs.items():
+            run.wait_frames({cid: -(-recs[cid].time.size // 20) for cid in owned[name]})
+        listener.wait_for("/alarms", sum(len(v) for v in want.values()), 20)
+        for cid in names:
+            takers = [n for n, r in runs.items() if r.mon.runners[cid].counts["frames"]]
+            assert takers == [n for n in owned if cid in owned[n]], (cid, takers)
+            assert compare(_as_alarms(_raised(listener, cid)), want[cid], epoch0) == [], cid
+        # m1 stops: m2 takes its conveyors
+        runs["m1"].stop()
+        deadline = time.time() + 10
+        while time.time() < deadline and runs["m2"].mon.owned != set(names):
+            time.sleep(0.1)
+        assert runs["m2"].mon.owned == set(names)
+        runs["m2"].stop()
+    listener.close()

@@ -9,6 +9,7 @@
     heartbeat_s = 1.0
     stale_s = 2.0                      # no frame this long: the conveyor is stale
     reorder_frames = 4                 # frames held to put late ones back in order
+    member_timeout_s = 5.0             # a fleet member not heard from this long is gone
     metrics_port = 9108                # Prometheus metrics on http://host:port/metrics (0: off)
 
     [mqtt]
@@ -62,6 +63,7 @@ class MonitorSection(BaseModel):
     heartbeat_s: Annotated[float, Field(gt=0, le=3600)] = 1.0
     stale_s: Annotated[float, Field(gt=0, le=3600)] = 2.0
     reorder_frames: Annotated[int, Field(ge=0, le=1000)] = 4
+    member_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 5.0
     metrics_port: Annotated[int, Field(ge=0, le=65535)] = 0
     metrics_host: str = "127.0.0.1"
 

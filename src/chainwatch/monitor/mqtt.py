@@ -94,6 +94,20 @@ class MqttLink:
         finally:
             self.client.loop_stop()
 
+    def subscribe(self, topic: str) -> None:
+        """Subscribe to ``topic`` (QoS 1) now and on every later connection."""
+        if topic not in self.topics:
+            self.topics.append(topic)
+            if self.connected.is_set():
+                self.client.subscribe(topic, qos=1)
+
+    def unsubscribe(self, topic: str) -> None:
+        """No more messages of ``topic``."""
+        if topic in self.topics:
+            self.topics.remove(topic)
+            if self.connected.is_set():
+                self.client.unsubscribe(topic)
+
     def wait_connected(self, timeout: float) -> bool:
         return self.connected.wait(timeout)
 

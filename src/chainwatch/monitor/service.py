@@ -43,6 +43,7 @@ from chainwatch.detection.stream import recording_chunks
 from chainwatch.errors import ChainwatchError, ConfigError
 from chainwatch.fileio import strict_json
 from chainwatch.monitor.config import EMBEDDED, ConveyorFeed, MonitorConfig
+from chainwatch.monitor.fleet import Membership
 from chainwatch.monitor.frames import Frame
 from chainwatch.monitor.runner import ConveyorRunner
 from chainwatch.points import parse_layout
@@ -128,32 +129,69 @@ class Monitor:
         self._inflight: dict[int, list[int]] = {}  # mqtt mid -> outbox row ids
         self._lock = threading.Lock()
         self.runners: dict[str, ConveyorRunner] = {}
+        self.detectors = {f.id: (detectors or {}).get(f.id) or build_detector(cfg, f)
+                          for f in cfg.conveyor}
         for feed in cfg.conveyor:
-            det = (detectors or {}).get(feed.id) or build_detector(cfg, feed)
-            known = [a.as_json() for a in store.alarms(conveyor=feed.id)]
-            self.runners[feed.id] = ConveyorRunner(
-                feed.id, det, decimate_hz=cfg.monitor.decimate_hz,
-                reorder_frames=cfg.monitor.reorder_frames, known=known,
-                with_setpoint=feed.with_setpoint,
-                on_alarm=lambda a, k, m, cid=feed.id: self._alarm(cid, a, k, m),
-                on_state=lambda rec, cid=feed.id: self._state(cid, rec),
-                on_tension=lambda rec, cid=feed.id: self._out(cid, "tension", rec, qos=0))
+            self.runners[feed.id] = self._runner(feed)
+        group = cfg.mqtt.shared_group
+        self.fleet = None if group is None else Membership(cfg.monitor.name, group,
+                                                           cfg.monitor.member_timeout_s)
+        #: the MQTT conveyors this process watches (all of them outside a fleet)
+        self.owned: set[str] = set() if self.fleet else {
+            f.id for f in cfg.conveyor if f.source == "mqtt"}
         self.metrics = None
         self.broker = None
+
+    def _runner(self, feed: ConveyorFeed) -> ConveyorRunner:
+        """A fresh runner of ``feed``, knowing the alarms the store holds of it."""
+        known = [a.as_json() for a in self.store.alarms(conveyor=feed.id)]
+        return ConveyorRunner(
+            feed.id, self.detectors[feed.id], decimate_hz=self.cfg.monitor.decimate_hz,
+            reorder_frames=self.cfg.monitor.reorder_frames, known=known,
+            with_setpoint=feed.with_setpoint,
+            on_alarm=lambda a, k, m, cid=feed.id: self._alarm(cid, a, k, m),
+            on_state=lambda rec, cid=feed.id: self._state(cid, rec),
+            on_tension=lambda rec, cid=feed.id: self._out(cid, "tension", rec, qos=0))
 
     # ------------------------------------------------------------------ topics
     def topic(self, conveyor_id: str, kind: str) -> str:
         return f"{self.prefix}/{conveyor_id}/{kind}"
 
-    def frame_topics(self) -> list[str]:
+    def frame_topic(self, conveyor_id: str) -> str:
+        """The subscription of a conveyor's frames (the group's shared one in a fleet)."""
+        t = self.topic(conveyor_id, "frames")
         group = self.cfg.mqtt.shared_group
-        out = []
-        for feed in self.cfg.conveyor:
-            if feed.source != "mqtt":
-                continue
-            t = self.topic(feed.id, "frames")
-            out.append(f"$share/{group}/{t}" if group else t)
-        return out
+        return f"$share/{group}/{t}" if group else t
+
+    def beat_topic(self, name: str | None = None) -> str:
+        return f"{self.prefix}/monitor/{name or self.cfg.monitor.name}/heartbeat"
+
+    def frame_topics(self) -> list[str]:
+        """The subscriptions at start: every conveyor's frames, or in a fleet the members'
+        heartbeats (the conveyors are claimed once the members are known)."""
+        if self.fleet is not None:
+            return [self.beat_topic("+")]
+        return [self.frame_topic(cid) for cid in sorted(self.owned)]
+
+    def _rebalance(self, now: float) -> None:
+        """In a fleet: take the conveyors that are now this process', let go of the others."""
+        if self.fleet is None or self.link is None:
+            return
+        if now - self.stats.started < 2.0 * self.cfg.monitor.heartbeat_s:
+            return  # the others' heartbeats first
+        mqtt_ids = [f.id for f in self.cfg.conveyor if f.source == "mqtt"]
+        mine = self.fleet.mine(mqtt_ids, now)
+        for cid in sorted(mine - self.owned):
+            log.info("fleet: %s takes %s (members %s)", self.cfg.monitor.name, cid,
+                     self.fleet.members(now))
+            self.runners[cid] = self._runner(self.cfg.feed(cid))
+            self.link.subscribe(self.frame_topic(cid))
+            self._layout(cid)
+        for cid in sorted(self.owned - mine):
+            log.info("fleet: %s hands %s over", self.cfg.monitor.name, cid)
+            self.link.unsubscribe(self.frame_topic(cid))
+            self.runners[cid].segment = None
+        self.owned = mine
 
     # ------------------------------------------------------------------ outputs
     def _out(self, conveyor_id: str, kind: str, record: dict[str, Any], *, qos: int = 0,
@@ -272,8 +310,7 @@ class Monitor:
             self.broker = EmbeddedBroker("127.0.0.1", mq.embedded_port).start()
             mq = mq.model_copy(update={"url": self.broker.url, "protocol": "3.1.1",
                                        "shared_group": None})
-        will = (f"{self.prefix}/monitor/{cfg.monitor.name}/heartbeat",
-                strict_json({"monitor": cfg.monitor.name, "state": "offline"}).encode())
+        will = (self.beat_topic(), self._offline())
         self.link = MqttLink(mq, f"chainwatch-{cfg.monitor.name}", self.frame_topics(),
                              self._on_message, on_acked=self._on_acked, will=will)
         self.link.start()
@@ -308,6 +345,7 @@ class Monitor:
                     r.tick(now, cfg.stale_s)
                 self._unlatch_cleared()
                 self._heartbeat(now)
+                self._rebalance(now)
                 self._flush_outbox()
             elif item is None:
                 self._flush_outbox()
@@ -327,6 +365,13 @@ class Monitor:
             runner = self.runners[key]
             runner.take_frame(payload, arrival)
             n = payload.k
+        elif key.endswith("/heartbeat"):
+            if self.fleet is not None:
+                try:
+                    self.fleet.heard(json.loads(payload), arrival)
+                except ValueError:
+                    log.warning("heartbeat on %s is not JSON; ignored", key)
+            return
         else:
             cid = self._conveyor_of(key)
             runner = self.runners.get(cid) if cid else None
@@ -343,14 +388,18 @@ class Monitor:
         for cid, r in self.runners.items():
             lag = None if r.last_sample_unix is None else now - r.last_sample_unix
             convs[cid] = {"state": r.state["state"], "lag_s": lag, "counts": dict(r.counts)}
-        rec = {"monitor": self.cfg.monitor.name, "state": "online", "time_unix": now,
+        rec = {"monitor": self.cfg.monitor.name, "group": self.cfg.mqtt.shared_group,
+               "state": "online", "time_unix": now, "owned": sorted(self.owned),
                "uptime_s": now - self.stats.started, "samples": self.stats.samples,
                "busy_s": self.stats.busy_s, "alarms": self.stats.alarms,
                "outbox_published": self.stats.published, "outbox_acked": self.stats.acked,
                "queue": self.inbox.qsize(), "conveyors": convs}
         if self.link is not None:
-            self.link.publish(f"{self.prefix}/monitor/{self.cfg.monitor.name}/heartbeat",
-                              json.dumps(rec).encode(), qos=0)
+            self.link.publish(self.beat_topic(), json.dumps(rec).encode(), qos=0)
+
+    def _offline(self) -> bytes:
+        return strict_json({"monitor": self.cfg.monitor.name,
+                            "group": self.cfg.mqtt.shared_group, "state": "offline"}).encode()
 
     def stop(self) -> None:
         self.stop_event.set()
@@ -361,6 +410,9 @@ class Monitor:
         self.stop_event.set()
         if self.link is not None:
             self._flush_outbox()
+            # the others of a fleet take this one's conveyors at once
+            self.link.publish(self.beat_topic(), self._offline(), qos=1)
+            time.sleep(0.1)
             self.link.stop()
         if self.metrics is not None:
             self.metrics.close()
