@@ -124,16 +124,24 @@ def _score(z: np.ndarray, t: np.ndarray) -> dict[str, float]:
             "mean_from_2": float(z[t >= 2.0].mean())}
 
 
-def main(argv: list[str] | None = None) -> int:
+def ramp_args(doc: str, argv: list[str] | None) -> argparse.Namespace | None:
+    """The options of a script on the 6 s runs (``--workdir``, ``--seeds``, ``--json``);
+    None (and a line printed) without the oracle plant."""
     if not (ORACLE / "record.py").is_file():
         print(f"oracle plant not found at {ORACLE} (set CHAINWATCH_ORACLE)")
-        return 1
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+        return None
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
     ap.add_argument("--workdir", type=Path,
                     default=Path(os.environ.get("TMPDIR", "/tmp")) / "ramp_rec")
     ap.add_argument("--seeds", default="401,402,403", help="scatter seeds (401: tuning)")
     ap.add_argument("--json", default=None, help="also write every figure to this JSON file")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = ramp_args(__doc__, argv)
+    if args is None:
+        return 1
     workdir = args.workdir
     conv = load_conveyor(DATASHEET)
     v0 = conv.chain_speed_m_s
