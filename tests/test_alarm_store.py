@@ -12,6 +12,7 @@ import sqlite3
 import subprocess
 import sys
 import tempfile
+import threading
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -276,6 +277,38 @@ def test_a_password_is_not_shown_in_a_message():
     with pytest.raises(StoreError, match="cannot connect") as err:
         AlarmStore("postgresql://ann:s3cret@127.0.0.1:1/test", busy_timeout_s=1)
     assert "s3cret" not in str(err.value) and "ann:***@" in str(err.value)
+
+
+def test_threads_may_share_one_store(tmp_path):
+    with AlarmStore(tmp_path / "a.db", durable=False) as store:
+        def write(first):
+            for k in range(first, first + 40):
+                store.add("c", make_alarm(), onset_sample=k, tail_distance_m=None)
+
+        threads = [threading.Thread(target=write, args=(first,)) for first in (0, 20)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert sorted(a.onset_sample for a in store.alarms()) == list(range(60))
+        assert len(store.outbox()) == 60
+
+
+def test_a_lost_postgresql_connection_is_made_again(pg_base):
+    url, why = pg_base
+    if url is None:
+        pytest.skip(f"no PostgreSQL server to test on: {why}")
+    import psycopg
+
+    with fresh_schema(url) as target, AlarmStore(target) as store:
+        store.add("c", make_alarm(), onset_sample=1, tail_distance_m=None)
+        with psycopg.connect(url, autocommit=True) as admin:  # the server drops the session
+            admin.execute("SELECT pg_terminate_backend(%s)", (store._db.conn.info.backend_pid,))
+        with pytest.raises(StoreError, match="terminating connection"):
+            store.add("c", make_alarm(), onset_sample=2, tail_distance_m=None)
+        assert store.add("c", make_alarm(), onset_sample=2, tail_distance_m=None).new
+        assert [a.onset_sample for a in store.alarms()] == [1, 2]
+        assert len(store.outbox()) == 2
 
 
 # ---------------------------------------------------------------------------------------------

@@ -8,9 +8,13 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 
 from _store_helpers import fresh_schema, make_alarm, postgres_server
 from chainwatch.cli import cli
@@ -162,6 +166,74 @@ def test_the_commands_on_postgresql(pg_base):
             assert [r.event for r in store.outbox()] == ["raised", "acknowledged", "cleared"]
     res = run("alarms", "list", "--store", url + "?options=-csearch_path%3Dcw_no_such_schema")
     assert res.exit_code == 2 and "not a chainwatch alarm store" in res.stderr
+
+
+def _three_alarms(path: str) -> list[str]:
+    """Fill a store as the ``store_path`` fixture does; the ids."""
+    with AlarmStore(path) as store:
+        ids = [store.add(c, make_alarm(t, side=side), onset_sample=k,
+                         tail_distance_m=1.0).alarm_id
+               for k, (c, t, side) in enumerate([("face-3", 3.0, "left"),
+                                                 ("face-4", 5.0, "right"),
+                                                 ("face-3", 7.0, "right")])]
+        store.acknowledge(ids[0], by="ann")
+        return ids
+
+
+def _snapshot(path: str) -> tuple[list[dict], int]:
+    with AlarmStore(path, create=False) as store:
+        return [a.as_json() for a in store.alarms()], len(store.outbox())
+
+
+TEXT = st.text(st.characters(codec="utf-8", exclude_categories=["Cs"]), max_size=12)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=list(HealthCheck), database=None)
+@given(st.data())
+def test_fuzz_the_alarms_commands(data):
+    """Any arguments: exit 0, or 2 with one line ``error: ...`` and the store as it was; a
+    change that went through wrote exactly one outbox row."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = str(Path(folder) / "alarms.db")
+        ids = _three_alarms(path)
+        junk = Path(folder) / "junk.db"
+        junk.write_bytes(b"\x00garbage" * 50)
+        store = data.draw(st.sampled_from([path, path, path, str(junk),
+                                           str(Path(folder) / "none.db")]))
+        verb = data.draw(st.sampled_from(["list", "show", "ack", "clear"]))
+        args = ["alarms", verb]
+        if verb != "list":
+            args.append(data.draw(st.one_of(st.sampled_from(ids),
+                                            st.sampled_from(ids).map(lambda i: i[:5]),
+                                            st.sampled_from(["", "face", "00000000"]), TEXT)))
+        if verb == "list":
+            for option, values in (("--state", ["raised", "cleared", "open"]),
+                                   ("--since", ["2024-05-01", "2024-13-01", "now"]),
+                                   ("--conveyor", ["face-3", "none"])):
+                if data.draw(st.booleans()):
+                    args += [option, data.draw(st.one_of(st.sampled_from(values), TEXT))]
+        if verb in ("ack", "clear"):
+            args += ["--by", data.draw(st.one_of(st.just("ann"), TEXT))]
+            if data.draw(st.booleans()):
+                args += ["--note", data.draw(TEXT)]
+        if data.draw(st.booleans()):
+            args.append("--json")
+        before = _snapshot(path)
+        res = run(*args, "--store", store)
+        after = _snapshot(path)
+        event(f"{verb} exit {res.exit_code}")
+        assert res.exit_code in (0, 2), (args, res.output)
+        assert "Traceback" not in res.output
+        if res.exit_code == 2 and res.stderr.startswith("error: "):
+            assert res.stderr.count("\n") == 1 and after == before
+        elif res.exit_code == 2:  # click's own usage error (an option it cannot parse)
+            assert res.stderr.startswith("Usage:") and after == before
+        elif verb in ("ack", "clear"):
+            assert after[1] == before[1] + 1
+        else:
+            assert after == before
+    assert not Path(folder).exists()
 
 
 PROBE = """

@@ -285,12 +285,11 @@ class StoredAlarm:
         return Alarm(**self.alarm).line().removeprefix("ALARM ")
 
     def line(self) -> str:
-        """Readable one-line form: id, state, conveyor, the alarm's own line and the distance
-        from the tail."""
-        text = self.summary()
+        """Readable one-line form: id, state, conveyor, the distance from the tail and the
+        alarm's own line."""
         where = "" if self.tail_distance_m is None else (
             f", {self.tail_distance_m:.1f} m from the tail")
-        return f"{self.alarm_id}  {self.state:<12}  {self.conveyor}  {text}{where}"
+        return f"{self.alarm_id}  {self.state:<12}  {self.conveyor}{where}: {self.summary()}"
 
     def history(self) -> list[tuple[str, str, str, str | None]]:
         """The life cycle so far: (state, when, who, note) of each change, oldest first."""
