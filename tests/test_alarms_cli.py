@@ -104,6 +104,7 @@ def test_ack_then_clear_change_the_store_and_its_outbox(store_path):
     (["ack", "nothex", "--by", "ann"], "no alarm with id 'nothex'"),
     (["list", "--state", "open"], "state 'open': must be one of raised, acknowledged, cleared"),
     (["list", "--since", "last week"], "since 'last week': not an ISO-8601 time"),
+    (["list", "--since", "0001-01-01T00:00+01:00"], "not an ISO-8601 time"),
     (["ack", "{acked}", "--by", "ann"], "is already acknowledged (acknowledged by ann at"),
     (["clear", "{raised}", "--by", "ann"], "it is raised (raised by monitor at"),
     (["ack", "{raised}", "--by", " "], "by: who made the change must be a non-empty name"),

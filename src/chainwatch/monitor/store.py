@@ -73,6 +73,7 @@ __all__ = [
     "StoredAlarm",
     "alarm_id",
     "is_postgres",
+    "parse_utc",
 ]
 
 #: Version of the tables' layout, kept in ``cw_meta``; a store of another version is refused.
@@ -192,7 +193,7 @@ def parse_utc(text: str | datetime, *, field: str = "since") -> str:
         return _utc_text(text)
     try:
         return _utc_text(datetime.fromisoformat(str(text).strip()))
-    except ValueError:
+    except (ValueError, OverflowError):  # not a time; a time out of datetime's range in UTC
         raise ConfigError(f"{field} {text!r}: not an ISO-8601 time (e.g. 2024-05-01, "
                           "2024-05-01T04:00:00Z or 2024-05-01T06:00:00+02:00)") from None
 
