@@ -130,6 +130,35 @@ def estimate(**params: Any) -> None:
     """Estimate the tension at every contact point of CONVEYOR from RECORDING."""
 
 
+@cli.command("report", cls=LazyCommand, target="chainwatch.commands.report:cmd_report")
+@click.argument("conveyor")
+@click.argument("recording", type=click.Path(dir_okay=False))
+@click.option("--alarms", "alarms_path", default=None, type=click.Path(dir_okay=False),
+              help="Alarms as JSON lines (`chainwatch detect --out`); without it the detector "
+                   "is run on RECORDING.")
+@click.option("--calibration", default=None, type=click.Path(dir_okay=False),
+              help="Calibration JSON for the detector (without --alarms); default the "
+                   "cached simulation-based calibration of CONVEYOR.")
+@click.option("--sensors", "sensors", multiple=True, metavar="SPEC",
+              help="Sensors to use, as for `chainwatch estimate`; default every recorded one.")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
+              help="The report: one self-contained .html file.")
+@click.option("--png-dir", "png_dir", default=None, type=click.Path(file_okay=False),
+              help="Folder for the figures as PNG files (OUT's stem + _<figure>.png) "
+                   "[default: OUT's folder].")
+@click.option("--at", "at", multiple=True, type=float, metavar="SECONDS",
+              help="An instant (s) to show the distribution at; repeatable.  Default: just "
+                   "before and after each of the first alarms, else evenly spaced.")
+@click.option("--no-validation", is_flag=True,
+              help="Leave out the validation of the description against RECORDING.")
+@click.option("--allow-other-conveyor", is_flag=True,
+              help="Use CONVEYOR even if the recording was made on another description; a "
+                   "warning says so.")
+def report(**params: Any) -> None:
+    """Write a one-file HTML report of RECORDING: tension map, distributions, alarms,
+    validation, drive signals."""
+
+
 @cli.group(cls=LazyGroup,
            lazy_subcommands={"faults": "chainwatch.detection.cli:reproduce_faults"})
 def reproduce() -> None:

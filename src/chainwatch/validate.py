@@ -58,7 +58,7 @@ from chainwatch.points import to_index
 from chainwatch.recording import Recording
 from chainwatch.tdea import default_noise, drive_inputs, outlier_gate_n
 
-__all__ = ["plot_validation", "validate_recording"]
+__all__ = ["plot_validation", "validate_recording", "validation_figure"]
 
 #: Profile verdict: rms of (measured - model) steady tension within this fraction of the mean
 #: tension.
@@ -331,8 +331,14 @@ def validate_recording(conveyor: Conveyor, rec: Recording,
 
 
 def plot_validation(rep: dict[str, Any], path: str | Path) -> Path:
-    """Four panels: steady profile (model line, measured medians), torques, mean sensor
-    spectrum with the tooth-passing harmonics and model modes, innovation autocorrelation."""
+    """:func:`validation_figure` saved as a PNG at ``path``."""
+    return save_figure(validation_figure(rep), path)
+
+
+def validation_figure(rep: dict[str, Any]) -> Any:
+    """The figure of a :func:`validate_recording` report, four panels: steady profile (model
+    line, measured medians), torques, mean sensor spectrum with the tooth-passing harmonics
+    and model modes, innovation autocorrelation."""
     plt = _pyplot()
     fig, axs = plt.subplots(2, 2, figsize=(12, 8), constrained_layout=True)
     ar = rep["arrays"]
@@ -374,4 +380,4 @@ def plot_validation(rep: dict[str, Any], path: str | Path) -> Path:
     ax.axhline(-b, color="k", ls=":")
     ax.set(xlabel="lag (samples)", ylabel="autocorrelation", title="innovations")
     fig.suptitle(f"validate {rep['conveyor']} on {rep['recording']}")
-    return save_figure(fig, path)
+    return fig

@@ -22,9 +22,15 @@ from chainwatch.fileio import (
     strict_json,
     write_text,
 )
-from chainwatch.plots import plot_distribution, plot_monitored, plot_steady_tension
+from chainwatch.plots import (
+    monitored_point,
+    plot_monitored,
+    plot_steady_tension,
+    save_figure,
+)
 from chainwatch.prototype.scenario import simulate
 from chainwatch.recording import write_recording
+from chainwatch.report import build_report, estimate_sigmas, instant_figure, write_report
 from chainwatch.tdea import estimate_recording
 
 __all__ = ["DEMO_FILES", "cmd_demo"]
@@ -32,7 +38,8 @@ __all__ = ["DEMO_FILES", "cmd_demo"]
 
 #: The files `chainwatch demo` writes to its folder (besides the calibration it caches).
 DEMO_FILES = ("steady_tension.png", "info.json", "demo_recording.parquet",
-              "estimated_distribution.png", "monitored_tension.png", "alarms.jsonl")
+              "estimated_distribution.png", "monitored_tension.png", "alarms.jsonl",
+              "report.html")
 
 
 def cmd_demo(conveyor: str, out_dir: str) -> None:
@@ -44,7 +51,7 @@ def cmd_demo(conveyor: str, out_dir: str) -> None:
     click.echo("== 1. conveyor description, modes and steady tension distribution")
     rep = describe(conv)
     click.echo(_info_text(rep))
-    path = plot_steady_tension(rep, out / "steady_tension.png")
+    path = plot_steady_tension(rep, out / "steady_tension.png", conv.contact_point_positions_m)
     write_text(out / "info.json", strict_json(rep, indent=1))
     click.echo(f"wrote {path} and {out / 'info.json'}")
 
@@ -67,12 +74,9 @@ def cmd_demo(conveyor: str, out_dir: str) -> None:
                      / (truth[carry] ** 2).mean() ** 0.5)
         click.echo(f"{side}: q = {len(meta['sensors'])} sensors, observer order "
                    f"{meta['order']}; at t = 3 s zeta_F (eq 10, carrying strand) = {zeta:.4f}")
-    path = plot_distribution({s: a[k3] for s, a in est.tensions.items()},
-                             {s: rec.true_tensions(s)[k3] for s in est.tensions},
-                             float(rec.time[k3]), conv.name, out / "estimated_distribution.png",
-                             sensors={s: m["sensors"] for s, m in est.metadata["sides"].items()})
-    click.echo(f"wrote {path}")
-    path = plot_monitored(rec, est, n // 2, out / "monitored_tension.png", fault_time_s=3.01)
+    pos = conv.contact_point_positions_m
+    path = save_figure(instant_figure(conv, rec, est, k3, conv.name, estimate_sigmas(est)),
+                       out / "estimated_distribution.png")
     click.echo(f"wrote {path}")
 
     click.echo("== 4. fault detection: calibrated detector on the demo recording")
@@ -94,6 +98,17 @@ def cmd_demo(conveyor: str, out_dir: str) -> None:
     if not res.alarms:
         click.echo("no alarm")
     click.echo(f"wrote {write_alarms(res.alarms, out / 'alarms.jsonl')}")
-    path = plot_monitored(rec, est, n // 2, out / "monitored_tension.png", fault_time_s=3.01,
-                          alarm_time_s=res.alarms[0].time if res.alarms else None)
-    click.echo(f"wrote {path} (alarm marked)")
+    first = res.alarms[0] if res.alarms else None
+    path = plot_monitored(rec, est, monitored_point(first, n), out / "monitored_tension.png",
+                          fault_time_s=3.01, alarm_time_s=first.time if first else None,
+                          positions_m=pos)
+    click.echo(f"wrote {path} (at the alarm's point)")
+
+    click.echo("== 5. the report: one HTML file with the tension map, distributions, alarms, "
+               "validation and drive signals")
+    report = build_report(conv, rec, est, [a.as_json() for a in res.alarms],
+                          name="demo_recording.parquet",
+                          alarm_source="Alarms found by the detector calibrated on nominal "
+                                       "simulations of the description (step 4).")
+    paths = write_report(report, out / "report.html")
+    click.echo(f"wrote {paths[0]} and {len(paths) - 1} PNG file(s)")

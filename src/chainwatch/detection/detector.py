@@ -150,6 +150,9 @@ class DetectionResult:
     info : ``masked`` ("side:point" -> first sample treated missing, of each dropped
         sensor), ``low_tension`` (:func:`~.classify.low_tension_spans`, in the recording's own
         time).
+    tensions : per side, (T, n) estimated tension at every contact point 1..n (N), of which
+        ``monitored`` is column ``monitored_point``; a plot of the tension at an alarm's point
+        reads it here.
     """
 
     alarms: list[Alarm]
@@ -160,6 +163,7 @@ class DetectionResult:
     monitored_point: int
     arm_index: int
     info: dict[str, Any] = field(default_factory=dict)
+    tensions: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class Detector:
@@ -917,7 +921,8 @@ class Detector:
                               self.monitored_point, k_arm,
                               {"masked": {f"{s}:{p}": int(k) for (s, p), k in
                                           stream.masked.items()},
-                               "low_tension": low})
+                               "low_tension": low},
+                              {s: tensions[s] for s in self.sides})
         return _in_own_time(res, own, start)
 
     def _check_runnable(self) -> None:
@@ -1066,7 +1071,8 @@ class Detector:
         res = DetectionResult(alarms, time, ge_all, gc_all, monitored, self.monitored_point,
                               k_arm, {"masked": {f"{s}:{p}": int(k) for (s, p), k in
                                                  masked.items()},
-                                      "low_tension": low})
+                                      "low_tension": low},
+                              {s: res[s].tensions for s in self.sides})
         return _in_own_time(res, own, start)
 
     def _health_events(self, rec: Recording, k_arm: int) -> list[dict[str, Any]]:

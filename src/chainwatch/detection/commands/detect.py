@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import click
-import numpy as np
 
 from chainwatch.checks import read_screened
 from chainwatch.conveyor import load_conveyor
@@ -25,7 +25,7 @@ from chainwatch.detection.service import (
     prepare_detector,
 )
 from chainwatch.fileio import check_command, check_suffix, existing_file
-from chainwatch.plots import plot_monitored
+from chainwatch.plots import monitored_point, plot_monitored
 from chainwatch.recording import recording_inputs
 
 __all__ = ["cmd_detect", "plot_detection"]
@@ -82,21 +82,18 @@ def cmd_detect(conveyor: str, recording: str, calibration: str | None,
     path = write_alarms(alarms, out)
     click.echo(f"wrote {path} ({len(alarms)} alarm(s))")
     if plot_path:
-        p = plot_detection(rec, res, plot_path)
+        p = plot_detection(rec, res, plot_path, conv.contact_point_positions_m)
         click.echo(f"wrote {p}")
 
 
-def plot_detection(rec, res, path) -> Path:
-    """Monitored tension (estimated and true, both chains) with the first alarm marked."""
-    class _Est:
-        pass
-
-    est = _Est()
-    est.time = res.time
-    est.tensions = {s: np.repeat(v[:, None], res.monitored_point, axis=1)
-                    for s, v in res.monitored.items()}
+def plot_detection(rec, res, path, positions_m=None) -> Path:
+    """The estimated (and true) tension of both chains at the first alarm's point (n/2
+    without an alarm, :func:`~chainwatch.plots.monitored_point`) over time, with the fault's
+    time (from the recording's scenario, where it has one) and the alarm's marked;
+    ``positions_m``: the (n,) positions (m) of the contact points, for the title."""
     first = next(iter(res.alarms), None)
     faults = rec.metadata.get("scenario", {}).get("faults", [])
     t_f = faults[0]["time_s"] if faults else None
-    return plot_monitored(rec, est, res.monitored_point, path, fault_time_s=t_f,
-                          alarm_time_s=first.time if first else None)
+    est = SimpleNamespace(time=res.time, tensions=res.tensions)
+    return plot_monitored(rec, est, monitored_point(first, rec.n), path, fault_time_s=t_f,
+                          alarm_time_s=first.time if first else None, positions_m=positions_m)
