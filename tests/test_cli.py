@@ -73,3 +73,8 @@ def test_demo_writes_plot(tmp_path):
     assert "jam test on: a x2.0 jam is physically detectable" in res.output, res.output
     png = tmp_path / "steady_tension.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # and its report: one page holding the figures, a row per alarm it found
+    page = (tmp_path / "report.html").read_text()
+    alarms = (tmp_path / "alarms.jsonl").read_text().splitlines()
+    assert page.count('<tr class="alarm-row">') == len(alarms)
+    assert page.count("data:image/png;base64,") == len(list(tmp_path.glob("report_*.png"))) >= 4

@@ -13,7 +13,8 @@ PROBE = """
 import sys
 from click.testing import CliRunner
 from chainwatch.cli import cli
-for args in (["--help"], ["estimate", "--help"], ["detect", "--help"], ["simulate", "--help"]):
+for args in (["--help"], ["estimate", "--help"], ["detect", "--help"], ["simulate", "--help"],
+             ["report", "--help"]):
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 0, (args, res.output)
 print(",".join(sorted(m for m in {HEAVY} if m in sys.modules)))
