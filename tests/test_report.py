@@ -56,31 +56,44 @@ NOISE_N = 400.0
 T_FAULT = 2.2
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """The tiny conveyor (12 points, sensors 2 and 6 on the left chain) and a 2 s recording of
-    it in steady running: truth the model's steady running tension (a drop of 8 kN at point
-    4 from T_FAULT on, a stand-in fault), readings the truth plus white noise, drive torques the
-    model's."""
-    d = tmp_path_factory.mktemp("tiny")
-    (d / "tiny.toml").write_text(TINY_TOML)
-    conv = load_conveyor(str(d / "tiny.toml"))
-    rate, dur = 500.0, 3.0
-    t = np.arange(int(rate * dur)) / rate
+def steady_recording(conv, duration_s: float, seed: int, *, drop_at_s: float | None = None,
+                     bias_at_s: float | None = None, rate_hz: float = 500.0) -> Recording:
+    """A recording of ``conv`` in steady running (its left sensors): truth the model's steady
+    running tension, readings the truth plus white noise (``NOISE_N``), drive torques the
+    model's and speeds the described, with small white noise.  ``drop_at_s``: from then on the
+    truth 8 kN lower at point 4 (a stand-in fault no sensor sees); ``bias_at_s``: from then on
+    the second sensor reads 6 kN high (a sensor fault)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(rate_hz * duration_s)) / rate_hz
     truth = np.tile(steady_running_tension(conv), (t.size, 1))
-    truth[t >= T_FAULT, 3] -= 8e3
+    if drop_at_s is not None:
+        truth[t >= drop_at_s, 3] -= 8e3
     pts = list(conv.spec.sensors.left)
-    rng = np.random.default_rng(7)
     meas = truth[:, [p - 1 for p in pts]] + rng.normal(0.0, NOISE_N, (t.size, len(pts)))
+    if bias_at_s is not None:
+        meas[t >= bias_at_s, 1] += 6e3
     tq = steady_running_torques(conv)
     w = conv.spec.drives.head.speed_rad_s
-    drive = {"torque_head": np.full(t.size, tq[0]), "torque_tail": np.full(t.size, tq[1]),
-             "speed_head": np.full(t.size, w), "speed_tail": np.full(t.size, w)}
+    drive = {"torque_head": tq[0] + rng.normal(0.0, 20.0, t.size),
+             "torque_tail": tq[1] + rng.normal(0.0, 20.0, t.size),
+             "speed_head": w + rng.normal(0.0, 0.01, t.size),
+             "speed_tail": w + rng.normal(0.0, 0.01, t.size)}
     true = {"left": truth}
     if conv.spec.num_chains == 2:
         true["right"] = truth.copy()
-    rec = Recording(t, drive, {"left": pts}, {"left": meas}, true,
-                    {"rate_hz": rate, "conveyor_name": conv.name})
+    return Recording(t, drive, {"left": pts}, {"left": meas}, true,
+                     {"rate_hz": rate_hz, "conveyor_name": conv.name})
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """The tiny conveyor (12 points, two chains, sensors 2 and 6 on the left chain) and a 3 s
+    recording of it in steady running with a stand-in fault at ``T_FAULT``
+    (:func:`steady_recording`), its estimates."""
+    d = tmp_path_factory.mktemp("tiny")
+    (d / "tiny.toml").write_text(TINY_TOML)
+    conv = load_conveyor(str(d / "tiny.toml"))
+    rec = steady_recording(conv, 3.0, 7, drop_at_s=T_FAULT)
     path = write_recording(rec, d / "rec.parquet")
     est = estimate_recording(conv, rec)
     return SimpleNamespace(dir=d, conv=conv, rec=rec, est=est, path=path,
@@ -444,3 +457,41 @@ def test_report_opens_offline_in_a_headless_browser(written, tmp_path_factory):
         assert im["shown_w"] > 100 and im["shown_h"] > 100 and im["visible"], im
     assert rows == len(written.alarms)
     assert (shots / "report_full.png").stat().st_size > 10_000
+
+
+def test_without_alarm_file_the_report_shows_the_detector_s_alarms(tmp_path, monkeypatch):
+    """A single-chain tiny conveyor calibrated (model bank) on two nominal recordings, a
+    recording with a sensor fault: the report's alarm rows are the alarms `detect` writes, and
+    `detect --plot` shows the tension at the alarm's point (the sensor's, 6)."""
+    toml = tmp_path / "tiny1.toml"
+    toml.write_text(TINY_TOML.replace("n_elements = 12", "n_elements = 12\nnum_chains = 1"))
+    conv = load_conveyor(str(toml))
+    nominal = [str(write_recording(steady_recording(conv, 10.0, 10 + i),
+                                   tmp_path / f"nominal{i}.parquet")) for i in range(2)]
+    faulty = str(write_recording(steady_recording(conv, 6.0, 5, bias_at_s=4.0),
+                                 tmp_path / "faulty.parquet"))
+    runner = CliRunner()
+    cal = str(tmp_path / "cal.json")
+    res = runner.invoke(cli, ["calibrate", str(toml), *nominal, "--out", cal,
+                              "--bank-source", "model"])
+    assert res.exit_code == 0, res.output
+    alarms_path = tmp_path / "alarms.jsonl"
+    caught = []
+    monkeypatch.setattr("chainwatch.plots.save_figure",
+                        lambda fig, path: caught.append(fig) or Path(path))
+    res = runner.invoke(cli, ["detect", str(toml), faulty, "--calibration", cal, "--out",
+                              str(alarms_path), "--no-baselines", "--plot",
+                              str(tmp_path / "p.png")])
+    assert res.exit_code == 0, res.output
+    assert "contact point 6 (" in caught[0].axes[0].get_title()
+    alarms = [json.loads(line) for line in alarms_path.read_text().splitlines()]
+    assert alarms and alarms[0]["type"] == "sensor" and alarms[0]["point"] == 6
+    out = tmp_path / "r.html"
+    res = runner.invoke(cli, ["report", str(toml), faulty, "--calibration", cal, "--out",
+                              str(out), "--no-validation"])
+    assert res.exit_code == 0, res.output
+    rows = _parse(out.read_text()).rows
+    assert len(rows) == len(alarms)
+    for row, a in zip(rows, alarms, strict=True):
+        assert float(row[1]) == pytest.approx(a["time"], abs=5e-4)
+        assert (row[4].split()[0], row[5], row[6]) == (a["type"], a["side"], str(a["point"]))
