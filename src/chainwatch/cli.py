@@ -121,8 +121,9 @@ def demo(**params: Any) -> None:
 @click.option("--i0", type=int, default=1, show_default=True,
               help="Elements lumped per group (1 = full observer; the paper's I0).")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
-              help="Also plot the estimated distribution at the last sample (and the truth "
-                   "when the recording has it) to this PNG.")
+              help="Also plot the estimated distribution at the last sample with its +-2 "
+                   "sigma band, the sensors' readings and the truth (when the recording has "
+                   "it) to this PNG.")
 @click.option("--allow-other-conveyor", is_flag=True,
               help="Use CONVEYOR even if the recording was made on another description "
                    "(e.g. one fitted to this face); a warning says so.")

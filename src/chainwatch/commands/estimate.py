@@ -16,9 +16,10 @@ from chainwatch.fileio import (
     check_suffix,
     existing_file,
 )
-from chainwatch.plots import plot_distribution
+from chainwatch.plots import save_figure
 from chainwatch.points import parse_layout
 from chainwatch.recording import recording_inputs, sidecar_path
+from chainwatch.report import estimate_sigmas, instant_figure
 from chainwatch.tdea import estimate_recording, write_estimates
 
 __all__ = ["cmd_estimate"]
@@ -46,8 +47,5 @@ def cmd_estimate(conveyor: str, recording: str, sensors: tuple[str, ...], out: s
         )
     click.echo(f"wrote {path} ({est.time.size} samples x {conv.n} points per side)")
     if plot_path:
-        truth = {s: rec.true_tensions(s)[-1] for s in est.tensions if s in rec.true_tension}
-        p = plot_distribution({s: a[-1] for s, a in est.tensions.items()}, truth,
-                              float(est.time[-1]), conv.name, plot_path,
-                              sensors={s: m["sensors"] for s, m in est.metadata["sides"].items()})
-        click.echo(f"wrote {p}")
+        fig = instant_figure(conv, rec, est, est.time.size - 1, conv.name, estimate_sigmas(est))
+        click.echo(f"wrote {save_figure(fig, plot_path)}")
