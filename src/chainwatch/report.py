@@ -457,7 +457,8 @@ def _page(conveyor: Conveyor, rec: Recording, est: Estimates, alarms: Sequence[d
 <style>{_CSS}</style></head>
 <body><header><h1>chainwatch report: {_e(conveyor.name)}</h1>
 <p>Recording {_e(name)}: {duration:.2f} s at {rec.rate_hz:.0f} Hz, {rec.n} contact points per
-chain, {rec.num_chains} chain(s), loop {conveyor.loop_length_m:.1f} m; sensors {_e(sens)}.</p>
+chain, {rec.num_chains} chain(s) ({_e(", ".join(est.tensions))} estimated), loop
+{conveyor.loop_length_m:.1f} m; sensors {_e(sens)}.</p>
 <p>Made {made} by chainwatch {_e(ver)}.</p></header>
 <main>
 <section id="summary"><h2>Summary</h2>{status}
