@@ -73,6 +73,7 @@ __all__ = [
     "StoredAlarm",
     "alarm_id",
     "is_postgres",
+    "parse_utc",
 ]
 
 #: Version of the tables' layout, kept in ``cw_meta``; a store of another version is refused.
@@ -199,7 +200,7 @@ def parse_utc(text: str | datetime, *, field: str = "since") -> str:
         return _utc_text(text)
     try:
         return _utc_text(datetime.fromisoformat(str(text).strip()))
-    except ValueError:
+    except (ValueError, OverflowError):  # not a time; a time out of datetime's range in UTC
         raise ConfigError(f"{field} {text!r}: not an ISO-8601 time (e.g. 2024-05-01, "
                           "2024-05-01T04:00:00Z or 2024-05-01T06:00:00+02:00)") from None
 
@@ -292,12 +293,11 @@ class StoredAlarm:
         return Alarm(**self.alarm).line().removeprefix("ALARM ")
 
     def line(self) -> str:
-        """Readable one-line form: id, state, conveyor, the alarm's own line and the distance
-        from the tail."""
-        text = self.summary()
+        """Readable one-line form: id, state, conveyor, the distance from the tail and the
+        alarm's own line."""
         where = "" if self.tail_distance_m is None else (
             f", {self.tail_distance_m:.1f} m from the tail")
-        return f"{self.alarm_id}  {self.state:<12}  {self.conveyor}  {text}{where}"
+        return f"{self.alarm_id}  {self.state:<12}  {self.conveyor}{where}: {self.summary()}"
 
     def history(self) -> list[tuple[str, str, str, str | None]]:
         """The life cycle so far: (state, when, who, note) of each change, oldest first."""
