@@ -25,6 +25,8 @@ PACKAGE = "chainwatch"
 #: reason.  The core install has every dependency the package imports today, so none.
 OPTIONAL_EXTRA_LOADERS: dict[tuple[str, str], str] = {
     ("chainwatch.monitor.service", "chainwatch.monitor.broker"): "amqtt, of the [live] extra",
+    ("chainwatch.monitor.service", "chainwatch.monitor.dashboard"):
+        "starlette and uvicorn, of the [live] extra",
     ("chainwatch.monitor.service", "chainwatch.monitor.metrics"):
         "prometheus-client, of the [live] extra",
     ("chainwatch.monitor.service", "chainwatch.monitor.mqtt"): "paho-mqtt, of the [live] extra",

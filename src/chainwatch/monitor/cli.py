@@ -17,6 +17,9 @@ __all__ = ["monitor_cmd", "replay_cmd"]
 @click.option("--store", default=None, metavar="PATH_OR_URL",
               help="Alarm store over the configuration's [monitor] store (a SQLite file or a "
                    "postgresql:// URL).")
+@click.option("--http", default=None, metavar="HOST:PORT",
+              help="Serve the dashboard here (over the configuration's [monitor] http), e.g. "
+                   "127.0.0.1:8080.")
 @click.option("--run-s", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Stop after this many seconds (default: until interrupted).")
 @click.option("--log-level", type=click.Choice(["debug", "info", "warning", "error"]),

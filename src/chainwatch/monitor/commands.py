@@ -33,15 +33,21 @@ def _logging(level: str) -> None:
                         format="%(asctime)s %(levelname)s %(message)s")
 
 
-def cmd_monitor(config: str | None, store: str | None, run_s: float | None,
+def cmd_monitor(config: str | None, store: str | None, http: str | None, run_s: float | None,
                 log_level: str) -> None:
     """Watch the conveyors of CONFIG live."""
     _logging(log_level)
     cfg = load_monitor_config(config) if config else config_from_dict(
         DEFAULT_CONFIG, base_dir=Path.cwd(), where="default monitor config")
+    if http:
+        data = cfg.model_dump(exclude={"base_dir"})
+        data["monitor"]["http"] = http
+        cfg = config_from_dict(data, base_dir=cfg.base_dir, where="--http")
     target = store or cfg.path(cfg.monitor.store)
     click.echo(f"monitor {cfg.monitor.name}: {len(cfg.conveyor)} conveyor(s), store {target}, "
-               f"broker {cfg.mqtt.url}", err=True)
+               f"broker {cfg.mqtt.url}"
+               + (f", dashboard http://{cfg.monitor.http}/" if cfg.monitor.http else ""),
+               err=True)
     with AlarmStore(target) as st:
         mon = Monitor(cfg, st)
         signal.signal(signal.SIGTERM, lambda *a: mon.stop())

@@ -11,6 +11,7 @@
     reorder_frames = 4                 # frames held to put late ones back in order
     member_timeout_s = 5.0             # a fleet member not heard from this long is gone
     metrics_port = 9108                # Prometheus metrics on http://host:port/metrics (0: off)
+    http = "127.0.0.1:8080"            # the dashboard (chainwatch.monitor.dashboard); default off
 
     [mqtt]
     url = "mqtt://127.0.0.1:1883"     # or "embedded": a broker inside the monitor, MQTT
@@ -66,6 +67,7 @@ class MonitorSection(BaseModel):
     member_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 5.0
     metrics_port: Annotated[int, Field(ge=0, le=65535)] = 0
     metrics_host: str = "127.0.0.1"
+    http: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.:-]+:[0-9]{1,5}$")] | None = None
 
 
 class MqttSection(BaseModel):

@@ -125,6 +125,9 @@ class ConveyorRunner:
         self.state: dict[str, Any] = {"conveyor": conveyor_id, "state": "waiting"}
         self.last_arrival: float | None = None
         self.last_sample_unix: float | None = None
+        #: the last sample's drive values (N m, rad/s) and sensor readings (N) per side
+        self.last_drive: dict[str, float | None] = {}
+        self.last_measured: dict[str, list[float | None]] = {}
         self.errors: list[str] = []
         self._logged: dict[str, tuple[float | None, int]] = {}
         cols = {c: i for i, c in enumerate(self.channels)}
@@ -239,6 +242,8 @@ class ConveyorRunner:
             return 0
         seg.samples += f.k
         self.last_sample_unix = f.t_end
+        self.last_drive = {c: _num(drive[c][-1]) for c in DRIVE_COLUMNS}
+        self.last_measured = {s: [_num(x) for x in y[-1]] for s, y in tensions.items()}
         for a in alarms:
             self._alarm(a, seg.epoch0)
         if self.state["state"] == "arming" and seg.stream.armed:
@@ -299,6 +304,10 @@ class ConveyorRunner:
     def close(self) -> None:
         """End the current segment (the alarms the end of the data decides are raised)."""
         self._end_segment()
+
+
+def _num(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def _held(x: np.ndarray) -> np.ndarray:

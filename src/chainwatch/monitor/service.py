@@ -113,10 +113,12 @@ class Monitor:
     cfg : the configuration.
     store : an alarm store (:mod:`chainwatch.monitor.store`).
     detectors : conveyor id -> calibrated detector (default: :func:`build_detector`).
+    replay_paused : the replay sources wait for :meth:`resume_replays` (a demonstration or a
+        test starts them when its viewer is ready).
     """
 
-    def __init__(self, cfg: MonitorConfig, store: Any, detectors: dict[str, Any] | None = None
-                 ) -> None:
+    def __init__(self, cfg: MonitorConfig, store: Any, detectors: dict[str, Any] | None = None,
+                 *, replay_paused: bool = False) -> None:
         self.cfg = cfg
         self.store = store
         self.prefix = cfg.mqtt.topic_prefix
@@ -141,6 +143,12 @@ class Monitor:
             f.id for f in cfg.conveyor if f.source == "mqtt"}
         self.metrics = None
         self.broker = None
+        self.dashboard = None
+        self._replay_go = threading.Event()
+        if not replay_paused:
+            self._replay_go.set()
+        #: Unix time each replay source started publishing
+        self.replay_started: dict[str, float] = {}
 
     def _runner(self, feed: ConveyorFeed) -> ConveyorRunner:
         """A fresh runner of ``feed``, knowing the alarms the store holds of it."""
@@ -152,6 +160,10 @@ class Monitor:
             on_alarm=lambda a, k, m, cid=feed.id: self._alarm(cid, a, k, m),
             on_state=lambda rec, cid=feed.id: self._state(cid, rec),
             on_tension=lambda rec, cid=feed.id: self._out(cid, "tension", rec, qos=0))
+
+    def _show(self, conveyor_id: str, kind: str, record: dict[str, Any]) -> None:
+        if self.dashboard is not None:
+            self.dashboard.publish(conveyor_id, kind, record)
 
     # ------------------------------------------------------------------ topics
     def topic(self, conveyor_id: str, kind: str) -> str:
@@ -196,6 +208,8 @@ class Monitor:
     # ------------------------------------------------------------------ outputs
     def _out(self, conveyor_id: str, kind: str, record: dict[str, Any], *, qos: int = 0,
              retain: bool = False) -> None:
+        if kind == "tension":
+            self._show(conveyor_id, kind, record)
         if self.link is not None:
             self.link.publish(self.topic(conveyor_id, kind), strict_json(record).encode(),
                               qos=qos, retain=retain)
@@ -206,6 +220,7 @@ class Monitor:
                              tail_distance_m=metres, by=self.cfg.monitor.name)
         if ins.new:
             self.stats.alarms += 1
+            self._show(conveyor_id, "alarm", {"id": ins.alarm_id, **alarm.as_json()})
             log.warning("%s: %s (%s)", conveyor_id, alarm.line(), ins.alarm_id)
         self._flush_outbox()
         return ins.alarm_id
@@ -223,6 +238,7 @@ class Monitor:
                 r.unlatch()
 
     def _state(self, conveyor_id: str, record: dict[str, Any]) -> None:
+        self._show(conveyor_id, "state", record)
         self._out(conveyor_id, "state", {**record, "counts": dict(
             self.runners[conveyor_id].counts) if conveyor_id in self.runners else {}},
             qos=1, retain=True)
@@ -276,7 +292,11 @@ class Monitor:
         runner = self.runners[feed.id]
 
         def go() -> None:
+            while not self._replay_go.wait(0.1):
+                if self.stop_event.is_set():
+                    return
             t_start = time.time()
+            self.replay_started[feed.id] = t_start
             first = None
             for f in replay_frames(self.cfg.path(feed.recording or ""), runner.det.sensors,
                                    runner.channels, start_unix=t_start):
@@ -298,11 +318,16 @@ class Monitor:
         cfg = self.cfg
         try:  # the [live] extra
             from chainwatch.monitor.broker import EmbeddedBroker
+            from chainwatch.monitor.dashboard import Dashboard
             from chainwatch.monitor.metrics import MonitorMetrics
             from chainwatch.monitor.mqtt import MqttLink
         except ImportError as exc:
             raise ConfigError(f"the live monitor needs {exc.name}, not installed: pip install "
                               "'chainwatch[live]'") from None
+        if cfg.monitor.http:
+            host, _, port = cfg.monitor.http.rpartition(":")
+            self.dashboard = Dashboard(self, host, int(port)).start()
+            log.info("dashboard on http://%s/", cfg.monitor.http)
         if cfg.monitor.metrics_port:
             self.metrics = MonitorMetrics(self, cfg.monitor.metrics_host, cfg.monitor.metrics_port)
         mq = cfg.mqtt
@@ -388,6 +413,9 @@ class Monitor:
         for cid, r in self.runners.items():
             lag = None if r.last_sample_unix is None else now - r.last_sample_unix
             convs[cid] = {"state": r.state["state"], "lag_s": lag, "counts": dict(r.counts)}
+            self._show(cid, "health", {"lag_s": lag, "counts": dict(r.counts),
+                                       "errors": r.errors[-3:],
+                                       "source": self.cfg.feed(cid).source})
         rec = {"monitor": self.cfg.monitor.name, "group": self.cfg.mqtt.shared_group,
                "state": "online", "time_unix": now, "owned": sorted(self.owned),
                "uptime_s": now - self.stats.started, "samples": self.stats.samples,
@@ -400,6 +428,10 @@ class Monitor:
     def _offline(self) -> bytes:
         return strict_json({"monitor": self.cfg.monitor.name,
                             "group": self.cfg.mqtt.shared_group, "state": "offline"}).encode()
+
+    def resume_replays(self) -> None:
+        """Start the replay sources held by ``replay_paused``."""
+        self._replay_go.set()
 
     def stop(self) -> None:
         self.stop_event.set()
@@ -418,3 +450,5 @@ class Monitor:
             self.metrics.close()
         if self.broker is not None:
             self.broker.stop()
+        if self.dashboard is not None:
+            self.dashboard.close()
