@@ -28,8 +28,9 @@ OPTIONAL_EXTRA_LOADERS: dict[tuple[str, str], str] = {}
 #: The layers of the detection package, lowest first: a module imports only modules of its own
 #: layer or below (``chainwatch.detection`` itself, the package's lazy names, is left out).
 DETECTION_LAYERS = {
-    # residual streams, and the plain data every layer passes on (settings, alarms)
-    "residuals": 0, "streams": 0, "settings": 0, "alarms": 0,
+    # residual streams, and the plain data every layer passes on (settings, alarms); the
+    # compiled loops of the streamed run
+    "residuals": 0, "streams": 0, "settings": 0, "alarms": 0, "kernels": 0,
     # test statistics: the hypothesis bank's GLR fits, the baselines' rules
     "bank": 1, "baselines": 1,
     # classification and sensor health (the helpers; the decisions are the detector's)

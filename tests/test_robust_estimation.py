@@ -211,3 +211,31 @@ def test_estimate_command_prints_the_warnings_and_refuses_a_dead_side(lab_run, t
     assert r.exit_code == 2
     assert "error: left chain: no tension sensor delivered a sample" in r.output
     assert not (tmp_path / "d_est.parquet").exists()
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 300])
+def test_a_series_run_at_once_is_the_step_by_step_run_bit_for_bit(ring, chunk):
+    """Estimator.run over chunks of samples with a dropout of one sensor (one pattern, then
+    another), a reading refused by the gate and an inf: the innovations, tensions, final
+    state and counts of stepping each sample."""
+    comp, y, u, z0 = ring
+    yy = y.copy()
+    yy[50:120, 2] = np.nan  # a sensor out for a while
+    yy[90:95, 0] = np.nan  # a second one on top (another pattern)
+    yy[150, 1] = 1e12  # refused by the gate
+    yy[200, 3] = np.inf
+    out, ref = _stream(comp, yy, u, z0, GATE)
+    want_r = np.array([_stream(comp, yy[:k + 1], u[:k + 1], z0, GATE)[1].innovation
+                       for k in (49, 50, 92, 150, 200)])
+    est = Estimator(comp, z0=z0, gate_n=GATE)
+    innov = np.empty(yy.shape)
+    tens = np.empty(out.shape)
+    for a in range(0, yy.shape[0], chunk):
+        est.run(yy[a:a + chunk], u[a:a + chunk], innov[a:a + chunk], tens[a:a + chunk])
+    assert np.array_equal(tens, out)
+    assert np.array_equal(innov[[49, 50, 92, 150, 200]], want_r, equal_nan=True)
+    assert np.array_equal(est.state, ref.state)
+    assert est.skipped.tolist() == ref.skipped.tolist() == [5, 1, 70, 1]
+    assert est.gated.tolist() == ref.gated.tolist() == [0, 1, 0, 0]
+    with pytest.raises(DataError, match="finite"):
+        est.run(yy[:3], np.full((3, 2), np.nan), innov[:3])

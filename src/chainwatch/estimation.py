@@ -75,6 +75,7 @@ __all__ = ["EstimationResult", "Estimator", "compiled_observer", "estimate"]
 #: in lockstep and a remainder of fewer than this many series runs one by one (measured: 3
 #: series cost the same both ways, 4 ran 1.3x faster in lockstep).
 LOCKSTEP_MIN_SERIES = 4
+_NO_STATES = np.empty((0, 0))  # the kernels' ``states`` when the states are not kept
 
 
 @dataclass(frozen=True)
@@ -512,6 +513,7 @@ class Estimator:
         self._pre = (c.band, c.band_sched, c.o0, c.n, c.bdt, c.h_ptr, c.h_idx, c.h_val)
         self._mid = (c.e_idx, c.e_val, c.e_base, self._z)
         self._post = (self._r, self._xw)
+        self._lt1 = c.lt[None]  # the gains run() takes: every sensor present
 
     @property
     def compiled(self) -> CompiledObserver:
@@ -587,3 +589,93 @@ class Estimator:
             step_checked(*pre, gain_t, *self._mid, self._yc, u, out, *post, np.inf)
             self._r[missing] = np.nan
         return out
+
+    def run(self, y: np.ndarray, u: np.ndarray, innov: np.ndarray,
+            out: np.ndarray | None = None) -> None:
+        """Process T samples: what T calls of :meth:`step` do, in one compiled loop.
+
+        The samples go through the gated loop (:func:`chainwatch._kernels.run_gated`) with
+        every sensor present up to the first missing or refused reading; from there on with
+        the gain of the sensors present when the rest has one pattern of missing readings
+        (a sample with a reading refused by the gate, or other patterns, goes through
+        :meth:`step`), so the numbers are :meth:`step`'s, bit for bit.
+
+        Parameters
+        ----------
+        y : (T, q) array
+            Measurements (N; NaN or inf = missing).
+        u : (T, m) array
+            Inputs [T_h, T_t] (N m), each held over its sample; all finite (else DataError
+            before any sample is processed).
+        innov : (T, q) C-contiguous float64 array
+            Written with the innovations r[k] (N; NaN for missing and refused readings).
+        out : (T, n_out) C-contiguous float64 array, optional
+            Written with the estimated tensions (N); default not kept.
+        """
+        y = np.ascontiguousarray(y, dtype=float)
+        u = np.ascontiguousarray(u, dtype=float)
+        t_len = y.shape[0]
+        if y.shape != (t_len, self._q) or u.shape != (t_len, self._m) \
+                or innov.shape != (t_len, self._q) or not innov.flags.c_contiguous:
+            raise DataError(f"y, u, innov: expected ({t_len}, {self._q}), ({t_len}, "
+                            f"{self._m}), ({t_len}, {self._q}) (innov C-contiguous); got "
+                            f"{y.shape}, {u.shape}, {innov.shape}")
+        if t_len == 0:
+            return
+        if not np.isfinite(u).all():
+            raise DataError("u: inputs must be finite (got a non-finite value in sample "
+                            f"{int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])})")
+        ones, zeros, tens = self._work(t_len)
+        keep = None
+        if out is None or not (out.dtype == np.float64 and out.flags.c_contiguous
+                               and out.shape == tens.shape):
+            keep, out = out, tens
+        t = run_gated(*self._pre, self._lt1, zeros, *self._mid, y, ones, u, out, innov,
+                      _NO_STATES, self._xw, 0, self._gate)
+        if t < t_len:  # a missing or refused reading
+            self._run_missing(y[t:], u[t:], innov[t:], out[t:])
+        self._r[:] = innov[-1]
+        if keep is not None:
+            keep[...] = out
+
+    def _run_missing(self, y: np.ndarray, u: np.ndarray, innov: np.ndarray,
+                     out: np.ndarray) -> None:
+        """:meth:`run` of samples whose first has a missing or refused reading."""
+        c = self._c
+        t_len = y.shape[0]
+        missing = ~np.isfinite(y)
+        miss0 = missing[0]
+        if not (missing == miss0).all():
+            for t in range(t_len):  # several patterns of missing readings
+                self.step(y[t], u[t], out[t])
+                innov[t] = self._r
+            return
+        key = miss0.tobytes()
+        gain_t = self._gains_t.get(key) if miss0.any() else c.lt
+        if gain_t is None:
+            gain_t = pad_states(c.observer.subset_gain(~miss0).T, c.n)
+            self._gains_t[key] = gain_t
+        yk = np.where(missing, 0.0, y)
+        present = np.ascontiguousarray(~missing)
+        self.skipped += missing.sum(axis=0)
+        t = 0
+        while t < t_len:
+            t = run_gated(*self._pre, gain_t[None], self._work(t_len)[1], *self._mid, yk,
+                          present, u, out, innov, _NO_STATES, self._xw, t, self._gate)
+            if t < t_len:  # a reading refused: that sample as step takes it
+                self.skipped -= missing[t]
+                self.step(y[t], u[t], out[t])
+                innov[t] = self._r
+                t += 1
+        innov[:, miss0] = np.nan
+
+    def _work(self, t_len: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Work arrays of :meth:`run` for ``t_len`` samples (reused): every sensor present
+        (T, q), the gain index 0 (T,), tensions not kept (T, n_out)."""
+        work = getattr(self, "_run_work", None)
+        if work is None or work[0].shape[0] < t_len:
+            cap = max(t_len, 64)
+            work = (np.ones((cap, self._q), dtype=bool), np.zeros(cap, dtype=np.int64),
+                    np.empty((cap, self._out.shape[0])))
+            self._run_work = work
+        return work[0][:t_len], work[1][:t_len], work[2][:t_len]

@@ -53,7 +53,8 @@ from chainwatch.points import ring_distance, ring_offset
 
 __all__ = ["Bank", "GlrCorrelation", "GlrFit", "detectability",
            "glr_fit", "glr_fit_long", "jam_detectability", "load_bank", "location_resolvability",
-           "matched_filter", "severity_key", "side_resolvability", "signature_tail"]
+           "matched_filter", "severity_key", "side_resolvability", "signature_tail",
+           "window_glr"]
 
 BANK_VERSION = 3
 #: Template severities of the measured chain-fault signatures.
@@ -890,3 +891,12 @@ def matched_filter(bank: Bank, energy: float = 0.995, *, kind: str = "jam",
     r = min(int(np.searchsorted(cum, energy - 1e-12)) + 1, sv.size)
     a = u[:, :r] * sv[:r]
     return a, vt[:r].reshape(r, win, c), np.einsum("hr,hr->h", a, a)
+
+
+def window_glr(lag: np.ndarray, a: np.ndarray, vf: np.ndarray, energy: np.ndarray) -> np.ndarray:
+    """The filter statistic of windows of innovations ``lag`` (E, W C) (each window's rows
+    flattened): max over the hypotheses of max(0, s_h . window)^2 / |s_h|^2, with the
+    signatures in the low-rank form of :func:`matched_filter` (``a`` (H, r), ``vf`` (W C, r)
+    its bases flattened, ``energy`` (H,) |s_h|^2).  Returns (E,)."""
+    num = (lag @ vf) @ a.T
+    return (np.maximum(num, 0.0) ** 2 / energy).max(axis=1)

@@ -86,6 +86,7 @@ from chainwatch.detection.bank import (
     glr_fit_travelling_jam,
     matched_filter,
     signature_tail,
+    window_glr,
 )
 from chainwatch.detection.classify import (
     JAM_TESTS,
@@ -691,6 +692,29 @@ class Detector:
                 out[t_d[0] - t[0]:] = np.maximum(out[t_d[0] - t[0]:], b_d)
         return t, out
 
+    def matched(self, kind: str, window: int | None = None, bank: Bank | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The ``kind`` hypotheses of ``bank`` (default :attr:`bank`) as the filter statistics
+        take them (cached): ``(a, vf, energy)`` of the low-rank
+        :func:`~chainwatch.detection.bank.matched_filter` over ``window`` samples, ``vf``
+        (W C, r) its flattened bases, ``energy`` (H,) inf for a hypothesis without signature
+        in the span (its response not yet at any sensor: no GLR there, 0, not 0 / 0).  None
+        when there are no such hypotheses."""
+        caches = self.__dict__.setdefault("_filter_cache", {})
+        bank = self.bank if bank is None else bank
+        key = (kind, window)
+        hit = caches.get(key)
+        if hit is not None and hit[0] is bank:
+            return hit[1]
+        mf = None
+        if bank is not None and np.any(bank.kind == kind):
+            a, v, energy = matched_filter(bank, kind=kind, window=window)
+            energy = np.where(energy > 1e-12 * max(float(energy.max()), 1e-300), energy, np.inf)
+            r, win, c = v.shape
+            mf = (a, v.reshape(r, win * c).T, energy)
+        caches[key] = (bank, mf)
+        return mf
+
     def _filter_statistic(self, kind: str, window: int | None, stride: int, w: np.ndarray,
                           k0: int, scale: np.ndarray | None, bank: Bank | None = None
                           ) -> tuple[np.ndarray, np.ndarray]:
@@ -699,19 +723,11 @@ class Detector:
         :meth:`jam_statistic`); empty if stride is 0."""
         from numpy.lib.stride_tricks import sliding_window_view
 
-        caches = self.__dict__.setdefault("_filter_cache", {})
-        bank = self.bank if bank is None else bank
-        if bank is None or stride <= 0 or not np.any(bank.kind == kind):
+        mf = self.matched(kind, window, bank) if stride > 0 else None
+        if mf is None:
             return np.zeros(0, dtype=np.int64), np.zeros(0)
-        key = (kind, window)
-        if key not in caches or caches[key][0] is not bank:
-            caches[key] = (bank, matched_filter(bank, kind=kind, window=window))
-        a, v, energy = caches[key][1]
-        # a hypothesis without signature in the span (its response not yet at any sensor)
-        # has no GLR there: 0, not 0 / 0
-        energy = np.where(energy > 1e-12 * max(float(energy.max()), 1e-300), energy, np.inf)
-        r, win, c = v.shape
-        vf = v.reshape(r, win * c).T
+        win = window if window is not None else (self.bank if bank is None else bank).window
+        c = mf[1].shape[0] // win
         w0 = np.nan_to_num(w[k0:])
         if scale is not None:
             w0 = w0 / np.sqrt(scale[k0:])
@@ -722,9 +738,7 @@ class Detector:
         view = sliding_window_view(w0, (win, c))[::stride, 0]  # (len(ends), W, C)
         chunk = 2048
         for i in range(0, ends.size, chunk):
-            lag = view[i:i + chunk].reshape(-1, win * c)
-            num = (lag @ vf) @ a.T
-            out[i:i + chunk] = (np.maximum(num, 0.0) ** 2 / energy).max(axis=1)
+            out[i:i + chunk] = window_glr(view[i:i + chunk].reshape(-1, win * c), *mf)
         return ends + k0, out
 
     def statistics(self, w: np.ndarray, norm: dict[str, Any],

@@ -9,9 +9,9 @@ rounding).
 
 State, all of it bounded:
 
-- per chain side the observer's prior state (:func:`~chainwatch.estimation.estimate` continued
-  from it), with a snapshot every ``SNAPSHOT_EVERY`` samples to run it again from a dropped
-  sensor's onset;
+- per chain side the observer's prior state (an :class:`~chainwatch.estimation.Estimator`,
+  each push's samples through :meth:`~chainwatch.estimation.Estimator.run`), with a snapshot
+  every ``SNAPSHOT_EVERY`` samples to run it again from a dropped sensor's onset;
 - the drive residuals' running sums (:func:`~chainwatch.detection.streams.drive_stream`
   exactly: the same sequential sums);
 - the slow levels' filter outputs (the exponential average of :meth:`Detector.statistics`,
@@ -26,6 +26,11 @@ State, all of it bounded:
 An alarm is decided once its classification no longer needs data not yet arrived
 (:class:`Horizon`); until then the stream keeps the trigger and
 tries again on the next push.
+
+The per-sample recursions of a push (sensor health, drive residuals, raw streams, slow levels,
+standardisation, CUSUMs) run compiled (:mod:`.kernels`), the same operations in the same order
+as the batch run's arrays; the tests stop there at each sample at which one of them could
+decide, which is then looked at here.
 """
 
 from __future__ import annotations
@@ -35,14 +40,27 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 from scipy.signal import lfilter
 
 from chainwatch.detection.alarms import Alarm, iso_time
+from chainwatch.detection.bank import window_glr
 from chainwatch.detection.classify import JAM_TESTS
+from chainwatch.detection.kernels import (
+    LEVEL,
+    NOMINAL,
+    SCALED,
+    cusum_scan,
+    drive_residuals,
+    health_runs,
+    level_filter,
+    raw_streams,
+    standardised,
+)
 from chainwatch.detection.residuals import _whiten
 from chainwatch.detection.streams import DRIVE_GAP, DRIVE_REF
 from chainwatch.errors import ConfigError
-from chainwatch.estimation import Estimator, estimate
+from chainwatch.estimation import Estimator
 from chainwatch.recording import DRIVE_COLUMNS, Recording
 from chainwatch.tdea import outlier_gate_n
 
@@ -50,10 +68,10 @@ __all__ = ["JAM_TESTS", "DetectorStream", "Horizon", "recording_chunks"]
 
 #: Samples between the observer snapshots a dropped sensor's re-run starts from.
 SNAPSHOT_EVERY = 64
-#: At most this many new samples go through the observers one by one (more: as a series).
-STEP_MAX = 32
 #: Samples of room beyond the history before the buffers are shifted.
 ROOM = 1024
+_NO_DRIVE = np.zeros((0, 0))  # the drive residuals of a detector without them
+_NEVER = 2 ** 62  # a sample index no stream reaches
 #: The jam tests' names: over the jam span, and the long one.
 
 
@@ -214,8 +232,12 @@ class DetectorStream:
         self.c = det.n_channels
         self.has_drive = "drive_stream_sd" in norm
         self.n_streams = self.c + (4 if self.has_drive else 0)
-        self.cols = {s: [i for i, (sd, _) in enumerate(det.channels) if sd == s]
-                     for s in det.sides}
+        cols = {s: [i for i, (sd, _) in enumerate(det.channels) if sd == s] for s in det.sides}
+        # each side's channels (a slice where they are consecutive) and innovation projection
+        self.cols = {s: slice(c[0], c[-1] + 1) if c == list(range(c[0], c[-1] + 1)) else c
+                     for s, c in cols.items()}
+        self.proj = {s: None if det.innov_proj is None else det.innov_proj[np.ix_(c, c)]
+                     for s, c in cols.items()}
         self.gate = outlier_gate_n(det.conveyor)
         self.n_class = max(1, round(st.classify_s / det.dt))
         self.n_search = max(1, round(st.search_s / det.dt))
@@ -244,6 +266,19 @@ class DetectorStream:
         self.h_prev = np.full(self.c, np.nan)
         self.h_run = np.zeros((2, self.c), dtype=np.int64)  # missing, repeated
         self.h_found = np.zeros((2, self.c), dtype=bool)
+        self.h_need = np.array([det.windows.dropout, det.windows.flat - 1], dtype=np.int64)
+        self.h_hits = np.zeros((2 * self.c, 4), dtype=np.int64)
+        # the statistics' constants (Detector.statistics)
+        self.mu_e, self.sd_e = float(norm["energy_mean"]), float(norm["energy_sd"])
+        self.mu_c = np.asarray(norm["channel_mean"], dtype=float)[:self.n_streams]
+        self.sd_c = np.asarray(norm["channel_sd"], dtype=float)[:self.n_streams]
+        self.lim_e, self.lim_c = self.mu_e + 6 * self.sd_e, self.mu_c + 6 * self.sd_c
+        self.a_level = det.dt / max(st.adapt_s, det.dt)
+        self.mode = NOMINAL if st.adapt_s <= 0 else SCALED if st.adapt_scale else LEVEL
+        self.wts = np.ascontiguousarray(np.broadcast_to(det.channel_weight(norm),
+                                                        (self.n_streams,)), dtype=float)
+        self.drive_sd = (np.asarray(norm["drive_stream_sd"], dtype=float) if self.has_drive
+                         else None)
         self.health: list[dict[str, Any]] = []
         self.reported: set[int] = set()
         self.masked: dict[tuple[str, int], int] = {}
@@ -391,6 +426,8 @@ class DetectorStream:
             self.snaps[s][0] = np.asarray(setup.initial_state(z0), dtype=float)
 
     def _arming_indices(self, a: int, b: int) -> None:
+        if self.k_arm is not None and self.i0 is not None:
+            return
         t = self.buf("time", a, b)
         i0, k_arm = self.det.init_window(t)
         if self.i0 is None and i0 < t.size:
@@ -400,72 +437,60 @@ class DetectorStream:
 
     def _observe(self, side: str, k0: int) -> None:
         """Run ``side``'s observer from sample ``k0`` to the end, the dropped sensors missing
-        from their onsets, and whiten its innovations: a few new samples stepped one by one
-        (:class:`~chainwatch.estimation.Estimator`), else from the last snapshot at or before
-        ``k0`` through :func:`~chainwatch.estimation.estimate` (the same numbers)."""
+        from their onsets, and whiten its innovations: the new samples continued from where
+        the observer is (:meth:`~chainwatch.estimation.Estimator.run`), or, to run them again
+        (a dropped sensor's onset), from the last snapshot at or before ``k0``."""
         det, buf = self.det, self.buf
         obs = det.observers[side]
         snaps = self.snaps[side]
         est = self.est.get(side)
-        stepping = est is not None and est[1] == k0 and buf.end - k0 <= STEP_MAX
-        if stepping:
-            start = k0
+        if est is not None and est[1] == k0:
+            start, stepper = k0, est[0]
         else:
             before = [k for k in snaps if k <= k0]
             if not before:
                 raise ConfigError(f"stream: sample {k0} is no longer held; the stream's "
                                   "history is too short")
             start = max(before)
-        y_all = buf(f"y_{side}", start, buf.end) - self.offsets[side]
+            if est is None:
+                stepper = Estimator(obs.compiled, z0=snaps[start], gate_n=self.gate)
+            else:
+                stepper = est[0]
+                stepper.reset(snaps[start])
+        end = buf.end
+        y_all = buf(f"y_{side}", start, end) - self.offsets[side]
         for (sd, p), onset in self.masked.items():
             if sd == side:
                 y_all[max(onset - start, 0):, det.sensors[side].index(p)] = np.nan
-        u_all = buf(f"u_{side}", start, buf.end)
-        if stepping:
-            stepper = est[0]
-            n = buf.end - k0
-            innov = np.empty((n, y_all.shape[1]))
-            tens = np.empty((n, obs.setup.observer.n_outputs)) if self.record else None
-            out = np.empty(obs.setup.observer.n_outputs)
-            for i in range(n):
-                stepper.step(y_all[i], u_all[i], out)
-                innov[i] = stepper._r
-                if tens is not None:
-                    tens[i] = out
-                if (k0 + i + 1) % SNAPSHOT_EVERY == 0:
-                    snaps[k0 + i + 1] = stepper.state
-            self._whitened(side, k0, innov, tens)
-        else:
-            k = start
-            z = snaps[start]
-            while k < buf.end:
-                nxt = min(buf.end, (k // SNAPSHOT_EVERY + 1) * SNAPSHOT_EVERY)
-                res = estimate(obs.compiled, y_all[k - start:nxt - start],
-                               u_all[k - start:nxt - start], z0=z, gate_n=self.gate)
-                z = res.final_state
-                self._whitened(side, k, res.innovations, res.tensions)
-                if nxt % SNAPSHOT_EVERY == 0:
-                    snaps[nxt] = z
-                k = nxt
-            if est is None:
-                est = (Estimator(obs.compiled, z0=z, gate_n=self.gate), 0)
-            else:
-                est[0].reset(z)
-        self.est[side] = (est[0], buf.end)
-        if buf.off > 0:
-            last = max((k for k in snaps if k <= buf.off), default=None)
-            for key in [key for key in snaps if last is not None and key < last]:
+        u_all = buf(f"u_{side}", start, end)
+        innov = np.empty((end - start, y_all.shape[1]))
+        tens = np.empty((end - start, obs.setup.observer.n_outputs)) if self.record else None
+        k = start
+        while k < end:  # a snapshot at every multiple of SNAPSHOT_EVERY
+            nxt = min(end, (k // SNAPSHOT_EVERY + 1) * SNAPSHOT_EVERY)
+            i, j = k - start, nxt - start
+            stepper.run(y_all[i:j], u_all[i:j], innov[i:j], None if tens is None else tens[i:j])
+            if nxt % SNAPSHOT_EVERY == 0:
+                snaps[nxt] = stepper.state
+            k = nxt
+        self._whitened(side, start, innov, tens)
+        self.est[side] = (stepper, end)
+        if buf.off > 0 and min(snaps) < buf.off - SNAPSHOT_EVERY:
+            last = max(k for k in snaps if k <= buf.off)
+            for key in [key for key in snaps if key < last]:
                 del snaps[key]
 
     def _whitened(self, side: str, k: int, innovations: np.ndarray,
                   tensions: np.ndarray | None) -> None:
-        det = self.det
-        obs = det.observers[side]
-        cols = self.cols[side]
-        w, _ = _whiten(innovations, obs.s, obs.s_inv_sqrt)
-        if det.innov_proj is not None:
-            w = w @ det.innov_proj[np.ix_(cols, cols)]
-        self.buf("w", k, k + w.shape[0])[:, cols] = w
+        obs = self.det.observers[side]
+        if np.isnan(innovations).any():
+            w, _ = _whiten(innovations, obs.s, obs.s_inv_sqrt)
+        else:  # (what _whiten gives with no innovation missing)
+            w = innovations @ obs.s_inv_sqrt.T
+        proj = self.proj[side]
+        if proj is not None:
+            w = w @ proj
+        self.buf("w", k, k + w.shape[0])[:, self.cols[side]] = w
         if self.record and k >= self.tensions[side].n:
             self.tensions[side].put(k, tensions)
 
@@ -480,6 +505,16 @@ class DetectorStream:
         buf = self.buf
         d = buf("drive", a, b).copy()
         bad = ~np.isfinite(d)
+        if bad.any():
+            self._hold(d, bad)
+        else:
+            self.dlast[:] = d[-1]
+        drive_residuals(d, bad, buf.arrays["dcum"], a - buf.off, a, DRIVE_GAP, DRIVE_REF,
+                        self.drive_sd, buf.off, buf("drive_x", a, b))
+
+    def _hold(self, d: np.ndarray, bad: np.ndarray) -> None:
+        """The missing drive samples ``bad`` of ``d`` (n, 4) held at the last finite value
+        (before the first finite value, at that value), in place."""
         for j in np.flatnonzero(bad.any(axis=0)):
             fin = ~bad[:, j]
             last = np.maximum.accumulate(np.where(fin, np.arange(d.shape[0]), -1))
@@ -498,51 +533,20 @@ class DetectorStream:
             fin = np.flatnonzero(~bad[:, j])
             if fin.size:
                 self.dlast[j] = d[fin[-1], j]
-        prev = buf("dcum", a - 1, a)[0] if a > 0 else np.zeros(4)
-        buf("dcum", a, b)[:] = np.cumsum(np.vstack([prev[None], d]), axis=0)[1:]
-        # dcum[k] = the sum of samples 0..k, the batch's cumulative sum c[k + 1]
-        k = np.arange(a, b)
-        r1 = np.clip(k - DRIVE_GAP + 1, 0, None)
-        r0 = np.clip(r1 - DRIVE_REF, 0, None)
-        cnt = (r1 - r0)[:, None]
-        lo = max(int(r0.min()) - 1, buf.off)
-        cum = buf("dcum", lo, b)
-
-        def c_at(r: np.ndarray) -> np.ndarray:
-            out = np.zeros((r.size, 4))
-            pos = r > 0
-            out[pos] = cum[r[pos] - 1 - lo]
-            return out
-
-        ref = np.divide(c_at(r1) - c_at(r0), cnt, out=d.copy(), where=cnt > 0)
-        x = d - ref
-        x[bad] = 0.0
-        buf("drive_x", a, b)[:] = x / np.asarray(self.det.calibration.norm["drive_stream_sd"])
 
     def _levels(self, k0: int) -> None:
         """Squared streams, slow levels and standardised streams from sample ``k0`` to the end
         (:meth:`Detector.statistics`); the levels start at arming from the init window's mean
         (over the data from the first sample where there is no init window)."""
-        det, buf, st = self.det, self.buf, self.det.settings
+        buf = self.buf
         end = buf.end
-        c = self.c
-        w0 = np.nan_to_num(buf("w", k0, end))
-        buf("e", k0, end)[:] = ((w0 * w0).sum(axis=1) - c) / np.sqrt(2 * c)
-        ch = w0 * w0
-        if self.has_drive:
-            dx = buf("drive_x", k0, end)
-            ch = np.concatenate([ch, dx * dx], axis=1)
-        buf("ch", k0, end)[:] = ch
-        norm = det.calibration.norm
-        mu_e, sd_e = norm["energy_mean"], norm["energy_sd"]
-        mu_c = np.asarray(norm["channel_mean"])[:self.n_streams]
-        sd_c = np.asarray(norm["channel_sd"])[:self.n_streams]
-        adapt = st.adapt_s > 0
-        a = det.dt / max(st.adapt_s, det.dt)
-        lim = (mu_e + 6 * sd_e, mu_c + 6 * sd_c)
+        mu_e, mu_c, a = self.mu_e, self.mu_c, self.a_level
+        dx = buf("drive_x", k0, end) if self.has_drive else _NO_DRIVE
+        raw_streams(buf("w", k0, end), dx, buf("e", k0, end), buf("ch", k0, end))
+        adapt = self.mode != NOMINAL
         if self.k_arm is None or end <= self.k_arm:
             if adapt:  # the levels over the data (what counts where there is no init window)
-                self._filter(k0, end, mu_e, mu_c, lim, a)
+                self._filter(k0, end)
             return
         k_arm = self.k_arm
         i0 = self.i0 if self.i0 is not None else k_arm
@@ -555,8 +559,8 @@ class DetectorStream:
             k_std = buf.off + (1 if buf.off > 0 else 0)
             self.l0 = (float(mu_e), mu_c)
             if init_ok:
-                ce = np.minimum(buf("e", i0, k_arm), lim[0])
-                cc = np.minimum(buf("ch", i0, k_arm), lim[1])
+                ce = np.minimum(buf("e", i0, k_arm), self.lim_e)
+                cc = np.minimum(buf("ch", i0, k_arm), self.lim_c)
                 l0_e, l0_c = float(ce.mean()), cc.mean(axis=0)
                 self.l0 = (l0_e, l0_c)
                 ye = lfilter([a], [1, a - 1], np.full(k_arm, l0_e - mu_e),
@@ -567,48 +571,35 @@ class DetectorStream:
                 lo = max(buf.off, 0)
                 buf("ye", lo, k_arm)[:] = ye[lo:]
                 buf("yc", lo, k_arm)[:] = yc[lo:]
-                self._filter(k_arm, end, mu_e, mu_c, lim, a)
+                self._filter(k_arm, end)
             elif adapt:
-                self._filter(min(k0, k_arm), end, mu_e, mu_c, lim, a)
+                self._filter(min(k0, k_arm), end)
         elif adapt:
-            self._filter(k0, end, mu_e, mu_c, lim, a)
-        if adapt:
-            lvl_e = buf("ye", max(k_std - 1, 0), end - 1) + mu_e
-            lvl_c = buf("yc", max(k_std - 1, 0), end - 1) + mu_c
-            if k_std == 0:
-                lvl_e = np.concatenate([[self.l0[0]], lvl_e])
-                lvl_c = np.vstack([np.asarray(self.l0[1])[None], lvl_c])
+            self._filter(k0, end)
+        if k_std >= end:
+            return
+        if k_std == 0:
+            lvl_e0, lvl_c0 = self.l0[0], np.asarray(self.l0[1], dtype=float)
         else:
-            lvl_e, lvl_c = mu_e, mu_c
-        e, ch = buf("e", k_std, end), buf("ch", k_std, end)
-        if st.adapt_scale and adapt:
-            base_e = np.sqrt(2 * c)
-            r_e = np.clip((lvl_e * base_e + c) / (mu_e * base_e + c), 0.25, 4.0)
-            r_c = np.clip(lvl_c / np.maximum(mu_c, 1e-12), 0.25, 4.0)
-            buf("se", k_std, end)[:] = (e - lvl_e) / (sd_e * r_e)
-            buf("sc", k_std, end)[:] = (ch - lvl_c) / (sd_c * r_c)
-            buf("scale", k_std, end)[:] = r_c[:, :c]
-        else:
-            buf("se", k_std, end)[:] = (e - lvl_e) / sd_e
-            buf("sc", k_std, end)[:] = (ch - lvl_c) / sd_c
-            buf("scale", k_std, end)[:] = 1.0  # the jam test's innovations as they are
+            lvl_e0 = buf("ye", k_std - 1, k_std)[0] + mu_e
+            lvl_c0 = buf("yc", k_std - 1, k_std)[0] + mu_c
+        standardised(buf("e", k_std, end), buf("ch", k_std, end), lvl_e0, lvl_c0,
+                     buf("ye", k_std, end), buf("yc", k_std, end), mu_e, self.sd_e, mu_c,
+                     self.sd_c, self.c, self.mode, buf("se", k_std, end),
+                     buf("sc", k_std, end), buf("scale", k_std, end))
 
-    def _filter(self, k0: int, end: int, mu_e: float, mu_c: np.ndarray,
-                lim: tuple[float, np.ndarray], a: float) -> None:
+    def _filter(self, k0: int, end: int) -> None:
         """The levels' exponential average over the clipped streams of [k0, end), continued
         from its output at k0 - 1 (at sample 0 from the nominal mean)."""
         buf = self.buf
         if k0 >= end:
             return
         if k0 == 0:
-            zi_e, zi_c = [0.0], np.zeros((1, self.n_streams))
+            ye0, yc0 = 0.0, np.zeros(self.n_streams)
         else:
-            zi_e = [(1 - a) * float(buf("ye", k0 - 1, k0)[0])]
-            zi_c = ((1 - a) * buf("yc", k0 - 1, k0)[0])[None]
-        ce = np.minimum(buf("e", k0, end), lim[0])
-        cc = np.minimum(buf("ch", k0, end), lim[1])
-        buf("ye", k0, end)[:] = lfilter([a], [1, a - 1], ce - mu_e, zi=zi_e)[0]
-        buf("yc", k0, end)[:] = lfilter([a], [1, a - 1], cc - mu_c, axis=0, zi=zi_c)[0]
+            ye0, yc0 = buf("ye", k0 - 1, k0)[0], buf("yc", k0 - 1, k0)[0]
+        level_filter(buf("e", k0, end), buf("ch", k0, end), self.lim_e, self.lim_c, self.mu_e,
+                     self.mu_c, self.a_level, ye0, yc0, buf("ye", k0, end), buf("yc", k0, end))
 
     # ------------------------------------------------------------------ sensor health
     def _health(self, a: int, b: int) -> None:
@@ -616,26 +607,16 @@ class DetectorStream:
         armed sample of each channel's run of missing or repeated readings long enough)."""
         det, buf = self.det, self.buf
         y = np.concatenate([buf(f"y_{s}", a, b) for s in det.sides], axis=1)
-        nan = ~(np.abs(y) <= self.gate)
-        same = np.vstack([self.h_prev[None], y[:-1]]) == y
-        same &= ~nan
-        self.h_prev = y[-1].copy()
-        need = (det.windows.dropout, det.windows.flat - 1)
-        kinds = ("sensor-dropout", "sensor-stuck")
         k_first = max(a, self.k_arm) if self.k_arm is not None else b
-        for j, mask in enumerate((nan, same)):
-            run = _run_lengths(mask, self.h_run[j])
-            self.h_run[j] = run[-1]
-            if k_first >= b:
-                continue
-            hit = (run[k_first - a:] >= need[j]) & ~self.h_found[j]
-            for ch in np.flatnonzero(hit.any(axis=0)):
-                i = int(np.argmax(hit[:, ch])) + k_first - a
-                self.h_found[j, ch] = True
-                r = int(run[i, ch])
-                s, p = det.channels[ch]
-                self.health.append({"index": a + i, "onset_index": max(a + i - r + (j == 0), 0),
-                                    "side": s, "point": p, "kind": kinds[j], "run": r})
+        m = health_runs(y, self.gate, self.h_prev, self.h_run, self.h_found, self.h_need,
+                        k_first - a, self.h_hits)
+        if not m:
+            return
+        kinds = ("sensor-dropout", "sensor-stuck")
+        for i, ch, j, r in self.h_hits[:m].tolist():
+            s, p = det.channels[ch]
+            self.health.append({"index": a + i, "onset_index": max(a + i - r + (j == 0), 0),
+                                "side": s, "point": p, "kind": kinds[j], "run": r})
         # the batch run's order: by sample, then channel, then missing before repeated
         self.health.sort(key=lambda h: (h["index"], det.channels.index((h["side"], h["point"])),
                                         kinds.index(h["kind"])))
@@ -673,16 +654,19 @@ class DetectorStream:
         if ends.size == 0:
             return {}
         t1 = int(ends[0])
-        if short:
+        if short:  # the windows ending at the grid samples, as Detector._filter_statistic
+            mf = det.matched("jam", None, det.jam_bank)
+            if mf is None:
+                return {}
             s = t1 - span + 1
-            t, v = det._filter_statistic("jam", None, stride,
-                                         det._masked(buf("w", s, hi), self.masked), 0,
-                                         buf("scale", s, hi), bank=det.jam_bank)
-        else:
-            s = max(t1 - span + 1 - det.jam_baseline_need(), floor)
-            t, v = det._long_jam_statistic(det._masked(buf("w", s, hi), self.masked),
-                                           t1 - span + 1 - s, buf("scale", s, hi),
-                                           floor - s, span)
+            x = np.nan_to_num(det._masked(buf("w", s, hi), self.masked), copy=False)
+            x = x / np.sqrt(buf("scale", s, hi))
+            lag = np.ascontiguousarray(as_strided(
+                x, (ends.size, span * x.shape[1]), (stride * x.strides[0], x.strides[1])))
+            return dict(zip(ends.tolist(), window_glr(lag, *mf).tolist(), strict=True))
+        s = max(t1 - span + 1 - det.jam_baseline_need(), floor)
+        t, v = det._long_jam_statistic(det._masked(buf("w", s, hi), self.masked),
+                                       t1 - span + 1 - s, buf("scale", s, hi), floor - s, span)
         t = t + s
         keep = t >= t1
         return dict(zip(t[keep].tolist(), v[keep].tolist(), strict=True))
@@ -764,38 +748,47 @@ class DetectorStream:
         p0 = self.p
         rec_g = np.zeros((end - p0, 2))
         decided, n = self._scan_samples(p0, end, buf("se", p0, end), buf("sc", p0, end), jam,
-                                        det.channel_weight(cal.norm), rec_g)
+                                        rec_g)
         if self.record and n:
             self.ge_all.put(p0, rec_g[:n, 0])
             self.gc_all.put(p0, rec_g[:n, 1])
         return decided
 
     def _scan_samples(self, p0: int, end: int, se: np.ndarray, sc: np.ndarray, jam: list,
-                      wts: np.ndarray, rec_g: np.ndarray) -> tuple[bool, int]:
+                      rec_g: np.ndarray) -> tuple[bool, int]:
         """:meth:`_scan`'s loop over samples [p0, end): whether something was decided, and
-        how many samples it looked at (``rec_g``: their CUSUMs)."""
-        det, st = self.det, self.det.settings
+        how many samples it looked at (``rec_g``: their CUSUMs).  The CUSUMs run compiled
+        (:func:`~chainwatch.detection.kernels.cusum_scan`) up to a sample at which a test
+        could decide; that one is looked at here."""
+        det = self.det
         cal = det.calibration
         thr_e, thr_c = cal.energy.threshold, cal.channel.threshold
         stride = max(1, det.windows.jam_stride)
-        for i in range(end - p0):
-            k = p0 + i
-            step = se[i] - st.energy_drift
-            if not np.isnan(step):
-                self.g_e = max(0.0, self.g_e + step)
-            step_c = sc[i] - st.channel_drift
-            self.g_c = np.where(np.isnan(step_c), self.g_c, np.maximum(0.0, self.g_c + step_c))
-            gcm = self.g_c * wts
-            gc = float(gcm.max())
-            if self.g_e <= 0:
-                self.zero_e = k
-            if gc <= 0:
-                self.zero_c = k
-            self.p = k + 1
-            if self.record:
-                rec_g[i] = (self.g_e, gc)
-            if self.latched:
+        n = end - p0
+        fire = np.zeros(n, dtype=bool)
+        for name, _, vals, thr in jam:
+            if name in self.hit:
                 continue
+            for k, v in vals.items():
+                if (v - cal.norm["jam_base"] >= cal.jam.threshold if name == "jam"
+                        else v >= thr):
+                    fire[k - p0] = True
+        g = np.array([self.g_e])
+        zeros = np.array([self.zero_e, self.zero_c], dtype=np.int64)
+        i = 0
+        while i < n:
+            # one sample at a time while a hit waits for its trigger
+            waiting = self.best is not None and not self.latched
+            i, stopped = cusum_scan(se, sc, i, i + 1 if waiting else n, det.settings.energy_drift,
+                                    det.settings.channel_drift, self.wts, g, self.g_c, zeros,
+                                    p0, self.record, rec_g, thr_e, thr_c,
+                                    "energy" not in self.hit, "channel" not in self.hit,
+                                    not self.latched, fire, self._health_due())
+            self.g_e, self.zero_e, self.zero_c = float(g[0]), int(zeros[0]), int(zeros[1])
+            self.p = p0 + i
+            if not (stopped or waiting):
+                continue
+            k = p0 + i - 1
             cands = []
             for name, order, vals, thr in jam:
                 v = vals.get(k)
@@ -803,6 +796,8 @@ class DetectorStream:
                     if (v - cal.norm["jam_base"] >= cal.jam.threshold if name == "jam"
                             else v >= thr):
                         cands.append((k + stride, order, k, name, v, thr))
+            gcm = self.g_c * self.wts
+            gc = float(gcm.max())
             if self.g_e >= thr_e and "energy" not in self.hit:
                 cands.append((k, 2, k, "energy", self.g_e, thr_e))
             if gc >= thr_c and "channel" not in self.hit:
@@ -813,12 +808,11 @@ class DetectorStream:
                 if self.best is None or cand[:2] < self.best[:2]:
                     self.best = cand
             if self._health_wins(k):
-                return True, i + 1
+                return True, i
             b = self.best
             if b is not None and b[0] <= k + (1 if b[3] in JAM_TESTS else 0):
                 self._set_trigger()
-                return True, i + 1
-        n = end - p0
+                return True, i
         if self.closed and not self.latched:
             if self._health_wins(end - 1):
                 return True, n
@@ -826,6 +820,17 @@ class DetectorStream:
                 self._set_trigger()
                 return True, n
         return False, n
+
+    def _health_due(self) -> int:
+        """The first sample at which :meth:`_health_wins` may alarm a pending sensor health
+        event, as far as the event's sample goes (a large number if none is pending)."""
+        if self.latched:
+            return _NEVER
+        pend = [h["index"] for i, h in enumerate(self.health) if i not in self.reported
+                and (h["side"], h["point"]) not in self.masked]
+        if not pend:
+            return _NEVER
+        return -_NEVER if self.closed else min(pend) - 1
 
     def _set_trigger(self) -> None:
         """The earliest test hit becomes the trigger to classify (as the batch run sets its
@@ -908,10 +913,3 @@ class DetectorStream:
                 "channel_stat": self.gc_all.array(t_len),
                 "tensions": {s: g.array(t_len) for s, g in self.tensions.items()}}
 
-
-def _run_lengths(mask: np.ndarray, before: np.ndarray) -> np.ndarray:
-    """(n, C) length of the run of True ending at each sample of ``mask`` (n, C), the runs
-    ``before`` (C,) carried in from the samples before."""
-    i = np.arange(mask.shape[0])[:, None]
-    last = np.maximum.accumulate(np.where(mask, -1, i), axis=0)  # last False so far
-    return np.where(last >= 0, i - last, i + 1 + before)
