@@ -30,6 +30,10 @@ OPTIONAL_EXTRA_LOADERS: dict[tuple[str, str], str] = {
     ("chainwatch.monitor.service", "chainwatch.monitor.mqtt"): "paho-mqtt, of the [live] extra",
     ("chainwatch.monitor.commands", "chainwatch.monitor.replay"):
         "paho-mqtt, of the [live] extra",
+    ("chainwatch.monitor.service", "chainwatch.monitor.opcua"):
+        "asyncua, of the [live] extra (only for a conveyor whose source is 'opcua')",
+    ("chainwatch.monitor.commands", "chainwatch.monitor.opcua_server"):
+        "asyncua, of the [live] extra",
 }
 
 #: The layers of the detection package, lowest first: a module imports only modules of its own

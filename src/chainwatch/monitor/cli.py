@@ -33,8 +33,13 @@ def monitor_cmd(**params: Any) -> None:
 @click.argument("recording", type=click.Path(dir_okay=False))
 @click.option("--mqtt", "mqtt_url", default=None, metavar="URL",
               help="Broker to publish to [default: the embedded one, mqtt://127.0.0.1:18830].")
+@click.option("--opcua", "opcua_url", default=None, metavar="URL",
+              help="Serve the frames from an OPC UA server on this endpoint instead, "
+                   "opc.tcp://HOST:PORT (the nodes Chainwatch/<id>/Seq, T0, Dt, Channels, "
+                   "Values; see docs/opcua.md).")
 @click.option("--conveyor", "conveyor_id", default="cw-01", show_default=True,
-              help="Conveyor id (the topic <prefix>/<id>/frames).")
+              help="Conveyor id (the topic <prefix>/<id>/frames, the OPC UA object "
+                   "Chainwatch/<id>).")
 @click.option("--sensors", multiple=True, metavar="SPEC",
               help="Sensors per side to publish, as the monitor's configuration names them; "
                    "default every recorded sensor.")
@@ -50,4 +55,5 @@ def monitor_cmd(**params: Any) -> None:
 @click.option("--with-setpoint", is_flag=True,
               help="Also publish the recording's speed_setpoint channel.")
 def replay_cmd(**params: Any) -> None:
-    """Publish RECORDING frame by frame on MQTT as a face would (real time, or --speed x)."""
+    """Publish RECORDING frame by frame on MQTT as a face would, or serve it from an OPC UA
+    server as a PLC would (real time, or --speed x)."""

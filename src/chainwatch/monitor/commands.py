@@ -12,7 +12,12 @@ import click
 
 from chainwatch.detection.commands import sensors_from
 from chainwatch.errors import ConfigError
-from chainwatch.monitor.config import EMBEDDED_PORT, config_from_dict, load_monitor_config
+from chainwatch.monitor.config import (
+    EMBEDDED_PORT,
+    config_from_dict,
+    load_monitor_config,
+    opcua_host_port,
+)
 from chainwatch.monitor.runner import frame_channels
 from chainwatch.monitor.service import Monitor
 from chainwatch.monitor.store import AlarmStore
@@ -58,16 +63,24 @@ def cmd_monitor(config: str | None, store: str | None, run_s: float | None,
                f"frames {counts}", err=True)
 
 
-def cmd_replay(recording: str, mqtt_url: str | None, conveyor_id: str, sensors: tuple[str, ...],
-               speed: float, frame_ms: float, fmt: str, prefix: str, protocol: str | None,
-               with_setpoint: bool) -> None:
-    """Publish RECORDING frame by frame on MQTT."""
+def cmd_replay(recording: str, mqtt_url: str | None, opcua_url: str | None, conveyor_id: str,
+               sensors: tuple[str, ...], speed: float, frame_ms: float, fmt: str, prefix: str,
+               protocol: str | None, with_setpoint: bool) -> None:
+    """Publish RECORDING frame by frame on MQTT, or serve it on OPC UA."""
+    if mqtt_url is not None and opcua_url is not None:
+        raise ConfigError("--mqtt and --opcua: give one of them (a broker to publish to, or "
+                          "an endpoint to serve the frames on)")
+    if opcua_url is not None:
+        opcua_host_port(opcua_url, "--opcua")
     try:  # the [live] extra
-        from chainwatch.monitor.replay import replay_to_mqtt
+        if opcua_url is None:
+            from chainwatch.monitor.replay import replay_to_mqtt
+        else:
+            from chainwatch.monitor.opcua_server import replay_to_opcua
     except ImportError as exc:
         raise ConfigError(f"replay needs {exc.name}, not installed: pip install "
                           "'chainwatch[live]'") from None
-    url = mqtt_url or f"mqtt://127.0.0.1:{EMBEDDED_PORT}"
+    url = opcua_url or mqtt_url or f"mqtt://127.0.0.1:{EMBEDDED_PORT}"
     proto = protocol or ("3.1.1" if mqtt_url is None else "5")
     rec = read_recording(recording)
     n = rec.n
@@ -77,14 +90,20 @@ def cmd_replay(recording: str, mqtt_url: str | None, conveyor_id: str, sensors: 
                           "speed_setpoint column")
     channels = frame_channels(sens, with_setpoint)
     total = max(1, round(rec.time.size / max(1, round(frame_ms / 1000.0 * rec.rate_hz))))
+    where = (f"{prefix}/{conveyor_id}/frames" if opcua_url is None
+             else f"object Chainwatch/{conveyor_id}")
     click.echo(f"replay {recording}: {rec.time[-1] - rec.time[0]:.1f} s as {total} frames to "
-               f"{url} {prefix}/{conveyor_id}/frames at {speed:g} x", err=True)
+               f"{url} {where} at {speed:g} x", err=True)
 
     def progress(seq: int) -> None:
         if seq % max(1, total // 20) == 0:
             click.echo(f"  frame {seq + 1}/{total}", err=True)
 
-    sent = replay_to_mqtt(rec, url, conveyor_id, sens, channels, prefix=prefix,
-                          speed=speed, frame_s=frame_ms / 1000.0, fmt=fmt, protocol=proto,
-                          progress=progress)
+    if opcua_url is None:
+        sent = replay_to_mqtt(rec, url, conveyor_id, sens, channels, prefix=prefix,
+                              speed=speed, frame_s=frame_ms / 1000.0, fmt=fmt, protocol=proto,
+                              progress=progress)
+    else:
+        sent = replay_to_opcua(rec, url, conveyor_id, sens, channels, speed=speed,
+                               frame_s=frame_ms / 1000.0, progress=progress)
     click.echo(f"replay done: {sent} frames", err=True)

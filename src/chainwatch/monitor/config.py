@@ -24,7 +24,8 @@
     conveyor = "paper_lab"             # preset or TOML description
     calibration = "cal.json"           # optional; default the simulation-based start
     sensors = ["1,11,21", "right:1,11,21"]
-    source = "mqtt"                    # or "replay" (recording = ..., speed = ...)
+    source = "mqtt"                    # or "replay" (recording = ..., speed = ...), or
+                                       # "opcua" (opcua_url = "opc.tcp://plc:4840")
 
 Relative paths are read from the configuration file's folder.  Topics: frames in on
 ``<prefix>/<id>/frames``; out ``<prefix>/<id>/alarms`` (QoS 1), ``<prefix>/<id>/state``
@@ -43,12 +44,33 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from chainwatch.errors import ConfigError
 
-__all__ = ["ConveyorFeed", "MonitorConfig", "MonitorSection", "MqttSection", "load_monitor_config"]
+__all__ = ["ConveyorFeed", "MonitorConfig", "MonitorSection", "MqttSection", "load_monitor_config",
+           "opcua_host_port"]
 
 _ID = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 EMBEDDED = "embedded"
 #: Port of the embedded broker (``url = "embedded"``) on 127.0.0.1.
 EMBEDDED_PORT = 18830
+#: Port of an ``opc.tcp://`` URL without one (the OPC UA default).
+OPCUA_PORT = 4840
+
+
+def opcua_host_port(url: str, where: str = "opcua_url") -> tuple[str, int]:
+    """(host, port) of an ``opc.tcp://HOST[:PORT][/path]`` URL.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``where`` when ``url`` is not such a URL.
+    """
+    parts = urlsplit(url)
+    if parts.scheme != "opc.tcp" or not parts.hostname:
+        raise ConfigError(f"{where}: {url!r} is not opc.tcp://HOST[:PORT]")
+    try:
+        port = parts.port
+    except ValueError:
+        raise ConfigError(f"{where}: bad port in {url!r}") from None
+    return parts.hostname, port or OPCUA_PORT
 
 
 class MonitorSection(BaseModel):
@@ -195,4 +217,6 @@ def config_from_dict(data: dict, *, base_dir: Path = Path("."),
         if f.source == "opcua" and not f.opcua_url:
             raise ConfigError(f"{where}: conveyor[{i}].opcua_url: an opcua source needs the "
                               "server's opc.tcp:// URL")
+        if f.source == "opcua":
+            opcua_host_port(f.opcua_url, f"{where}: conveyor[{i}].opcua_url")
     return cfg

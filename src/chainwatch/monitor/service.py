@@ -1,10 +1,10 @@
 """``chainwatch monitor``: the long-running service over a fleet of conveyors.
 
 :class:`Monitor` wires the pieces: one :class:`~chainwatch.monitor.runner.ConveyorRunner` a
-conveyor, the sources (MQTT frames, a recording replayed), the alarm store and its outbox, the
-MQTT outputs and the Prometheus metrics.  One thread does all the detection (the network
-threads only queue what arrives), so the order of a conveyor's frames is the order they are
-processed in.
+conveyor, the sources (MQTT frames, a recording replayed, an OPC UA server), the alarm store
+and its outbox, the MQTT outputs and the Prometheus metrics.  One thread does all the
+detection (the network threads only queue what arrives), so the order of a conveyor's frames
+is the order they are processed in.
 
 Every alarm is written to the store first, with an outbox row in the same transaction; the
 outbox is published (QoS 1) while connected and a row is marked sent only when the broker
@@ -132,6 +132,7 @@ class Monitor:
                 on_tension=lambda rec, cid=feed.id: self._out(cid, "tension", rec, qos=0))
         self.metrics = None
         self.broker = None
+        self.opcua: dict[str, Any] = {}  # conveyor id -> its OPC UA source
 
     # ------------------------------------------------------------------ topics
     def topic(self, conveyor_id: str, kind: str) -> str:
@@ -272,6 +273,21 @@ class Monitor:
         for feed in cfg.conveyor:
             if feed.source == "replay":
                 self._replay_thread(feed)
+            elif feed.source == "opcua":
+                self._opcua_source(feed)
+
+    def _opcua_source(self, feed: ConveyorFeed) -> None:
+        """Start the OPC UA client of ``feed`` (:mod:`chainwatch.monitor.opcua`): its frames
+        queued as a replay's are."""
+        try:  # the [live] extra
+            from chainwatch.monitor.opcua import OpcuaSource
+        except ImportError as exc:
+            raise ConfigError(f"conveyor {feed.id!r}: source 'opcua' needs {exc.name}, not "
+                              "installed: pip install 'chainwatch[live]'") from None
+        self.opcua[feed.id] = OpcuaSource(
+            feed.opcua_url or "", feed.id, self.runners[feed.id].channels,
+            lambda f, cid=feed.id: self.inbox.put((cid, f, time.time(), None)),
+            stop_event=self.stop_event).start()
 
     def run(self, *, until: float | None = None) -> None:
         """Process what arrives until :meth:`stop` (or Unix time ``until``)."""
@@ -351,6 +367,8 @@ class Monitor:
         """Stop the sources and the connection (the conveyors' streams are not closed: live
         data has no end)."""
         self.stop_event.set()
+        for src in self.opcua.values():
+            src.stop()
         if self.link is not None:
             self._flush_outbox()
             self.link.stop()
