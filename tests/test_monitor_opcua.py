@@ -168,8 +168,10 @@ def test_server_restart_mid_stream_is_survived_and_its_frames_counted_as_one_gap
     assert counts["frames"] == total - len(dropped), dict(counts)
     assert counts["gaps"] == 1 and counts["gap_frames"] == len(dropped), dict(counts)
     assert counts["gap_samples"] == 20 * len(dropped)
-    # on subscribing again the server notifies the frame it still holds: taken once only
-    assert counts["duplicate"] == 1, dict(counts)
+    # on subscribing again the server notifies the frame it still holds: a duplicate, or the
+    # last frame before the restart if the old connection lost its notification (taken once
+    # either way: the frame count above)
+    assert counts["duplicate"] <= 1, dict(counts)
     assert run.mon.runners["cw-01"].state["state"] == "running"  # armed again after the gap
 
 
