@@ -89,7 +89,7 @@ def cmd_replay(recording: str, mqtt_url: str | None, opcua_url: str | None, conv
         raise ConfigError(f"{recording}: --with-setpoint, but the recording has no "
                           "speed_setpoint column")
     channels = frame_channels(sens, with_setpoint)
-    total = max(1, round(rec.time.size / max(1, round(frame_ms / 1000.0 * rec.rate_hz))))
+    total = -(-rec.time.size // max(1, round(frame_ms / 1000.0 * rec.rate_hz)))  # the last partial
     where = (f"{prefix}/{conveyor_id}/frames" if opcua_url is None
              else f"object Chainwatch/{conveyor_id}")
     click.echo(f"replay {recording}: {rec.time[-1] - rec.time[0]:.1f} s as {total} frames to "

@@ -98,7 +98,7 @@ class FrameAssembler:
     Attributes
     ----------
     counts : Counter of ``incomplete`` (parts given up: a newer frame came whole first) and
-        ``malformed`` (values not k x C, a non-finite ``T0``).
+        ``malformed`` (no SourceTimestamp, values not k x C, a non-finite ``T0``).
     """
 
     def __init__(self, served: tuple[str, ...], wanted: tuple[str, ...], dt: float) -> None:
@@ -115,6 +115,9 @@ class FrameAssembler:
 
     def take(self, name: str, value: object, stamp: object) -> Frame | None:
         """Take one notification of variable ``name``; return the frame it completes."""
+        if stamp is None:  # not a frame of this layout: its writes carry one SourceTimestamp
+            self.counts["malformed"] += 1
+            return None
         got = self.parts.setdefault(stamp, {})
         got[name] = value
         if len(got) < len(FRAME_VARIABLES):
@@ -228,8 +231,8 @@ class OpcuaSource:
             lost.set()
 
         client.connection_lost_callback = on_lost
-        await asyncio.wait_for(client.connect(), self.timeout)
         try:
+            await asyncio.wait_for(client.connect(), self.timeout)
             self.assembler, period_s, nodes = await self._layout(client)
             sub = await client.create_subscription(
                 max(5.0, min(1000.0, 1000.0 * period_s)), None,
@@ -270,7 +273,13 @@ class OpcuaSource:
         name = handles.get(ev.node.nodeid)
         if name is None:
             return
-        frame = self.assembler.take(name, ev.value, dv.SourceTimestamp)
+        asm = self.assembler
+        bad = asm.counts["malformed"]
+        frame = asm.take(name, ev.value, dv.SourceTimestamp)
+        if asm.counts["malformed"] > bad == 0:
+            log.warning("%s: %s: a notification of %s that makes no frame (no SourceTimestamp, "
+                        "Values not k x %d, T0 not finite); such are counted, not logged again",
+                        self.id, self.url, name, asm.width)
         if frame is not None:
             self.counts["frames"] += 1
             self.put(frame)
