@@ -19,8 +19,8 @@ from chainwatch.detection.alarms import Alarm
 from chainwatch.errors import ConfigError
 from chainwatch.monitor.broker import free_port
 from chainwatch.monitor.config import config_from_dict
-from chainwatch.monitor.opcua import FrameAssembler
-from chainwatch.monitor.opcua_server import FrameServer
+from chainwatch.monitor.opcua import FrameAssembler, OpcuaSource
+from chainwatch.monitor.opcua_server import FrameServer, replay_to_opcua
 from chainwatch.monitor.runner import frame_channels
 from chainwatch.monitor.store import AlarmStore
 from test_monitor_live import _Running as _InThread
@@ -173,6 +173,34 @@ def test_server_restart_mid_stream_is_survived_and_its_frames_counted_as_one_gap
     # either way: the frame count above)
     assert counts["duplicate"] <= 1, dict(counts)
     assert run.mon.runners["cw-01"].state["state"] == "running"  # armed again after the gap
+
+
+def test_replay_serves_a_recording_frame_by_frame(paper_lab_det15):
+    """``replay --opcua``'s server (:func:`replay_to_opcua`) read by the monitor's client: the
+    frames from its first connection on, each once and in order, with the recording's values
+    at its sample times, to the last partial frame."""
+    det = paper_lab_det15
+    rec = recording(SPECS["q15_f0"], det)
+    sensors = {"left": det.sensors["left"][:3], "right": det.sensors["right"][-2:]}
+    channels = frame_channels(sensors)
+    url = f"opc.tcp://127.0.0.1:{free_port()}"
+    got = []
+    src = OpcuaSource(url, "cw-07", channels, got.append, backoff_s=(0.05, 0.1)).start()
+    try:
+        sent = replay_to_opcua(rec, url, "cw-07", det.sensors, frame_channels(det.sensors),
+                               speed=SPEED, linger_s=0.5)
+    finally:
+        src.stop()
+    total = -(-rec.time.size // 20)
+    assert sent == total
+    seqs = [f.seq for f in got]
+    assert seqs == list(range(seqs[0], total)) and len(seqs) > total / 2, seqs[:3]
+    want = {f.seq: f for f in frames_of(rec, sensors, epoch0=0.0)}
+    for f in got:
+        assert f.channels == channels and f.dt == det.dt
+        assert np.array_equal(f.values, want[f.seq].values, equal_nan=True), f.seq
+    steps = np.diff([f.t0 for f in got])
+    assert np.allclose(steps, 20 * det.dt, rtol=0, atol=1e-6)  # Unix times a frame apart
 
 
 def test_the_assembler_pairs_a_frames_variables_by_their_timestamp():

@@ -158,6 +158,7 @@ class OpcuaSource:
     put : called with each frame as it arrives.
     stop_event : set to stop the client (default: its own, see :meth:`stop`).
     timeout : seconds a request to the server may take.
+    backoff_s : wait before connecting again (s): first, and the most after doubling.
 
     Attributes
     ----------
@@ -168,12 +169,13 @@ class OpcuaSource:
 
     def __init__(self, url: str, conveyor_id: str, channels: tuple[str, ...],
                  put: Callable[[Frame], None], *, stop_event: threading.Event | None = None,
-                 timeout: float = 4.0) -> None:
+                 timeout: float = 4.0, backoff_s: tuple[float, float] = BACKOFF_S) -> None:
         opcua_host_port(url, f"conveyor {conveyor_id!r}: opcua_url")
         self.url, self.id, self.channels = url, conveyor_id, tuple(channels)
         self.put = put
         self.stop_event = stop_event or threading.Event()
         self.timeout = float(timeout)
+        self.backoff_s = backoff_s
         self.counts: Counter[str] = Counter()
         self.connected = threading.Event()
         self.assembler: FrameAssembler | None = None
@@ -193,7 +195,7 @@ class OpcuaSource:
             self.thread.join(timeout)
 
     async def _main(self) -> None:
-        wait = BACKOFF_S[0]
+        wait = self.backoff_s[0]
         while not self.stop_event.is_set():
             try:
                 await self._session()  # returns when stopped
@@ -207,11 +209,11 @@ class OpcuaSource:
                 break
             if was:
                 self.counts["disconnects"] += 1
-                wait = BACKOFF_S[0]
+                wait = self.backoff_s[0]
             else:
                 self.counts["failed"] += 1
             await asyncio.get_running_loop().run_in_executor(None, self.stop_event.wait, wait)
-            wait = min(2 * wait, BACKOFF_S[1])
+            wait = min(2 * wait, self.backoff_s[1])
 
     def _lost(self, exc: BaseException) -> None:
         if self.connected.is_set():
