@@ -12,7 +12,12 @@ import click
 
 from chainwatch.detection.commands import sensors_from
 from chainwatch.errors import ConfigError
-from chainwatch.monitor.config import EMBEDDED_PORT, config_from_dict, load_monitor_config
+from chainwatch.monitor.config import (
+    EMBEDDED_PORT,
+    config_from_dict,
+    load_monitor_config,
+    opcua_host_port,
+)
 from chainwatch.monitor.runner import frame_channels
 from chainwatch.monitor.service import Monitor
 from chainwatch.monitor.store import AlarmStore
@@ -63,20 +68,29 @@ def cmd_monitor(config: str | None, store: str | None, http: str | None, run_s: 
                f"frames {counts}", err=True)
 
 
-def cmd_replay(recording: str, mqtt_url: str | None, conveyor_id: str, sensors: tuple[str, ...],
-               speed: float, frame_ms: float, fmt: str, prefix: str, protocol: str | None,
-               with_setpoint: bool) -> None:
-    """Publish RECORDING frame by frame on MQTT."""
+def cmd_replay(recording: str, mqtt_url: str | None, opcua_url: str | None, conveyor_id: str,
+               sensors: tuple[str, ...], speed: float, frame_ms: float, fmt: str, prefix: str,
+               protocol: str | None, with_setpoint: bool) -> None:
+    """Publish RECORDING frame by frame on MQTT, or serve it on OPC UA."""
+    if mqtt_url is not None and opcua_url is not None:
+        raise ConfigError("--mqtt and --opcua: give one of them (a broker to publish to, or "
+                          "an endpoint to serve the frames on)")
+    if opcua_url is not None:
+        opcua_host_port(opcua_url, "--opcua")
     try:  # the [live] extra
-        from chainwatch.monitor.replay import connect, replay_to_mqtt, retained_layout
+        if opcua_url is None:
+            from chainwatch.monitor.replay import connect, replay_to_mqtt, retained_layout
+        else:
+            from chainwatch.monitor.opcua_server import replay_to_opcua
     except ImportError as exc:
         raise ConfigError(f"replay needs {exc.name}, not installed: pip install "
                           "'chainwatch[live]'") from None
-    url = mqtt_url or f"mqtt://127.0.0.1:{EMBEDDED_PORT}"
+    url = opcua_url or mqtt_url or f"mqtt://127.0.0.1:{EMBEDDED_PORT}"
     proto = protocol or ("3.1.1" if mqtt_url is None else "5")
     rec = read_recording(recording)
-    client = connect(url, proto, f"chainwatch-replay-{conveyor_id}")
-    layout = None if sensors else retained_layout(client, f"{prefix}/{conveyor_id}/layout")
+    client = None if opcua_url else connect(url, proto, f"chainwatch-replay-{conveyor_id}")
+    layout = None if (sensors or client is None) else retained_layout(
+        client, f"{prefix}/{conveyor_id}/layout")
     if layout is not None:
         sens = {s: [int(p) for p in v] for s, v in layout["sensors"].items()}
         with_setpoint = with_setpoint or "speed_setpoint" in layout.get("channels", [])
@@ -85,18 +99,26 @@ def cmd_replay(recording: str, mqtt_url: str | None, conveyor_id: str, sensors: 
     else:
         sens = sensors_from(sensors, rec.n, rec.sensor_points)
     if with_setpoint and rec.speed_setpoint is None:
-        client.disconnect()
+        if client is not None:
+            client.disconnect()
         raise ConfigError(f"{recording}: no speed_setpoint column, but the frames need one "
                           "(--with-setpoint, or the monitor's layout)")
     channels = frame_channels(sens, with_setpoint)
-    total = max(1, round(rec.time.size / max(1, round(frame_ms / 1000.0 * rec.rate_hz))))
+    total = -(-rec.time.size // max(1, round(frame_ms / 1000.0 * rec.rate_hz)))  # the last partial
+    where = (f"{prefix}/{conveyor_id}/frames" if opcua_url is None
+             else f"object Chainwatch/{conveyor_id}")
     click.echo(f"replay {recording}: {rec.time[-1] - rec.time[0]:.1f} s as {total} frames to "
-               f"{url} {prefix}/{conveyor_id}/frames at {speed:g} x", err=True)
+               f"{url} {where} at {speed:g} x", err=True)
 
     def progress(seq: int) -> None:
         if seq % max(1, total // 20) == 0:
             click.echo(f"  frame {seq + 1}/{total}", err=True)
 
-    sent = replay_to_mqtt(rec, client, f"{prefix}/{conveyor_id}/frames", sens, channels,
-                          speed=speed, frame_s=frame_ms / 1000.0, fmt=fmt, progress=progress)
+    if client is not None:
+        sent = replay_to_mqtt(rec, client, f"{prefix}/{conveyor_id}/frames", sens, channels,
+                              speed=speed, frame_s=frame_ms / 1000.0, fmt=fmt,
+                              progress=progress)
+    else:
+        sent = replay_to_opcua(rec, url, conveyor_id, sens, channels, speed=speed,
+                               frame_s=frame_ms / 1000.0, progress=progress)
     click.echo(f"replay done: {sent} frames", err=True)
