@@ -132,7 +132,8 @@ def distribution_instants(alarms: Sequence[dict[str, Any]], time: np.ndarray, *,
             t_a = float(a["time"])
             onset = a.get("onset")
             before = (float(onset) if onset is not None else t_a) - AROUND_ALARM_S
-            wanted += [(before, f"A{k}: {AROUND_ALARM_S * 1e3:.0f} ms before its onset"),
+            of = "its onset" if onset is not None else "the alarm"
+            wanted += [(before, f"A{k}: {AROUND_ALARM_S * 1e3:.0f} ms before {of}"),
                        (t_a + AROUND_ALARM_S, f"A{k}: {AROUND_ALARM_S * 1e3:.0f} ms after "
                                               "the alarm")]
     else:
