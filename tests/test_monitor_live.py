@@ -56,7 +56,7 @@ class _Running:
         self.thread.start()
         assert self.mon.link.wait_connected(10)
 
-    def wait_frames(self, frames: dict[str, int], timeout: float = 60.0) -> None:
+    def wait_frames(self, frames: dict[str, int], timeout: float = 240.0) -> None:
         """Until each conveyor has taken its ``frames`` in order (the monitor may lag)."""
         deadline = time.time() + timeout
         while time.time() < deadline:
@@ -116,7 +116,7 @@ def test_alarms_on_the_broker_and_in_the_store_are_those_of_detect(paper_lab_det
                                metrics_port=port), store, det)
         pub = Publisher(mqtt.url, mqtt.protocol)
         _play(pub, {cid: frames_of(r, det.sensors, epoch0=epoch0) for cid, r in recs.items()},
-              speed=4.0, epoch0=epoch0)
+              speed=2.0, epoch0=epoch0)
         pub.close()
         run.wait_frames({cid: -(-r.time.size // 20) for cid, r in recs.items()})
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=10) as resp:

@@ -51,6 +51,7 @@ import math
 import os
 import sqlite3
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from datetime import UTC, datetime
@@ -436,7 +437,7 @@ class _SQLite:
             if not self.has_table("cw_meta") and not create:
                 raise StoreError(f"store '{path}': not a chainwatch alarm store (no table "
                                  "cw_meta)")
-            mode = self.conn.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            mode = _wal(self.conn, busy_timeout_s)
             self.conn.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
             self.conn.execute("PRAGMA foreign_keys=ON")
             if str(mode).lower() != "wal":
@@ -467,6 +468,20 @@ class _SQLite:
 
     def close(self) -> None:
         self.conn.close()
+
+
+def _wal(conn: sqlite3.Connection, timeout_s: float) -> str:
+    """Put the file in WAL mode, the journal mode it is then in.  Changing the mode takes the
+    file for itself and SQLite answers 'locked' at once, without the busy wait, while another
+    process opens it at the same moment: tried again until ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return str(conn.execute("PRAGMA journal_mode=WAL").fetchone()[0])
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.01)
 
 
 class _Postgres:
