@@ -13,10 +13,7 @@ from __future__ import annotations
 import base64
 import html
 import json
-import os
 import re
-import shutil
-import subprocess
 import sys
 from html.parser import HTMLParser
 from pathlib import Path
@@ -27,6 +24,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from _browser import SCREENSHOTS, playwright_and_chromium
 from _shared import TINY_TOML
 from chainwatch.checks import steady_running_tension, steady_running_torques
 from chainwatch.cli import cli
@@ -50,7 +48,6 @@ from chainwatch.validate import validate_recording
 
 matplotlib.use("Agg")
 
-CHROMIUM = Path("/usr/bin/chromium")
 NOISE_N = 400.0
 #: The stand-in fault's time in the tiny recording (s).
 T_FAULT = 2.2
@@ -391,28 +388,9 @@ def test_alarm_file_of_detect_is_read_as_written(tiny, tmp_path):
 
 # ------------------------------------------------------------------------- the browser
 
-def _chromium() -> Path | None:
-    """Debian's chromium, installed with apt-get when missing and we may; None when it
-    cannot be had."""
-    if CHROMIUM.is_file():
-        return CHROMIUM
-    apt = shutil.which("apt-get")
-    if apt and hasattr(os, "geteuid") and os.geteuid() == 0:
-        subprocess.run([apt, "install", "-y", "-q", "chromium"], capture_output=True,
-                       timeout=600, check=False)
-    return CHROMIUM if CHROMIUM.is_file() else None
-
-
 def test_report_opens_offline_in_a_headless_browser(written, tmp_path_factory):
-    sync_api = pytest.importorskip(
-        "playwright.sync_api", reason="playwright is not installed: pip install playwright "
-        "(it is in the [test] extra)")
-    exe = _chromium()
-    if exe is None:
-        pytest.skip(f"no chromium at {CHROMIUM} and it could not be installed "
-                    "(apt-get install -y chromium, as root)")
-    shots = Path(os.environ.get("CHAINWATCH_SCREENSHOTS", "")
-                 or tmp_path_factory.mktemp("screenshots"))
+    sync_api, exe = playwright_and_chromium()
+    shots = SCREENSHOTS
     shots.mkdir(parents=True, exist_ok=True)
     asked, errors = [], []
     with sync_api.sync_playwright() as pw:

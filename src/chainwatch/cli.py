@@ -20,7 +20,7 @@ from typing import Any
 import click
 
 from chainwatch.errors import ChainwatchError
-from chainwatch.lazycli import LazyCommand, LazyGroup
+from chainwatch.lazycli import LazyCommand, LazyGroup, allow_other_conveyor
 
 DEFAULT_CONVEYOR = "paper_lab"
 
@@ -124,9 +124,7 @@ def demo(**params: Any) -> None:
               help="Also plot the estimated distribution at the last sample with its +-2 "
                    "sigma band, the sensors' readings and the truth (when the recording has "
                    "it) to this PNG.")
-@click.option("--allow-other-conveyor", is_flag=True,
-              help="Use CONVEYOR even if the recording was made on another description "
-                   "(e.g. one fitted to this face); a warning says so.")
+@allow_other_conveyor
 def estimate(**params: Any) -> None:
     """Estimate the tension at every contact point of CONVEYOR from RECORDING."""
 
@@ -152,9 +150,7 @@ def estimate(**params: Any) -> None:
                    "before and after each of the first alarms, else evenly spaced.")
 @click.option("--no-validation", is_flag=True,
               help="Leave out the validation of the description against RECORDING.")
-@click.option("--allow-other-conveyor", is_flag=True,
-              help="Use CONVEYOR even if the recording was made on another description; a "
-                   "warning says so.")
+@allow_other_conveyor
 def report(**params: Any) -> None:
     """Write a one-file HTML report of RECORDING: tension map, distributions, alarms,
     validation, drive signals."""

@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from chainwatch.lazycli import LazyCommand
+from chainwatch.lazycli import LazyCommand, allow_other_conveyor
 
 __all__ = ["fit_cmd", "validate_cmd"]
 
@@ -18,8 +18,7 @@ __all__ = ["fit_cmd", "validate_cmd"]
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Write the comparison (profile, torques, spectrum, innovations) to this PNG.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
-@click.option("--allow-other-conveyor", is_flag=True,
-              help="Use CONVEYOR even if the recording was made on another description.")
+@allow_other_conveyor
 def validate_cmd(**params: Any) -> None:
     """Compare CONVEYOR's model with the nominal running in RECORDING; a verdict per group."""
 
@@ -33,8 +32,7 @@ def validate_cmd(**params: Any) -> None:
               help="Also write the fit's values, uncertainties and notes to this JSON file.")
 @click.option("--no-dynamics", is_flag=True,
               help="Fit pretension, frictions and offsets only (no stiffness/damping search).")
-@click.option("--allow-other-conveyor", is_flag=True,
-              help="Use CONVEYOR even if the recordings were made on another description.")
+@allow_other_conveyor
 def fit_cmd(**params: Any) -> None:
     """Fit CONVEYOR to nominal RECORDINGS: pretension, frictions, stiffness and damping
     scales, sensor offsets, with uncertainties; write the fitted description to OUT."""

@@ -14,7 +14,14 @@ from typing import Any
 
 import click
 
-__all__ = ["LazyCommand", "LazyGroup", "resolve"]
+__all__ = ["LazyCommand", "LazyGroup", "allow_other_conveyor", "resolve"]
+
+#: ``--allow-other-conveyor``, the option of every command that reads recordings with a
+#: description.
+allow_other_conveyor = click.option(
+    "--allow-other-conveyor", is_flag=True,
+    help="Use CONVEYOR even if a recording was made on another description (e.g. one fitted "
+         "to this face); a warning says so.")
 
 
 def resolve(target: str) -> Any:

@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from chainwatch.lazycli import LazyCommand
+from chainwatch.lazycli import LazyCommand, allow_other_conveyor
 
 __all__ = ["calibrate_cmd", "campaign_cmd", "detect_cmd", "limits_cmd", "reproduce_faults"]
 
@@ -37,9 +37,7 @@ __all__ = ["calibrate_cmd", "campaign_cmd", "detect_cmd", "limits_cmd", "reprodu
 @click.option("--setting", "settings", multiple=True, metavar="NAME=VALUE",
               help="A detector setting over its default (DetectorSettings), e.g. "
                    "innov_ar_order=50; repeatable.  Stored in the calibration.")
-@click.option("--allow-other-conveyor", is_flag=True,
-              help="Use CONVEYOR even if a recording was made on another description "
-                   "(e.g. one fitted to this face); a warning says so.")
+@allow_other_conveyor
 def calibrate_cmd(**params: Any) -> None:
     """Calibrate the detector of CONVEYOR on fault-free NOMINAL recordings."""
 
@@ -58,9 +56,7 @@ def calibrate_cmd(**params: Any) -> None:
               help="Also run the baselines (their alarms go to OUT with their name).")
 @click.option("--plot", "plot_path", default=None, type=click.Path(dir_okay=False),
               help="Plot the monitored tension with the alarm to this PNG.")
-@click.option("--allow-other-conveyor", is_flag=True,
-              help="Use CONVEYOR even if the recording was made on another description "
-                   "(e.g. one fitted to this face); a warning says so.")
+@allow_other_conveyor
 def detect_cmd(**params: Any) -> None:
     """Detect, classify and locate chain faults in RECORDING."""
 
