@@ -144,9 +144,11 @@ def test_alarms_on_the_broker_and_in_the_store_are_those_of_detect(paper_lab_det
     tension = [p for _, p, _ in listener.json("/cw-02/tension")]
     times = [p["time_unix"] - epoch0 for p in tension]
     assert len(tension) >= 0.8 * 10 * recs["cw-02"].time[-1], times  # 10 Hz of data time
-    beats = listener.json("/monitor/m1/heartbeat")
+    beats = [p for _, p, _ in listener.json("/monitor/m1/heartbeat")]
+    assert beats[-1]["state"] == "offline"  # said on stopping
     n_frames = -(-recs["cw-02"].time.size // 20)
-    assert beats[-1][1]["conveyors"]["cw-02"]["counts"]["frames"] == n_frames
+    assert [b for b in beats if b["state"] == "online"][-1]["conveyors"]["cw-02"]["counts"][
+        "frames"] == n_frames
     listener.close()
 
 
