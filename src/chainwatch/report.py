@@ -265,7 +265,8 @@ def build_report(conveyor: Conveyor, rec: Recording, est: Estimates,
     figures: dict[str, bytes] = {}
     figures["tension_map"] = _png(tension_map_figure(
         est.time, est.tensions, pos, big_l,
-        f"{conveyor.name}: estimated tension over position and time ({name})", alarms=alarms))
+        f"{conveyor.name}: estimated tension over position and time ({Path(name).name})",
+        alarms=alarms))
     sigma = estimate_sigmas(est)
     instants = distribution_instants(alarms, est.time, at=at)
     for j, (t, caption) in enumerate(instants, start=1):
