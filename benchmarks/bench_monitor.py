@@ -6,15 +6,18 @@ detector of the golden set (``tests/_golden.py``).  Three parts (``--parts``):
 ``throughput``
     ``--conveyors`` conveyors' binary frames decoded, put in order and run through the
     streaming detector in one process (:class:`~chainwatch.monitor.runner.ConveyorRunner`, no
-    broker), one frame of each conveyor in turn; cost per conveyor-sample against
+    broker), one frame of each conveyor in turn, and five at a time (a monitor 100 ms behind
+    takes the frames that waited as one push); cost per conveyor-sample against
     :meth:`Detector.run_batch` on the same recording in the same process, and the conveyors
     one core keeps up with in real time (1 / (cost x 1 kHz)).  Goal >= 50.
 ``latency``
     ``chainwatch monitor`` in its own process on a private Mosquitto, ``--conveyors`` conveyors
     replayed at real time (breakages at staggered times on all but three, which run nominal);
     for every alarm the *added* latency: its arrival on the broker (a subscriber here) less
-    the moment the frame holding the alarm's decision sample was published; the alarms
-    against :meth:`Detector.run` on the same recordings.  Goal: p99 <= 50 ms.
+    the moment the frame that decided it was published (its ``extra.decided_at``: an alarm's
+    classification reads samples after its ``time``); the detector's own delay in the data's
+    time (fault to the alarm's time, and to the deciding frame); the alarms against
+    :meth:`Detector.run` on the same recordings.  Goal: p99 <= 50 ms.
 ``memory``
     the monitor's resident memory over ``--hours`` of one conveyor's nominal running replayed
     at ``--speed`` x (a 60 s nominal recording played again and again, times and sequence
@@ -64,20 +67,24 @@ def throughput(det, conveyors: int, seconds: float) -> None:
     t = time.perf_counter()
     det.run_batch(rec)
     batch = (time.perf_counter() - t) / rec.time.size
-    runners = [ConveyorRunner(f"cw-{i:02d}", det, on_alarm=lambda *a: None)
-               for i in range(conveyors)]
-    t = time.perf_counter()
-    for p in payloads:
-        for r in runners:
-            r.take(p, 0.0)
-    live = (time.perf_counter() - t) / (rec.time.size * conveyors)
-    per_core = 1.0 / (live * 1000.0)
     print(f"throughput ({conveyors} conveyors x {seconds:g} s, load average "
           f"{os.getloadavg()[0]:.2f}):")
     print(f"  run_batch            {batch * 1e6:8.1f} us/conveyor-sample")
-    print(f"  monitor, 20 ms frames {live * 1e6:7.1f} us/conveyor-sample "
-          f"({live / batch:.2f} x run_batch): {per_core:.0f} conveyors per core in real time "
-          f"(goal >= {GOAL_CONVEYORS}: {'met' if per_core >= GOAL_CONVEYORS else 'not met'})")
+    for waiting in (1, 5):
+        runners = [ConveyorRunner(f"cw-{i:02d}", det, on_alarm=lambda *a: None)
+                   for i in range(conveyors)]
+        t = time.perf_counter()
+        for a in range(0, len(payloads), waiting):
+            for r in runners:
+                r.take_many(payloads[a:a + waiting], 0.0)
+        live = (time.perf_counter() - t) / (rec.time.size * conveyors)
+        per_core = 1.0 / (live * 1000.0)
+        what = ("each frame as it comes" if waiting == 1 else
+                f"{waiting} frames waiting ({waiting * 20} ms behind)")
+        print(f"  monitor, {what}: {live * 1e6:.1f} us/conveyor-sample "
+              f"({live / batch:.2f} x run_batch): {per_core:.0f} conveyors per core in real "
+              f"time (goal >= {GOAL_CONVEYORS}: "
+              f"{'met' if per_core >= GOAL_CONVEYORS else 'not met'})")
 
 
 def _write_config(folder: Path, det, url: str, ids: list[str]) -> Path:
@@ -137,7 +144,7 @@ def latency(det, conveyors: int, folder: Path) -> None:
     time.sleep(1.0)
     proc.send_signal(signal.SIGTERM)
     proc.wait(30)
-    added, lines = [], []
+    added, lines, decide, raised = [], [], [], []
     for cid in ids:
         got = [p for _, p, _ in listener.json(f"/{cid}/alarms") if p["event"] == "raised"]
         arrivals = [a for _, p, a in listener.json(f"/{cid}/alarms") if p["event"] == "raised"]
@@ -146,9 +153,14 @@ def latency(det, conveyors: int, folder: Path) -> None:
         diff = compare(alarms, want[cid], epoch0)
         lines.append(f"  {cid}: {faults[cid] or 'nominal'}: {len(alarms)} alarm(s)"
                      + (f", DIFFERENT from detect: {diff}" if diff else ", same as detect"))
-        for a, arrived in zip(alarms, arrivals, strict=True):
-            seq = round((a.time - epoch0) * 1000.0) // 20
+        for a, p, arrived in zip(alarms, got, arrivals, strict=True):
+            decided = p["alarm"]["extra"]["decided_at"]  # the end of the deciding frame
+            seq = round((decided - epoch0) / 0.02) - 1
             added.append(arrived - published[(cid, seq)])
+            if faults[cid]:
+                onset = float(faults[cid][0].rsplit("@", 1)[1])
+                decide.append(decided - epoch0 - onset)
+                raised.append(a.time - epoch0 - onset)
     listener.close()
     broker.stop()
     print(f"latency ({conveyors} conveyors at real time, load average "
@@ -161,6 +173,10 @@ def latency(det, conveyors: int, folder: Path) -> None:
         print(f"  added latency over {a.size} alarms: median {np.median(a):.1f} ms, p99 "
               f"{p99:.1f} ms, max {a.max():.1f} ms (goal p99 <= {GOAL_P99_S * 1e3:.0f} ms: "
               f"{'met' if p99 <= GOAL_P99_S * 1e3 else 'not met'})")
+    if decide:
+        print(f"  the detector's delay, data time from the fault: raised (the alarm's time) "
+              f"median {np.median(raised) * 1e3:.0f} ms, decided (its classification's data "
+              f"in) median {np.median(decide) * 1e3:.0f} ms, max {max(decide) * 1e3:.0f} ms")
 
 
 def _rss_mb(pid: int) -> float:

@@ -50,13 +50,17 @@ def frame_channels(sensors: dict[str, list[int]], with_setpoint: bool = False
     return tuple(names)
 
 
-def unix_alarm(alarm: Alarm, epoch0: float, conv: Any) -> tuple[Alarm, float | None]:
+def unix_alarm(alarm: Alarm, epoch0: float, conv: Any, decided_unix: float | None = None
+               ) -> tuple[Alarm, float | None]:
     """An alarm of a stream whose time 0 is Unix time ``epoch0`` (s) in Unix time (``time``,
     ``onset`` and their ISO-8601 forms), with the metres from the tail sprocket of its point
-    range in ``extra`` (``metres_low``, ``metres_high``); and the metres of its point (None
-    without one)."""
+    range in ``extra`` (``metres_low``, ``metres_high``) and, given, the Unix time of the end
+    of the data that decided it (``decided_at``: its classification reads samples after its
+    ``time``, so it is known only then); and the metres of its point (None without one)."""
     onset = alarm.onset if alarm.onset is not None else alarm.time
     extra = dict(alarm.extra)
+    if decided_unix is not None:
+        extra["decided_at"] = float(decided_unix)
     for key, p in (("metres_low", alarm.point_low), ("metres_high", alarm.point_high)):
         if p is not None:
             extra[key] = float(conv.point_position_m(int(p)))
@@ -145,14 +149,21 @@ class ConveyorRunner:
         """Take one payload as it arrived at Unix time ``now``; return the alarms raised.
 
         A malformed payload is counted and logged with its reason, never raised."""
-        try:
-            frame = decode_frame(payload, self.channels)
-            ready = self.intake.offer(frame)
-        except FrameError as exc:
-            self.intake.counts["malformed"] += 1
-            self._error(str(exc))
-            return 0
-        self.last_arrival = now
+        return self.take_many([payload], now)
+
+    def take_many(self, payloads: list[bytes], now: float) -> int:
+        """Take payloads that arrived together (a monitor behind its data): the frames ready
+        in order go to the detector as one push, which costs less a sample than one push a
+        frame (the same alarms: the stream takes any number of samples)."""
+        ready: list[Frame | Gap] = []
+        for payload in payloads:
+            try:
+                ready += self.intake.offer(decode_frame(payload, self.channels))
+            except FrameError as exc:
+                self.intake.counts["malformed"] += 1
+                self._error(str(exc))
+                continue
+            self.last_arrival = now
         return self._run(ready)
 
     def take_frame(self, frame: Frame, now: float) -> int:
@@ -193,12 +204,18 @@ class ConveyorRunner:
 
     # ------------------------------------------------------------------ detection
     def _run(self, ready: list[Frame | Gap]) -> int:
+        """Consecutive frames as one push each run of them, the gaps between."""
         raised = 0
-        for item in ready:
+        run: list[Frame] = []
+        for item in [*ready, None]:
+            if isinstance(item, Frame):
+                run.append(item)
+                continue
+            if run:
+                raised += self._frame(_joined(run))
+                run = []
             if isinstance(item, Gap):
                 self._gap(item)
-            else:
-                raised += self._frame(item)
         return raised
 
     def _gap(self, gap: Gap) -> None:
@@ -213,7 +230,7 @@ class ConveyorRunner:
             return
         try:
             for a in seg.stream.close():
-                self._alarm(a, seg.epoch0)
+                self._alarm(a, seg.epoch0, self.last_sample_unix)
         except ChainwatchError as exc:
             self._error(f"closing the detection: {exc}")
         self.segment = None
@@ -245,7 +262,7 @@ class ConveyorRunner:
         self.last_drive = {c: _num(drive[c][-1]) for c in DRIVE_COLUMNS}
         self.last_measured = {s: [_num(x) for x in y[-1]] for s, y in tensions.items()}
         for a in alarms:
-            self._alarm(a, seg.epoch0)
+            self._alarm(a, seg.epoch0, f.t_end)
         if self.state["state"] == "arming" and seg.stream.armed:
             self._set_state("running", since_unix=f.t0)
         if f.t_end >= seg.next_tension:
@@ -253,8 +270,8 @@ class ConveyorRunner:
             self._tension(seg, f.t_end)
         return len(alarms)
 
-    def _alarm(self, alarm: Alarm, epoch0: float) -> None:
-        a, metres = unix_alarm(alarm, epoch0, self.conv)
+    def _alarm(self, alarm: Alarm, epoch0: float, decided_unix: float | None = None) -> None:
+        a, metres = unix_alarm(alarm, epoch0, self.conv, decided_unix)
         for old in self.known:
             if (old.get("type") == a.type and old.get("subtype") == a.subtype
                     and old.get("side") == a.side and old.get("onset") is not None
@@ -304,6 +321,14 @@ class ConveyorRunner:
     def close(self) -> None:
         """End the current segment (the alarms the end of the data decides are raised)."""
         self._end_segment()
+
+
+def _joined(frames: list[Frame]) -> Frame:
+    """Consecutive frames as one (the first's sequence number and time)."""
+    if len(frames) == 1:
+        return frames[0]
+    f = frames[0]
+    return Frame(f.seq, f.t0, f.dt, f.channels, np.vstack([g.values for g in frames]))
 
 
 def _num(x: float) -> float | None:

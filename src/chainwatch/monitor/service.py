@@ -55,6 +55,8 @@ log = logging.getLogger("chainwatch.monitor")
 
 #: Messages queued for processing, at most (then the network thread waits).
 INBOX_MAX = 2000
+#: Messages taken from the inbox at once (a conveyor's among them are one push).
+BATCH_MAX = 500
 
 
 def build_detector(cfg: MonitorConfig, feed: ConveyorFeed, *, progress: bool = False):
@@ -373,7 +375,7 @@ class Monitor:
             except queue.Empty:
                 item = None
             if item is not None:
-                self._process(*item)
+                self._process_batch(self._drain(item))
             now = time.time()
             if self.link is not None and self.link.connected.is_set() and not laid_out:
                 for cid in self.runners:
@@ -390,6 +392,41 @@ class Monitor:
                 self._flush_outbox()
             elif item is None:
                 self._flush_outbox()
+
+    def _drain(self, first: tuple) -> list[tuple]:
+        """``first`` and what else waits in the inbox now (at most :data:`BATCH_MAX`)."""
+        items = [first]
+        while len(items) < BATCH_MAX:
+            try:
+                items.append(self.inbox.get_nowait())
+            except queue.Empty:
+                break
+        return items
+
+    def _process_batch(self, items: list[tuple]) -> None:
+        """Process waiting items: each conveyor's MQTT frames that waited together are taken
+        as one push (in their order), everything else one by one."""
+        groups: dict[str, list[tuple]] = {}
+        for item in items:
+            key, payload = item[0], item[1]
+            cid = self._conveyor_of(key) if isinstance(payload, bytes | bytearray) else None
+            if cid is not None and cid in self.runners:
+                groups.setdefault(cid, []).append(item)
+            else:
+                self._process(*item)
+        for cid, group in groups.items():
+            t = time.perf_counter()
+            runner = self.runners[cid]
+            before = runner.counts["samples"]
+            try:
+                runner.take_many([it[1] for it in group], group[-1][2])
+            finally:
+                if self.link is not None:
+                    for it in group:
+                        if it[3] is not None:
+                            self.link.ack(it[3])
+            self.stats.samples += runner.counts["samples"] - before
+            self.stats.busy_s += time.perf_counter() - t
 
     def _process(self, key: str, payload: Any, arrival: float,
                  token: tuple[int, int] | None) -> None:
