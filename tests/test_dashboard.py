@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import threading
 import time
+from datetime import datetime
 
 from _browser import SCREENSHOTS, playwright_and_chromium
 from _golden import recording, specs
@@ -33,8 +34,11 @@ def test_dashboard_shows_the_alarm_live_and_acknowledges_it(paper_lab_det15, tmp
     cfg = config_from_dict({
         "monitor": {"name": "m1", "http": f"127.0.0.1:{port}", "heartbeat_s": 0.2},
         "mqtt": {"url": mq.url, "protocol": mq.protocol},
-        "conveyor": [{"id": "cw-01", "conveyor": "paper_lab", "sensors": [pts, f"right:{pts}"],
-                      "source": "replay", "recording": str(tmp_path / "run.parquet")}]},
+        # cw-00 at 2 x raises its alarm first: the page's (cw-01's) is a running monitor's
+        # second, not the first of the process (the first classification loads what it needs)
+        "conveyor": [{"id": cid, "conveyor": "paper_lab", "sensors": [pts, f"right:{pts}"],
+                      "source": "replay", "recording": str(tmp_path / "run.parquet"),
+                      "speed": speed} for cid, speed in (("cw-00", 2.0), ("cw-01", 1.0))]},
         base_dir=tmp_path)
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     errors: list[str] = []
@@ -44,7 +48,7 @@ def test_dashboard_shows_the_alarm_live_and_acknowledges_it(paper_lab_det15, tmp
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(str(e)))
-        mon = Monitor(cfg, store, detectors={"cw-01": det}, replay_paused=True)
+        mon = Monitor(cfg, store, detectors={"cw-00": det, "cw-01": det}, replay_paused=True)
         mon.start()
         th = threading.Thread(target=mon.run, daemon=True)
         th.start()
@@ -61,7 +65,15 @@ def test_dashboard_shows_the_alarm_live_and_acknowledges_it(paper_lab_det15, tmp
             shown = time.time()
             fault_published = started + FAULT_S  # speed 1: the fault's frame is due then
             delay = shown - fault_published
-            print(f"alarm on the page {delay:.3f} s after the fault's sample was published")
+            stored = store.alarms(conveyor="cw-01")
+            assert len(store.alarms(conveyor="cw-00")) == 1  # the other conveyor's, earlier
+            in_store = (datetime.fromisoformat(stored[0].raised_at).timestamp() - fault_published
+                        if stored else float("nan"))
+            r = mon.runners["cw-01"]
+            print(f"alarm on the page {delay:.3f} s after the fault's sample was published "
+                  f"(in the store after {in_store:.3f} s; the monitor's newest sample "
+                  f"{time.time() - (r.last_sample_unix or 0):.3f} s old, its data at "
+                  f"{(r.last_sample_unix or 0) - started:.3f} s)")
             assert delay <= 2.0
             row = page.locator(".alarm-row").first
             assert "breakage" in row.inner_text() and "left point 37" in row.inner_text()
@@ -79,7 +91,7 @@ def test_dashboard_shows_the_alarm_live_and_acknowledges_it(paper_lab_det15, tmp
             page.goto(f"http://127.0.0.1:{port}/", wait_until="load")
             page.wait_for_function("Number(document.body.dataset.updates) >= 1")
             text = page.inner_text("#fleet")
-            assert "cw-01" in text and "alarm" in text
+            assert "cw-00" in text and "cw-01" in text and "alarm" in text
             page.screenshot(path=str(SCREENSHOTS / "dashboard_fleet.png"), full_page=True)
         finally:
             browser.close()

@@ -132,18 +132,25 @@ function drawDist(){
 function drawHeat(){
   if (!L || !heat.length) return;
   const c = document.getElementById("heat"), ctx = c.getContext("2d");
-  const w = c.width, h = c.height; ctx.clearRect(0, 0, w, h);
   const s = L.sides[0], rows = heat.filter(r => r[s]);
   if (!rows.length) return;
   let lo = Infinity, hi = -Infinity;
   rows.forEach(r => r[s].forEach(v => { lo = Math.min(lo, v); hi = Math.max(hi, v); }));
-  const n = L.n, rh = h / rows.length, cw = w / n;
+  // one pixel a point and a row (newest on top), scaled up: cheap for the browser
+  const n = L.n, img = new ImageData(n, rows.length);
   rows.forEach((r, k) => r[s].forEach((v, i) => {
-    const f = hi > lo ? (v - lo) / (hi - lo) : 0.5;
-    ctx.fillStyle = `hsl(${240 - 240 * f},80%,${25 + 30 * f}%)`;
-    ctx.fillRect(i * cw, h - (k + 1) * rh, cw + 1, rh + 1); }));
+    const f = hi > lo ? (v - lo) / (hi - lo) : 0.5, o = 4 * ((rows.length - 1 - k) * n + i);
+    img.data[o] = Math.round(255 * Math.min(1, 2 * f));
+    img.data[o + 1] = Math.round(255 * (1 - Math.abs(2 * f - 1)));
+    img.data[o + 2] = Math.round(255 * Math.max(0, 1 - 2 * f)); img.data[o + 3] = 255; }));
+  const off = document.createElement("canvas"); off.width = n; off.height = rows.length;
+  off.getContext("2d").putImageData(img, 0, 0);
+  ctx.imageSmoothingEnabled = false;
+  ctx.clearRect(0, 0, c.width, c.height);
+  ctx.drawImage(off, 0, 0, c.width, c.height);
   ctx.fillStyle = "#fff"; ctx.font = "12px sans-serif";
-  ctx.fillText(`${s} chain, ${(lo / 1e3).toFixed(0)}..${(hi / 1e3).toFixed(0)} kN`, 6, 14);
+  ctx.fillText(`${s} chain, ${(lo / 1e3).toFixed(0)}..${(hi / 1e3).toFixed(0)} kN (blue..red)`,
+               6, 14);
 }
 async function loadAlarms(){
   const r = await fetch("/api/alarms?conveyor=" + encodeURIComponent(ID));

@@ -255,6 +255,12 @@ class Monitor:
             "sensors": det.sensors, "rate_hz": 1.0 / det.dt,
             "channels": list(self.runners[conveyor_id].channels)}, qos=1, retain=True)
 
+    def watches(self, conveyor_id: str) -> bool:
+        """Whether this process watches the conveyor (a replay or OPC UA source always; an
+        MQTT one when it is this member's in a fleet)."""
+        feed = next((f for f in self.cfg.conveyor if f.id == conveyor_id), None)
+        return feed is not None and (feed.source != "mqtt" or conveyor_id in self.owned)
+
     def _on_acked(self, mid: int) -> None:
         """The broker acknowledged message ``mid`` (paho's thread): its outbox row is sent."""
         with self._lock:
@@ -271,8 +277,8 @@ class Monitor:
         with self._lock:
             flying = {i for ids in self._inflight.values() for i in ids}
             for row in self.store.pending(limit=500):
-                if row.outbox_id in flying:
-                    continue
+                if row.outbox_id in flying or not self.watches(row.conveyor):
+                    continue  # in a fleet on one store, each member sends its own
                 mid = self.link.publish(self.topic(row.conveyor, "alarms"),
                                         strict_json(row.payload).encode(), qos=1)
                 if mid is None:
