@@ -132,6 +132,7 @@ class Monitor:
         self.link = None
         self._inflight: dict[int, list[int]] = {}  # mqtt mid -> outbox row ids
         self._lock = threading.Lock()
+        self._early: set[int] = set()  # acknowledged before their id was noted
         self.runners: dict[str, ConveyorRunner] = {}
         self.detectors = {f.id: (detectors or {}).get(f.id) or build_detector(cfg, f)
                           for f in cfg.conveyor}
@@ -262,12 +263,20 @@ class Monitor:
         return feed is not None and (feed.source != "mqtt" or conveyor_id in self.owned)
 
     def _on_acked(self, mid: int) -> None:
-        """The broker acknowledged message ``mid`` (paho's thread): its outbox row is sent."""
+        """The broker acknowledged message ``mid`` (paho's thread): its outbox row is sent.
+        An acknowledgement may come before :meth:`_flush_outbox` has noted the message's id
+        (it publishes without holding the lock paho's thread takes here: holding it across
+        paho's own lock deadlocked the two threads); it is kept for then."""
         with self._lock:
             ids = self._inflight.pop(mid, None)
-        if ids:
-            self.store.mark_sent(ids)
-            self.stats.acked += len(ids)
+            if ids is None:
+                self._early.add(mid)
+                return
+        self._sent(ids)
+
+    def _sent(self, ids: list[int]) -> None:
+        self.store.mark_sent(ids)
+        self.stats.acked += len(ids)
 
     def _flush_outbox(self) -> None:
         """Publish the outbox rows not yet in flight (QoS 1); each is marked sent when the
@@ -276,15 +285,21 @@ class Monitor:
             return
         with self._lock:
             flying = {i for ids in self._inflight.values() for i in ids}
-            for row in self.store.pending(limit=500):
-                if row.outbox_id in flying or not self.watches(row.conveyor):
-                    continue  # in a fleet on one store, each member sends its own
-                mid = self.link.publish(self.topic(row.conveyor, "alarms"),
-                                        strict_json(row.payload).encode(), qos=1)
-                if mid is None:
-                    break
-                self._inflight[mid] = [row.outbox_id]
-                self.stats.published += 1
+        for row in self.store.pending(limit=500):
+            if row.outbox_id in flying or not self.watches(row.conveyor):
+                continue  # in a fleet on one store, each member sends its own
+            mid = self.link.publish(self.topic(row.conveyor, "alarms"),
+                                    strict_json(row.payload).encode(), qos=1)
+            if mid is None:
+                break
+            self.stats.published += 1
+            with self._lock:
+                acked = mid in self._early
+                self._early.discard(mid)
+                if not acked:
+                    self._inflight[mid] = [row.outbox_id]
+            if acked:
+                self._sent([row.outbox_id])
 
     # ------------------------------------------------------------------ inputs
     def _on_message(self, topic: str, payload: bytes, arrival: float,
