@@ -34,8 +34,7 @@ def test_dashboard_shows_the_alarm_live_and_acknowledges_it(paper_lab_det15, tmp
     cfg = config_from_dict({
         "monitor": {"name": "m1", "http": f"127.0.0.1:{port}", "heartbeat_s": 0.2},
         "mqtt": {"url": mq.url, "protocol": mq.protocol},
-        # cw-00 at 2 x raises its alarm first: the page's (cw-01's) is a running monitor's
-        # second, not the first of the process (the first classification loads what it needs)
+        # cw-00 (at 2 x) raises its alarm first: the page's (cw-01's) is a running monitor's
         "conveyor": [{"id": cid, "conveyor": "paper_lab", "sensors": [pts, f"right:{pts}"],
                       "source": "replay", "recording": str(tmp_path / "run.parquet"),
                       "speed": speed} for cid, speed in (("cw-00", 2.0), ("cw-01", 1.0))]},
@@ -55,7 +54,13 @@ def test_dashboard_shows_the_alarm_live_and_acknowledges_it(paper_lab_det15, tmp
         try:
             page.goto(f"http://127.0.0.1:{port}/conveyor/cw-01", wait_until="load")
             page.wait_for_function("document.getElementById('state') !== null")
-            mon.resume_replays()  # the page is up: the face starts publishing
+            # cw-00 first, until its alarm is in: the page's alarm is a running monitor's
+            # (the first classification in a fresh checkout compiles its kernels)
+            mon.resume_replays(["cw-00"])
+            deadline = time.time() + 120
+            while not store.alarms(conveyor="cw-00") and time.time() < deadline:
+                time.sleep(0.05)
+            mon.resume_replays(["cw-01"])  # the page is up: the face starts publishing
             while "cw-01" not in mon.replay_started:
                 time.sleep(0.01)
             started = mon.replay_started["cw-01"]

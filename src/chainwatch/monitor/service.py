@@ -147,9 +147,10 @@ class Monitor:
         self.metrics = None
         self.broker = None
         self.dashboard = None
-        self._replay_go = threading.Event()
+        self._replay_go = {f.id: threading.Event() for f in cfg.conveyor}
         if not replay_paused:
-            self._replay_go.set()
+            for ev in self._replay_go.values():
+                ev.set()
         #: Unix time each replay source started publishing
         self.replay_started: dict[str, float] = {}
         self.opcua: dict[str, Any] = {}  # conveyor id -> its OPC UA source
@@ -316,7 +317,7 @@ class Monitor:
         runner = self.runners[feed.id]
 
         def go() -> None:
-            while not self._replay_go.wait(0.1):
+            while not self._replay_go[feed.id].wait(0.1):
                 if self.stop_event.is_set():
                     return
             t_start = time.time()
@@ -503,9 +504,12 @@ class Monitor:
         return strict_json({"monitor": self.cfg.monitor.name,
                             "group": self.cfg.mqtt.shared_group, "state": "offline"}).encode()
 
-    def resume_replays(self) -> None:
-        """Start the replay sources held by ``replay_paused``."""
-        self._replay_go.set()
+    def resume_replays(self, conveyor_ids: list[str] | None = None) -> None:
+        """Start the replay sources held by ``replay_paused`` (those of ``conveyor_ids``, or
+        all)."""
+        for cid, ev in self._replay_go.items():
+            if conveyor_ids is None or cid in conveyor_ids:
+                ev.set()
 
     def stop(self) -> None:
         self.stop_event.set()
