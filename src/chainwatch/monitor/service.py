@@ -265,9 +265,9 @@ class Monitor:
 
     def _on_acked(self, mid: int) -> None:
         """The broker acknowledged message ``mid`` (paho's thread): its outbox row is sent.
-        An acknowledgement may come before :meth:`_flush_outbox` has noted the message's id
-        (it publishes without holding the lock paho's thread takes here: holding it across
-        paho's own lock deadlocked the two threads); it is kept for then."""
+        :meth:`_flush_outbox` publishes without holding the lock taken here (paho's thread
+        holds its own while calling this), so an acknowledgement may come before the
+        message's id is noted; it is kept for then."""
         with self._lock:
             ids = self._inflight.pop(mid, None)
             if ids is None:
