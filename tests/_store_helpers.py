@@ -15,7 +15,6 @@ import glob
 import os
 import pwd
 import shutil
-import socket
 import subprocess
 import tempfile
 import uuid
@@ -24,6 +23,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from chainwatch.detection.alarms import Alarm
+from chainwatch.monitor.broker import free_port
 
 MACHINE_PG = "postgresql://127.0.0.1:5432/test"
 
@@ -55,12 +55,6 @@ def _answers(url: str) -> str | None:
     return None
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextlib.contextmanager
 def _private_server() -> Iterator[tuple[str | None, str]]:
     """A private server in a temporary folder: (URL, "") while it runs, or (None, why)."""
@@ -80,7 +74,7 @@ def _private_server() -> Iterator[tuple[str | None, str]]:
             return
         os.chown(folder, user.pw_uid, user.pw_gid)
         run_as = ["runuser", "-u", "postgres", "--"]
-    data, port = folder / "data", _free_port()
+    data, port = folder / "data", free_port()
     started = False
     try:
         subprocess.run([*run_as, str(bindir / "initdb"), "-D", str(data), "-A", "trust",

@@ -49,12 +49,7 @@ class _Conveyor:
 
     def __init__(self, runner: Any, decimate_hz: float) -> None:
         det = runner.det
-        conv = det.conveyor
-        self.layout = {
-            "id": runner.id, "n": conv.n, "sides": det.sides,
-            "points_m": [float(conv.point_position_m(p)) for p in range(1, conv.n + 1)],
-            "head_m": float(conv.head_position_m), "sensors": det.sensors,
-            "sigma": {}, "rate_hz": 1.0 / det.dt}
+        self.layout = {**runner.layout(), "sigma": {}}
         for s in det.sides:
             sig = tension_sigma(det.observers[s].setup.observer)
             if sig is not None:

@@ -139,6 +139,16 @@ class ConveyorRunner:
                       for s in detector.sides}
         self._drive = {c: cols[c] for c in DRIVE_COLUMNS}
 
+    def layout(self) -> dict[str, Any]:
+        """What a viewer needs to place this conveyor's values: the metres from the tail
+        sprocket of points 1..n and of the head sprocket, the sides, the sensors (1-based
+        points), the rate (Hz) and the frames' channels."""
+        det, conv = self.det, self.conv
+        return {"conveyor": self.id, "n": conv.n, "sides": det.sides,
+                "points_m": [float(conv.point_position_m(p)) for p in range(1, conv.n + 1)],
+                "head_m": float(conv.head_position_m), "sensors": det.sensors,
+                "rate_hz": 1.0 / det.dt, "channels": list(self.channels)}
+
     # ------------------------------------------------------------------ input
     @property
     def counts(self):

@@ -249,13 +249,8 @@ class Monitor:
             qos=1, retain=True)
 
     def _layout(self, conveyor_id: str) -> None:
-        det = self.runners[conveyor_id].det
-        conv = det.conveyor
-        self._out(conveyor_id, "layout", {
-            "conveyor": conveyor_id, "n": conv.n, "sides": det.sides,
-            "points_m": [float(conv.point_position_m(p)) for p in range(1, conv.n + 1)],
-            "sensors": det.sensors, "rate_hz": 1.0 / det.dt,
-            "channels": list(self.runners[conveyor_id].channels)}, qos=1, retain=True)
+        self._out(conveyor_id, "layout", self.runners[conveyor_id].layout(), qos=1,
+                  retain=True)
 
     def watches(self, conveyor_id: str) -> bool:
         """Whether this process watches the conveyor (a replay or OPC UA source always; an
@@ -472,15 +467,9 @@ class Monitor:
                 except ValueError:
                     log.warning("heartbeat on %s is not JSON; ignored", key)
             return
-        else:
-            cid = self._conveyor_of(key)
-            runner = self.runners.get(cid) if cid else None
-            if runner is None:
-                log.warning("message on %s: no such conveyor here; ignored", key)
-                return
-            before = runner.counts["samples"]
-            runner.take(payload, arrival)
-            n = runner.counts["samples"] - before
+        else:  # the frames of this process' conveyors go by _process_batch
+            log.warning("message on %s: no such conveyor here; ignored", key)
+            return
         self.stats.samples += n
 
     def _heartbeat(self, now: float) -> None:
